@@ -1,0 +1,97 @@
+"""Monomial features: all monomials of chosen total degrees, or an explicit list of terms."""
+
+from __future__ import annotations
+
+import itertools
+import re
+from typing import Sequence
+
+import torch
+
+from aac_torch.bases.base import Basis
+from aac_torch.errors import ConfigError
+
+_FACTOR = re.compile(r"x(\d+)(?:\^(\d+))?")
+
+
+def parse_term(term: str, n_inputs: int) -> list[int]:
+    """Exponents of one monomial written as in the paper: ``"x1^2"``, ``"x1x2"`` or ``"x1*x3^2"`` (1-based)."""
+    text = term.replace(" ", "").replace("*", "")
+    exponents = [0] * n_inputs
+    position = 0
+    for match in _FACTOR.finditer(text):
+        if match.start() != position:
+            break
+        index = int(match.group(1)) - 1
+        if not 0 <= index < n_inputs:
+            raise ConfigError("basis.terms", f"variables x1..x{n_inputs}", term)
+        exponents[index] += int(match.group(2) or 1)
+        position = match.end()
+    if position != len(text) or position == 0:
+        raise ConfigError("basis.terms", "monomials such as 'x1^2' or 'x1x2'", term)
+    return exponents
+
+
+def monomial_exponents(n_inputs: int, degrees: Sequence[int]) -> list[list[int]]:
+    """Every monomial of each total degree, degrees in the order given and, within one degree, in the order of
+    ``itertools.combinations_with_replacement`` (x1^2, x1x2, x1x3, x2^2, x2x3, x3^2 for n = 3, degree 2)."""
+    exponents = []
+    for degree in degrees:
+        for combo in itertools.combinations_with_replacement(range(n_inputs), degree):
+            row = [0] * n_inputs
+            for index in combo:
+                row[index] += 1
+            exponents.append(row)
+    return exponents
+
+
+def _format_term(row: Sequence[int]) -> str:
+    factors = [f"x{i + 1}" + (f"^{e}" if e > 1 else "") for i, e in enumerate(row) if e > 0]
+    return "".join(factors) or "1"
+
+
+class PolynomialBasis(Basis):
+    """phi_k(xbar) = prod_i xbar_i^E[k, i] with an analytic Jacobian.
+
+    Give ``degrees`` (e.g. ``[2]`` for the full quadratic basis, ``[2, 4]``) or ``terms`` (strings as in the paper,
+    e.g. ``["x1^2", "x2^2", "x3^2", "x1x2", "x2x3", "x1x3"]``, or rows of exponents); ``terms`` wins when both are set.
+    """
+
+    def __init__(self, n_inputs: int, degrees: Sequence[int] | None = (2,), terms: Sequence | None = None):
+        super().__init__()
+        if terms:
+            rows = [parse_term(t, n_inputs) if isinstance(t, str) else [int(e) for e in t] for t in terms]
+            if any(len(r) != n_inputs or min(r) < 0 for r in rows):
+                raise ConfigError("basis.terms", f"{n_inputs} non-negative exponents per term", list(terms))
+        elif degrees:
+            if any(int(d) < 1 for d in degrees):
+                raise ConfigError("basis.degrees", "positive total degrees", list(degrees))
+            rows = monomial_exponents(n_inputs, [int(d) for d in degrees])
+        else:
+            raise ConfigError("basis.degrees", "a list of total degrees or basis.terms", degrees)
+        self.n_inputs = n_inputs
+        self.n_features = len(rows)
+        self.register_buffer("exponents", torch.tensor(rows, dtype=torch.get_default_dtype()))
+
+    def feature_names(self) -> list[str]:
+        return [_format_term(row) for row in self.exponents.long().tolist()]
+
+    def _powers(self, xbar: torch.Tensor) -> torch.Tensor:
+        return xbar[:, None, :] ** self.exponents  # (B, N, n); 0 ** 0 = 1
+
+    def forward(self, xbar: torch.Tensor) -> torch.Tensor:
+        return self._powers(xbar).prod(dim=-1)
+
+    def jacobian(self, xbar: torch.Tensor) -> torch.Tensor:
+        return self.features_and_jacobian(xbar)[1]
+
+    def features_and_jacobian(self, xbar: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        powers = self._powers(xbar)
+        # d/dx_i x_i^e = e x_i^(e-1); the clamp keeps 0 ** -1 out where e = 0 (the factor e is zero there anyway)
+        derivatives = self.exponents * xbar[:, None, :] ** (self.exponents - 1).clamp(min=0)
+        columns = []
+        for i in range(self.n_inputs):
+            factors = powers.clone()
+            factors[..., i] = derivatives[..., i]
+            columns.append(factors.prod(dim=-1))
+        return powers.prod(dim=-1), torch.stack(columns, dim=-1)

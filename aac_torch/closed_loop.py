@@ -1,0 +1,104 @@
+"""The closed loop of the paper: plant, critic, actor and CL estimator as one continuous-time system."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+from torch import nn
+
+from aac_torch.bases.base import Basis
+from aac_torch.learning.actor import Actor
+from aac_torch.learning.cost import QuadraticCost
+from aac_torch.learning.critic import Critic
+from aac_torch.learning.estimator import ConcurrentLearningEstimator
+from aac_torch.learning.history_stack import HistoryStack
+from aac_torch.plants.base import DriftFreePlant
+from aac_torch.probing import Probe
+
+
+class State(NamedTuple):
+    """The ODE state, every entry batch first."""
+
+    x: torch.Tensor  # (B, n) plant state
+    Wc: torch.Tensor  # (B, N) critic weights
+    Wa: torch.Tensor  # (B, N) actor weights
+    Gamma: torch.Tensor  # (B, N, N) critic gain matrix
+    theta_hat: torch.Tensor  # (B, p) parameter estimate
+    J: torch.Tensor  # (B,) running cost integral of r(xbar, u) over the applied control
+
+
+class Signals(NamedTuple):
+    """Everything the laws compute at one instant, for the rates and for logging."""
+
+    xbar: torch.Tensor
+    u_hat: torch.Tensor
+    u: torch.Tensor  # applied: u_hat + probe
+    xdot: torch.Tensor
+    value: torch.Tensor
+    delta: torch.Tensor
+    w: torch.Tensor
+    phi_gain: torch.Tensor
+    regressor: torch.Tensor
+    value_gradient: torch.Tensor
+
+
+class ClosedLoop(nn.Module):
+    """dx/dt of State. The history stack is discrete state held beside it, changed only between solver calls."""
+
+    def __init__(self, plant: DriftFreePlant, basis: Basis, cost: QuadraticCost, critic: Critic, actor: Actor,
+                 estimator: ConcurrentLearningEstimator, probe: Probe, x_desired: torch.Tensor):
+        super().__init__()
+        self.plant, self.basis, self.cost = plant, basis, cost
+        self.critic, self.actor, self.estimator, self.probe = critic, actor, estimator, probe
+        self.register_buffer("x_desired", x_desired)
+        self.stack: HistoryStack | None = None
+        self.nfe = 0
+
+    def initial_state(self, x0: torch.Tensor) -> State:
+        batch = x0.shape[0]
+        self.stack = self.estimator.new_stack(batch, self.plant.n)
+        self.nfe = 0
+        wc, gamma = self.critic.initial_state(batch)
+        return State(x0, wc, self.actor.initial_state(batch), gamma, self.estimator.initial_state(batch),
+                     x0.new_zeros(batch))
+
+    def signals(self, t: torch.Tensor, state: State) -> Signals:
+        x, wc, wa, _, theta_hat, _ = state
+        xbar = x - self.x_desired
+        phi, jacobian = self.basis.features_and_jacobian(xbar)
+        regressor = self.plant.regressor(x)
+        phi_gain = jacobian @ self.plant.gain(x, theta_hat, regressor)  # phi' g(x, theta_hat): (B, N, m)
+        u_hat = self.actor.control(wa, phi_gain)
+        u = u_hat + self.probe(t, x.shape[0], self.plant.m)
+        w = torch.einsum("bkm,bm->bk", phi_gain, u_hat)  # eq:w
+        delta = self.critic.bellman_error(wc, w, self.cost(xbar, u_hat))
+        value_gradient = torch.einsum("bkn,bk->bn", jacobian, wc)
+        return Signals(xbar=xbar, u_hat=u_hat, u=u, xdot=self.plant.true_derivative(t, x, u),
+                       value=self.critic.value(wc, phi), delta=delta, w=w, phi_gain=phi_gain, regressor=regressor,
+                       value_gradient=value_gradient)
+
+    def forward(self, t: torch.Tensor, state: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, ...]:
+        self.nfe += 1
+        state = State(*state)
+        s = self.signals(t, state)
+        wc_rate, gamma_rate = self.critic.rates(state.Wc, state.Gamma, s.w, s.delta)
+        wa_rate = self.actor.rate(state.Wa, state.Wc, s.phi_gain, s.w, s.delta)
+        theta_rate = self.estimator.rate(state.theta_hat, s.regressor, s.u_hat, s.value_gradient, self.stack)
+        return s.xdot, wc_rate, wa_rate, gamma_rate, theta_rate, self.cost(s.xbar, s.u)
+
+    def record(self, t: float, states: list[State]) -> None:
+        """Offer the stack one point per run at time t, from the states sampled at ``estimator.sample_offsets()``.
+
+        The regressor is built from the control actually applied (probe included), as a real plant records it.
+        """
+        offsets = self.estimator.sample_offsets()
+        centre = states[offsets.index(0.0)]
+        tt = torch.as_tensor(t, dtype=centre.x.dtype)
+        u = self.signals(tt, centre).u
+        if self.estimator.stencil is None:
+            xdot = self.plant.true_derivative(tt, centre.x, u)
+        else:
+            xdot = self.estimator.stencil.estimate(torch.stack([s.x for s in states]), self.estimator.derivative_step)
+        regressor, drift = self.plant.lip_regressor(centre.x, u)
+        self.stack.offer(regressor, xdot - drift, t)

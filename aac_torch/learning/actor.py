@@ -1,0 +1,55 @@
+"""The actor: u_hat = -1/2 R^-1 g(x, theta_hat)^T phi'^T Wa and its gradient law."""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+from torch import nn
+
+from aac_torch.bases.base import Basis
+from aac_torch.learning.critic import broadcast_weights
+from aac_torch.learning.projection import project_ball
+
+
+class Actor(nn.Module):
+    """Control and the actor law, on the critic's basis.
+
+    Args:
+        basis: the features phi shared with the critic.
+        R: the control weight (a positive definite (m, m) tensor, from the cost).
+        gamma_a: gain of the Bellman-error gradient term.
+        gamma_a2: gain pulling Wa towards Wc.
+        initial_weights: Wa(0), a scalar or a list of ``basis.n_features``.
+        weight_bound: radius of the projection ball on Wa.
+    """
+
+    def __init__(self, basis: Basis, R: torch.Tensor, gamma_a: float, gamma_a2: float,
+                 initial_weights: float | Sequence[float] = 0.0, weight_bound: float = 1e4):
+        super().__init__()
+        self.basis = basis
+        self.gamma_a, self.gamma_a2 = float(gamma_a), float(gamma_a2)
+        self.weight_bound = float(weight_bound)
+        self.register_buffer("R_inv", torch.linalg.inv(R))
+        self.register_buffer("initial_weights", broadcast_weights(initial_weights, basis.n_features, "actor.Wa0"))
+
+    def initial_state(self, batch_size: int) -> torch.Tensor:
+        return self.initial_weights.expand(batch_size, self.basis.n_features).clone()
+
+    def control(self, weights: torch.Tensor, phi_gain: torch.Tensor) -> torch.Tensor:
+        """u_hat = -1/2 R^-1 (phi' g)^T Wa (eq:ApproxValueControl); phi_gain = phi' g(x, theta_hat): (B, N, m)."""
+        return -0.5 * torch.einsum("ij,bkj,bk->bi", self.R_inv, phi_gain, weights)
+
+    def rate(self, weights: torch.Tensor, critic_weights: torch.Tensor, phi_gain: torch.Tensor, w: torch.Tensor,
+             delta: torch.Tensor) -> torch.Tensor:
+        """Wa_dot = proj(-gamma_a g_phi (Wa - Wc) delta / sqrt(1 + w^T w) - gamma_a2 (Wa - Wc))     (eq:wAHatUpdate)
+        with g_phi = phi' g R^-1 g^T phi'^T."""
+        gap = weights - critic_weights
+        # g_phi (Wa - Wc) without forming the (N, N) matrix g_phi
+        g_phi_gap = torch.einsum("bkm,bm->bk", phi_gain, torch.einsum("bjl,bj->bl", phi_gain, gap) @ self.R_inv.T)
+        scale = self.gamma_a * delta / torch.sqrt(1.0 + (w * w).sum(dim=-1))
+        rate = -scale[:, None] * g_phi_gap - self.gamma_a2 * gap
+        return project_ball(weights, rate, self.weight_bound)
+
+    def extra_repr(self) -> str:
+        return f"gamma_a={self.gamma_a}, gamma_a2={self.gamma_a2}, bound={self.weight_bound}"

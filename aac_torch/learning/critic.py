@@ -1,0 +1,75 @@
+"""The critic: V_hat = Wc^T phi(xbar) with a normalised least-squares weight law."""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+from torch import nn
+
+from aac_torch.bases.base import Basis
+from aac_torch.errors import ConfigError
+from aac_torch.learning.projection import project_ball
+
+
+def broadcast_weights(value: float | Sequence[float], size: int, key: str) -> torch.Tensor:
+    """Initial weights from config: a scalar broadcast to ``size`` entries, or an explicit list of that length."""
+    weights = torch.as_tensor(value, dtype=torch.get_default_dtype())
+    if weights.ndim == 0:
+        weights = weights.expand(size).clone()
+    if weights.shape != (size,):
+        raise ConfigError(key, f"a number or a list of {size} weights (the basis has {size} features)", value)
+    return weights
+
+
+class Critic(nn.Module):
+    """Value estimate, Bellman error and the critic laws.
+
+    Args:
+        basis: the features phi shared with the actor.
+        gamma_c: critic gain gamma_c.
+        c1: normalisation constant c1.
+        c2: Gamma(0) = c2 I.
+        gamma: rate of the Gamma law; None uses gamma_c.
+        initial_weights: Wc(0), a scalar or a list of ``basis.n_features``.
+        weight_bound: radius of the projection ball on Wc.
+    """
+
+    def __init__(self, basis: Basis, gamma_c: float, c1: float, c2: float, gamma: float | None = None,
+                 initial_weights: float | Sequence[float] = 0.0, weight_bound: float = 1e4):
+        super().__init__()
+        self.basis = basis
+        self.gamma_c, self.c1, self.c2 = float(gamma_c), float(c1), float(c2)
+        self.gamma = self.gamma_c if gamma is None else float(gamma)
+        self.weight_bound = float(weight_bound)
+        self.register_buffer("initial_weights", broadcast_weights(initial_weights, basis.n_features, "critic.Wc0"))
+
+    def initial_state(self, batch_size: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """(Wc(0), Gamma(0) = c2 I), each with a leading batch dimension."""
+        n = self.basis.n_features
+        gamma0 = self.c2 * torch.eye(n, dtype=self.initial_weights.dtype, device=self.initial_weights.device)
+        return self.initial_weights.expand(batch_size, n).clone(), gamma0.expand(batch_size, n, n).clone()
+
+    @staticmethod
+    def value(weights: torch.Tensor, phi: torch.Tensor) -> torch.Tensor:
+        """V_hat = Wc^T phi (eq:ApproxValueControl): (B,)."""
+        return (weights * phi).sum(dim=-1)
+
+    @staticmethod
+    def bellman_error(weights: torch.Tensor, w: torch.Tensor, running_cost: torch.Tensor) -> torch.Tensor:
+        """delta = Wc^T w + r(xbar, u_hat) with w = phi' g(x, theta_hat) u_hat (eq:tempDiff, eq:w): (B,)."""
+        return (weights * w).sum(dim=-1) + running_cost
+
+    def rates(self, weights: torch.Tensor, gamma_matrix: torch.Tensor, w: torch.Tensor,
+              delta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Wc_dot = proj(-gamma_c Gamma w delta / (1 + c1 w^T Gamma w))      (eq:wCHatUpdate)
+        Gamma_dot = -gamma Gamma w w^T Gamma / (1 + c1 w^T Gamma w)           (eq:GammaUpdate)"""
+        gamma_w = torch.einsum("bij,bj->bi", gamma_matrix, w)
+        normaliser = 1.0 + self.c1 * (w * gamma_w).sum(dim=-1)
+        weights_rate = -self.gamma_c * gamma_w * (delta / normaliser)[:, None]
+        gamma_rate = -self.gamma * gamma_w[:, :, None] * gamma_w[:, None, :] / normaliser[:, None, None]
+        return project_ball(weights, weights_rate, self.weight_bound), gamma_rate
+
+    def extra_repr(self) -> str:
+        return f"gamma_c={self.gamma_c}, c1={self.c1}, c2={self.c2}, gamma={self.gamma}, bound={self.weight_bound}"
+

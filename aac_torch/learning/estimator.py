@@ -1,0 +1,115 @@
+"""The concurrent-learning (CL) estimate of the input-gain parameters theta."""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+from torch import nn
+
+from aac_torch.errors import ConfigError
+from aac_torch.learning.derivatives import STENCILS
+from aac_torch.learning.history_stack import HistoryStack
+from aac_torch.learning.projection import project_box
+
+
+def _per_parameter(value: float | Sequence[float], p: int, key: str) -> torch.Tensor:
+    tensor = torch.as_tensor(value, dtype=torch.get_default_dtype())
+    if tensor.ndim == 0:
+        tensor = tensor.expand(p).clone()
+    if tensor.shape != (p,):
+        raise ConfigError(key, f"a number or a list of {p} values (the plant has {p} parameters)", value)
+    return tensor
+
+
+class ConcurrentLearningEstimator(nn.Module):
+    """theta_hat and its update law (eq:thetaHatDot, with eq:ParameterUpdateSigmaMod before finite excitation).
+
+        th_dot = proj( gamma_th Y^T (u_hat^T kron Wc^T phi')^T + k_cl gamma_th sum_j calY_j^T (xdot_j - calY_j th) )
+                                                        once lambda_min(sum_j calY_j^T calY_j) > fe_threshold,
+        th_dot = proj( gamma_th Y^T (u_hat^T kron Wc^T phi')^T - sigma2 th )     before,
+
+    where proj keeps theta_hat in the box [theta_min, theta_max], which the plant needs away from zero.
+
+    Args:
+        n_params: p.
+        gamma_theta, k_cl, sigma2: the gains of the two laws.
+        theta_hat0: theta_hat(0), a scalar or p values.
+        theta_min, theta_max: the projection box.
+        stack_size: M, the number of recorded points.
+        dt_stack: seconds between candidate points.
+        derivative: how xdot_j is obtained, a key of :data:`STENCILS` ("exact", "central", "five_point", "backward").
+        derivative_step: the finite-difference step h in seconds.
+        fe_threshold: the lambda_min above which finite excitation is taken to hold.
+        projection_band: fraction of the box width in which the projection acts.
+    """
+
+    def __init__(self, n_params: int, gamma_theta: float, k_cl: float, sigma2: float = 0.0,
+                 theta_hat0: float | Sequence[float] = 1.0, theta_min: float | Sequence[float] = 1e-2,
+                 theta_max: float | Sequence[float] = 1e2, stack_size: int = 20, dt_stack: float = 0.1,
+                 derivative: str = "central", derivative_step: float = 1e-3, fe_threshold: float = 1e-3,
+                 projection_band: float = 0.05):
+        super().__init__()
+        if derivative not in STENCILS:
+            raise ConfigError("estimator.derivative", f"one of {sorted(STENCILS)}", derivative)
+        for key, value in [("gamma_theta", gamma_theta), ("dt_stack", dt_stack), ("derivative_step", derivative_step)]:
+            if not value > 0:
+                raise ConfigError(f"estimator.{key}", "a positive number", value)
+        for key, value in [("k_cl", k_cl), ("sigma2", sigma2), ("fe_threshold", fe_threshold)]:
+            if not value >= 0:
+                raise ConfigError(f"estimator.{key}", "a non-negative number", value)
+        if int(stack_size) < 1:
+            raise ConfigError("estimator.stack_size", "a positive integer", stack_size)
+        self.p = n_params
+        self.gamma_theta, self.k_cl, self.sigma2 = float(gamma_theta), float(k_cl), float(sigma2)
+        self.stack_size, self.dt_stack = int(stack_size), float(dt_stack)
+        self.derivative, self.derivative_step = derivative, float(derivative_step)
+        self.stencil = STENCILS[derivative]
+        if self.stencil is not None and self.dt_stack <= (max(self.stencil.offsets) - min(self.stencil.offsets)) * self.derivative_step:
+            raise ConfigError("estimator.dt_stack", "a stack interval longer than the derivative stencil", dt_stack)
+        self.fe_threshold = float(fe_threshold)
+        self.projection_band = float(projection_band)
+        lower = _per_parameter(theta_min, n_params, "estimator.theta_min")
+        upper = _per_parameter(theta_max, n_params, "estimator.theta_max")
+        start = _per_parameter(theta_hat0, n_params, "estimator.theta_hat0")
+        if not (lower < upper).all():
+            raise ConfigError("estimator.theta_min", "bounds below estimator.theta_max", lower.tolist())
+        if not ((lower <= start) & (start <= upper)).all():
+            raise ConfigError("estimator.theta_hat0", f"values inside [{lower.tolist()}, {upper.tolist()}]",
+                              start.tolist())
+        self.register_buffer("theta_min", lower)
+        self.register_buffer("theta_max", upper)
+        self.register_buffer("theta_hat0", start)
+
+    def initial_state(self, batch_size: int) -> torch.Tensor:
+        return self.theta_hat0.expand(batch_size, self.p).clone()
+
+    def new_stack(self, batch_size: int, n: int) -> HistoryStack:
+        return HistoryStack(self.stack_size, batch_size, n, self.p, self.theta_hat0.dtype, self.theta_hat0.device)
+
+    def sample_offsets(self) -> tuple[float, ...]:
+        """Times, relative to a recording time, at which the derivative rule needs the state."""
+        if self.stencil is None:
+            return (0.0,)
+        return tuple(o * self.derivative_step for o in self.stencil.offsets)
+
+    def excited(self, stack: HistoryStack) -> torch.Tensor:
+        """The online finite-excitation check (Assumption ass:FiniteExcitation): (B,) bool."""
+        return stack.lambda_min > self.fe_threshold
+
+    def rate(self, theta_hat: torch.Tensor, regressor: torch.Tensor, u_hat: torch.Tensor,
+             value_gradient: torch.Tensor, stack: HistoryStack) -> torch.Tensor:
+        """theta_hat_dot (B, p). regressor: Y(x) (B, n*m, p); value_gradient: phi'^T Wc (B, n)."""
+        b, n = value_gradient.shape
+        # (u_hat^T kron Wc^T phi')^T has entry j*n + i equal to u_hat_j (phi'^T Wc)_i
+        kron = (u_hat[:, :, None] * value_gradient[:, None, :]).reshape(b, -1)
+        gradient_term = self.gamma_theta * torch.einsum("bkp,bk->bp", regressor, kron)
+        concurrent = self.k_cl * self.gamma_theta * (
+            stack.correlation - torch.einsum("bpq,bq->bp", stack.information, theta_hat))
+        sigma_mod = -self.sigma2 * theta_hat
+        rate = gradient_term + torch.where(self.excited(stack)[:, None], concurrent, sigma_mod)
+        return project_box(theta_hat, rate, self.theta_min, self.theta_max, self.projection_band)
+
+    def extra_repr(self) -> str:
+        return (f"gamma_theta={self.gamma_theta}, k_cl={self.k_cl}, sigma2={self.sigma2}, M={self.stack_size}, "
+                f"dt_stack={self.dt_stack}, derivative={self.derivative}")

@@ -1,0 +1,37 @@
+"""Smooth projection operators proj(.) that keep adaptive estimates in a bounded convex set.
+
+Both are continuous in the estimate, so an adaptive ODE solver sees a Lipschitz right-hand side, and both leave the
+rate untouched well inside the set (Lavretsky & Gibson, "Projection operator in adaptive systems", 2011).
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+def project_ball(weights: torch.Tensor, rate: torch.Tensor, radius: float, tolerance: float = 0.1) -> torch.Tensor:
+    """Projection onto the ball ||W|| <= radius, acting in the shell radius / sqrt(1 + tolerance) < ||W|| <= radius.
+
+    With f(W) = ((1 + eps) ||W||^2 - radius^2) / (eps radius^2), an outward rate is scaled down by f along W/||W||,
+    so at ||W|| = radius its outward component vanishes. weights, rate: (B, N).
+    """
+    squared_norm = (weights * weights).sum(dim=-1, keepdim=True)
+    f = ((1.0 + tolerance) * squared_norm - radius**2) / (tolerance * radius**2)
+    radial = (weights * rate).sum(dim=-1, keepdim=True)
+    active = (f > 0) & (radial > 0)
+    correction = weights * radial / squared_norm.clamp(min=torch.finfo(weights.dtype).tiny) * f
+    return torch.where(active, rate - correction, rate)
+
+
+def project_box(values: torch.Tensor, rate: torch.Tensor, lower: torch.Tensor, upper: torch.Tensor,
+                band: float = 0.05) -> torch.Tensor:
+    """Componentwise projection onto lower <= theta <= upper.
+
+    Within ``band`` times the width of a face, a rate pointing out through that face is scaled linearly down to zero
+    at the face, so theta_hat never leaves the box and the rate stays continuous. values, rate: (B, p).
+    """
+    width = (upper - lower) * band
+    to_upper = ((upper - values) / width).clamp(0.0, 1.0)
+    to_lower = ((values - lower) / width).clamp(0.0, 1.0)
+    scale = torch.where(rate > 0, to_upper, to_lower)
+    return rate * scale

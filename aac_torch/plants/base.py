@@ -1,0 +1,80 @@
+"""The plant API: drift-free systems whose input gain is linear in unknown parameters.
+
+    xdot = g(x, theta) u,        vec(g) = Y(x) theta + y0(x)        (eq:SystemModel)
+
+vec is the column-major vectorisation of the paper, so with calY = (u^T kron I_n) Y(x)
+
+    xdot = calY theta + (u^T kron I_n) y0(x)                         (eq:SystemLIPForm)
+
+Every tensor carries a leading batch dimension B.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+from torch import nn
+
+
+class DriftFreePlant(nn.Module):
+    """Base class of every plant.
+
+    A subclass sets the sizes ``n`` (states), ``m`` (inputs), ``p`` (parameters), registers the true parameters with
+    :meth:`set_theta_true` and implements :meth:`regressor`. It may override :meth:`regressor_offset` (the theta-free
+    part of vec(g), zero by default) and :meth:`true_derivative` (the model that moves the simulated plant, by default
+    ``g(x, theta_true) u``).
+    """
+
+    n: int
+    m: int
+    p: int
+    state_names: Sequence[str] = ()
+    input_names: Sequence[str] = ()
+    param_names: Sequence[str] = ()
+
+    theta_true: torch.Tensor
+
+    def __init__(self, n: int, m: int, p: int):
+        super().__init__()
+        self.n, self.m, self.p = n, m, p
+
+    def set_theta_true(self, theta: Sequence[float] | torch.Tensor) -> None:
+        theta = torch.as_tensor(theta, dtype=torch.get_default_dtype())
+        if theta.shape[-1:] != (self.p,):
+            raise ValueError(f"theta_true must have {self.p} entries, got shape {tuple(theta.shape)}")
+        self.register_buffer("theta_true", theta)
+
+    # --- the parametrisation -----------------------------------------------------------------------------------
+    def regressor(self, x: torch.Tensor) -> torch.Tensor:
+        """Y(x): (B, n*m, p) with vec(g) = Y theta + y0."""
+        raise NotImplementedError
+
+    def regressor_offset(self, x: torch.Tensor) -> torch.Tensor:
+        """y0(x): (B, n*m), the part of vec(g) free of theta. Zero unless the plant overrides it."""
+        return x.new_zeros(x.shape[0], self.n * self.m)
+
+    def vec_gain(self, x: torch.Tensor, theta: torch.Tensor, regressor: torch.Tensor | None = None) -> torch.Tensor:
+        """vec(g(x, theta)): (B, n*m). Pass ``regressor`` = Y(x) where it is already at hand."""
+        regressor = self.regressor(x) if regressor is None else regressor
+        return torch.einsum("bkp,bp->bk", regressor, theta.expand(x.shape[0], self.p)) + self.regressor_offset(x)
+
+    def gain(self, x: torch.Tensor, theta: torch.Tensor, regressor: torch.Tensor | None = None) -> torch.Tensor:
+        """g(x, theta): (B, n, m), undoing the column-major vec (column j is entries j*n ... j*n + n - 1)."""
+        return self.vec_gain(x, theta, regressor).reshape(x.shape[0], self.m, self.n).transpose(1, 2)
+
+    def lip_regressor(self, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """calY = (u^T kron I_n) Y(x): (B, n, p), and the theta-free drift (u^T kron I_n) y0(x): (B, n)."""
+        b = x.shape[0]
+        regressor = self.regressor(x).reshape(b, self.m, self.n, self.p)
+        offset = self.regressor_offset(x).reshape(b, self.m, self.n)
+        return torch.einsum("bm,bmnp->bnp", u, regressor), torch.einsum("bm,bmn->bn", u, offset)
+
+    # --- the truth ---------------------------------------------------------------------------------------------
+    def true_derivative(self, t: torch.Tensor, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """The state derivative that moves the simulated plant: by default g(x, theta_true) u."""
+        return torch.einsum("bnm,bm->bn", self.gain(x, self.theta_true), u)
+
+    def optimal_critic_weights(self) -> torch.Tensor | None:
+        """The ideal critic weights W* where a plant knows them (for validation); None otherwise."""
+        return None

@@ -1,0 +1,33 @@
+"""The wheeled mobile robot of the paper's section V.B (unicycle kinematics with unknown wheel constants)."""
+
+from __future__ import annotations
+
+import torch
+
+from aac_torch.plants.base import DriftFreePlant
+
+
+class WheeledMobileRobot(DriftFreePlant):
+    """x = (X, Y, psi), u = (v, omega), theta = (a, b):
+
+        g = [[a cos psi, 0], [a sin psi, 0], [0, b]],
+        Y = [[cos psi, sin psi, 0, 0, 0, 0], [0, 0, 0, 0, 0, 1]]^T.
+
+    a relates to the wheel radius and b to the distance between the wheels.
+    """
+
+    state_names = ("X", "Y", r"\psi")
+    input_names = ("v", r"\omega")
+    param_names = ("a", "b")
+
+    def __init__(self, a: float = 1.5, b: float = 1.0):
+        super().__init__(n=3, m=2, p=2)
+        self.set_theta_true([a, b])
+
+    def regressor(self, x: torch.Tensor) -> torch.Tensor:
+        psi = x[:, 2]
+        y = x.new_zeros(x.shape[0], 6, 2)
+        y[:, 0, 0] = torch.cos(psi)
+        y[:, 1, 0] = torch.sin(psi)
+        y[:, 5, 1] = 1.0
+        return y
