@@ -26,6 +26,7 @@ class State(NamedTuple):
     Gamma: torch.Tensor  # (B, N, N) critic gain matrix
     theta_hat: torch.Tensor  # (B, p) parameter estimate
     J: torch.Tensor  # (B,) running cost integral of r(xbar, u) over the applied control
+    hidden: torch.Tensor  # (B, plant.hidden_dim) true state only the simulated plant sees; usually empty
 
 
 class Signals(NamedTuple):
@@ -43,14 +44,27 @@ class Signals(NamedTuple):
     value_gradient: torch.Tensor
 
 
+class Policy(nn.Module):
+    """A fixed feedback law that replaces the actor (a baseline): forward(t, x, xbar, plant) -> u (B, m)."""
+
+    def forward(self, t: torch.Tensor, x: torch.Tensor, xbar: torch.Tensor, plant: DriftFreePlant) -> torch.Tensor:
+        raise NotImplementedError
+
+
 class ClosedLoop(nn.Module):
-    """dx/dt of State. The history stack is discrete state held beside it, changed only between solver calls."""
+    """dx/dt of State. The history stack is discrete state held beside it, changed only between solver calls.
+
+    With a ``policy`` the loop runs that baseline instead of the actor, and the critic, actor and estimator laws are
+    frozen, so a baseline is measured on the same plant, cost, probing and outputs.
+    """
 
     def __init__(self, plant: DriftFreePlant, basis: Basis, cost: QuadraticCost, critic: Critic, actor: Actor,
-                 estimator: ConcurrentLearningEstimator, probe: Probe, x_desired: torch.Tensor):
+                 estimator: ConcurrentLearningEstimator, probe: Probe, x_desired: torch.Tensor,
+                 policy: Policy | None = None):
         super().__init__()
         self.plant, self.basis, self.cost = plant, basis, cost
         self.critic, self.actor, self.estimator, self.probe = critic, actor, estimator, probe
+        self.policy = policy
         self.register_buffer("x_desired", x_desired)
         self.stack: HistoryStack | None = None
         self.nfe = 0
@@ -61,20 +75,20 @@ class ClosedLoop(nn.Module):
         self.nfe = 0
         wc, gamma = self.critic.initial_state(batch)
         return State(x0, wc, self.actor.initial_state(batch), gamma, self.estimator.initial_state(batch),
-                     x0.new_zeros(batch))
+                     x0.new_zeros(batch), self.plant.initial_hidden(x0))
 
     def signals(self, t: torch.Tensor, state: State) -> Signals:
-        x, wc, wa, _, theta_hat, _ = state
+        x, wc, wa, theta_hat = state.x, state.Wc, state.Wa, state.theta_hat
         xbar = x - self.x_desired
         phi, jacobian = self.basis.features_and_jacobian(xbar)
         regressor = self.plant.regressor(x)
         phi_gain = jacobian @ self.plant.gain(x, theta_hat, regressor)  # phi' g(x, theta_hat): (B, N, m)
-        u_hat = self.actor.control(wa, phi_gain)
+        u_hat = self.actor.control(wa, phi_gain) if self.policy is None else self.policy(t, x, xbar, self.plant)
         u = u_hat + self.probe(t, x.shape[0], self.plant.m)
         w = torch.einsum("bkm,bm->bk", phi_gain, u_hat)  # eq:w
         delta = self.critic.bellman_error(wc, w, self.cost(xbar, u_hat))
         value_gradient = torch.einsum("bkn,bk->bn", jacobian, wc)
-        return Signals(xbar=xbar, u_hat=u_hat, u=u, xdot=self.plant.true_derivative(t, x, u),
+        return Signals(xbar=xbar, u_hat=u_hat, u=u, xdot=self.plant.true_derivative(t, x, u, state.hidden),
                        value=self.critic.value(wc, phi), delta=delta, w=w, phi_gain=phi_gain, regressor=regressor,
                        value_gradient=value_gradient)
 
@@ -82,10 +96,14 @@ class ClosedLoop(nn.Module):
         self.nfe += 1
         state = State(*state)
         s = self.signals(t, state)
+        hidden_rate = self.plant.hidden_derivative(t, state.x, s.u, state.hidden)
+        if self.policy is not None:
+            frozen = [torch.zeros_like(part) for part in (state.Wc, state.Wa, state.Gamma, state.theta_hat)]
+            return (s.xdot, *frozen, self.cost(s.xbar, s.u), hidden_rate)
         wc_rate, gamma_rate = self.critic.rates(state.Wc, state.Gamma, s.w, s.delta)
         wa_rate = self.actor.rate(state.Wa, state.Wc, s.phi_gain, s.w, s.delta)
         theta_rate = self.estimator.rate(state.theta_hat, s.regressor, s.u_hat, s.value_gradient, self.stack)
-        return s.xdot, wc_rate, wa_rate, gamma_rate, theta_rate, self.cost(s.xbar, s.u)
+        return s.xdot, wc_rate, wa_rate, gamma_rate, theta_rate, self.cost(s.xbar, s.u), hidden_rate
 
     def record(self, t: float, states: list[State]) -> None:
         """Offer the stack one point per run at time t, from the states sampled at ``estimator.sample_offsets()``.
@@ -97,7 +115,7 @@ class ClosedLoop(nn.Module):
         tt = torch.as_tensor(t, dtype=centre.x.dtype)
         u = self.signals(tt, centre).u
         if self.estimator.stencil is None:
-            xdot = self.plant.true_derivative(tt, centre.x, u)
+            xdot = self.plant.true_derivative(tt, centre.x, u, centre.hidden)
         else:
             xdot = self.estimator.stencil.estimate(torch.stack([s.x for s in states]), self.estimator.derivative_step)
         regressor, drift = self.plant.lip_regressor(centre.x, u)

@@ -24,7 +24,13 @@ class DriftFreePlant(nn.Module):
     :meth:`set_theta_true` and implements :meth:`regressor`. It may override :meth:`regressor_offset` (the theta-free
     part of vec(g), zero by default) and :meth:`true_derivative` (the model that moves the simulated plant, by default
     ``g(x, theta_true) u``).
+
+    A truer model than the controller's may carry a hidden state of ``hidden_dim`` entries that only the simulation
+    sees (e.g. the depths of image points): it sets :meth:`initial_hidden`, :meth:`hidden_derivative` and reports the
+    instantaneous truth with :meth:`true_parameters`.
     """
+
+    hidden_dim: int = 0
 
     n: int
     m: int
@@ -71,9 +77,23 @@ class DriftFreePlant(nn.Module):
         return torch.einsum("bm,bmnp->bnp", u, regressor), torch.einsum("bm,bmn->bn", u, offset)
 
     # --- the truth ---------------------------------------------------------------------------------------------
-    def true_derivative(self, t: torch.Tensor, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    def true_derivative(self, t: torch.Tensor, x: torch.Tensor, u: torch.Tensor,
+                        hidden: torch.Tensor | None = None) -> torch.Tensor:
         """The state derivative that moves the simulated plant: by default g(x, theta_true) u."""
         return torch.einsum("bnm,bm->bn", self.gain(x, self.theta_true), u)
+
+    def initial_hidden(self, x0: torch.Tensor) -> torch.Tensor:
+        """The hidden true state at t = 0: (B, hidden_dim)."""
+        return x0.new_zeros(x0.shape[0], self.hidden_dim)
+
+    def hidden_derivative(self, t: torch.Tensor, x: torch.Tensor, u: torch.Tensor,
+                          hidden: torch.Tensor) -> torch.Tensor:
+        """d/dt of the hidden true state: (B, hidden_dim)."""
+        return torch.zeros_like(hidden)
+
+    def true_parameters(self, x: torch.Tensor, hidden: torch.Tensor) -> torch.Tensor:
+        """The true theta at this instant, for logging: (B, p). Constant unless a truer model says otherwise."""
+        return self.theta_true.expand(x.shape[0], self.p)
 
     def optimal_critic_weights(self) -> torch.Tensor | None:
         """The ideal critic weights W* where a plant knows them (for validation); None otherwise."""
