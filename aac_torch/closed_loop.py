@@ -45,9 +45,13 @@ class Signals(NamedTuple):
 
 
 class Policy(nn.Module):
-    """A fixed feedback law that replaces the actor (a baseline): forward(t, x, xbar, plant) -> u (B, m)."""
+    """A fixed feedback law that replaces the actor (a baseline): forward(t, x, xbar, hidden, plant) -> u (B, m).
 
-    def forward(self, t: torch.Tensor, x: torch.Tensor, xbar: torch.Tensor, plant: DriftFreePlant) -> torch.Tensor:
+    ``hidden`` is the plant's hidden true state, for baselines granted the truth (e.g. true depths).
+    """
+
+    def forward(self, t: torch.Tensor, x: torch.Tensor, xbar: torch.Tensor, hidden: torch.Tensor,
+                plant: DriftFreePlant) -> torch.Tensor:
         raise NotImplementedError
 
 
@@ -83,7 +87,7 @@ class ClosedLoop(nn.Module):
         phi, jacobian = self.basis.features_and_jacobian(xbar)
         regressor = self.plant.regressor(x)
         phi_gain = jacobian @ self.plant.gain(x, theta_hat, regressor)  # phi' g(x, theta_hat): (B, N, m)
-        u_hat = self.actor.control(wa, phi_gain) if self.policy is None else self.policy(t, x, xbar, self.plant)
+        u_hat = self.actor.control(wa, phi_gain) if self.policy is None else self.policy(t, x, xbar, state.hidden, self.plant)
         u = u_hat + self.probe(t, x.shape[0], self.plant.m)
         w = torch.einsum("bkm,bm->bk", phi_gain, u_hat)  # eq:w
         delta = self.critic.bellman_error(wc, w, self.cost(xbar, u_hat))

@@ -70,7 +70,8 @@ def sample(system: ClosedLoop, times: torch.Tensor, states: list[State]) -> Samp
         values = {"x": state.x, "xbar": s.xbar, "u": s.u, "u_hat": s.u_hat, "Wc": state.Wc, "Wa": state.Wa,
                   "theta_hat": state.theta_hat, "value": s.value, "bellman_error": s.delta, "J": state.J,
                   "lambda_min": system.stack.lambda_min,
-                  "theta_true": system.plant.true_parameters(state.x, state.hidden)}
+                  "theta_true": system.plant.true_parameters(state.x, state.hidden),
+                  **system.plant.extra_signals(state.x, state.hidden)}
         for key, value in values.items():
             rows.setdefault(key, []).append(value)
     out = {key: torch.stack(value, dim=1) for key, value in rows.items()}

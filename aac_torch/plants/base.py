@@ -95,6 +95,10 @@ class DriftFreePlant(nn.Module):
         """The true theta at this instant, for logging: (B, p). Constant unless a truer model says otherwise."""
         return self.theta_true.expand(x.shape[0], self.p)
 
+    def extra_signals(self, x: torch.Tensor, hidden: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Plant-specific signals to sample beside the standard ones: name -> (B, k). None by default."""
+        return {}
+
     def optimal_critic_weights(self) -> torch.Tensor | None:
         """The ideal critic weights W* where a plant knows them (for validation); None otherwise."""
         return None
