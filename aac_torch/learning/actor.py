@@ -31,7 +31,7 @@ class Actor(nn.Module):
         self.gamma_a, self.gamma_a2 = float(gamma_a), float(gamma_a2)
         self.weight_bound = float(weight_bound)
         self.register_buffer("R_inv", torch.linalg.inv(R))
-        self.register_buffer("initial_weights", broadcast_weights(initial_weights, basis.n_features, "actor.Wa0"))
+        self.register_buffer("initial_weights", broadcast_weights(initial_weights, basis.n_features, "actor.initial_weights"))
 
     def initial_state(self, batch_size: int) -> torch.Tensor:
         return self.initial_weights.expand(batch_size, self.basis.n_features).clone()

@@ -13,7 +13,7 @@ from aac_torch.learning.projection import project_ball
 
 
 def broadcast_weights(value: float | Sequence[float], size: int, key: str) -> torch.Tensor:
-    """Initial weights from config: a scalar broadcast to ``size`` entries, or an explicit list of that length."""
+    """Weights from config: a scalar broadcast to ``size`` entries, or an explicit list of that length."""
     weights = torch.as_tensor(value, dtype=torch.get_default_dtype())
     if weights.ndim == 0:
         weights = weights.expand(size).clone()
@@ -42,7 +42,7 @@ class Critic(nn.Module):
         self.gamma_c, self.c1, self.c2 = float(gamma_c), float(c1), float(c2)
         self.gamma = self.gamma_c if gamma is None else float(gamma)
         self.weight_bound = float(weight_bound)
-        self.register_buffer("initial_weights", broadcast_weights(initial_weights, basis.n_features, "critic.Wc0"))
+        self.register_buffer("initial_weights", broadcast_weights(initial_weights, basis.n_features, "critic.initial_weights"))
 
     def initial_state(self, batch_size: int) -> tuple[torch.Tensor, torch.Tensor]:
         """(Wc(0), Gamma(0) = c2 I), each with a leading batch dimension."""

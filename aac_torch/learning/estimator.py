@@ -48,7 +48,7 @@ class ConcurrentLearningEstimator(nn.Module):
                  theta_hat0: float | Sequence[float] = 1.0, theta_min: float | Sequence[float] = 1e-2,
                  theta_max: float | Sequence[float] = 1e2, stack_size: int = 20, dt_stack: float = 0.1,
                  derivative: str = "central", derivative_step: float = 1e-3, fe_threshold: float = 1e-3,
-                 projection_band: float = 0.05):
+                 projection_band: float = 0.01):
         super().__init__()
         if derivative not in STENCILS:
             raise ConfigError("estimator.derivative", f"one of {sorted(STENCILS)}", derivative)

@@ -24,7 +24,7 @@ def project_ball(weights: torch.Tensor, rate: torch.Tensor, radius: float, toler
 
 
 def project_box(values: torch.Tensor, rate: torch.Tensor, lower: torch.Tensor, upper: torch.Tensor,
-                band: float = 0.05) -> torch.Tensor:
+                band: float = 0.01) -> torch.Tensor:
     """Componentwise projection onto lower <= theta <= upper.
 
     Within ``band`` times the width of a face, a rate pointing out through that face is scaled linearly down to zero

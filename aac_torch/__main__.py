@@ -1,0 +1,3 @@
+from aac_torch.cli import main
+
+main()

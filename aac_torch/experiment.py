@@ -1,0 +1,134 @@
+"""From a composed config to the objects of one experiment, and the run itself: build -> simulate -> write.
+
+Knows the config layout but not Hydra's runtime: `cli.py` hands it a config and an output folder.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from hydra.errors import InstantiationException
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+
+from aac_torch.closed_loop import ClosedLoop
+from aac_torch.errors import ConfigError
+from aac_torch.metrics import run_metrics
+from aac_torch.outputs.figures import write_figures
+from aac_torch.outputs.records import write_metrics, write_trajectory
+from aac_torch.outputs.tensorboard import TensorBoardLogger
+from aac_torch.simulation import SimulationResult, SolverSettings, simulate
+
+log = logging.getLogger(__name__)
+
+DTYPES = {"float64": torch.float64, "float32": torch.float32}
+
+
+@dataclass
+class Experiment:
+    system: ClosedLoop
+    x0: torch.Tensor  # (B, n)
+    t_final: float
+    dt_sample: float
+    solver: SolverSettings
+
+
+def build_node(cfg: DictConfig, key: str, **kwargs: Any) -> Any:
+    """hydra.utils.instantiate on cfg[key], turning the failures a user can cause into a ConfigError on that key."""
+    node = cfg.get(key)
+    if node is None or "_target_" not in node:
+        raise ConfigError(key, "a config node with a _target_", None if node is None else OmegaConf.to_container(node))
+    try:
+        return instantiate(node, **kwargs)
+    except InstantiationException as error:
+        cause = error.__cause__
+        if isinstance(cause, ConfigError):
+            raise cause from None
+        if isinstance(cause, TypeError):  # an unknown or missing argument of the target
+            raise ConfigError(key, f"arguments accepted by {node._target_}", str(cause).split(": ", 1)[-1]) from None
+        raise ConfigError(key, "an importable _target_ and valid arguments", str(error).splitlines()[0]) from None
+
+
+def _vector(cfg: DictConfig, key: str, size: int) -> torch.Tensor:
+    value = OmegaConf.select(cfg, key)
+    try:
+        vector = torch.as_tensor(OmegaConf.to_container(value) if OmegaConf.is_config(value) else value,
+                                 dtype=torch.get_default_dtype())
+    except (TypeError, ValueError):
+        raise ConfigError(key, f"a list of {size} numbers", value) from None
+    if vector.shape != (size,) or not torch.isfinite(vector).all():
+        raise ConfigError(key, f"a list of {size} finite numbers (the plant has {size} states)",
+                          OmegaConf.to_container(value) if OmegaConf.is_config(value) else value)
+    return vector
+
+
+def initial_states(x0: torch.Tensor, size: int, spread: float, seed: int) -> torch.Tensor:
+    """B initial states: run 0 at x0, the others at x0 + spread * U(-1, 1) per component, from a seeded generator."""
+    generator = torch.Generator().manual_seed(seed)
+    offsets = spread * (2 * torch.rand(size, x0.shape[0], generator=generator, dtype=x0.dtype) - 1)
+    offsets[0] = 0
+    return x0 + offsets
+
+
+def build(cfg: DictConfig) -> Experiment:
+    """Every object of one run, from the composed config."""
+    if cfg.dtype not in DTYPES:
+        raise ConfigError("dtype", f"one of {list(DTYPES)}", cfg.dtype)
+    torch.set_default_dtype(DTYPES[cfg.dtype])
+    torch.manual_seed(int(cfg.seed))
+    if int(cfg.batch.size) < 1:
+        raise ConfigError("batch.size", "a positive integer", cfg.batch.size)
+    if not float(cfg.batch.spread) >= 0:
+        raise ConfigError("batch.spread", "a non-negative number", cfg.batch.spread)
+
+    plant = build_node(cfg, "plant")
+    basis = build_node(cfg, "basis", n_inputs=plant.n)
+    cost = build_node(cfg, "cost", n=plant.n, m=plant.m)
+    critic = build_node(cfg, "critic", basis=basis)
+    actor = build_node(cfg, "actor", basis=basis, R=cost.R)
+    estimator = build_node(cfg, "estimator", n_params=plant.p)
+    probe = build_node(cfg, "probing")
+    for key, value in [("critic.gamma_c", critic.gamma_c), ("critic.c1", critic.c1), ("critic.c2", critic.c2),
+                       ("critic.gamma", critic.gamma), ("actor.gamma_a2", actor.gamma_a2)]:
+        if not value > 0:
+            raise ConfigError(key, "a positive number", value)
+    x0 = _vector(cfg, "x0", plant.n)
+    x_d = _vector(cfg, "x_d", plant.n)
+    solver = SolverSettings(method=cfg.solver.method, rtol=float(cfg.solver.rtol), atol=float(cfg.solver.atol),
+                            options=OmegaConf.to_container(cfg.solver.options) if cfg.solver.options else {})
+    system = ClosedLoop(plant, basis, cost, critic, actor, estimator, probe, x_d)
+    device = torch.device(cfg.device)
+    batch_x0 = initial_states(x0, int(cfg.batch.size), float(cfg.batch.spread), int(cfg.seed))
+    return Experiment(system=system.to(device), x0=batch_x0.to(device), t_final=float(cfg.t_final),
+                      dt_sample=float(cfg.dt_sample), solver=solver)
+
+
+def run(cfg: DictConfig, output_dir: Path, progress: Any = None) -> tuple[dict, SimulationResult]:
+    """Build, simulate while logging to TensorBoard, then write metrics.json, trajectory.npz and figures/."""
+    experiment = build(cfg)
+    output_dir.mkdir(parents=True, exist_ok=True)
+    callbacks = []
+    tensorboard = None
+    if cfg.output.tensorboard:
+        tensorboard = TensorBoardLogger(output_dir / "tb", experiment.system.plant, experiment.dt_sample,
+                                        every=int(cfg.output.tb_every),
+                                        histogram_every=int(cfg.output.histogram_every))
+        tensorboard.add_config(OmegaConf.to_yaml(cfg, resolve=True))
+        callbacks.append(tensorboard)
+    try:
+        result = simulate(experiment.system, experiment.x0, experiment.t_final, experiment.dt_sample,
+                          experiment.solver, callbacks=callbacks, progress=progress)
+    finally:
+        if tensorboard is not None:
+            tensorboard.close()
+    metrics = run_metrics(result, experiment.system)
+    write_metrics(output_dir / "metrics.json", metrics)
+    if result.samples:
+        write_trajectory(output_dir / "trajectory.npz", result.samples)
+        if cfg.output.figures:
+            write_figures(output_dir / "figures", result.samples, experiment.system)
+    return metrics, result

@@ -1,0 +1,41 @@
+"""The figures of a finished run, as written to metrics.json: run-level scalars and per-run lists over the batch."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+
+from aac_torch.closed_loop import ClosedLoop
+from aac_torch.simulation import SimulationResult
+
+
+def _per_run(tensor: torch.Tensor) -> list:
+    return tensor.detach().cpu().tolist()
+
+
+def run_metrics(result: SimulationResult, system: ClosedLoop) -> dict[str, Any]:
+    """status, t_final, wall_time_s, nfe, and per run: final_state_error, theta_hat, theta_true, theta_error,
+    actor_critic_gap, cost, lambda_min and fe_time (the first sample at which finite excitation held, or null)."""
+    metrics: dict[str, Any] = {"status": result.status, "message": result.message, "t_final": result.t_final,
+                               "wall_time_s": result.wall_time_s, "nfe": result.nfe}
+    samples = result.samples
+    if not samples:
+        return metrics
+    final = {key: value[:, -1] for key, value in samples.items() if key != "t"}
+    metrics["t_final"] = float(samples["t"][-1])
+    excited = samples["lambda_min"] > system.estimator.fe_threshold  # (B, T)
+    first = torch.where(excited.any(dim=1), excited.float().argmax(dim=1), -1)
+    metrics.update({
+        "batch_size": int(final["x"].shape[0]),
+        "final_state_error": _per_run(final["xbar"].norm(dim=-1)),
+        "theta_hat": _per_run(final["theta_hat"]),
+        "theta_true": _per_run(final["theta_true"]),
+        "theta_error": _per_run((final["theta_hat"] - final["theta_true"]).norm(dim=-1)),
+        "actor_critic_gap": _per_run((final["Wa"] - final["Wc"]).norm(dim=-1)),
+        "cost": _per_run(final["J"]),
+        "lambda_min": _per_run(final["lambda_min"]),
+        "fe_time": [float(samples["t"][i]) if i >= 0 else None for i in first.tolist()],
+        "stack_replacements": _per_run(system.stack.replacements),
+    })
+    return metrics

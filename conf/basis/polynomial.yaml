@@ -1,0 +1,5 @@
+# Monomials of the regulation error. degrees: all monomials of each total degree (order of
+# itertools.combinations_with_replacement); terms: an explicit list such as [x1^2, x1x2] (1-based), which wins.
+_target_: aac_torch.bases.PolynomialBasis
+degrees: [2]
+terms: null

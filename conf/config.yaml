@@ -1,0 +1,59 @@
+# aac_torch main config. `aac-run` with no arguments runs experiment=wmr_paper (the paper's section V.B).
+# Every group can be overridden on the command line: aac-run solver=rk4 critic.gamma_c=5 batch.size=8
+defaults:
+  - plant: wmr
+  - basis: polynomial
+  - probing: paper
+  - estimator: concurrent_learning
+  - solver: dopri5
+  - _self_
+  - experiment: wmr_paper
+
+seed: 0              # seeds torch and the batch spread
+dtype: float64
+device: cpu
+t_final: 20.0        # horizon (s)
+dt_sample: 0.01      # interval of trajectory.npz and TensorBoard samples (s)
+x0: ???              # initial state (n)
+x_d: ???             # desired state (n)
+
+cost:                # r = xbar^T Q xbar + u^T R u: a number s means s I, a list the diagonal, a nested list the matrix
+  _target_: aac_torch.learning.QuadraticCost
+  Q: 1.0
+  R: 1.0
+
+critic:
+  _target_: aac_torch.learning.Critic
+  gamma_c: 1.0
+  c1: 1.0
+  c2: 100.0          # Gamma(0) = c2 I
+  gamma: null        # rate of the Gamma law; null = gamma_c
+  initial_weights: 0.0   # Wc(0): a number for every weight, or a list of basis size
+  weight_bound: 1.0e4    # radius of the projection ball
+
+actor:
+  _target_: aac_torch.learning.Actor
+  gamma_a: 0.01
+  gamma_a2: 1.0
+  initial_weights: 0.0   # Wa(0)
+  weight_bound: 1.0e4
+
+batch:
+  size: 1            # B runs integrated as one system
+  spread: 0.1        # runs 1..B-1 start at x0 + spread * U(-1, 1) per component (seeded); run 0 at x0
+
+output:
+  tensorboard: true
+  figures: true
+  progress: auto     # a progress bar over simulated time: true, false or auto (only on a terminal)
+  tb_every: 1        # log every k-th sample to TensorBoard
+  histogram_every: 100   # histograms of Wc and Wa every k-th sample
+
+hydra:
+  run:
+    dir: runs/${now:%Y-%m-%d}/${now:%H-%M-%S}
+  sweep:
+    dir: runs/multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.override_dirname}
+  job:
+    chdir: false

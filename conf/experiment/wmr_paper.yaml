@@ -1,0 +1,42 @@
+# @package _global_
+# The wheeled mobile robot of the paper, section V.B, with every number the paper gives.
+# Not given by the paper (the project's choices): stack size, stack interval, derivative step, projection bounds,
+# sigma2, the solver tolerances and the horizon of 20 s.
+defaults:
+  - override /plant: wmr
+  - override /basis: polynomial
+  - override /probing: paper
+  - override /estimator: concurrent_learning
+
+t_final: 20.0
+x0: [2.0, 2.0, 0.7853981633974483]        # (X, Y, psi) = (2, 2, pi/4)
+x_d: [0.0, 0.0, 1.5707963267948966]       # (0, 0, pi/2)
+
+plant:
+  a: 1.5
+  b: 1.0
+
+basis:
+  terms: [x1^2, x2^2, x3^2, x1x2, x2x3, x1x3]
+
+cost:
+  Q: 2.0             # 2 I3
+  R: 1.0             # I2
+
+critic:
+  gamma_c: 10.0
+  c1: 10.0
+  c2: 100.0
+  initial_weights: 5.0
+
+actor:
+  gamma_a: 0.01
+  gamma_a2: 10.9
+  initial_weights: 10.0
+
+estimator:
+  gamma_theta: 0.01
+  k_cl: 50.0
+  theta_hat0: [1.0, 0.5]
+  theta_min: [0.1, 0.1]
+  theta_max: [10.0, 10.0]

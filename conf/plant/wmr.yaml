@@ -1,0 +1,4 @@
+# Unicycle kinematics, theta = (a, b): g = [[a cos psi, 0], [a sin psi, 0], [0, b]].
+_target_: aac_torch.plants.WheeledMobileRobot
+a: 1.5
+b: 1.0

@@ -1,0 +1,1 @@
+_target_: aac_torch.probing.NoProbe
