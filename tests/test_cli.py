@@ -1,0 +1,59 @@
+"""The real CLI in a temporary folder: every output of the contract, and clean failures."""
+
+import numpy as np
+import pytest
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+
+def test_short_run_writes_every_output(aac_run):
+    run = aac_run("t_final=1.0", "output.histogram_every=10")
+    assert run.returncode == 0, run.stderr
+    folder = run.run_dir()
+    assert (folder / ".hydra" / "config.yaml").exists()
+    metrics = run.metrics()
+    assert metrics["status"] == "ok" and metrics["t_final"] == pytest.approx(1.0)
+    assert metrics["nfe"] > 0 and metrics["wall_time_s"] > 0
+    for key in ["final_state_error", "theta_hat", "theta_true", "theta_error", "actor_critic_gap", "cost"]:
+        assert len(metrics[key]) == 1, key
+    trajectory = np.load(folder / "trajectory.npz")
+    samples = 101  # 0.01 s over 1 s
+    shapes = {"t": (samples,), "x": (1, samples, 3), "u": (1, samples, 2), "Wc": (1, samples, 6),
+              "Wa": (1, samples, 6), "theta_hat": (1, samples, 2), "value": (1, samples),
+              "bellman_error": (1, samples), "lambda_min": (1, samples)}
+    for key, shape in shapes.items():
+        assert trajectory[key].shape == shape, key
+    assert np.linalg.norm(trajectory["x"][0, -1] - [0, 0, np.pi / 2]) == pytest.approx(
+        metrics["final_state_error"][0], rel=1e-12)
+    for name in ["regulation_errors", "control", "value", "parameters", "critic_weights", "actor_weights"]:
+        assert (folder / "figures" / f"{name}.png").stat().st_size > 10_000, name
+
+    events = EventAccumulator(str(folder / "tb"), size_guidance={"scalars": 0, "histograms": 0}).Reload()
+    tags = set(events.Tags()["scalars"])
+    expected = {"state/xbar_norm", "value/V", "estimator/lambda_min", "bellman/delta", "cost/J",
+                *[f"state/x/{i}" for i in range(3)], *[f"control/u/{i}" for i in range(2)],
+                *[f"critic/Wc/{k}" for k in range(6)], *[f"actor/Wa/{k}" for k in range(6)],
+                *[f"estimator/theta_hat/{i}" for i in range(2)], *[f"estimator/theta_true/{i}" for i in range(2)]}
+    assert expected <= tags
+    assert {"critic/Wc", "actor/Wa"} <= set(events.Tags()["histograms"])
+    norms = events.Scalars("state/xbar_norm")
+    assert len(norms) == samples and norms[-1].step == 1000
+    assert norms[-1].value == pytest.approx(metrics["final_state_error"][0], rel=1e-6)
+
+
+def test_batch_run_reports_one_value_per_run(aac_run):
+    run = aac_run("t_final=0.5", "batch.size=3", "output.figures=false")
+    assert run.returncode == 0, run.stderr
+    metrics = run.metrics()
+    assert all(len(metrics[key]) == 3 for key in ["final_state_error", "theta_hat", "cost", "actor_critic_gap"])
+    tags = EventAccumulator(str(run.run_dir() / "tb")).Reload().Tags()["scalars"]
+    assert "state/xbar_norm/median" in tags
+
+
+@pytest.mark.parametrize("override, key", [("x0=[1,2]", "x0"), ("cost.R=-2", "cost.R"),
+                                           ("estimator.derivative=spline", "estimator.derivative")])
+def test_config_error_is_one_line_and_exit_code_2(aac_run, override, key):
+    run = aac_run(override)
+    assert run.returncode == 2
+    assert "Traceback" not in run.stderr + run.stdout
+    lines = [line for line in run.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and f"{key}: expected" in lines[0], run.stderr

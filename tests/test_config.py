@@ -1,0 +1,67 @@
+"""Composing the Hydra config and building every object from it."""
+
+import math
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from aac_torch.cli import CONFIG_DIR
+from aac_torch.errors import ConfigError
+from aac_torch.experiment import build
+
+
+def composed(*overrides):
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base=None):
+        return compose(config_name="config", overrides=list(overrides))
+
+
+def test_default_config_is_the_paper_wmr_experiment():
+    cfg = composed()
+    assert cfg.plant._target_.endswith("WheeledMobileRobot")
+    assert list(cfg.x0) == pytest.approx([2.0, 2.0, math.pi / 4], abs=1e-15)
+    assert list(cfg.x_d) == pytest.approx([0.0, 0.0, math.pi / 2], abs=1e-15)
+    assert (cfg.plant.a, cfg.plant.b) == (1.5, 1.0)
+    assert (cfg.cost.Q, cfg.cost.R) == (2.0, 1.0)
+    assert list(cfg.estimator.theta_hat0) == [1.0, 0.5]
+    assert (cfg.critic.initial_weights, cfg.actor.initial_weights) == (5.0, 10.0)
+    assert (cfg.critic.gamma_c, cfg.critic.c2, cfg.critic.c1) == (10.0, 100.0, 10.0)
+    assert (cfg.actor.gamma_a, cfg.actor.gamma_a2) == (0.01, 10.9)
+    assert (cfg.estimator.gamma_theta, cfg.estimator.k_cl) == (0.01, 50.0)
+    assert list(cfg.basis.terms) == ["x1^2", "x2^2", "x3^2", "x1x2", "x2x3", "x1x3"]
+    assert cfg.probing._target_.endswith("PaperProbe") and cfg.t_final == 20.0
+
+
+def test_build_gives_the_paper_objects():
+    experiment = build(composed("batch.size=3"))
+    system = experiment.system
+    assert experiment.x0.shape == (3, 3) and experiment.x0.dtype == torch.float64
+    torch.testing.assert_close(experiment.x0[0], torch.tensor([2.0, 2.0, math.pi / 4]))
+    assert (experiment.x0[1:] - experiment.x0[0]).abs().max() <= 0.1
+    torch.testing.assert_close(system.cost.Q, 2.0 * torch.eye(3))
+    assert system.basis.n_features == 6 and system.critic.gamma == 10.0  # Gamma rate defaults to gamma_c
+    torch.testing.assert_close(system.plant.theta_true, torch.tensor([1.5, 1.0]))
+
+
+def test_batch_spread_is_seeded():
+    first, again = build(composed("batch.size=4", "seed=7")).x0, build(composed("batch.size=4", "seed=7")).x0
+    other = build(composed("batch.size=4", "seed=8")).x0
+    torch.testing.assert_close(first, again, rtol=0, atol=0)
+    assert not torch.equal(first, other)
+
+
+@pytest.mark.parametrize("overrides, key", [
+    (["x0=[1.0,2.0]"], "x0"),
+    (["x_d=[0,0,0,0]"], "x_d"),
+    (["cost.R=[[1,0],[0,-1]]"], "cost.R"),
+    (["critic.initial_weights=[1,2,3]"], "critic.initial_weights"),
+    (["estimator.theta_hat0=[1,2,3]"], "estimator.theta_hat0"),
+    (["batch.size=0"], "batch.size"),
+    (["solver.method=leapfrog"], "solver.method"),
+    (["solver=rk4", "solver.options.step_size=0"], "solver.options.step_size"),
+    (["+plant.mass=3"], "plant"),
+    (["critic.gamma_c=-1"], "critic.gamma_c"),
+])
+def test_bad_config_names_the_key(overrides, key):
+    with pytest.raises(ConfigError, match=f"^{key}: expected"):
+        build(composed(*overrides))

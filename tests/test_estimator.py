@@ -1,0 +1,124 @@
+"""The concurrent-learning estimator: history stack, the CL law against its exact solution, switching, projection."""
+
+import math
+
+import pytest
+import torch
+from torchdiffeq import odeint
+
+from aac_torch.errors import ConfigError
+from aac_torch.learning import ConcurrentLearningEstimator, HistoryStack
+from aac_torch.learning.derivatives import STENCILS
+from aac_torch.plants import WheeledMobileRobot
+
+
+def estimator(**overrides):
+    settings = dict(n_params=2, gamma_theta=0.5, k_cl=2.0, sigma2=0.3, theta_hat0=[1.0, 0.5], theta_min=0.01,
+                    theta_max=10.0, stack_size=4, dt_stack=0.1)
+    settings.update(overrides)
+    return ConcurrentLearningEstimator(**settings)
+
+
+def random_points(plant, count, generator):
+    x = torch.randn(count, 1, 3, generator=generator)
+    u = torch.randn(count, 1, 2, generator=generator)
+    return [plant.lip_regressor(x[k], u[k]) for k in range(count)]
+
+
+def test_stack_replacement_never_lowers_lambda_min():
+    plant, generator = WheeledMobileRobot(), torch.Generator().manual_seed(3)
+    stack = HistoryStack(size=3, batch_size=1, n=3, p=2, dtype=torch.float64, device="cpu")
+    history = []
+    for k, (regressor, drift) in enumerate(random_points(plant, 200, generator)):
+        stack.offer(regressor * (0.2 + k / 50), regressor @ plant.theta_true, float(k))
+        history.append(float(stack.lambda_min))
+    assert stack.full and stack.replacements.item() > 0
+    assert all(b >= a for a, b in zip(history, history[1:]))
+    # the sums the law uses are those of the points held
+    expected = sum(r.T @ r for r in stack.regressors[0])
+    torch.testing.assert_close(stack.information[0], expected)
+
+
+def test_stack_rejects_a_candidate_that_would_lower_lambda_min():
+    stack = HistoryStack(size=2, batch_size=1, n=2, p=2, dtype=torch.float64, device="cpu")
+    stack.offer(torch.eye(2)[None] * 2, torch.zeros(1, 2), 0.0)
+    stack.offer(torch.eye(2)[None] * 2, torch.zeros(1, 2), 1.0)
+    before = stack.information.clone()
+    assert not stack.offer(torch.tensor([[[0.1, 0.0], [0.0, 0.0]]]), torch.zeros(1, 2), 2.0).item()
+    torch.testing.assert_close(stack.information, before, rtol=0, atol=0)
+
+
+def test_cl_law_matches_its_exact_solution_and_converges_to_theta():
+    """With exact data and no gradient term, th_tilde(t) = expm(-k_cl gamma_th S t) th_tilde(0)."""
+    plant, generator = WheeledMobileRobot(a=1.7, b=0.8), torch.Generator().manual_seed(0)
+    est = estimator()
+    stack = est.new_stack(batch_size=1, n=3)
+    for regressor, drift in random_points(plant, 4, generator):
+        stack.offer(regressor, regressor @ plant.theta_true, 0.0)
+    assert est.excited(stack).item()
+    x = torch.zeros(1, 3)
+    y, zeros = plant.regressor(x), torch.zeros(1, 3)
+    rate = lambda t, th: est.rate(th, y, torch.zeros(1, 2), zeros, stack)  # noqa: E731
+    times = torch.tensor([0.0, 0.2, 30.0])
+    solution = odeint(rate, est.initial_state(1), times, rtol=1e-11, atol=1e-13)
+    decay = torch.linalg.matrix_exp(-est.k_cl * est.gamma_theta * stack.information[0] * 0.2)
+    expected = plant.theta_true - decay @ (plant.theta_true - est.theta_hat0)
+    torch.testing.assert_close(solution[1, 0], expected, rtol=0, atol=1e-9)
+    torch.testing.assert_close(solution[2, 0], plant.theta_true, rtol=0, atol=1e-9)
+
+
+def test_sigma_modification_before_finite_excitation():
+    est = estimator(fe_threshold=1e-3)
+    stack = est.new_stack(batch_size=1, n=3)
+    theta = torch.tensor([[2.0, 3.0]])
+    plant = WheeledMobileRobot()
+    x = torch.tensor([[0.0, 0.0, 0.3]])
+    value_gradient, u_hat = torch.tensor([[1.0, 2.0, -1.0]]), torch.tensor([[0.5, 2.0]])
+    assert not est.excited(stack).item()
+    rate = est.rate(theta, plant.regressor(x), u_hat, value_gradient, stack)
+    # gradient term: Y^T (u kron p) = (u1 (p1 cos psi + p2 sin psi), u2 p3)
+    gradient = torch.tensor([[0.5 * (math.cos(0.3) + 2 * math.sin(0.3)), 2.0 * -1.0]])
+    torch.testing.assert_close(rate, 0.5 * gradient - 0.3 * theta, rtol=0, atol=1e-14)
+    # the gradient term equals d/dtheta of Wc^T phi' g(x, theta) u_hat (the autograd Jacobian)
+    th = theta.clone().requires_grad_(True)
+    vdot = (value_gradient[:, :, None] * plant.gain(x, th) * u_hat[:, None, :]).sum()
+    torch.testing.assert_close(torch.autograd.grad(vdot, th)[0], gradient, rtol=0, atol=1e-14)
+
+
+def test_projection_keeps_theta_hat_in_its_box_against_a_strong_push():
+    est = estimator(theta_min=[0.5, 0.5], theta_max=[2.0, 2.0], sigma2=50.0)
+    stack = est.new_stack(batch_size=1, n=3)  # empty: the sigma term drives theta_hat to zero
+    plant = WheeledMobileRobot()
+    rate = lambda t, th: est.rate(th, plant.regressor(torch.zeros(1, 3)), torch.zeros(1, 2),  # noqa: E731
+                                  torch.zeros(1, 3), stack)
+    solution = odeint(rate, torch.tensor([[1.0, 1.5]]), torch.linspace(0, 10, 20), rtol=1e-9, atol=1e-12)
+    assert solution.min() >= 0.5 - 1e-9
+    assert solution[-1].max() < 0.52
+
+
+@pytest.mark.parametrize("name, order", [("central", 2), ("five_point", 4), ("backward", 2)])
+def test_derivative_stencils_have_their_order(name, order):
+    stencil = STENCILS[name]
+    assert stencil.order == order
+
+    def error(h):
+        t = 0.7 + torch.tensor(stencil.offsets) * h
+        samples = torch.stack([torch.sin(t), torch.cos(3 * t)], dim=-1)[:, None, :]
+        return (stencil.estimate(samples, h)[0] - torch.tensor([math.cos(0.7), -3 * math.sin(2.1)])).abs().max()
+
+    ratio = error(2e-2) / error(1e-2)
+    assert 2 ** order * 0.8 < ratio < 2 ** order * 1.25
+
+
+@pytest.mark.parametrize("overrides, key", [
+    (dict(derivative="spline"), "estimator.derivative"),
+    (dict(theta_hat0=[1.0, 500.0]), "estimator.theta_hat0"),
+    (dict(theta_min=[1.0, 1.0], theta_max=[0.5, 2.0]), "estimator.theta_min"),
+    (dict(theta_hat0=[1.0, 1.0, 1.0]), "estimator.theta_hat0"),
+    (dict(stack_size=0), "estimator.stack_size"),
+    (dict(gamma_theta=0.0), "estimator.gamma_theta"),
+    (dict(dt_stack=1e-3), "estimator.dt_stack"),
+])
+def test_bad_settings_name_the_key(overrides, key):
+    with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+        estimator(**overrides)

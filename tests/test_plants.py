@@ -1,0 +1,71 @@
+import math
+
+import pytest
+import torch
+
+from aac_torch.plants import DriftFreePlant, WheeledMobileRobot
+
+
+def kron_row(u: torch.Tensor, n: int) -> torch.Tensor:
+    """(u^T kron I_n) for one u, built with torch.kron independently of the plant code."""
+    return torch.kron(u[None, :], torch.eye(n))
+
+
+def test_wmr_gain_is_the_paper_matrix():
+    plant = WheeledMobileRobot(a=1.5, b=0.7)
+    x = torch.tensor([[0.3, -1.0, 0.4], [2.0, 1.0, -2.5]])
+    g = plant.gain(x, plant.theta_true)
+    for k in range(2):
+        psi = x[k, 2]
+        expected = torch.tensor([[1.5 * math.cos(psi), 0.0], [1.5 * math.sin(psi), 0.0], [0.0, 0.7]])
+        torch.testing.assert_close(g[k], expected, rtol=0, atol=1e-15)
+
+
+def test_kronecker_identity_on_random_inputs():
+    torch.manual_seed(0)
+    plant = WheeledMobileRobot()
+    x, u, theta = torch.randn(16, 3), torch.randn(16, 2), torch.rand(16, 2) + 0.5
+    g = plant.gain(x, theta)
+    gu = torch.einsum("bnm,bm->bn", g, u)
+    # column-major vec: vec(g)[j*n + i] = g[i, j]
+    vec_g = g.transpose(1, 2).reshape(16, -1)
+    torch.testing.assert_close(plant.vec_gain(x, theta), vec_g, rtol=0, atol=1e-15)
+    calY, drift = plant.lip_regressor(x, u)
+    for k in range(16):
+        row = kron_row(u[k], 3)
+        torch.testing.assert_close(row @ vec_g[k], gu[k], rtol=0, atol=1e-13)
+        torch.testing.assert_close(row @ plant.regressor(x)[k] @ theta[k], gu[k], rtol=0, atol=1e-13)
+        torch.testing.assert_close(calY[k], row @ plant.regressor(x)[k], rtol=0, atol=1e-15)
+    torch.testing.assert_close(torch.einsum("bnp,bp->bn", calY, theta) + drift, gu, rtol=0, atol=1e-13)
+
+
+def test_true_derivative_defaults_to_the_true_gain():
+    plant = WheeledMobileRobot(a=2.0, b=0.5)
+    x, u = torch.tensor([[0.0, 0.0, math.pi / 2]]), torch.tensor([[1.0, 2.0]])
+    torch.testing.assert_close(plant.true_derivative(torch.tensor(0.0), x, u), torch.tensor([[0.0, 2.0, 1.0]]),
+                               rtol=0, atol=1e-15)
+
+
+def test_theta_free_part_enters_vec_gain():
+    class Offset(DriftFreePlant):
+        def __init__(self):
+            super().__init__(n=2, m=1, p=1)
+            self.set_theta_true([3.0])
+
+        def regressor(self, x):
+            return torch.stack([x[:, 0], x.new_zeros(x.shape[0])], dim=1)[:, :, None]
+
+        def regressor_offset(self, x):
+            return torch.stack([x.new_zeros(x.shape[0]), x.new_ones(x.shape[0])], dim=1)
+
+    plant = Offset()
+    x, u = torch.tensor([[2.0, 5.0]]), torch.tensor([[0.5]])
+    torch.testing.assert_close(plant.gain(x, plant.theta_true), torch.tensor([[[6.0], [1.0]]]))
+    calY, drift = plant.lip_regressor(x, u)
+    torch.testing.assert_close(calY @ plant.theta_true + drift, torch.tensor([[3.0, 0.5]]))
+
+
+def test_theta_true_must_match_p():
+    plant = WheeledMobileRobot()
+    with pytest.raises(ValueError, match="2 entries"):
+        plant.set_theta_true([1.0, 2.0, 3.0])

@@ -1,0 +1,37 @@
+import torch
+from torchdiffeq import odeint
+
+from aac_torch.learning.projection import project_ball, project_box
+
+
+def test_ball_projection_is_inactive_inside_and_stops_outward_motion_at_the_radius():
+    torch.manual_seed(0)
+    inside = torch.randn(8, 5)
+    inside = 0.5 * inside / inside.norm(dim=-1, keepdim=True)
+    rate = torch.randn(8, 5)
+    torch.testing.assert_close(project_ball(inside, rate, radius=1.0), rate, rtol=0, atol=0)
+    on_sphere = inside * 2.0
+    projected = project_ball(on_sphere, on_sphere.clone(), radius=1.0)  # purely outward rate
+    assert (projected * on_sphere).sum(dim=-1).abs().max() < 1e-12
+
+
+def test_ball_projection_keeps_an_integrated_estimate_inside():
+    drive = torch.tensor([[3.0, -1.0, 2.0]])
+    solution = odeint(lambda t, w: project_ball(w, drive.expand_as(w), radius=2.0), torch.zeros(1, 3),
+                      torch.linspace(0, 10, 50), rtol=1e-9, atol=1e-11)
+    assert solution.norm(dim=-1).max() <= 2.0 * (1 + 1e-8)
+    assert solution[-1].norm() > 1.9  # it went up to the boundary
+
+
+def test_box_projection_keeps_theta_in_its_box():
+    lower, upper = torch.tensor([0.1, 0.5]), torch.tensor([2.0, 1.0])
+    push = torch.tensor([[-5.0, 5.0]])
+    solution = odeint(lambda t, th: project_box(th, push.expand_as(th), lower, upper), torch.tensor([[1.0, 0.7]]),
+                      torch.linspace(0, 5, 100), rtol=1e-9, atol=1e-12)
+    assert (solution >= lower - 1e-9).all() and (solution <= upper + 1e-9).all()
+    torch.testing.assert_close(solution[-1, 0], torch.tensor([0.1, 1.0]), rtol=0, atol=1e-3)
+    # well inside the box the rate is untouched, and an inward rate at a face passes
+    middle = torch.tensor([[1.0, 0.75]])
+    torch.testing.assert_close(project_box(middle, push, lower, upper), push)
+    inward = project_box(torch.tensor([[0.1, 1.0]]), torch.tensor([[1.0, -1.0]]), lower, upper)
+    torch.testing.assert_close(inward, torch.tensor([[1.0, -1.0]]))
