@@ -27,14 +27,14 @@ EXIT_CODES = {"ok": 0, "diverged": 3, "interrupted": 130}
 
 
 def _summary(metrics: dict, output_dir: Path) -> str:
-    def fmt(values):
-        return ", ".join(f"{v:.4g}" for v in values[:4]) + (", ..." if len(values) > 4 else "")
+    def fmt(values, digits=4):
+        return ", ".join(f"{v:.{digits}g}" for v in values[:4]) + (", ..." if len(values) > 4 else "")
 
     parts = [f"status {metrics['status']}", f"t_final {metrics['t_final']:.4g} s",
              f"wall {metrics['wall_time_s']:.3g} s", f"nfe {metrics['nfe']}"]
     if "final_state_error" in metrics:
         parts += [f"final_state_error [{fmt(metrics['final_state_error'])}]",
-                  f"theta_hat [{fmt([v for run in metrics['theta_hat'][:2] for v in run])}]",
+                  f"theta_hat (run 0) [{fmt(metrics['theta_hat'][0], 6)}]",
                   f"cost [{fmt(metrics['cost'])}]"]
     if metrics.get("message"):
         parts.append(metrics["message"])
