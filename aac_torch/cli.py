@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 import math
+import signal
 import statistics
 import sys
 from pathlib import Path
@@ -41,6 +42,15 @@ def _summary(metrics: dict, output_dir: Path) -> str:
     return " | ".join(parts) + f"\noutputs: {output_dir}"
 
 
+def _interrupt_on_sigterm() -> None:
+    """SIGTERM (a scheduler's kill, a timeout) ends a run like Ctrl-C: cleanly, with its partial outputs."""
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, handler)
+
+
 def _progress_enabled(setting) -> bool:
     if isinstance(setting, str) and setting == "auto":
         return sys.stderr.isatty()
@@ -53,6 +63,7 @@ def main(cfg: DictConfig) -> float:
     hydra_config = HydraConfig.get()
     output_dir = Path(hydra_config.runtime.output_dir)
     in_sweep = hydra_config.mode == RunMode.MULTIRUN
+    _interrupt_on_sigterm()
     progress = tqdm(total=float(cfg.t_final), unit="s", desc="simulated", leave=False,
                     disable=not _progress_enabled(cfg.output.progress),
                     bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} s [{elapsed}<{remaining}]")

@@ -103,56 +103,55 @@ def simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: fl
         raise ConfigError("t_final", "a positive horizon in seconds", t_final)
     if not 0 < dt_sample <= t_final:
         raise ConfigError("dt_sample", f"a sampling interval in (0, t_final = {t_final}]", dt_sample)
-    estimator = system.estimator
-    offsets = np.asarray(estimator.sample_offsets())
-    sample_times = _grid(0.0, t_final, dt_sample)
-    boundaries = np.union1d(_grid(0.0, t_final, estimator.dt_stack), [t_final])
-    dtype = x0.dtype
+    offsets = np.asarray(system.estimator.sample_offsets())
+    t_end = round(float(t_final), _TIME_DECIMALS)
+    sample_times = _grid(0.0, t_end, dt_sample)
+    recording_times = _grid(0.0, t_end, system.estimator.dt_stack)[1:]
+    boundaries = np.union1d(recording_times, [0.0, t_end])
+    as_times = lambda values: torch.as_tensor(values, dtype=x0.dtype, device=x0.device)  # noqa: E731
 
     state = system.initial_state(x0)
     chunks: list[Samples] = []
     status, message, t_reached = "ok", "", 0.0
-    started = time.perf_counter()
-    first = sample(system, torch.zeros(1, dtype=dtype, device=x0.device), [state]) if sample_times[0] == 0.0 else None
-    try:
-        if first is not None:
-            chunks.append(first)
+
+    def emit(chunk: Samples) -> None:
+        if chunk["t"].numel():
+            chunks.append(chunk)
             for callback in callbacks:
-                callback(first)
+                callback(chunk)
+
+    started = time.perf_counter()
+    try:
+        emit(sample(system, as_times([0.0]), [state]))
         for a, b in zip(boundaries[:-1], boundaries[1:]):
-            is_recording = b <= t_final and np.isclose(b / estimator.dt_stack, round(b / estimator.dt_stack))
-            record_at = b - offsets.max()
-            stencil_times = np.round(record_at + offsets, _TIME_DECIMALS) if is_recording else np.empty(0)
+            recording = bool(np.isin(b, recording_times))
+            record_at = b - offsets.max()  # the stencil ends at b, inside this segment
+            stencil_times = np.round(record_at + offsets, _TIME_DECIMALS) if recording else np.empty(0)
             in_segment = sample_times[(sample_times > a) & (sample_times <= b)]
             request = np.unique(np.concatenate([[a, b], in_segment, stencil_times]))
-            times = torch.as_tensor(request, dtype=dtype, device=x0.device)
-            solution = odeint(system, tuple(state), times, method=solver.method, rtol=solver.rtol,
+            solution = odeint(system, tuple(state), as_times(request), method=solver.method, rtol=solver.rtol,
                               atol=solver.atol, options=dict(solver.options or {}))
-            at = {float(t): i for i, t in enumerate(request)}
-            state_at = lambda t: State(*(part[at[float(t)]] for part in solution))  # noqa: E731
-            if in_segment.size:
-                chunk = sample(system, times[[at[float(t)] for t in in_segment]], [state_at(t) for t in in_segment])
-                bad = _first_bad_time(chunk)
-                if bad is not None:
-                    chunk = {k: (v[:bad] if k == "t" else v[:, :bad]) for k, v in chunk.items()}
-                if chunk["t"].numel():
-                    chunks.append(chunk)
-                    for callback in callbacks:
-                        callback(chunk)
-                if bad is not None:
-                    status, message = "diverged", f"a non-finite value after t = {float(request[0]):.6g} s"
-                    break
-            state = state_at(b)
-            t_reached = float(b)
-            if not all(torch.isfinite(part).all() for part in state):
-                status, message = "diverged", f"a non-finite value before t = {t_reached:.6g} s"
+            index = {t: i for i, t in enumerate(request.tolist())}
+            states_at = lambda ts: [State(*(part[index[t]] for part in solution)) for t in ts.tolist()]  # noqa: E731
+            chunk = sample(system, as_times(in_segment), states_at(in_segment)) if in_segment.size else None
+            bad = _first_bad_time(chunk) if chunk is not None else None
+            if chunk is not None:
+                emit({k: v[:bad] if k == "t" else v[:, :bad] for k, v in chunk.items()})
+            (state,) = states_at(np.array([b]))
+            if bad is not None or not all(torch.isfinite(part).all() for part in state):
+                status, message = "diverged", f"a non-finite value between t = {a:.6g} s and {b:.6g} s"
                 break
-            if is_recording:
-                system.record(float(record_at), [state_at(t) for t in stencil_times])
+            t_reached = float(b)
+            if recording:
+                system.record(float(record_at), states_at(stencil_times))
             if progress is not None:
                 progress.update(float(b - a))
     except KeyboardInterrupt:
         status, message = "interrupted", f"interrupted after t = {t_reached:.6g} s"
+    except AssertionError as error:  # torchdiffeq's step-size underflow or max_num_steps: a stiff blow-up
+        if not any(text in str(error) for text in ("underflow in dt", "max_num_steps")):
+            raise
+        status, message = "diverged", f"the solver stalled after t = {t_reached:.6g} s ({error})"
     samples = {key: torch.cat([c[key] for c in chunks], dim=0 if key == "t" else 1) for key in chunks[0]} \
         if chunks else {}
     return SimulationResult(samples=samples, final_state=state, status=status, t_final=t_reached, nfe=system.nfe,

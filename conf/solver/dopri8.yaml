@@ -1,4 +1,5 @@
 method: dopri8
 rtol: 1.0e-9
 atol: 1.0e-11
-options: {}
+options:
+  max_num_steps: 10000
