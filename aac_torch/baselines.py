@@ -1,0 +1,67 @@
+"""Fixed feedback laws to measure the actor-critic against, on the same plant, cost, probing and outputs."""
+
+from __future__ import annotations
+
+import torch
+
+from aac_torch.closed_loop import Policy
+from aac_torch.errors import ConfigError
+from aac_torch.plants.base import DriftFreePlant
+
+IBVS_DEPTHS = ("true", "desired", "fixed")
+
+
+class ClassicIBVS(Policy):
+    """The classic pseudo-inverse IBVS law (Chaumette & Hutchinson 2006) in the paper's sign convention:
+
+        u = -lambda g(x, theta_d)^+ xbar,
+
+    so that with the exact image Jacobian xbar_dot = -lambda g g^+ xbar (exponential decrease of the feature error
+    in the range of g). g is the paper's Jacobian (minus the classic interaction matrix) at the CURRENT features,
+    built with the inverse depths chosen by ``depth``:
+
+        ``"true"``: the true inverse depth of each point at this instant (the exact interaction matrix): from the
+            hidden depths for the rigid model (each point its own 1/Z_i, also with a scalar-theta plant), from the
+            plant's theta_true for the constant model.
+        ``"desired"``: ``inverse_depth`` for every point, meant as the inverse depth at the goal pose.
+        ``"fixed"``: ``inverse_depth`` for every point, meant as some constant estimate.
+
+    ``desired`` and ``fixed`` compute the same law from the one value ``inverse_depth``; the two names record intent.
+
+    Args:
+        gain: lambda > 0, in 1/s.
+        depth: one of "true", "desired", "fixed".
+        inverse_depth: the inverse depth 1/Z used by "desired" and "fixed" (a number, or a list of one per point).
+    """
+
+    def __init__(self, gain: float = 0.5, depth: str = "true", inverse_depth: float | list[float] = 0.5):
+        super().__init__()
+        if not float(gain) > 0:
+            raise ConfigError("controller.policy.gain", "a positive gain lambda", gain)
+        if depth not in IBVS_DEPTHS:
+            raise ConfigError("controller.policy.depth", f"one of {list(IBVS_DEPTHS)}", depth)
+        value = torch.as_tensor(inverse_depth, dtype=torch.get_default_dtype()).reshape(-1)
+        if not (value.numel() >= 1 and torch.isfinite(value).all() and (value > 0).all()):
+            raise ConfigError("controller.policy.inverse_depth", "positive inverse depths 1/Z", inverse_depth)
+        self.gain = float(gain)
+        self.depth = depth
+        self.register_buffer("inverse_depth", value)
+
+    def inverse_depths(self, x: torch.Tensor, hidden: torch.Tensor, plant: DriftFreePlant) -> torch.Tensor:
+        """The inverse depth of each point the law uses: (B, N)."""
+        if self.depth == "true":
+            return plant.true_inverse_depths(x, hidden)
+        if self.inverse_depth.numel() not in (1, plant.n_points):
+            raise ConfigError("controller.policy.inverse_depth", f"a number or a list of {plant.n_points}",
+                              self.inverse_depth.tolist())
+        return self.inverse_depth.to(x).expand(x.shape[0], plant.n_points)
+
+    def forward(self, t: torch.Tensor, x: torch.Tensor, xbar: torch.Tensor, hidden: torch.Tensor,
+                plant: DriftFreePlant) -> torch.Tensor:
+        if not hasattr(plant, "interaction"):
+            raise TypeError(f"ClassicIBVS needs an image-based visual servo plant, got {type(plant).__name__}")
+        jacobian = plant.interaction(x, self.inverse_depths(x, hidden, plant))
+        return -self.gain * torch.einsum("bmn,bn->bm", torch.linalg.pinv(jacobian), xbar)
+
+    def extra_repr(self) -> str:
+        return f"gain={self.gain}, depth={self.depth}, inverse_depth={self.inverse_depth.tolist()}"
