@@ -21,6 +21,7 @@ from aac_torch.metrics import run_metrics
 from aac_torch.outputs.figures import write_figures
 from aac_torch.outputs.records import write_metrics, write_trajectory
 from aac_torch.outputs.tensorboard import TensorBoardLogger
+from aac_torch.plants.camera import PinholeCamera
 from aac_torch.simulation import SimulationResult, SolverSettings, simulate
 
 log = logging.getLogger(__name__)
@@ -35,11 +36,13 @@ class Experiment:
     t_final: float
     dt_sample: float
     solver: SolverSettings
+    camera: PinholeCamera | None = None
 
 
 def build_node(cfg: DictConfig, key: str, **kwargs: Any) -> Any:
-    """hydra.utils.instantiate on cfg[key], turning the failures a user can cause into a ConfigError on that key."""
-    node = cfg.get(key)
+    """hydra.utils.instantiate on the node at (dotted) ``key``, turning the failures a user can cause into a
+    ConfigError on that key."""
+    node = OmegaConf.select(cfg, key)
     if node is None or "_target_" not in node:
         raise ConfigError(key, "a config node with a _target_", None if node is None else OmegaConf.to_container(node))
     try:
@@ -53,16 +56,40 @@ def build_node(cfg: DictConfig, key: str, **kwargs: Any) -> Any:
         raise ConfigError(key, "an importable _target_ and valid arguments", str(error).splitlines()[0]) from None
 
 
+def _container(value: Any) -> Any:
+    return OmegaConf.to_container(value) if OmegaConf.is_config(value) else value
+
+
+def _state(cfg: DictConfig, key: str, size: int, camera: PinholeCamera | None) -> torch.Tensor:
+    """x0 or x_d: given directly, or as image points in pixels (``<key>_pixels``) through the camera."""
+    pixels = cfg.get(f"{key}_pixels")
+    if pixels is None:
+        return _vector(cfg, key, size)
+    if cfg.get(key) is not None:
+        raise ConfigError(key, f"null when {key}_pixels is given (one of the two)", _container(cfg.get(key)))
+    if camera is None:
+        raise ConfigError("camera", f"a camera model to read {key}_pixels", None)
+    try:
+        points = torch.as_tensor(_container(pixels), dtype=torch.get_default_dtype())
+    except (TypeError, ValueError):
+        points = torch.empty(0)
+    if points.shape != (size // 2, 2):
+        raise ConfigError(f"{key}_pixels", f"{size // 2} points as [u, v] pixel pairs", _container(pixels))
+    outside = ~camera.inside_image(points)
+    if outside.any():
+        raise ConfigError(f"{key}_pixels", f"points inside the {camera.image_size[0]:g} x {camera.image_size[1]:g} "
+                          "image", points[outside].tolist())
+    return camera.features_from_pixels(points)
+
+
 def _vector(cfg: DictConfig, key: str, size: int) -> torch.Tensor:
     value = OmegaConf.select(cfg, key)
     try:
-        vector = torch.as_tensor(OmegaConf.to_container(value) if OmegaConf.is_config(value) else value,
-                                 dtype=torch.get_default_dtype())
+        vector = torch.as_tensor(_container(value), dtype=torch.get_default_dtype())
     except (TypeError, ValueError):
         raise ConfigError(key, f"a list of {size} numbers", value) from None
     if vector.shape != (size,) or not torch.isfinite(vector).all():
-        raise ConfigError(key, f"a list of {size} finite numbers (the plant has {size} states)",
-                          OmegaConf.to_container(value) if OmegaConf.is_config(value) else value)
+        raise ConfigError(key, f"a list of {size} finite numbers (the plant has {size} states)", _container(value))
     return vector
 
 
@@ -92,19 +119,21 @@ def build(cfg: DictConfig) -> Experiment:
     actor = build_node(cfg, "actor", basis=basis, R=cost.R)
     estimator = build_node(cfg, "estimator", n_params=plant.p)
     probe = build_node(cfg, "probing")
+    policy = build_node(cfg, "controller.policy") if cfg.controller.get("policy") is not None else None
+    camera = build_node(cfg, "camera") if cfg.get("camera") is not None else None
     for key, value in [("critic.gamma_c", critic.gamma_c), ("critic.c1", critic.c1), ("critic.c2", critic.c2),
                        ("critic.gamma", critic.gamma), ("actor.gamma_a2", actor.gamma_a2)]:
         if not value > 0:
             raise ConfigError(key, "a positive number", value)
-    x0 = _vector(cfg, "x0", plant.n)
-    x_d = _vector(cfg, "x_d", plant.n)
+    x0 = _state(cfg, "x0", plant.n, camera)
+    x_d = _state(cfg, "x_d", plant.n, camera)
     solver = SolverSettings(method=cfg.solver.method, rtol=float(cfg.solver.rtol), atol=float(cfg.solver.atol),
                             options=OmegaConf.to_container(cfg.solver.options) if cfg.solver.options else {})
-    system = ClosedLoop(plant, basis, cost, critic, actor, estimator, probe, x_d)
+    system = ClosedLoop(plant, basis, cost, critic, actor, estimator, probe, x_d, policy=policy)
     device = torch.device(cfg.device)
     batch_x0 = initial_states(x0, int(cfg.batch.size), float(cfg.batch.spread), int(cfg.seed))
     return Experiment(system=system.to(device), x0=batch_x0.to(device), t_final=float(cfg.t_final),
-                      dt_sample=float(cfg.dt_sample), solver=solver)
+                      dt_sample=float(cfg.dt_sample), solver=solver, camera=camera)
 
 
 def run(cfg: DictConfig, output_dir: Path, progress: Any = None) -> tuple[dict, SimulationResult]:
@@ -114,8 +143,7 @@ def run(cfg: DictConfig, output_dir: Path, progress: Any = None) -> tuple[dict, 
     callbacks = []
     tensorboard = None
     if cfg.output.tensorboard:
-        tensorboard = TensorBoardLogger(output_dir / "tb", experiment.system.plant, experiment.dt_sample,
-                                        every=int(cfg.output.tb_every),
+        tensorboard = TensorBoardLogger(output_dir / "tb", every=int(cfg.output.tb_every),
                                         histogram_every=int(cfg.output.histogram_every))
         tensorboard.add_config(OmegaConf.to_yaml(cfg, resolve=True))
         callbacks.append(tensorboard)
@@ -125,10 +153,10 @@ def run(cfg: DictConfig, output_dir: Path, progress: Any = None) -> tuple[dict, 
     finally:
         if tensorboard is not None:
             tensorboard.close()
-    metrics = run_metrics(result, experiment.system)
+    metrics = run_metrics(result, experiment.system, experiment.camera)
     write_metrics(output_dir / "metrics.json", metrics)
     if result.samples:
         write_trajectory(output_dir / "trajectory.npz", result.samples)
         if cfg.output.figures:
-            write_figures(output_dir / "figures", result.samples, experiment.system)
+            write_figures(output_dir / "figures", result.samples, experiment.system, experiment.camera)
     return metrics, result

@@ -7,6 +7,8 @@ from typing import Any
 import torch
 
 from aac_torch.closed_loop import ClosedLoop
+from aac_torch.outputs.tensorboard import STANDARD_KEYS
+from aac_torch.plants.camera import PinholeCamera
 from aac_torch.simulation import SimulationResult
 
 
@@ -14,9 +16,22 @@ def _per_run(tensor: torch.Tensor) -> list:
     return tensor.detach().cpu().tolist()
 
 
-def run_metrics(result: SimulationResult, system: ClosedLoop) -> dict[str, Any]:
-    """status, t_final, wall_time_s, nfe, and per run: final_state_error, theta_hat, theta_true, theta_error,
-    actor_critic_gap, cost, lambda_min and fe_time (the first sample at which finite excitation held, or null)."""
+def image_metrics(samples: dict[str, torch.Tensor], camera: PinholeCamera, x_desired: torch.Tensor) -> dict[str, Any]:
+    """Per run: final_pixel_error (norm over all points of the pixel error at t_final), left_image (a point left
+    the image at some sample) and first_exit_time (s, or null)."""
+    pixels = camera.pixels_from_features(samples["x"])  # (B, T, N, 2)
+    goal = camera.pixels_from_features(x_desired)
+    outside = ~camera.inside_image(pixels).all(dim=-1)  # (B, T)
+    first = torch.where(outside.any(dim=1), outside.float().argmax(dim=1), -1)
+    return {"final_pixel_error": _per_run((pixels[:, -1] - goal).flatten(1).norm(dim=-1)),
+            "left_image": _per_run(outside.any(dim=1)),
+            "first_exit_time": [float(samples["t"][i]) if i >= 0 else None for i in first.tolist()]}
+
+
+def run_metrics(result: SimulationResult, system: ClosedLoop, camera: PinholeCamera | None = None) -> dict[str, Any]:
+    """status, t_final, wall_time_s, nfe, and per run: final_state_error, error_ratio (norm of xbar at t_final over
+    its norm at 0), theta_hat, theta_true, theta_error, actor_critic_gap, cost, lambda_min, fe_time (the first sample
+    at which finite excitation held, or null), stack_replacements; with a camera also :func:`image_metrics`."""
     metrics: dict[str, Any] = {"status": result.status, "message": result.message, "t_final": result.t_final,
                                "wall_time_s": result.wall_time_s, "nfe": result.nfe}
     samples = result.samples
@@ -29,6 +44,7 @@ def run_metrics(result: SimulationResult, system: ClosedLoop) -> dict[str, Any]:
     metrics.update({
         "batch_size": int(final["x"].shape[0]),
         "final_state_error": _per_run(final["xbar"].norm(dim=-1)),
+        "error_ratio": _per_run(final["xbar"].norm(dim=-1) / samples["xbar"][:, 0].norm(dim=-1)),
         "theta_hat": _per_run(final["theta_hat"]),
         "theta_true": _per_run(final["theta_true"]),
         "theta_error": _per_run((final["theta_hat"] - final["theta_true"]).norm(dim=-1)),
@@ -38,4 +54,8 @@ def run_metrics(result: SimulationResult, system: ClosedLoop) -> dict[str, Any]:
         "fe_time": [float(samples["t"][i]) if i >= 0 else None for i in first.tolist()],
         "stack_replacements": _per_run(system.stack.replacements),
     })
+    for key in samples.keys() - STANDARD_KEYS:  # a plant's own signals, e.g. the true inverse depths
+        metrics[key] = _per_run(final[key])
+    if camera is not None:
+        metrics.update(image_metrics(samples, camera, system.x_desired))
     return metrics

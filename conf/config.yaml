@@ -6,6 +6,7 @@ defaults:
   - probing: paper
   - estimator: concurrent_learning
   - solver: dopri5
+  - controller: aac
   - _self_
   - experiment: wmr_paper
 
@@ -16,6 +17,9 @@ t_final: 20.0        # horizon (s)
 dt_sample: 0.01      # interval of trajectory.npz and TensorBoard samples (s)
 x0: ???              # initial state (n)
 x_d: ???             # desired state (n)
+camera: null         # a camera model (image-based experiments): then x0_pixels / x_d_pixels may replace x0 / x_d
+x0_pixels: null      # initial image points, (N, 2) pixels
+x_d_pixels: null     # desired image points, (N, 2) pixels
 
 cost:                # r = xbar^T Q xbar + u^T R u: a number s means s I, a list the diagonal, a nested list the matrix
   _target_: aac_torch.learning.QuadraticCost

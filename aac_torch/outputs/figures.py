@@ -1,8 +1,10 @@
 """The paper's figure panels from a run's samples, as PNGs a reader can put in a paper.
 
-Panels (Figs. 3 and 4 of the paper for the WMR; Figs. 1 and 2 for IBVS): regulation errors, control, value,
-parameter estimates with the truth, critic weights and actor weights; one PNG each, and the two three-panel figures.
-With B > 1 run 0 is drawn and the other runs faintly behind it.
+State-space experiments (the paper's Figs. 3 and 4, WMR): regulation errors, control, value, parameter estimates with
+the truth, critic weights and actor weights. Image-based experiments (Figs. 1 and 2, IBVS): the norm of the feature
+errors, the norms of the linear and angular velocities, value, theta_hat with the true inverse depths, critic and
+actor weights, and the feature trajectories in the image plane, in pixels. One PNG per panel and the paper's two
+three-panel figures. With B > 1 run 0 is drawn and the other runs faintly behind it.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from aac_torch.closed_loop import ClosedLoop  # noqa: E402
+from aac_torch.plants.camera import PinholeCamera  # noqa: E402
 
 Panel = Callable[[plt.Axes, dict[str, np.ndarray], ClosedLoop], None]
 DPI = 200
@@ -61,7 +64,13 @@ def parameters(ax, s, system):
     names = system.plant.param_names or [rf"\theta_{i + 1}" for i in range(system.plant.p)]
     colors = [f"C{i % 10}" for i in range(system.plant.p)]
     _lines(ax, s["t"], s["theta_hat"], [_math(r"\hat{" + name + "}") for name in names], colors=colors)
-    _lines(ax, s["t"], s["theta_true"], [_math(name) + " (true)" for name in names], linestyle="--", colors=colors)
+    if "true_inverse_depth" in s and s["true_inverse_depth"].shape[2] != system.plant.p:
+        depths = s["true_inverse_depth"]
+        _lines(ax, s["t"], depths, [f"$1/Z_{i + 1}$ (true)" for i in range(depths.shape[2])], linestyle="--",
+               colors=[f"C{(i + system.plant.p) % 10}" for i in range(depths.shape[2])])
+    else:
+        _lines(ax, s["t"], s["theta_true"], [_math(name) + " (true)" for name in names], linestyle="--",
+               colors=colors)
     ax.set(title="Parameter estimates", xlabel="time (s)", ylabel=r"$\hat{\theta}$")
 
 
@@ -75,28 +84,63 @@ def actor_weights(ax, s, system):
     ax.set(title="Actor weights", xlabel="time (s)", ylabel=r"$\hat{W}_a$")
 
 
+def feature_error_norm(ax, s, system):
+    _lines(ax, s["t"], np.linalg.norm(s["xbar"], axis=-1)[..., None], None)
+    ax.set(title="Norm of the feature errors", xlabel="time (s)", ylabel=r"$\Vert\bar{x}\Vert$")
+
+
+def velocity_norms(ax, s, system):
+    norms = np.stack([np.linalg.norm(s["u"][..., :3], axis=-1), np.linalg.norm(s["u"][..., 3:], axis=-1)], -1)
+    _lines(ax, s["t"], norms, [r"$\Vert v\Vert$ (m/s)", r"$\Vert\omega\Vert$ (rad/s)"])
+    ax.set(title="Control velocities", xlabel="time (s)", ylabel="norm")
+
+
+def image_plane(ax, s, system, camera: PinholeCamera):
+    pixels = camera.pixels_from_features(torch.as_tensor(s["x"])).numpy()  # (B, T, N, 2)
+    goal = camera.pixels_from_features(system.x_desired.cpu()).numpy()
+    width, height = camera.image_size
+    ax.add_patch(plt.Rectangle((0, 0), width, height, fill=False, color="0.5", linewidth=0.8))
+    for i in range(pixels.shape[2]):
+        for run in range(1, pixels.shape[0]):
+            ax.plot(pixels[run, :, i, 0], pixels[run, :, i, 1], color=f"C{i}", alpha=0.15, linewidth=0.6)
+        ax.plot(pixels[0, :, i, 0], pixels[0, :, i, 1], color=f"C{i}", linewidth=1.3, label=f"point {i + 1}")
+        ax.plot(*pixels[0, 0, i], "o", color=f"C{i}", markersize=5)
+        ax.plot(*goal[i], "x", color="k", markersize=7)
+    ax.plot([], [], "o", color="0.3", label="start")
+    ax.plot([], [], "x", color="k", label="goal")
+    ax.set(title="Feature trajectories", xlabel="u (px)", ylabel="v (px)", xlim=(-0.02 * width, 1.02 * width),
+           ylim=(1.02 * height, -0.02 * height), aspect="equal")
+    ax.legend(fontsize=8)
+
+
 PANELS: dict[str, Panel] = {"regulation_errors": regulation_errors, "control": control, "value": value,
                             "parameters": parameters, "critic_weights": critic_weights,
                             "actor_weights": actor_weights}
-FIGURES = {"fig_regulation": ("regulation_errors", "control", "value"),
-           "fig_learning": ("parameters", "critic_weights", "actor_weights")}
+IMAGE_PANELS: dict[str, Panel] = {"feature_error_norm": feature_error_norm, "velocity_norms": velocity_norms,
+                                  "value": value, "parameters": parameters, "critic_weights": critic_weights,
+                                  "actor_weights": actor_weights}
+FIGURES = {"fig_regulation": 0, "fig_learning": 3}  # the paper's two figures: panels 0-2 and 3-5
 
 
 def write_figures(directory: Path, samples: dict[str, torch.Tensor], system: ClosedLoop,
-                  panels: dict[str, Panel] | None = None) -> list[Path]:
+                  camera: PinholeCamera | None = None) -> list[Path]:
     """One PNG per panel and the paper's two three-panel figures. Returns the files written."""
-    panels = panels or PANELS
+    panels = dict(PANELS if camera is None else IMAGE_PANELS)
+    order = list(panels)
+    if camera is not None:
+        panels["image_plane"] = lambda ax, s, system: image_plane(ax, s, system, camera)
     directory.mkdir(parents=True, exist_ok=True)
     s = {key: value.detach().cpu().numpy() for key, value in samples.items()}
     written = []
     for name, draw in panels.items():
-        fig, ax = plt.subplots(figsize=(4.5, 3.4), constrained_layout=True)
+        fig, ax = plt.subplots(figsize=(5, 5) if name == "image_plane" else (4.5, 3.4), constrained_layout=True)
         draw(ax, s, system)
         ax.grid(alpha=0.3)
         written.append(directory / f"{name}.png")
         fig.savefig(written[-1], dpi=DPI)
         plt.close(fig)
-    for name, members in FIGURES.items():
+    for name, first in FIGURES.items():
+        members = order[first:first + 3]
         fig, axes = plt.subplots(1, len(members), figsize=(13, 3.6), constrained_layout=True)
         for ax, member in zip(axes, members):
             panels[member](ax, s, system)

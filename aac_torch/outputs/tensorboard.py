@@ -9,9 +9,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import torch
+from tensorboard.compat.proto.summary_pb2 import Summary
 from torch.utils.tensorboard import SummaryWriter
-
-from aac_torch.plants.base import DriftFreePlant
 
 # sample key -> tag prefix of its components; scalars per run get a tag of their own below
 VECTOR_TAGS = {"x": "state/x", "u": "control/u", "Wc": "critic/Wc", "Wa": "actor/Wa",
@@ -22,10 +21,8 @@ STANDARD_KEYS = set(VECTOR_TAGS) | set(SCALAR_TAGS) | {"t", "xbar", "u_hat"}
 
 
 class TensorBoardLogger:
-    def __init__(self, log_dir: Path, plant: DriftFreePlant, dt_sample: float, every: int = 1,
-                 histogram_every: int = 100):
+    def __init__(self, log_dir: Path, every: int = 1, histogram_every: int = 100):
         self.writer = SummaryWriter(log_dir=str(log_dir))
-        self.plant = plant
         self.every = max(1, every)
         self.histogram_every = max(1, histogram_every)
         self.count = 0
@@ -33,33 +30,35 @@ class TensorBoardLogger:
     def add_config(self, yaml_text: str) -> None:
         self.writer.add_text("config", "```yaml\n" + yaml_text + "\n```", 0)
 
-    def _scalars(self, tag: str, values: torch.Tensor, step: int) -> None:
-        """values: (B,) one scalar per run."""
-        self.writer.add_scalar(tag, float(values[0]), step)
-        if values.shape[0] > 1:
-            self.writer.add_scalar(tag + "/median", float(values.median()), step)
+    @staticmethod
+    def _columns(samples: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """tag -> (B, S) values, one column per scalar tag."""
+        columns = {"state/xbar_norm": samples["xbar"].norm(dim=-1)}
+        columns.update({tag: samples[key] for key, tag in SCALAR_TAGS.items()})
+        vectors = {key: (tag, samples[key]) for key, tag in VECTOR_TAGS.items()}
+        vectors.update({key: (f"plant/{key}", samples[key]) for key in samples if key not in STANDARD_KEYS})
+        for tag, values in vectors.values():
+            values = values.reshape(*values.shape[:2], -1)
+            columns.update({f"{tag}/{i}": values[..., i] for i in range(values.shape[2])})
+        return columns
 
     def __call__(self, samples: dict[str, torch.Tensor]) -> None:
-        extra = [key for key in samples if key not in STANDARD_KEYS]
+        columns = {tag: values.detach().cpu() for tag, values in self._columns(samples).items()}
+        batch = next(iter(columns.values())).shape[0]
+        runs = {tag: values[0].tolist() for tag, values in columns.items()}
+        medians = {f"{tag}/median": values.median(dim=0).values.tolist() for tag, values in columns.items()} \
+            if batch > 1 else {}
         for k, t in enumerate(samples["t"].tolist()):
             index, self.count = self.count, self.count + 1
             if index % self.every:
                 continue
             step = round(t * 1000)
-            at = {key: value[:, k].detach().cpu() for key, value in samples.items() if key != "t"}
-            self._scalars("state/xbar_norm", at["xbar"].norm(dim=-1), step)
-            for key, tag in SCALAR_TAGS.items():
-                self._scalars(tag, at[key], step)
-            for key, tag in VECTOR_TAGS.items():
-                for i in range(at[key].shape[1]):
-                    self._scalars(f"{tag}/{i}", at[key][:, i], step)
-            for key in extra:
-                values = at[key].reshape(at[key].shape[0], -1)
-                for i in range(values.shape[1]):
-                    self._scalars(f"plant/{key}/{i}", values[:, i], step)
+            # one event per step carrying every scalar: far cheaper than one add_scalar call per tag
+            values = [Summary.Value(tag=tag, simple_value=series[k]) for tag, series in (runs | medians).items()]
+            self.writer.file_writer.add_summary(Summary(value=values), step)
             if index % self.histogram_every == 0:
-                self.writer.add_histogram("critic/Wc", at["Wc"][0], step)
-                self.writer.add_histogram("actor/Wa", at["Wa"][0], step)
+                self.writer.add_histogram("critic/Wc", samples["Wc"][0, k].detach().cpu(), step)
+                self.writer.add_histogram("actor/Wa", samples["Wa"][0, k].detach().cpu(), step)
         self.writer.flush()
 
     def close(self) -> None:
