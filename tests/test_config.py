@@ -65,3 +65,30 @@ def test_batch_spread_is_seeded():
 def test_bad_config_names_the_key(overrides, key):
     with pytest.raises(ConfigError, match=f"^{key}: expected"):
         build(composed(*overrides))
+
+
+def test_ibvs_paper_config_reads_pixels_through_the_camera():
+    experiment = build(composed("experiment=ibvs_paper"))
+    camera, system = experiment.camera, experiment.system
+    assert camera.focal_length == (800.0, 800.0) and camera.principal_point == (500.0, 500.0)
+    torch.testing.assert_close(camera.pixels_from_features(experiment.x0)[0],
+                               torch.tensor([[50.0, 50.0], [100.0, 50.0], [100.0, 100.0], [50.0, 100.0]]))
+    torch.testing.assert_close(camera.pixels_from_features(system.x_desired),
+                               torch.tensor([[825.0, 790.0], [860.0, 825.0], [825.0, 860.0], [790.0, 825.0]]))
+    assert system.basis.n_features == 36 and system.plant.p == 1
+    torch.testing.assert_close(system.cost.R, 60 * torch.diag(torch.tensor([100.0] * 3 + [10.0] * 3)))
+    torch.testing.assert_close(system.cost.Q, 800 * torch.eye(8))
+    assert system.policy is None
+    assert build(composed("experiment=ibvs_paper", "controller=classic_ibvs")).system.policy is not None
+
+
+@pytest.mark.parametrize("overrides, key", [
+    (["experiment=ibvs_paper", "x0_pixels=[[50,50],[100,50]]"], "x0_pixels"),
+    (["experiment=ibvs_paper", "x_d_pixels=[[825,790],[860,825],[825,860],[1790,825]]"], "x_d_pixels"),
+    (["experiment=ibvs_paper", "x0=[0,0,0,0,0,0,0,0]"], "x0"),
+    (["experiment=ibvs_paper", "plant.depth_model=elastic"], "plant.depth_model"),
+    (["experiment=ibvs_paper", "controller=classic_ibvs", "controller.policy.depth=guess"], "controller.policy.depth"),
+])
+def test_bad_ibvs_config_names_the_key(overrides, key):
+    with pytest.raises(ConfigError, match=f"^{key}: expected"):
+        build(composed(*overrides))
