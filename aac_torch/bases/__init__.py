@@ -1,4 +1,6 @@
-from aac_torch.bases.base import Basis
+from aac_torch.bases.base import Basis, CentredBasis
+from aac_torch.bases.mlp import MLPBasis
 from aac_torch.bases.polynomial import PolynomialBasis
+from aac_torch.bases.rbf import RBFBasis
 
-__all__ = ["Basis", "PolynomialBasis"]
+__all__ = ["Basis", "CentredBasis", "MLPBasis", "PolynomialBasis", "RBFBasis"]

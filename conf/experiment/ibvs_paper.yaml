@@ -6,7 +6,7 @@
 # The depth model is an option: plant.depth_model=rigid.
 defaults:
   - override /plant: ibvs
-  - override /basis: polynomial
+  - override /basis: polynomial    # its default degrees [2]: the full quadratic basis in the 8 errors, 36 terms
   - override /probing: paper
   - override /estimator: concurrent_learning
 
@@ -24,10 +24,6 @@ x_d_pixels: [[825, 790], [860, 825], [825, 860], [790, 825]]
 plant:
   n_points: 4
   inverse_depth: 0.5
-
-basis:
-  degrees: [2]       # the full quadratic basis in the 8 errors: 36 terms
-  terms: null
 
 cost:
   Q: 800.0                                      # 800 I8

@@ -4,7 +4,7 @@
 # sigma2, the solver tolerances and the horizon of 20 s.
 defaults:
   - override /plant: wmr
-  - override /basis: polynomial
+  - override /basis: wmr_paper     # the paper's six quadratic terms (conf/basis/wmr_paper.yaml)
   - override /probing: paper
   - override /estimator: concurrent_learning
 
@@ -15,9 +15,6 @@ x_d: [0.0, 0.0, 1.5707963267948966]       # (0, 0, pi/2)
 plant:
   a: 1.5
   b: 1.0
-
-basis:
-  terms: [x1^2, x2^2, x3^2, x1x2, x2x3, x1x3]
 
 cost:
   Q: 2.0             # 2 I3

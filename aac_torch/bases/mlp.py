@@ -1,0 +1,106 @@
+"""Features from a fixed random multilayer network (seeded, never trained), centred at the goal."""
+
+from __future__ import annotations
+
+import math
+from typing import Callable, Sequence
+
+import torch
+from torch.nn import functional
+
+from aac_torch.bases.base import CentredBasis
+from aac_torch.bases.rbf import per_dimension, positive_int
+from aac_torch.errors import ConfigError
+
+
+def _silu_derivative(a: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
+    s = torch.sigmoid(a)
+    return s * (1 + a * (1 - s))
+
+
+# activation -> (sigma, d sigma / d a written with a and h = sigma(a), reusing h where that is cheaper)
+ACTIVATIONS: dict[str, tuple[Callable, Callable]] = {
+    "tanh": (torch.tanh, lambda a, h: 1 - h * h),
+    "sigmoid": (torch.sigmoid, lambda a, h: h * (1 - h)),
+    "softplus": (functional.softplus, lambda a, h: torch.sigmoid(a)),
+    "silu": (functional.silu, _silu_derivative),
+    "sin": (torch.sin, lambda a, h: torch.cos(a)),
+}
+
+
+class MLPBasis(CentredBasis):
+    """phi(xbar) = h_L, h_l = sigma(W_l h_(l-1) + b_l), h_0 = xbar / scale: the last hidden layer of a fixed network,
+    centred at the goal (see CentredBasis), with the Jacobian propagated forward layer by layer.
+
+    The weights are drawn once from a generator seeded with ``seed``: W_l ~ N(0, weight_std^2 / fan_in),
+    b_l ~ N(0, bias_std^2). Biases must not all vanish: with b = 0 an odd activation (tanh, sin) gives an odd network
+    whose centred features start at O(|xbar|^3), with no curvature at the goal.
+
+    Args:
+        n_inputs: n, the size of xbar.
+        hidden: the hidden widths; the last is the number of features N.
+        activation: one of ``tanh``, ``sigmoid``, ``softplus``, ``silu``, ``sin``.
+        seed: seeds the weights.
+        scale: h_0 = xbar / scale, a number or a list of n: fits the network to the size of an experiment's errors.
+        weight_std, bias_std: the spreads of the weights and biases above.
+        calibrate: as in CentredBasis (the summed features curve at the goal like the summed quadratic monomials).
+
+    The defaults (one hidden layer of 64 softplus units, scale 3) serve both paper experiments, the WMR (n = 3,
+    errors up to 3) and the IBVS (n = 8, errors of about 1 per coordinate): 64 >= 36 features let the calibration
+    reach the 8 x 8 curvature with moderate gains, and softplus units are convex, so the calibrated sum stays a
+    bowl well beyond the goal (within 0.67-1.45 times the summed quadratic monomials on |xbar| = 2.7, n = 8, seeds
+    0-3), where tanh units or a second layer let it dip below zero in some directions.
+    """
+
+    def __init__(self, n_inputs: int, hidden: Sequence[int] = (64,), activation: str = "softplus", seed: int = 0,
+                 scale: float | Sequence[float] = 3.0, weight_std: float = 1.0, bias_std: float = 1.0,
+                 calibrate: bool = True):
+        super().__init__()
+        self.n_inputs = n_inputs
+        if activation not in ACTIVATIONS:
+            raise ConfigError("basis.activation", f"one of {list(ACTIVATIONS)}", activation)
+        if isinstance(hidden, (str, int, float)) or not hidden:
+            raise ConfigError("basis.hidden", "a non-empty list of layer widths", hidden)
+        try:
+            widths = [positive_int(w, "basis.hidden") for w in hidden]
+        except (TypeError, ConfigError):
+            raise ConfigError("basis.hidden", "a non-empty list of positive layer widths", list(hidden)) from None
+        if isinstance(seed, bool) or not isinstance(seed, int):
+            raise ConfigError("basis.seed", "an integer", seed)
+        for key, value in [("basis.weight_std", weight_std), ("basis.bias_std", bias_std)]:
+            number = isinstance(value, (int, float)) and not isinstance(value, bool)
+            if not (number and math.isfinite(value) and value > 0):
+                raise ConfigError(key, "a positive number", value)
+        if not isinstance(calibrate, bool):
+            raise ConfigError("basis.calibrate", "true or false", calibrate)
+        self.activation = activation
+        self._sigma, self._sigma_prime = ACTIVATIONS[activation]
+        self.register_buffer("scale", per_dimension(scale, n_inputs, "basis.scale", positive=True))
+        generator = torch.Generator().manual_seed(seed)
+        dtype = torch.get_default_dtype()
+        fan_in = n_inputs
+        for layer, width in enumerate(widths):
+            weight = torch.randn(width, fan_in, generator=generator, dtype=dtype) * (weight_std / math.sqrt(fan_in))
+            bias = torch.randn(width, generator=generator, dtype=dtype) * bias_std
+            self.register_buffer(f"weight{layer}", weight)
+            self.register_buffer(f"bias{layer}", bias)
+            fan_in = width
+        self.hidden = widths
+        self.n_features = widths[-1]
+        self.centre(calibrate)
+
+    def layers(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        return [(getattr(self, f"weight{k}"), getattr(self, f"bias{k}")) for k in range(len(self.hidden))]
+
+    def raw_features_and_jacobian(self, xbar: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        h, jac = xbar / self.scale, None
+        for weight, bias in self.layers():
+            a = h @ weight.T + bias
+            h = self._sigma(a)
+            # d a / d xbar: W / scale for the first layer (no (B, n, n) identity), W (d h / d xbar) after it
+            da = (weight / self.scale)[None] if jac is None else torch.einsum("ij,bjk->bik", weight, jac)
+            jac = self._sigma_prime(a, h)[..., None] * da
+        return h, jac
+
+    def extra_repr(self) -> str:
+        return f"{super().extra_repr()}, hidden={self.hidden}, activation={self.activation}"
