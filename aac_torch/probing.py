@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import math
+from typing import Sequence
 
 import torch
 from torch import nn
+
+from aac_torch.errors import ConfigError
 
 
 class Probe(nn.Module):
@@ -45,3 +48,71 @@ class PaperProbe(Probe):
 
     def extra_repr(self) -> str:
         return f"amplitude={self.amplitude}, decay={self.decay}"
+
+
+def _table(value: float | Sequence, key: str) -> torch.Tensor:
+    """A number, a flat list (one entry per sine, the same on every channel) or a nested list (a row per channel)."""
+    try:
+        table = torch.as_tensor(value, dtype=torch.get_default_dtype())
+    except (TypeError, ValueError, RuntimeError):
+        raise ConfigError(key, "a number, a list (one per sine) or a nested list (a row of sines per input)",
+                          value) from None
+    if table.ndim > 2 or not torch.isfinite(table).all():
+        raise ConfigError(key, "finite numbers in a number, a list or a nested list", value)
+    return table.reshape((1,) * (2 - table.ndim) + tuple(table.shape))  # (channels or 1, sines or 1)
+
+
+class SinesProbe(Probe):
+    """A sum of sinusoids per input channel i, with an optional exponential decay and switch-off time:
+
+        p_i(t) = e^(-decay t) sum_k a_ik sin(w_ik t + phi_ik)     for t < t_off,     0 for t >= t_off
+
+    Args:
+        amplitudes: a_ik. A number, a list (one entry per sine k, the same on every channel) or a nested list
+            (one row per input channel, one column per sine).
+        frequencies: w_ik in rad/s, in the same forms.
+        phases: phi_ik in rad, in the same forms.
+        decay: the exponential rate (1/s), 0 for a sustained signal.
+        t_off: the time (s) from which the probe is 0; None keeps it on. On a stack recording time (a multiple of
+            ``estimator.dt_stack``) the jump falls on a segment boundary, so no solver step straddles it.
+
+    The three tables broadcast against each other (numpy rules) to (channels, sines), channels 1 or m.
+    """
+
+    def __init__(self, amplitudes: float | Sequence = 0.1, frequencies: float | Sequence = 1.0,
+                 phases: float | Sequence = 0.0, decay: float = 0.0, t_off: float | None = None):
+        super().__init__()
+        tables = {key: _table(value, f"probing.{key}") for key, value in
+                  [("amplitudes", amplitudes), ("frequencies", frequencies), ("phases", phases)]}
+        try:
+            shape = torch.broadcast_shapes(*(table.shape for table in tables.values()))
+        except RuntimeError:
+            raise ConfigError("probing.amplitudes", "amplitudes, frequencies and phases of matching shapes",
+                              {key: list(table.shape) for key, table in tables.items()}) from None
+        for key, table in tables.items():
+            self.register_buffer(key, table.expand(shape).clone())
+        if not float(decay) >= 0:
+            raise ConfigError("probing.decay", "a non-negative rate (1/s)", decay)
+        if t_off is not None and not float(t_off) > 0:
+            raise ConfigError("probing.t_off", "a positive time (s) or null", t_off)
+        self.decay = float(decay)
+        self.t_off = None if t_off is None else float(t_off)
+
+    def signal(self, t: torch.Tensor) -> torch.Tensor:
+        """(channels,) at time t: one row per channel, or one row shared by every channel."""
+        sines = self.amplitudes * torch.sin(self.frequencies * t + self.phases)
+        value = torch.exp(-self.decay * t) * sines.sum(dim=-1)
+        if self.t_off is not None:
+            value = torch.where(t < self.t_off, value, torch.zeros_like(value))
+        return value
+
+    def forward(self, t: torch.Tensor, batch_size: int, m: int) -> torch.Tensor:
+        channels = self.amplitudes.shape[0]
+        if channels not in (1, m):
+            raise ConfigError("probing.amplitudes", f"one row of sines per input channel (the plant has {m})",
+                              channels)
+        return self.signal(t).expand(batch_size, m)
+
+    def extra_repr(self) -> str:
+        return f"channels={self.amplitudes.shape[0]}, sines={self.amplitudes.shape[1]}, decay={self.decay}, " \
+               f"t_off={self.t_off}"

@@ -1,7 +1,8 @@
 from aac_torch.learning.actor import Actor
-from aac_torch.learning.cost import QuadraticCost
+from aac_torch.learning.cost import Cost, QuadraticCost, QuadraticStateCost
 from aac_torch.learning.critic import Critic
 from aac_torch.learning.estimator import ConcurrentLearningEstimator
 from aac_torch.learning.history_stack import HistoryStack
 
-__all__ = ["Actor", "ConcurrentLearningEstimator", "Critic", "HistoryStack", "QuadraticCost"]
+__all__ = ["Actor", "ConcurrentLearningEstimator", "Cost", "Critic", "HistoryStack", "QuadraticCost",
+           "QuadraticStateCost"]

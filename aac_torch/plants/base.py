@@ -99,6 +99,8 @@ class DriftFreePlant(nn.Module):
         """Plant-specific signals to sample beside the standard ones: name -> (B, k). None by default."""
         return {}
 
-    def optimal_critic_weights(self) -> torch.Tensor | None:
-        """The ideal critic weights W* where a plant knows them (for validation); None otherwise."""
+    def optimal_value_matrix(self, Q: torch.Tensor, R: torch.Tensor) -> torch.Tensor | None:
+        """P (n, n) with V*(xbar) = xbar^T P xbar, the optimal value of the quadratic cost xbar^T Q xbar + u^T R u
+        for the true theta, where a plant knows it (for validation: metrics.json's ``critic_error`` maps P onto a
+        quadratic polynomial basis); None otherwise."""
         return None

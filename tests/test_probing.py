@@ -1,0 +1,112 @@
+"""Probing signals: the sines formula against an independent evaluation, decay, switch-off, config, and the probe
+as sampled and logged."""
+
+import math
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+from aac_torch.cli import CONFIG_DIR
+from aac_torch.errors import ConfigError
+from aac_torch.experiment import build
+from aac_torch.outputs.tensorboard import TensorBoardLogger
+from aac_torch.probing import NoProbe, SinesProbe
+from aac_torch.simulation import simulate
+
+AMPLITUDES = [[0.5, 0.2], [0.3, 0.0]]
+FREQUENCIES = [[1.1, 2.9], [1.7, 3.7]]
+PHASES = [[0.0, 0.4], [-1.0, 2.0]]
+
+
+def expected(t, decay=0.0, t_off=None, amplitudes=AMPLITUDES, frequencies=FREQUENCIES, phases=PHASES):
+    """The formula, channel by channel, in plain floats."""
+    if t_off is not None and t >= t_off:
+        return [0.0] * len(amplitudes)
+    return [math.exp(-decay * t) * sum(a * math.sin(w * t + p) for a, w, p in zip(ar, wr, pr))
+            for ar, wr, pr in zip(amplitudes, frequencies, phases)]
+
+
+@pytest.mark.parametrize("t", [0.0, 0.37, 1.0, 12.25, 39.99])
+def test_sines_per_channel_match_the_formula(t):
+    probe = SinesProbe(AMPLITUDES, FREQUENCIES, PHASES)
+    value = probe(torch.tensor(t), 3, 2)
+    assert value.shape == (3, 2)
+    torch.testing.assert_close(value, torch.tensor(expected(t)).expand(3, 2), rtol=0, atol=1e-15)
+
+
+def test_flat_lists_and_numbers_broadcast_to_every_channel():
+    probe = SinesProbe(amplitudes=0.4, frequencies=[1.0, 2.0], phases=0.1)
+    t = 0.8
+    same = 0.4 * math.sin(1.0 * t + 0.1) + 0.4 * math.sin(2.0 * t + 0.1)
+    torch.testing.assert_close(probe(torch.tensor(t), 2, 3), torch.full((2, 3), same), rtol=0, atol=1e-15)
+
+
+def test_decay_scales_by_the_exponential():
+    probe = SinesProbe(AMPLITUDES, FREQUENCIES, PHASES, decay=0.3)
+    for t in [0.5, 2.0, 7.5]:
+        torch.testing.assert_close(probe(torch.tensor(t), 1, 2)[0], torch.tensor(expected(t, decay=0.3)),
+                                   rtol=0, atol=1e-15)
+    # the envelope: with one sine at phase pi/2, p(t) = e^(-0.3 t) cos(0) at t = 0 and e^(-0.3 2 pi) at t = 2 pi
+    envelope = SinesProbe(1.0, 1.0, math.pi / 2, decay=0.3)
+    assert envelope(torch.tensor(2 * math.pi), 1, 1).item() == pytest.approx(math.exp(-0.6 * math.pi), rel=1e-12)
+
+
+def test_switch_off_at_t_off():
+    probe = SinesProbe(AMPLITUDES, FREQUENCIES, PHASES, t_off=40.0)
+    before = probe(torch.tensor(40.0 - 1e-9), 1, 2)[0]
+    torch.testing.assert_close(before, torch.tensor(expected(40.0 - 1e-9)), rtol=0, atol=1e-15)
+    assert before.abs().max() > 0.1
+    for t in [40.0, 40.5, 100.0]:
+        assert torch.equal(probe(torch.tensor(t), 2, 2), torch.zeros(2, 2))
+
+
+@pytest.mark.parametrize("kwargs, key", [
+    ({"amplitudes": [0.1, 0.2], "frequencies": [1.0, 2.0, 3.0]}, "probing.amplitudes"),
+    ({"amplitudes": [[[0.1]]]}, "probing.amplitudes"),
+    ({"frequencies": "fast"}, "probing.frequencies"),
+    ({"phases": [0.0, float("nan")]}, "probing.phases"),
+    ({"decay": -1.0}, "probing.decay"),
+    ({"t_off": 0.0}, "probing.t_off"),
+])
+def test_bad_sines_name_the_key(kwargs, key):
+    with pytest.raises(ConfigError, match=f"^{key}: expected"):
+        SinesProbe(**kwargs)
+
+
+def test_rows_must_match_the_inputs():
+    probe = SinesProbe([[0.1], [0.2], [0.3]], 1.0)
+    with pytest.raises(ConfigError, match="^probing.amplitudes: expected one row .* 2"):
+        probe(torch.tensor(0.0), 1, 2)
+
+
+def composed(*overrides):
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base=None):
+        return compose(config_name="config", overrides=list(overrides))
+
+
+def test_sines_group_builds_from_config():
+    probe = build(composed("probing=sines", "probing.t_off=2.0", "probing.decay=0.1")).system.probe
+    assert isinstance(probe, SinesProbe) and probe.t_off == 2.0 and probe.decay == 0.1
+    assert isinstance(build(composed("probing=none")).system.probe, NoProbe)
+
+
+def test_probe_is_sampled_as_applied_and_logged(tmp_path):
+    experiment = build(composed("experiment=linear_optimal", "probing.t_off=0.2"))
+    logger = TensorBoardLogger(tmp_path / "tb")
+    result = simulate(experiment.system, experiment.x0, 0.3, 0.01, experiment.solver, callbacks=[logger])
+    logger.close()
+    samples = result.samples
+    assert samples["probe"].shape == (1, 31, 2)
+    torch.testing.assert_close(samples["probe"], samples["u"] - samples["u_hat"], rtol=0, atol=0)
+    cfg = experiment.system.probe
+    formula = torch.tensor([expected(t, t_off=0.2, amplitudes=cfg.amplitudes.tolist(),
+                                     frequencies=cfg.frequencies.tolist(), phases=cfg.phases.tolist())
+                            for t in samples["t"].tolist()])
+    torch.testing.assert_close(samples["probe"][0], formula, rtol=0, atol=1e-14)
+    assert samples["probe"][0, samples["t"] >= 0.2].abs().max() == 0
+    events = EventAccumulator(str(tmp_path / "tb"), size_guidance={"scalars": 0}).Reload()
+    assert {"control/probe/0", "control/probe/1"} <= set(events.Tags()["scalars"])
+    logged = [event.value for event in events.Scalars("control/probe/1")]
+    assert logged == pytest.approx(formula[:, 1].tolist(), abs=1e-6)  # TensorBoard stores float32
