@@ -2,18 +2,23 @@
 
 Steps are simulated time in milliseconds. Tags are namespaced (state/, control/, value/, critic/, actor/,
 estimator/, bellman/, cost/); with B > 1 run 0 is logged under the plain tag and the batch median under tag + "/median".
+At the end of a run its overrides and final metrics (metrics/<key>) go to the HParams tab.
 """
 
 from __future__ import annotations
 
+import math
+import statistics
 from pathlib import Path
+from typing import Any, Mapping
 
 import torch
 from tensorboard.compat.proto.summary_pb2 import Summary
 from torch.utils.tensorboard import SummaryWriter
+from torch.utils.tensorboard.summary import hparams
 
 # sample key -> tag prefix of its components; scalars per run get a tag of their own below
-VECTOR_TAGS = {"x": "state/x", "u": "control/u", "Wc": "critic/Wc", "Wa": "actor/Wa",
+VECTOR_TAGS = {"x": "state/x", "u": "control/u", "probe": "control/probe", "Wc": "critic/Wc", "Wa": "actor/Wa",
                "theta_hat": "estimator/theta_hat", "theta_true": "estimator/theta_true"}
 SCALAR_TAGS = {"value": "value/V", "lambda_min": "estimator/lambda_min", "bellman_error": "bellman/delta",
                "J": "cost/J"}
@@ -61,6 +66,35 @@ class TensorBoardLogger:
                 self.writer.add_histogram("actor/Wa", samples["Wa"][0, k].detach().cpu(), step)
         self.writer.flush()
 
+    def add_hparams(self, overrides: Mapping[str, Any], metrics: Mapping[str, Any]) -> None:
+        """The run's overrides (and its status) as hyperparameters, and its final numeric metrics as metrics/<key>
+        (the batch median of a per-run list), in this run's own event folder: TensorBoard opened at a sweep's folder
+        then compares its jobs. (SummaryWriter.add_hparams would write them to a sub-run of their own.)"""
+        values = {key: value if isinstance(value, (bool, int, float, str)) else str(value)
+                  for key, value in overrides.items()}
+        values["status"] = str(metrics.get("status"))
+        scalars = {f"metrics/{key}": value for key, value in
+                   ((key, _final_number(value)) for key, value in metrics.items()) if value is not None}
+        step = round(float(metrics.get("t_final") or 0) * 1000)
+        for summary in hparams(values, scalars):
+            self.writer.file_writer.add_summary(summary, step)
+        for tag, value in scalars.items():
+            self.writer.add_scalar(tag, value, step)
+        self.writer.flush()
+
     def close(self) -> None:
         self.writer.flush()
         self.writer.close()
+
+
+def _final_number(value: Any) -> float | None:
+    """A number, or the median of a per-run list of numbers (NaN when no run has one); None for anything else."""
+    def number(item: Any) -> bool:
+        return isinstance(item, (int, float)) and not isinstance(item, bool)
+
+    if number(value):
+        return float(value)
+    if isinstance(value, (list, tuple)) and value and all(number(item) or item is None for item in value):
+        finite = [float(item) for item in value if item is not None and math.isfinite(item)]
+        return statistics.median(finite) if finite else math.nan
+    return None

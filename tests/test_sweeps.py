@@ -1,0 +1,252 @@
+"""Sweeps: the summary of a sweep folder, the objective a sweeper gets, TensorBoard hparams, and real sweeps through
+the joblib, submitit and optuna plugins in which one job fails and the others go on."""
+
+import csv
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from omegaconf import OmegaConf
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+from tensorboard.plugins.hparams import plugin_data_pb2
+
+from aac_torch import cli, summarize
+from aac_torch.errors import ConfigError
+from aac_torch.outputs.tensorboard import TensorBoardLogger
+
+BROKEN_PLANT = '''
+from aac_torch.plants import WheeledMobileRobot
+
+
+class Broken(WheeledMobileRobot):
+    """A plant with a bug that shows only once the simulation asks for its regressor."""
+
+    def regressor(self, x):
+        raise RuntimeError("boom in the regressor")
+'''
+
+
+# ---------------------------------------------------------------- a synthetic sweep folder
+
+
+def _job(sweep: Path, name: str, overrides: list[str], metrics: dict | None = None,
+         xbar0: float | None = None) -> Path:
+    folder = sweep / name
+    (folder / ".hydra").mkdir(parents=True)
+    (folder / ".hydra" / "overrides.yaml").write_text(OmegaConf.to_yaml(OmegaConf.create(overrides)))
+    if metrics is not None:
+        (folder / "metrics.json").write_text(json.dumps(metrics))
+    if xbar0 is not None:
+        t = np.linspace(0, 2, 201)
+        xbar = xbar0 * np.exp(-t)[None, :, None] * np.ones((2, 1, 3))  # (B, T, n)
+        np.savez(folder / "trajectory.npz", t=t, xbar=xbar)
+    return folder
+
+
+def _ok(cost: list, **extra) -> dict:
+    runs = len(cost)
+    return {"status": "ok", "message": None, "t_final": 2.0, "wall_time_s": 1.5, "nfe": 100, "batch_size": runs,
+            "final_state_error": [0.01 * (i + 1) for i in range(runs)], "theta_error": [1e-3] * runs,
+            "cost": cost, "error_ratio": [0.5] * runs, **extra}
+
+
+@pytest.fixture
+def sweep(tmp_path) -> Path:
+    """Jobs 0..3 over basis x seed: two ok (one a batch of 3), one that failed, one that left nothing but .hydra."""
+    folder = tmp_path / "multirun" / "2026-01-01_00-00-00"
+    folder.mkdir(parents=True)
+    (folder / "multirun.yaml").write_text("hydra: {}\n")
+    _job(folder, "0_basis=polynomial,seed=0", ["experiment=wmr_paper", "basis=polynomial", "seed=0"],
+         _ok([25.0]), xbar0=3.0)
+    _job(folder, "1_basis=polynomial,seed=1", ["experiment=wmr_paper", "basis=polynomial", "seed=1"],
+         _ok([30.0, 10.0, 20.0]), xbar0=2.0)
+    _job(folder, "2_basis=rbf,seed=0", ["experiment=wmr_paper", "basis=rbf", "seed=0"],
+         {"status": "error", "message": "config error: basis.centers: expected a list"})
+    _job(folder, "10_basis=rbf,seed=1", ["experiment=wmr_paper", "basis=rbf", "seed=1"])
+    return folder
+
+
+def test_summary_has_a_row_per_job_with_its_status_and_batch_medians(sweep, capsys):
+    assert summarize.main([str(sweep)]) == 0
+    rows = list(csv.DictReader((sweep / "summary.csv").open()))
+    assert [row["job"] for row in rows] == ["0_basis=polynomial,seed=0", "1_basis=polynomial,seed=1",
+                                            "2_basis=rbf,seed=0", "10_basis=rbf,seed=1"]  # job order, not text order
+    assert [row["status"] for row in rows] == ["ok", "ok", "error", "missing"]
+    assert rows[0]["overrides"] == "experiment=wmr_paper basis=polynomial seed=0"
+    assert [(row["basis"], row["seed"]) for row in rows] == [("polynomial", "0"), ("polynomial", "1"),
+                                                             ("rbf", "0"), ("rbf", "1")]
+    assert "experiment" not in rows[0]  # the same in every job: not a column of its own
+    assert float(rows[1]["cost"]) == 20.0 and float(rows[1]["final_state_error"]) == pytest.approx(0.02)
+    assert rows[1]["runs"] == "3" and float(rows[1]["wall_time_s"]) == 1.5
+    assert rows[2]["message"] == "config error: basis.centers: expected a list" and rows[2]["cost"] == ""
+    assert "no metrics.json" in rows[3]["message"]
+    assert "error_ratio" not in rows[0]  # only IBVS jobs bring it
+
+    markdown = (sweep / "summary.md").read_text()
+    assert "common overrides: experiment=wmr_paper" in markdown and "2 ok, 1 error, 1 missing" in markdown
+    table = [line for line in markdown.splitlines() if line.startswith("|")]
+    assert len(table) == 2 + 4 and "| 1_basis=polynomial,seed=1 | polynomial | 1 | ok | 3 | 0.02 |" in table[3]
+    assert markdown in capsys.readouterr().out
+    assert (sweep / "xbar_norms.png").stat().st_size > 10_000
+
+
+def test_ibvs_jobs_bring_the_error_ratio(tmp_path):
+    _job(tmp_path, "0_seed=0", ["experiment=ibvs_paper", "seed=0"], _ok([1.0], final_pixel_error=[2.0]))
+    _job(tmp_path, "1_seed=1", ["experiment=ibvs_paper", "seed=1"], _ok([3.0, 1.0], final_pixel_error=[2.0, 1.0]))
+    columns, rows = summarize.table(summarize.find_jobs(tmp_path))
+    assert "error_ratio" in columns and [row["error_ratio"] for row in rows] == [0.5, 0.5]
+
+
+def test_the_figure_is_coloured_by_the_first_swept_key_that_is_not_the_seed(sweep):
+    jobs = summarize.find_jobs(sweep)
+    assert summarize.swept_keys(jobs) == ["basis", "seed"]
+    assert summarize.colour_key(["seed", "critic.gamma_c"]) == "critic.gamma_c"
+    assert summarize.colour_key(["seed"]) == "seed" and summarize.colour_key([]) is None
+    colours, colour_bar = summarize._colours(["5", "20", "5", "100"])
+    assert colour_bar is None and len(set(colours.values())) == 3
+    _, colour_bar = summarize._colours([str(value) for value in range(1, 30)])  # too many for a legend
+    assert colour_bar is not None
+    assert summarize.plot_xbar_norms(jobs, sweep / "figure.png") == 2  # the jobs with a trajectory
+
+
+def test_a_value_with_a_slash_nests_a_job_folder_and_it_is_still_found(tmp_path):
+    _job(tmp_path, "0_experiment=ablations/no_cl", ["experiment=ablations/no_cl"], _ok([1.0]))
+    _job(tmp_path, "1_experiment=wmr_paper", ["experiment=wmr_paper"], _ok([2.0]))
+    (tmp_path / "multirun.yaml").write_text("hydra: {}\n")
+    assert [job.name for job in summarize.find_jobs(tmp_path)] == ["0_experiment=ablations/no_cl",
+                                                                   "1_experiment=wmr_paper"]
+
+
+@pytest.mark.parametrize("make", ["missing", "empty", "run folder", "parent of sweeps"])
+def test_a_folder_that_is_not_a_sweep_is_a_one_line_error(tmp_path, sweep, capsys, make):
+    target = {"missing": tmp_path / "nowhere", "empty": tmp_path / "empty",
+              "run folder": sweep / "0_basis=polynomial,seed=0", "parent of sweeps": sweep.parent}[make]
+    if make == "empty":
+        target.mkdir()
+    assert summarize.main([str(target)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"aac-summarize: {target}: ")
+    assert ("no such folder" if make == "missing" else "sweep") in err[0]
+    assert not (target / "summary.csv").exists()
+
+
+# ---------------------------------------------------------------- the objective and the hparams
+
+
+def _cfg(**objective) -> OmegaConf:
+    return OmegaConf.create({"objective": {"metric": "cost", "reduce": "median", "penalty": 1e6, **objective}})
+
+
+def test_the_objective_reduces_the_metric_over_the_batch_and_penalizes_failures():
+    metrics = {"status": "ok", "cost": [3.0, 1.0, 8.0], "final_state_error": [0.1, 0.3, 0.2], "nfe": 7}
+    assert cli._objective(_cfg(), metrics) == 3.0
+    assert cli._objective(_cfg(reduce="mean"), metrics) == 4.0
+    assert cli._objective(_cfg(metric="final_state_error", reduce="max"), metrics) == 0.3
+    assert cli._objective(_cfg(metric="nfe"), metrics) == 7
+    assert cli._objective(_cfg(), {**metrics, "status": "diverged"}) == 1e6
+    assert cli._objective(_cfg(penalty=50), {**metrics, "cost": [math.nan]}) == 50  # optuna rejects NaN
+    with pytest.raises(ConfigError, match="objective.metric: expected a numeric key"):
+        cli._objective(_cfg(metric="theta_hat"), {**metrics, "theta_hat": [[1.0, 2.0]]})
+    with pytest.raises(ConfigError, match="objective.metric"):
+        cli._objective(_cfg(metric="costs"), metrics)
+    with pytest.raises(ConfigError, match="objective.reduce: expected one of"):
+        cli._objective_settings(_cfg(reduce="sum"))
+    with pytest.raises(ConfigError, match="objective.penalty: expected a finite number"):
+        cli._objective_settings(_cfg(penalty=".nan"))
+
+
+def test_overrides_become_typed_hparams():
+    assert cli._overrides(["basis=rbf", "seed=2", "critic.gamma_c=5.5", "+batch.tag=a", "x0=[1,2,3]"]) == {
+        "basis": "rbf", "seed": 2, "critic.gamma_c": 5.5, "+batch.tag": "a", "x0": [1, 2, 3]}
+
+
+def _hparams(tb: Path) -> tuple[dict, list[str], EventAccumulator]:
+    events = EventAccumulator(str(tb)).Reload()
+    content = events.PluginTagToContent("hparams")
+    start = plugin_data_pb2.HParamsPluginData.FromString(content["_hparams_/session_start_info"])
+    experiment = plugin_data_pb2.HParamsPluginData.FromString(content["_hparams_/experiment"])
+    values = {key: getattr(value, value.WhichOneof("kind")) for key, value in start.session_start_info.hparams.items()}
+    return values, [info.name.tag for info in experiment.experiment.metric_infos], events
+
+
+def test_hparams_are_written_into_the_run_s_own_event_folder(tmp_path):
+    logger = TensorBoardLogger(tmp_path / "tb")
+    logger.add_hparams({"basis": "rbf", "critic.gamma_c": 5.0, "x0": [1, 2]},
+                       {"status": "ok", "t_final": 2.0, "cost": [3.0, 1.0, 2.0], "fe_time": [None, 0.5],
+                        "theta_hat": [[1.5, 1.0]], "left_image": [False]})
+    logger.close()
+    (events_file,) = (tmp_path / "tb").iterdir()
+    assert events_file.is_file()  # one event file, no sub-run folder
+    values, metric_tags, events = _hparams(tmp_path / "tb")
+    assert values == {"basis": "rbf", "critic.gamma_c": 5.0, "x0": "[1, 2]", "status": "ok"}
+    assert set(metric_tags) == {"metrics/t_final", "metrics/cost", "metrics/fe_time"}
+    (cost,) = events.Scalars("metrics/cost")
+    assert cost.value == 2.0 and cost.step == 2000  # the batch median, at t_final in ms
+
+
+# ---------------------------------------------------------------- real sweeps
+
+
+def _sweep(tmp_path: Path, *overrides: str, t_final: float = 2) -> tuple[subprocess.CompletedProcess, Path]:
+    """``python -m aac_torch -m ...`` into tmp_path/sweep, with tmp_path importable (for the broken plant)."""
+    (tmp_path / "broken_plant.py").write_text(BROKEN_PLANT)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(tmp_path), os.environ.get("PYTHONPATH")]))}
+    folder = tmp_path / "sweep"
+    process = subprocess.run([sys.executable, "-m", "aac_torch", "-m", *overrides, f"hydra.sweep.dir={folder}",
+                              f"t_final={t_final}", "output.figures=false"], cwd=tmp_path, env=env,
+                             capture_output=True, text=True, timeout=300)
+    assert process.returncode == 0, process.stdout + process.stderr
+    return process, folder
+
+
+def _summary(command: list[str], folder: Path) -> list[dict]:
+    process = subprocess.run([*command, str(folder)], capture_output=True, text=True, timeout=120)
+    assert process.returncode == 0, process.stderr
+    assert "| job |" in process.stdout
+    assert {path.name for path in folder.iterdir()} >= {"summary.csv", "summary.md", "xbar_norms.png"}
+    return list(csv.DictReader((folder / "summary.csv").open()))
+
+
+@pytest.mark.slow
+def test_joblib_sweep_with_a_bad_value_completes_the_other_jobs(tmp_path):
+    _, folder = _sweep(tmp_path, "critic.gamma_c=-1,5,20", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2")
+    rows = _summary([str(Path(sys.executable).with_name("aac-summarize"))], folder)
+    assert [(row["critic.gamma_c"], row["status"]) for row in rows] == [("-1", "error"), ("5", "ok"), ("20", "ok")]
+    assert rows[0]["message"].startswith("config error: critic.gamma_c: expected a positive number")
+    for row in rows[1:]:
+        assert 0 < float(row["final_state_error"]) < 0.1 and 20 < float(row["cost"]) < 30
+        values, metric_tags, events = _hparams(folder / row["job"] / "tb")
+        assert values == {"critic.gamma_c": int(row["critic.gamma_c"]), "t_final": 2, "output.figures": 0,
+                          "status": "ok"}
+        assert {"metrics/cost", "metrics/final_state_error"} <= set(metric_tags)
+        assert events.Scalars("metrics/cost")[-1].value == pytest.approx(float(row["cost"]), rel=1e-6)
+
+
+@pytest.mark.slow
+def test_submitit_sweep_records_a_job_that_raised_and_completes_the_other(tmp_path):
+    _, folder = _sweep(tmp_path, "plant._target_=broken_plant.Broken,aac_torch.plants.WheeledMobileRobot",
+                       "hydra/launcher=submitit_local")
+    rows = _summary([sys.executable, "-m", "aac_torch.summarize"], folder)
+    assert [row["status"] for row in rows] == ["error", "ok"]
+    assert rows[0]["message"] == "RuntimeError: boom in the regressor"
+    assert "Traceback" in (folder / rows[0]["job"] / "error.txt").read_text()
+    assert (folder / ".submitit").is_dir()  # the launcher's own files stay in the sweep
+    assert (folder / rows[1]["job"] / "trajectory.npz").exists()
+
+
+@pytest.mark.slow
+def test_optuna_search_minimizes_the_objective_over_trials(tmp_path):
+    _, folder = _sweep(tmp_path, "hparams_search=wmr_optuna", "hydra.sweeper.n_trials=3",
+                       "hydra.sweeper.sampler.n_startup_trials=2", t_final=0.5)
+    rows = _summary([sys.executable, "-m", "aac_torch.summarize"], folder)
+    assert [row["job"] for row in rows] == ["0", "1", "2"] and {row["status"] for row in rows} == {"ok"}
+    assert "critic.gamma_c" in rows[0] and len({row["critic.gamma_c"] for row in rows}) == 3
+    results = OmegaConf.load(folder / "optimization_results.yaml")
+    assert results.best_value == pytest.approx(min(float(row["cost"]) for row in rows))
+    assert set(results.best_params) == {"critic.gamma_c", "actor.gamma_a", "actor.gamma_a2", "estimator.k_cl",
+                                        "estimator.gamma_theta"}
