@@ -1,30 +1,40 @@
 """The Hydra app behind ``aac-run`` and ``python -m aac_torch``: compose -> build -> simulate -> write.
 
 Exit codes of a single run: 0 ok, 2 a config error (one line on stderr naming the key), 3 diverged, 130 interrupted.
-In a sweep (-m) a failing job is reported and the sweep goes on.
+In a sweep (-m) a failing job is reported, its metrics.json says why, and the sweep goes on. The app returns the
+objective of a sweeper (e.g. optuna): the ``objective`` node picks the metric and how the batch is reduced.
 """
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import signal
 import statistics
 import sys
+import threading
+import traceback
 from pathlib import Path
+from typing import Any
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
+from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.types import RunMode
 from omegaconf import DictConfig
 from tqdm import tqdm
 
 from aac_torch.errors import ConfigError
 from aac_torch.experiment import run
+from aac_torch.run_dir import register as register_run_dir_resolver
+from aac_torch.outputs.records import write_metrics
 
 log = logging.getLogger("aac_torch")
 CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
+register_run_dir_resolver()
 EXIT_CODES = {"ok": 0, "diverged": 3, "interrupted": 130}
+REDUCTIONS = {"median": statistics.median, "mean": statistics.fmean, "min": min, "max": max}
 
 
 def _summary(metrics: dict, output_dir: Path) -> str:
@@ -48,7 +58,8 @@ def _interrupt_on_sigterm() -> None:
     def handler(signum, frame):
         raise KeyboardInterrupt
 
-    signal.signal(signal.SIGTERM, handler)
+    if threading.current_thread() is threading.main_thread():  # a launcher may run jobs in threads
+        signal.signal(signal.SIGTERM, handler)
 
 
 def _progress_enabled(setting) -> bool:
@@ -57,9 +68,68 @@ def _progress_enabled(setting) -> bool:
     return bool(setting)
 
 
+def _overrides(task_overrides) -> dict[str, Any]:
+    """The run's command-line overrides as key -> value, typed as Hydra parses them (seed=1 is the int 1)."""
+    parsed = OverridesParser.create().parse_overrides([str(item) for item in task_overrides])
+    return {override.get_key_element(): override.value() for override in parsed}
+
+
+def _objective_settings(cfg: DictConfig) -> tuple[str, Any, float]:
+    """(metric, reduction, penalty) of the ``objective`` node."""
+    node = cfg.get("objective") or {}
+    metric, reduce, penalty = node.get("metric", "cost"), node.get("reduce", "median"), node.get("penalty", 1.0e6)
+    if not isinstance(metric, str):
+        raise ConfigError("objective.metric", "the name of a numeric key of metrics.json, e.g. cost", metric)
+    if reduce not in REDUCTIONS:
+        raise ConfigError("objective.reduce", f"one of {list(REDUCTIONS)}", reduce)
+    if not isinstance(penalty, (int, float)) or isinstance(penalty, bool) or not math.isfinite(penalty):
+        raise ConfigError("objective.penalty", "a finite number (optuna's sweeper rejects NaN)", penalty)
+    return metric, REDUCTIONS[reduce], float(penalty)
+
+
+def _penalty(cfg: DictConfig) -> float:
+    try:
+        return _objective_settings(cfg)[2]
+    except ConfigError:
+        return math.nan
+
+
+def _objective(cfg: DictConfig, metrics: dict) -> float:
+    """The configured metric, reduced over the batch; the penalty for a run that is not ok or a missing or
+    non-finite value."""
+    metric, reduce, penalty = _objective_settings(cfg)
+    if metrics["status"] != "ok":
+        return penalty
+    value = metrics.get(metric)
+    numbers = value if isinstance(value, list) else [value]
+    if metric not in metrics or not numbers or not all(
+            item is None or (isinstance(item, (int, float)) and not isinstance(item, bool)) for item in numbers):
+        raise ConfigError("objective.metric", "a numeric key of metrics.json, e.g. cost or final_state_error", metric)
+    if any(item is None for item in numbers):
+        return penalty
+    result = float(reduce(numbers))
+    return result if math.isfinite(result) else penalty
+
+
+def _record_failure(output_dir: Path, message: str, trace: str | None = None) -> None:
+    """A sweep job that raised: its metrics.json (kept, if it had written one) gets status "error" and the message,
+    so the sweep's summary shows the job and why; an unexpected error leaves its traceback in error.txt."""
+    output_dir.mkdir(parents=True, exist_ok=True)
+    if trace is not None:
+        (output_dir / "error.txt").write_text(trace)
+    path = output_dir / "metrics.json"
+    try:
+        metrics = json.loads(path.read_text())
+    except (OSError, ValueError):
+        metrics = {}
+    metrics.update(status="error", message=message)
+    write_metrics(path, metrics)
+
+
 @hydra.main(version_base=None, config_path=CONFIG_DIR, config_name="config")
 def main(cfg: DictConfig) -> float:
-    """Run one experiment. Returns the median cost J over the batch (the objective of a sweeper), NaN on failure."""
+    """Run one experiment. Returns the objective (by default the median cost J over the batch) for a sweeper; a job
+    that fails or diverges returns ``objective.penalty`` and, in a sweep, lets the others go on."""
     hydra_config = HydraConfig.get()
     output_dir = Path(hydra_config.runtime.output_dir)
     in_sweep = hydra_config.mode == RunMode.MULTIRUN
@@ -68,22 +138,31 @@ def main(cfg: DictConfig) -> float:
                     disable=not _progress_enabled(cfg.output.progress),
                     bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} s [{elapsed}<{remaining}]")
     try:
-        metrics, _ = run(cfg, output_dir, progress=progress)
+        _objective_settings(cfg)  # a bad objective node fails before the run, not after it
+        metrics, _ = run(cfg, output_dir, progress=progress, overrides=_overrides(hydra_config.overrides.task))
+        objective = _objective(cfg, metrics)
     except ConfigError as error:
         progress.close()
-        print(f"aac-run: config error: {error}", file=sys.stderr)
-        if in_sweep:
-            log.error("config error: %s", error)
-            return math.nan
-        sys.exit(2)
+        if not in_sweep:
+            print(f"aac-run: config error: {error}", file=sys.stderr)
+            sys.exit(2)
+        log.error("config error: %s", error)
+        _record_failure(output_dir, f"config error: {error}")
+        return _penalty(cfg)
+    except Exception as error:  # noqa: BLE001 - a bug in one job of a sweep must not stop the others
+        progress.close()
+        if not in_sweep:
+            raise
+        message = f"{type(error).__name__}: {error}".strip().splitlines()[0]
+        log.error("job failed: %s (traceback in %s)", message, output_dir / "error.txt")
+        _record_failure(output_dir, message, traceback.format_exc())
+        return _penalty(cfg)
     progress.close()
     text = _summary(metrics, output_dir)
     log.info(text) if in_sweep else print(text)
-    if metrics["status"] != "ok":
-        if not in_sweep:
-            sys.exit(EXIT_CODES[metrics["status"]])
-        return math.nan
-    return statistics.median(metrics["cost"])
+    if metrics["status"] != "ok" and not in_sweep:
+        sys.exit(EXIT_CODES[metrics["status"]])
+    return objective
 
 
 if __name__ == "__main__":

@@ -71,11 +71,13 @@ class ClosedLoop(nn.Module):
         self.policy = policy
         self.register_buffer("x_desired", x_desired)
         self.stack: HistoryStack | None = None
+        self.active: torch.Tensor | None = None  # (B,) runs still integrated; a diverged run is frozen
         self.nfe = 0
 
     def initial_state(self, x0: torch.Tensor) -> State:
         batch = x0.shape[0]
         self.stack = self.estimator.new_stack(batch, self.plant.n)
+        self.active = torch.ones(batch, dtype=torch.bool, device=x0.device)
         self.nfe = 0
         wc, gamma = self.critic.initial_state(batch)
         return State(x0, wc, self.actor.initial_state(batch), gamma, self.estimator.initial_state(batch),
@@ -98,7 +100,13 @@ class ClosedLoop(nn.Module):
 
     def forward(self, t: torch.Tensor, state: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, ...]:
         self.nfe += 1
-        state = State(*state)
+        rates = self.rates(t, State(*state))
+        if self.active is None or self.active.all():
+            return rates
+        return tuple(torch.where(self.active.view(-1, *[1] * (r.ndim - 1)), r, 0.0) for r in rates)
+
+    def rates(self, t: torch.Tensor, state: State) -> tuple[torch.Tensor, ...]:
+        """d/dt of every State entry, for every run."""
         s = self.signals(t, state)
         hidden_rate = self.plant.hidden_derivative(t, state.x, s.u, state.hidden)
         if self.policy is not None:

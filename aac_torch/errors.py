@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Mapping
+
 
 class ConfigError(ValueError):
     """A config value that cannot be used. The CLI prints it on one line and exits with code 2."""
@@ -14,3 +16,14 @@ class ConfigError(ValueError):
         if got is not None:
             message += f", got {got!r}"
         super().__init__(message)
+
+
+def check_gains(prefix: str, positive: Mapping[str, float] | None = None,
+                non_negative: Mapping[str, float] | None = None) -> None:
+    """Raise a ConfigError on ``prefix.name`` for the first gain that is not > 0 (or >= 0: a zero switches off)."""
+    for name, value in (positive or {}).items():
+        if not value > 0:
+            raise ConfigError(f"{prefix}.{name}", "a positive number", value)
+    for name, value in (non_negative or {}).items():
+        if not value >= 0:
+            raise ConfigError(f"{prefix}.{name}", "a non-negative number (zero switches the term off)", value)

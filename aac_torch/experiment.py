@@ -8,14 +8,15 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping
 
 import torch
 from hydra.errors import InstantiationException
-from hydra.utils import instantiate
+from hydra.utils import get_object, instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from aac_torch.closed_loop import ClosedLoop
+from aac_torch.divergence import Limits
 from aac_torch.errors import ConfigError
 from aac_torch.metrics import run_metrics
 from aac_torch.outputs.figures import write_figures
@@ -37,6 +38,7 @@ class Experiment:
     dt_sample: float
     solver: SolverSettings
     camera: PinholeCamera | None = None
+    limits: Limits = Limits()
 
 
 def build_node(cfg: DictConfig, key: str, **kwargs: Any) -> Any:
@@ -114,17 +116,21 @@ def build(cfg: DictConfig) -> Experiment:
 
     plant = build_node(cfg, "plant")
     basis = build_node(cfg, "basis", n_inputs=plant.n)
-    cost = build_node(cfg, "cost", n=plant.n, m=plant.m)
+    # Q(xbar) from a user's node: a class (e.g. an nn.Module) is built with its keys, a function is bound to them
+    state_cost, built = OmegaConf.select(cfg, "cost.Q"), {}
+    if OmegaConf.is_dict(state_cost) and "_target_" in state_cost:
+        try:
+            function = not isinstance(get_object(state_cost._target_), type)
+        except Exception:  # noqa: BLE001 - build_node names the key of a bad _target_
+            function = False
+        built["Q"] = build_node(cfg, "cost.Q", _partial_=function)
+    cost = build_node(cfg, "cost", n=plant.n, m=plant.m, **built)
     critic = build_node(cfg, "critic", basis=basis)
     actor = build_node(cfg, "actor", basis=basis, R=cost.R)
     estimator = build_node(cfg, "estimator", n_params=plant.p)
     probe = build_node(cfg, "probing")
     policy = build_node(cfg, "controller.policy") if cfg.controller.get("policy") is not None else None
     camera = build_node(cfg, "camera") if cfg.get("camera") is not None else None
-    for key, value in [("critic.gamma_c", critic.gamma_c), ("critic.c1", critic.c1), ("critic.c2", critic.c2),
-                       ("critic.gamma", critic.gamma), ("actor.gamma_a2", actor.gamma_a2)]:
-        if not value > 0:
-            raise ConfigError(key, "a positive number", value)
     x0 = _state(cfg, "x0", plant.n, camera)
     x_d = _state(cfg, "x_d", plant.n, camera)
     solver = SolverSettings(method=cfg.solver.method, rtol=float(cfg.solver.rtol), atol=float(cfg.solver.atol),
@@ -133,11 +139,14 @@ def build(cfg: DictConfig) -> Experiment:
     device = torch.device(cfg.device)
     batch_x0 = initial_states(x0, int(cfg.batch.size), float(cfg.batch.spread), int(cfg.seed))
     return Experiment(system=system.to(device), x0=batch_x0.to(device), t_final=float(cfg.t_final),
-                      dt_sample=float(cfg.dt_sample), solver=solver, camera=camera)
+                      dt_sample=float(cfg.dt_sample), solver=solver, camera=camera,
+                      limits=Limits(**{key: float(value) for key, value in cfg.limits.items()}))
 
 
-def run(cfg: DictConfig, output_dir: Path, progress: Any = None) -> tuple[dict, SimulationResult]:
-    """Build, simulate while logging to TensorBoard, then write metrics.json, trajectory.npz and figures/."""
+def run(cfg: DictConfig, output_dir: Path, progress: Any = None,
+        overrides: Mapping[str, Any] | None = None) -> tuple[dict, SimulationResult]:
+    """Build, simulate while logging to TensorBoard, then write metrics.json, trajectory.npz and figures/.
+    ``overrides`` (key -> value: the run's command-line overrides) go with the final metrics to TensorBoard HParams."""
     experiment = build(cfg)
     output_dir.mkdir(parents=True, exist_ok=True)
     callbacks = []
@@ -149,12 +158,14 @@ def run(cfg: DictConfig, output_dir: Path, progress: Any = None) -> tuple[dict, 
         callbacks.append(tensorboard)
     try:
         result = simulate(experiment.system, experiment.x0, experiment.t_final, experiment.dt_sample,
-                          experiment.solver, callbacks=callbacks, progress=progress)
+                          experiment.solver, callbacks=callbacks, progress=progress, limits=experiment.limits)
+        metrics = run_metrics(result, experiment.system, experiment.camera)
+        write_metrics(output_dir / "metrics.json", metrics)
+        if tensorboard is not None:
+            tensorboard.add_hparams(overrides or {}, metrics)
     finally:
         if tensorboard is not None:
             tensorboard.close()
-    metrics = run_metrics(result, experiment.system, experiment.camera)
-    write_metrics(output_dir / "metrics.json", metrics)
     if result.samples:
         write_trajectory(output_dir / "trajectory.npz", result.samples)
         if cfg.output.figures:

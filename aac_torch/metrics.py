@@ -6,6 +6,7 @@ from typing import Any
 
 import torch
 
+from aac_torch.bases.polynomial import PolynomialBasis
 from aac_torch.closed_loop import ClosedLoop
 from aac_torch.outputs.tensorboard import STANDARD_KEYS
 from aac_torch.plants.camera import PinholeCamera
@@ -28,12 +29,42 @@ def image_metrics(samples: dict[str, torch.Tensor], camera: PinholeCamera, x_des
             "first_exit_time": [float(samples["t"][i]) if i >= 0 else None for i in first.tolist()]}
 
 
+def optimal_critic_weights(system: ClosedLoop) -> torch.Tensor | None:
+    """W* (N,): the coefficients of the plant's optimal value xbar^T P xbar on a polynomial basis (P_ii on xi^2,
+    2 P_ij on xixj, 0 on any other term), where the cost is quadratic and the plant knows P; None otherwise, and
+    None where the basis lacks a monomial that V* needs."""
+    basis, cost = system.basis, system.cost
+    if not isinstance(basis, PolynomialBasis) or getattr(cost, "Q", None) is None:
+        return None
+    value_matrix = system.plant.optimal_value_matrix(cost.Q, cost.R)
+    if value_matrix is None:
+        return None
+    rows = [tuple(row) for row in basis.exponents.long().tolist()]
+    if len(set(rows)) != len(rows):  # a repeated term: W* is not unique
+        return None
+    weights = value_matrix.new_zeros(len(rows))
+    n = value_matrix.shape[0]
+    for i in range(n):
+        for j in range(i, n):
+            coefficient = value_matrix[i, i] if i == j else 2 * value_matrix[i, j]
+            exponents = [0] * n
+            exponents[i] += 1
+            exponents[j] += 1
+            if tuple(exponents) in rows:
+                weights[rows.index(tuple(exponents))] = coefficient
+            elif coefficient.abs() > 1e-12 * value_matrix.abs().max():
+                return None
+    return weights
+
+
 def run_metrics(result: SimulationResult, system: ClosedLoop, camera: PinholeCamera | None = None) -> dict[str, Any]:
     """status, t_final, wall_time_s, nfe, and per run: final_state_error, error_ratio (norm of xbar at t_final over
     its norm at 0), theta_hat, theta_true, theta_error, actor_critic_gap, cost, lambda_min, fe_time (the first sample
-    at which finite excitation held, or null), stack_replacements; with a camera also :func:`image_metrics`."""
+    at which finite excitation held, or null), stack_replacements, optimal_critic_weights (W*) and critic_error
+    (see :func:`optimal_critic_weights`; both null where W* is unknown); with a camera also :func:`image_metrics`."""
     metrics: dict[str, Any] = {"status": result.status, "message": result.message, "t_final": result.t_final,
-                               "wall_time_s": result.wall_time_s, "nfe": result.nfe}
+                               "wall_time_s": result.wall_time_s, "nfe": result.nfe,
+                               "run_status": result.run_status, "divergence": result.divergence}
     samples = result.samples
     if not samples:
         return metrics
@@ -54,6 +85,10 @@ def run_metrics(result: SimulationResult, system: ClosedLoop, camera: PinholeCam
         "fe_time": [float(samples["t"][i]) if i >= 0 else None for i in first.tolist()],
         "stack_replacements": _per_run(system.stack.replacements),
     })
+    optimal = optimal_critic_weights(system)  # critic_error: norm(Wc(T) - W*) / norm(W*), null where W* is unknown
+    metrics["optimal_critic_weights"] = None if optimal is None else _per_run(optimal.expand_as(final["Wc"]))
+    metrics["critic_error"] = None if optimal is None else \
+        _per_run((final["Wc"] - optimal).norm(dim=-1) / optimal.norm())
     for key in samples.keys() - STANDARD_KEYS:  # a plant's own signals, e.g. the true inverse depths
         metrics[key] = _per_run(final[key])
     if camera is not None:

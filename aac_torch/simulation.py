@@ -17,6 +17,7 @@ import torch
 from torchdiffeq import odeint
 
 from aac_torch.closed_loop import ClosedLoop, State
+from aac_torch.divergence import Limits
 from aac_torch.errors import ConfigError
 
 SOLVERS = ("dopri5", "dopri8", "bosh3", "fehlberg2", "adaptive_heun", "rk4", "midpoint", "euler", "explicit_adams",
@@ -55,6 +56,12 @@ class SimulationResult:
     nfe: int
     wall_time_s: float
     message: str = ""
+    run_status: list[str] = field(default_factory=list)  # per run: "ok", "diverged" or "interrupted"
+    divergence: list[dict] = field(default_factory=list)  # per diverged run: run, time, quantities
+
+
+class _NothingLeft(Exception):
+    """Every run of the batch has diverged."""
 
 
 def _grid(start: float, stop: float, step: float) -> np.ndarray:
@@ -67,7 +74,8 @@ def sample(system: ClosedLoop, times: torch.Tensor, states: list[State]) -> Samp
     rows: dict[str, list[torch.Tensor]] = {}
     for t, state in zip(times, states):
         s = system.signals(t, state)
-        values = {"x": state.x, "xbar": s.xbar, "u": s.u, "u_hat": s.u_hat, "Wc": state.Wc, "Wa": state.Wa,
+        values = {"x": state.x, "xbar": s.xbar, "u": s.u, "u_hat": s.u_hat, "probe": s.u - s.u_hat,  # as applied
+                  "Wc": state.Wc, "Wa": state.Wa,
                   "theta_hat": state.theta_hat, "value": s.value, "bellman_error": s.delta, "J": state.J,
                   "lambda_min": system.stack.lambda_min,
                   "theta_true": system.plant.true_parameters(state.x, state.hidden),
@@ -79,26 +87,22 @@ def sample(system: ClosedLoop, times: torch.Tensor, states: list[State]) -> Samp
     return out
 
 
-def _first_bad_time(samples: Samples) -> int | None:
-    finite = torch.ones_like(samples["t"], dtype=torch.bool)
-    for key, value in samples.items():
-        if key != "t":
-            finite &= torch.isfinite(value.reshape(value.shape[0], value.shape[1], -1)).all(dim=-1).all(dim=0)
-    bad = torch.nonzero(~finite).flatten()
-    return int(bad[0]) if bad.numel() else None
-
-
 def simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: float = 0.01,
-             solver: SolverSettings | None = None, callbacks: list[Callback] = (), progress: Any = None) -> SimulationResult:
+             solver: SolverSettings | None = None, callbacks: list[Callback] = (), progress: Any = None,
+             limits: Limits | None = None) -> SimulationResult:
     """Integrate the closed loop from x0 (B, n) over [0, t_final].
 
     Args:
         callbacks: called with each segment's samples as soon as they exist (live TensorBoard, progress).
         progress: a tqdm-like object with ``update(seconds)``, or None.
+        limits: the bounds whose crossing (or a non-finite value) makes a run diverge.
 
-    Returns the samples at the ``dt_sample`` grid (run up to the stop where it diverged or was interrupted).
+    A run of a batch that diverges is frozen at the start of the segment in which it did, and the segment is
+    integrated again without it, so the other runs finish as if alone; when no run is left the integration stops.
+    Returns the samples at the ``dt_sample`` grid, up to the stop.
     """
     solver = solver or SolverSettings()
+    limits = limits or Limits()
     if not t_final > 0:
         raise ConfigError("t_final", "a positive horizon in seconds", t_final)
     if not 0 < dt_sample <= t_final:
@@ -113,6 +117,7 @@ def simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: fl
     state = system.initial_state(x0)
     chunks: list[Samples] = []
     status, message, t_reached = "ok", "", 0.0
+    divergence: list[dict] = []
 
     def emit(chunk: Samples) -> None:
         if chunk["t"].numel():
@@ -122,37 +127,68 @@ def simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: fl
 
     started = time.perf_counter()
     try:
-        emit(sample(system, as_times([0.0]), [state]))
+        initial = sample(system, as_times([0.0]), [state])
+        emit(initial)
+        bad, reasons = limits.check(initial)
+        for run in torch.nonzero(bad[:, 0]).flatten().tolist():  # out of bounds from the start: frozen from t = 0
+            divergence.append({"run": run, "time": 0.0, "quantities": reasons[run]})
+        system.active &= ~bad[:, 0]
+        if not system.active.any():
+            raise _NothingLeft
         for a, b in zip(boundaries[:-1], boundaries[1:]):
             recording = bool(np.isin(b, recording_times))
             record_at = b - offsets.max()  # the stencil ends at b, inside this segment
             stencil_times = np.round(record_at + offsets, _TIME_DECIMALS) if recording else np.empty(0)
             in_segment = sample_times[(sample_times > a) & (sample_times <= b)]
             request = np.unique(np.concatenate([[a, b], in_segment, stencil_times]))
-            solution = odeint(system, tuple(state), as_times(request), method=solver.method, rtol=solver.rtol,
-                              atol=solver.atol, options=dict(solver.options or {}))
-            index = {t: i for i, t in enumerate(request.tolist())}
-            states_at = lambda ts: [State(*(part[index[t]] for part in solution)) for t in ts.tolist()]  # noqa: E731
-            chunk = sample(system, as_times(in_segment), states_at(in_segment)) if in_segment.size else None
-            bad = _first_bad_time(chunk) if chunk is not None else None
-            if chunk is not None:
-                emit({k: v[:bad] if k == "t" else v[:, :bad] for k, v in chunk.items()})
-            (state,) = states_at(np.array([b]))
-            if bad is not None or not all(torch.isfinite(part).all() for part in state):
-                status, message = "diverged", f"a non-finite value between t = {a:.6g} s and {b:.6g} s"
+            while True:  # once, or again after freezing runs that diverged in this segment
+                solution = odeint(system, tuple(state), as_times(request), method=solver.method, rtol=solver.rtol,
+                                  atol=solver.atol, options=dict(solver.options or {}))
+                index = {t: i for i, t in enumerate(request.tolist())}
+                states_at = lambda ts: [State(*(part[index[t]] for part in solution)) for t in ts]  # noqa: E731
+                checked = np.append(in_segment, b) if b not in in_segment else in_segment
+                chunk = sample(system, as_times(checked), states_at(checked.tolist()))
+                bad, reasons = limits.check(chunk)
+                newly = bad.any(dim=1) & system.active
+                if not newly.any():
+                    break
+                first = bad.float().argmax(dim=1)
+                for run in torch.nonzero(newly).flatten().tolist():
+                    divergence.append({"run": run, "time": float(checked[first[run]]), "quantities": reasons[run]})
+                if not (system.active & ~newly).any():
+                    break
+                system.active &= ~newly
+            if newly.any():  # no run left: keep the samples before the first bad one and stop
+                stop = int(first[newly].min())
+                emit({k: v[:stop] if k == "t" else v[:, :stop] for k, v in chunk.items()})
+                status = "diverged"
                 break
+            emit({k: v[:in_segment.size] if k == "t" else v[:, :in_segment.size] for k, v in chunk.items()})
+            (state,) = states_at([b])
             t_reached = float(b)
             if recording:
-                system.record(float(record_at), states_at(stencil_times))
+                system.record(float(record_at), states_at(stencil_times.tolist()))
             if progress is not None:
                 progress.update(float(b - a))
+    except _NothingLeft:
+        pass
     except KeyboardInterrupt:
         status, message = "interrupted", f"interrupted after t = {t_reached:.6g} s"
     except AssertionError as error:  # torchdiffeq's step-size underflow or max_num_steps: a stiff blow-up
         if not any(text in str(error) for text in ("underflow in dt", "max_num_steps")):
             raise
         status, message = "diverged", f"the solver stalled after t = {t_reached:.6g} s ({error})"
+        divergence += [{"run": run, "time": t_reached, "quantities": ["solver stalled"]}
+                       for run in torch.nonzero(system.active).flatten().tolist()]
+    run_status = [status if status == "interrupted" else "ok"] * x0.shape[0]
+    for event in divergence:
+        run_status[event["run"]] = "diverged"
+    if divergence:
+        status = "diverged" if status != "interrupted" else status
+        message = message or "; ".join(f"run {e['run']} at t = {e['time']:.6g} s: {', '.join(e['quantities'])}"
+                                       for e in divergence[:5]) + (" ..." if len(divergence) > 5 else "")
     samples = {key: torch.cat([c[key] for c in chunks], dim=0 if key == "t" else 1) for key in chunks[0]} \
         if chunks else {}
     return SimulationResult(samples=samples, final_state=state, status=status, t_final=t_reached, nfe=system.nfe,
-                            wall_time_s=time.perf_counter() - started, message=message)
+                            wall_time_s=time.perf_counter() - started, message=message, run_status=run_status,
+                            divergence=divergence)

@@ -9,6 +9,7 @@ defaults:
   - controller: aac
   - _self_
   - experiment: wmr_paper
+  - hparams_search: null   # a gain search, e.g. aac-run -m hparams_search=wmr_optuna (conf/hparams_search/)
 
 seed: 0              # seeds torch and the batch spread
 dtype: float64
@@ -21,10 +22,12 @@ camera: null         # a camera model (image-based experiments): then x0_pixels 
 x0_pixels: null      # initial image points, (N, 2) pixels
 x_d_pixels: null     # desired image points, (N, 2) pixels
 
-cost:                # r = xbar^T Q xbar + u^T R u: a number s means s I, a list the diagonal, a nested list the matrix
-  _target_: aac_torch.learning.QuadraticCost
-  Q: 1.0
-  R: 1.0
+cost:                # r = Q(xbar) + u^T R u (eq:localCost)
+  _target_: aac_torch.learning.Cost
+  Q: 1.0             # quadratic xbar^T Q xbar: a number s means s I, a list the diagonal, a nested list the matrix;
+                     # or any positive definite function, a node {_target_: mymodule.my_cost, ...}: a function is
+                     # called as f(xbar, **other keys), a class (e.g. an nn.Module) built with them; (B, n) -> (B,)
+  R: 1.0             # symmetric positive definite, in the matrix forms of Q
 
 critic:
   _target_: aac_torch.learning.Critic
@@ -46,6 +49,11 @@ batch:
   size: 1            # B runs integrated as one system
   spread: 0.1        # runs 1..B-1 start at x0 + spread * U(-1, 1) per component (seeded); run 0 at x0
 
+limits:              # a run whose norm crosses one of these (or that turns non-finite) diverges; in a batch it is
+  state: 1.0e6       # frozen and the others go on
+  weights: 1.0e6     # ||Wc||, ||Wa||
+  theta_hat: 1.0e6
+
 output:
   tensorboard: true
   figures: true
@@ -53,11 +61,17 @@ output:
   tb_every: 1        # log every k-th sample to TensorBoard
   histogram_every: 100   # histograms of Wc and Wa every k-th sample
 
+objective:           # what the app returns to a sweeper (hydra/sweeper=optuna minimizes it)
+  metric: cost       # a numeric key of metrics.json: cost, final_state_error, theta_error, error_ratio, ...
+  reduce: median     # over the batch: median, mean, min or max
+  penalty: 1.0e6     # returned by a job that fails or diverges (finite: optuna's sweeper rejects NaN)
+
 hydra:
   run:
-    dir: runs/${now:%Y-%m-%d}/${now:%H-%M-%S}
+    dir: ${aac_unique_dir:runs/${now:%Y-%m-%d}/${now:%H-%M-%S}}   # a second run in the same second gets _1
   sweep:
     dir: runs/multirun/${now:%Y-%m-%d_%H-%M-%S}
-    subdir: ${hydra.job.override_dirname}
+    # the job number keeps folders distinct when two jobs draw the same values (a sampler may)
+    subdir: ${hydra.job.num}_${hydra.job.override_dirname}
   job:
     chdir: false

@@ -8,6 +8,7 @@ import torch
 from torch import nn
 
 from aac_torch.bases.base import Basis
+from aac_torch.errors import check_gains
 from aac_torch.learning.critic import broadcast_weights
 from aac_torch.learning.projection import project_ball
 
@@ -30,6 +31,8 @@ class Actor(nn.Module):
         self.basis = basis
         self.gamma_a, self.gamma_a2 = float(gamma_a), float(gamma_a2)
         self.weight_bound = float(weight_bound)
+        check_gains("actor", positive={"gamma_a2": self.gamma_a2, "weight_bound": self.weight_bound},
+                    non_negative={"gamma_a": self.gamma_a})
         self.register_buffer("R_inv", torch.linalg.inv(R))
         self.register_buffer("initial_weights", broadcast_weights(initial_weights, basis.n_features, "actor.initial_weights"))
 

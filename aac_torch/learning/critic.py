@@ -8,7 +8,7 @@ import torch
 from torch import nn
 
 from aac_torch.bases.base import Basis
-from aac_torch.errors import ConfigError
+from aac_torch.errors import ConfigError, check_gains
 from aac_torch.learning.projection import project_ball
 
 
@@ -20,6 +20,19 @@ def broadcast_weights(value: float | Sequence[float], size: int, key: str) -> to
     if weights.shape != (size,):
         raise ConfigError(key, f"a number or a list of {size} weights (the basis has {size} features)", value)
     return weights
+
+
+def check_vanishes_at_goal(basis: Basis, tolerance: float = 1e-10) -> None:
+    """A value basis must give phi(0) = 0 and phi'(0) = 0, so that V_hat(0) = 0 and u_hat(0) = 0 at the goal for any
+    weights (eq:ApproxValueControl); a constant or linear feature would leave a bias or a push at the goal."""
+    buffer = next((b for b in basis.buffers() if b.is_floating_point()), None)  # the basis's dtype and device
+    zero = torch.zeros(1, basis.n_inputs, dtype=torch.get_default_dtype() if buffer is None else buffer.dtype,
+                       device=None if buffer is None else buffer.device)
+    phi, jac = basis.features_and_jacobian(zero)
+    worst = max(phi.abs().max().item(), jac.abs().max().item())
+    if not worst <= tolerance:
+        raise ConfigError("basis", "features that vanish with their Jacobian at the goal, phi(0) = 0 and phi'(0) = 0",
+                          f"max |phi(0)|, |phi'(0)| = {worst:.3g}")
 
 
 class Critic(nn.Module):
@@ -42,6 +55,9 @@ class Critic(nn.Module):
         self.gamma_c, self.c1, self.c2 = float(gamma_c), float(c1), float(c2)
         self.gamma = self.gamma_c if gamma is None else float(gamma)
         self.weight_bound = float(weight_bound)
+        check_gains("critic", positive={"gamma_c": self.gamma_c, "c2": self.c2, "gamma": self.gamma,
+                                        "weight_bound": self.weight_bound}, non_negative={"c1": self.c1})
+        check_vanishes_at_goal(basis)
         self.register_buffer("initial_weights", broadcast_weights(initial_weights, basis.n_features, "critic.initial_weights"))
 
     def initial_state(self, batch_size: int) -> tuple[torch.Tensor, torch.Tensor]:

@@ -7,7 +7,7 @@ from typing import Sequence
 import torch
 from torch import nn
 
-from aac_torch.errors import ConfigError
+from aac_torch.errors import ConfigError, check_gains
 from aac_torch.learning.derivatives import STENCILS
 from aac_torch.learning.history_stack import HistoryStack
 from aac_torch.learning.projection import project_box
@@ -52,12 +52,9 @@ class ConcurrentLearningEstimator(nn.Module):
         super().__init__()
         if derivative not in STENCILS:
             raise ConfigError("estimator.derivative", f"one of {sorted(STENCILS)}", derivative)
-        for key, value in [("gamma_theta", gamma_theta), ("dt_stack", dt_stack), ("derivative_step", derivative_step)]:
-            if not value > 0:
-                raise ConfigError(f"estimator.{key}", "a positive number", value)
-        for key, value in [("k_cl", k_cl), ("sigma2", sigma2), ("fe_threshold", fe_threshold)]:
-            if not value >= 0:
-                raise ConfigError(f"estimator.{key}", "a non-negative number", value)
+        check_gains("estimator", positive={"gamma_theta": gamma_theta, "dt_stack": dt_stack,
+                                           "derivative_step": derivative_step, "projection_band": projection_band},
+                    non_negative={"k_cl": k_cl, "sigma2": sigma2, "fe_threshold": fe_threshold})
         if int(stack_size) < 1:
             raise ConfigError("estimator.stack_size", "a positive integer", stack_size)
         self.p = n_params
@@ -74,6 +71,9 @@ class ConcurrentLearningEstimator(nn.Module):
         start = _per_parameter(theta_hat0, n_params, "estimator.theta_hat0")
         if not (lower < upper).all():
             raise ConfigError("estimator.theta_min", "bounds below estimator.theta_max", lower.tolist())
+        if ((lower <= 0) & (upper >= 0)).any():  # proj keeps theta_hat away from zero, where g loses rank
+            raise ConfigError("estimator.theta_min", "a box that excludes zero in every component (with "
+                              "estimator.theta_max)", lower.tolist())
         if not ((lower <= start) & (start <= upper)).all():
             raise ConfigError("estimator.theta_hat0", f"values inside [{lower.tolist()}, {upper.tolist()}]",
                               start.tolist())

@@ -1,0 +1,37 @@
+"""Divergence of a run: a non-finite value, or a state, weight or estimate beyond its configured bound."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from aac_torch.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Bounds on norms that a sane run stays within; crossing one ends that run as diverged."""
+
+    state: float = 1e6  # ||x||
+    weights: float = 1e6  # ||Wc|| and ||Wa||
+    theta_hat: float = 1e6  # ||theta_hat||
+
+    def __post_init__(self):
+        for key in ("state", "weights", "theta_hat"):
+            if not getattr(self, key) > 0:
+                raise ConfigError(f"limits.{key}", "a positive bound", getattr(self, key))
+
+    def check(self, samples: dict[str, torch.Tensor]) -> tuple[torch.Tensor, list[list[str]]]:
+        """samples (B, S, ...) -> (bad (B, S) bool, per run the quantities that went wrong at its first bad sample)."""
+        batch, steps = samples["x"].shape[:2]
+        problems: dict[str, torch.Tensor] = {}
+        for key, value in samples.items():
+            if key != "t":
+                problems[f"non-finite {key}"] = ~torch.isfinite(value.reshape(batch, steps, -1)).all(dim=-1)
+        for key, bound in (("x", self.state), ("Wc", self.weights), ("Wa", self.weights), ("theta_hat", self.theta_hat)):
+            problems[f"|{key}| > {bound:g}"] = samples[key].norm(dim=-1) > bound  # NaN compares False
+        bad = torch.stack(list(problems.values())).any(dim=0)
+        first = bad.float().argmax(dim=1)
+        reasons = [[name for name, mask in problems.items() if mask[run, first[run]]] for run in range(batch)]
+        return bad, reasons

@@ -1,0 +1,39 @@
+"""Bad input through the real CLI: exit code 2, one line on stderr that names the key, never a traceback."""
+
+import pytest
+
+BAD_INPUTS = [
+    (["cost.R=[[1,0],[0,-1]]"], "cost.R", "positive definite"),
+    (["cost.R=[[1,2],[0,1]]"], "cost.R", "symmetric"),
+    (["cost.Q=[1,-1,1]"], "cost.Q", "positive semidefinite"),
+    (["x0=[1,2]"], "x0", "3 finite numbers"),
+    (["x_d=[0,0,0,0]"], "x_d", "3 finite numbers"),
+    (["estimator.theta_hat0=[1,2,3]"], "estimator.theta_hat0", "2 values"),
+    (["estimator.theta_min=[1,1,1]"], "estimator.theta_min", "2 values"),
+    (["estimator.theta_hat0=[50,1]"], "estimator.theta_hat0", "inside"),
+    (["estimator.theta_min=[-1,0.1]"], "estimator.theta_min", "excludes zero"),
+    (["critic.initial_weights=[1,2,3]"], "critic.initial_weights", "6 weights"),
+    (["actor.initial_weights=[1,2]"], "actor.initial_weights", "6 weights"),
+    (["critic.gamma_c=0"], "critic.gamma_c", "positive"),
+    (["actor.gamma_a2=-1"], "actor.gamma_a2", "positive"),
+    (["estimator.gamma_theta=0"], "estimator.gamma_theta", "positive"),
+    (["t_final=0"], "t_final", "positive"),
+    (["estimator.stack_size=0"], "estimator.stack_size", "positive"),
+    (["estimator.derivative_step=-1e-3"], "estimator.derivative_step", "positive"),
+    (["solver.rtol=0"], "solver.rtol", "positive"),
+    (["solver.method=leapfrog"], "solver.method", "one of"),
+    (["batch.size=0"], "batch.size", "positive"),
+    (["experiment=ibvs_paper", "x0_pixels=[[50,50],[100,50],[100,100],[50,1200]]"], "x0_pixels", "inside"),
+    (["experiment=ibvs_paper", "plant.inverse_depth=-0.5"], "plant.inverse_depth", "positive"),
+    (["experiment=ibvs_paper", "plant.depth_model=elastic"], "plant.depth_model", "one of"),
+]
+
+
+@pytest.mark.parametrize("overrides, key, expected", BAD_INPUTS, ids=[case[1] + ":" + case[0][-1] for case in BAD_INPUTS])
+def test_bad_input_is_one_line_naming_the_key(aac_run, overrides, key, expected):
+    run = aac_run(*overrides)
+    assert run.returncode == 2, run.stdout + run.stderr
+    assert "Traceback" not in run.stdout + run.stderr
+    lines = [line for line in run.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, run.stderr
+    assert f"{key}: expected" in lines[0] and expected in lines[0], lines[0]

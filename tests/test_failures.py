@@ -1,0 +1,90 @@
+"""Divergence, interruption and repeatability through the real CLI: partial outputs are kept and complete."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+BLOW_UP = ["estimator.k_cl=0", "critic.initial_weights=-5", "actor.initial_weights=-10", "limits.state=100"]
+
+
+def test_a_diverging_run_keeps_its_partial_outputs(aac_run):
+    run = aac_run(*BLOW_UP)
+    assert run.returncode == 3, run.stderr
+    metrics = run.metrics()
+    assert metrics["status"] == "diverged" and metrics["run_status"] == ["diverged"]
+    (event,) = metrics["divergence"]
+    assert event["run"] == 0 and 0 < event["time"] < 20 and event["quantities"] == ["|x| > 100"]
+    folder = run.run_dir()
+    trajectory = np.load(folder / "trajectory.npz")
+    assert trajectory["t"][-1] < event["time"] <= trajectory["t"][-1] + 0.01 + 1e-9
+    assert np.linalg.norm(trajectory["x"][0, -1]) <= 100 < np.linalg.norm(trajectory["x"][0, -1]) * 1.5
+    assert (folder / "figures" / "regulation_errors.png").exists()
+    steps = EventAccumulator(str(folder / "tb")).Reload().Scalars("state/xbar_norm")
+    assert steps[-1].step == round(trajectory["t"][-1] * 1000)
+
+
+def test_one_diverging_member_does_not_spoil_the_batch(aac_run):
+    # x0 has norm 2.94; with spread 0.5 some runs start beyond 3.1 and are frozen at once
+    batch = aac_run("limits.state=3.1", "batch.size=4", "batch.spread=0.5", "seed=1", "output.figures=false")
+    assert batch.returncode == 3, batch.stderr
+    metrics = batch.metrics()
+    statuses = metrics["run_status"]
+    assert "diverged" in statuses and statuses[0] == "ok"
+    assert {e["run"] for e in metrics["divergence"]} == {i for i, s in enumerate(statuses) if s == "diverged"}
+    for run, status in enumerate(statuses):
+        if status == "ok":
+            assert metrics["final_state_error"][run] <= 0.2
+            assert abs(metrics["theta_hat"][run][0] - 1.5) <= 0.015
+
+
+def test_the_batch_survivor_matches_its_run_alone(aac_run):
+    batch = aac_run("limits.state=3.1", "batch.size=4", "batch.spread=0.5", "seed=1", "output.figures=false",
+                    "output.tensorboard=false")
+    alone = aac_run("output.figures=false", "output.tensorboard=false")
+    assert alone.returncode == 0
+    batch_dir, alone_dir = sorted(p.parent for p in (batch.cwd / "runs").glob("*/*/.hydra"))[-2:]
+    x_batch = np.load(batch_dir / "trajectory.npz")["x"][0]
+    x_alone = np.load(alone_dir / "trajectory.npz")["x"][0]
+    # the adaptive step is shared across the batch, so run 0 agrees with its run alone to the tolerance
+    assert np.abs(x_batch - x_alone).max() < 1e-5
+
+
+def test_sigint_ends_the_run_cleanly_with_partial_outputs(tmp_path):
+    process = subprocess.Popen([sys.executable, "-m", "aac_torch", "t_final=1000", "output.figures=true"],
+                               cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not list(tmp_path.glob("runs/*/*/tb/events.*")) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    time.sleep(3)  # well into the integration
+    process.send_signal(signal.SIGINT)
+    stdout, stderr = process.communicate(timeout=120)
+    assert process.returncode == 130, stderr
+    assert "Traceback" not in stderr
+    folder = next(tmp_path.glob("runs/*/*"))
+    metrics = json.loads((folder / "metrics.json").read_text())
+    assert metrics["status"] == "interrupted" and 0 < metrics["t_final"] < 1000
+    trajectory = np.load(folder / "trajectory.npz")
+    assert trajectory["t"][-1] == pytest.approx(metrics["t_final"])
+    assert (folder / "figures" / "parameters.png").exists()
+
+
+def test_same_config_and_seed_give_identical_outputs(aac_run):
+    first = aac_run("batch.size=3", "t_final=3", "output.figures=false", "output.tensorboard=false")
+    second = aac_run("batch.size=3", "t_final=3", "output.figures=false", "output.tensorboard=false")
+    assert first.returncode == second.returncode == 0
+    a, b = sorted(p.parent for p in (first.cwd / "runs").glob("*/*/.hydra"))
+    assert a != b  # two folders, neither overwritten
+    metrics_a, metrics_b = (json.loads((d / "metrics.json").read_text()) for d in (a, b))
+    for key in metrics_a:
+        if key != "wall_time_s":
+            assert metrics_a[key] == metrics_b[key], key
+    arrays_a, arrays_b = np.load(a / "trajectory.npz"), np.load(b / "trajectory.npz")
+    assert arrays_a.files == arrays_b.files
+    for key in arrays_a.files:
+        np.testing.assert_array_equal(arrays_a[key], arrays_b[key], err_msg=key)
