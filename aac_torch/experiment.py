@@ -84,6 +84,14 @@ def _state(cfg: DictConfig, key: str, size: int, camera: PinholeCamera | None) -
     return camera.features_from_pixels(points)
 
 
+def _integer(cfg: DictConfig, key: str, minimum: int | None = None) -> int:
+    value = OmegaConf.select(cfg, key)
+    if isinstance(value, bool) or not isinstance(value, int) or (minimum is not None and value < minimum):
+        expected = "an integer" + ("" if minimum is None else f" >= {minimum}")
+        raise ConfigError(key, expected, value)
+    return value
+
+
 def _vector(cfg: DictConfig, key: str, size: int) -> torch.Tensor:
     value = OmegaConf.select(cfg, key)
     try:
@@ -108,9 +116,11 @@ def build(cfg: DictConfig) -> Experiment:
     if cfg.dtype not in DTYPES:
         raise ConfigError("dtype", f"one of {list(DTYPES)}", cfg.dtype)
     torch.set_default_dtype(DTYPES[cfg.dtype])
-    torch.manual_seed(int(cfg.seed))
-    if int(cfg.batch.size) < 1:
-        raise ConfigError("batch.size", "a positive integer", cfg.batch.size)
+    torch.manual_seed(_integer(cfg, "seed"))
+    threads = _integer(cfg, "threads", minimum=0)
+    if threads:  # the laws work on small tensors, where intra-op threads cost more than they give
+        torch.set_num_threads(threads)
+    batch_size = _integer(cfg, "batch.size", minimum=1)
     if not float(cfg.batch.spread) >= 0:
         raise ConfigError("batch.spread", "a non-negative number", cfg.batch.spread)
 
@@ -137,7 +147,7 @@ def build(cfg: DictConfig) -> Experiment:
                             options=OmegaConf.to_container(cfg.solver.options) if cfg.solver.options else {})
     system = ClosedLoop(plant, basis, cost, critic, actor, estimator, probe, x_d, policy=policy)
     device = torch.device(cfg.device)
-    batch_x0 = initial_states(x0, int(cfg.batch.size), float(cfg.batch.spread), int(cfg.seed))
+    batch_x0 = initial_states(x0, batch_size, float(cfg.batch.spread), cfg.seed)
     return Experiment(system=system.to(device), x0=batch_x0.to(device), t_final=float(cfg.t_final),
                       dt_sample=float(cfg.dt_sample), solver=solver, camera=camera,
                       limits=Limits(**{key: float(value) for key, value in cfg.limits.items()}))
@@ -152,8 +162,8 @@ def run(cfg: DictConfig, output_dir: Path, progress: Any = None,
     callbacks = []
     tensorboard = None
     if cfg.output.tensorboard:
-        tensorboard = TensorBoardLogger(output_dir / "tb", every=int(cfg.output.tb_every),
-                                        histogram_every=int(cfg.output.histogram_every))
+        tensorboard = TensorBoardLogger(output_dir / "tb", every=_integer(cfg, "output.tb_every", minimum=1),
+                                        histogram_every=_integer(cfg, "output.histogram_every", minimum=1))
         tensorboard.add_config(OmegaConf.to_yaml(cfg, resolve=True))
         callbacks.append(tensorboard)
     try:

@@ -22,7 +22,7 @@ BAD_INPUTS = [
     (["estimator.derivative_step=-1e-3"], "estimator.derivative_step", "positive"),
     (["solver.rtol=0"], "solver.rtol", "positive"),
     (["solver.method=leapfrog"], "solver.method", "one of"),
-    (["batch.size=0"], "batch.size", "positive"),
+    (["batch.size=0"], "batch.size", "integer >= 1"),
     (["experiment=ibvs_paper", "x0_pixels=[[50,50],[100,50],[100,100],[50,1200]]"], "x0_pixels", "inside"),
     (["experiment=ibvs_paper", "plant.inverse_depth=-0.5"], "plant.inverse_depth", "positive"),
     (["experiment=ibvs_paper", "plant.depth_model=elastic"], "plant.depth_model", "one of"),
