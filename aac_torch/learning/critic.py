@@ -8,18 +8,14 @@ import torch
 from torch import nn
 
 from aac_torch.bases.base import Basis
+from aac_torch.config_values import broadcast_vector
 from aac_torch.errors import ConfigError, check_gains
 from aac_torch.learning.projection import project_ball
 
 
 def broadcast_weights(value: float | Sequence[float], size: int, key: str) -> torch.Tensor:
     """Weights from config: a scalar broadcast to ``size`` entries, or an explicit list of that length."""
-    weights = torch.as_tensor(value, dtype=torch.get_default_dtype())
-    if weights.ndim == 0:
-        weights = weights.expand(size).clone()
-    if weights.shape != (size,):
-        raise ConfigError(key, f"a number or a list of {size} weights (the basis has {size} features)", value)
-    return weights
+    return broadcast_vector(value, size, key, f"weights (the basis has {size} features)")
 
 
 def check_vanishes_at_goal(basis: Basis, tolerance: float = 1e-10) -> None:

@@ -7,6 +7,7 @@ from typing import Sequence
 import torch
 from torch import nn
 
+from aac_torch.config_values import broadcast_vector
 from aac_torch.errors import ConfigError, check_gains
 from aac_torch.learning.derivatives import STENCILS
 from aac_torch.learning.history_stack import HistoryStack
@@ -14,12 +15,7 @@ from aac_torch.learning.projection import project_box
 
 
 def _per_parameter(value: float | Sequence[float], p: int, key: str) -> torch.Tensor:
-    tensor = torch.as_tensor(value, dtype=torch.get_default_dtype())
-    if tensor.ndim == 0:
-        tensor = tensor.expand(p).clone()
-    if tensor.shape != (p,):
-        raise ConfigError(key, f"a number or a list of {p} values (the plant has {p} parameters)", value)
-    return tensor
+    return broadcast_vector(value, p, key, f"values (the plant has {p} parameters)")
 
 
 class ConcurrentLearningEstimator(nn.Module):

@@ -1,0 +1,23 @@
+"""Config values turned into tensors, with errors that name the key."""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+
+from aac_torch.errors import ConfigError
+
+
+def broadcast_vector(value: float | Sequence[float], size: int, key: str, what: str) -> torch.Tensor:
+    """A scalar broadcast to ``size`` entries, or an explicit list of that length; ``what`` says what the entries are
+    for the error message, e.g. "weights (the basis has 6 features)"."""
+    try:
+        vector = torch.as_tensor(value, dtype=torch.get_default_dtype())
+    except (TypeError, ValueError):
+        raise ConfigError(key, f"a number or a list of {size} {what}", value) from None
+    if vector.ndim == 0:
+        vector = vector.expand(size).clone()
+    if vector.shape != (size,):
+        raise ConfigError(key, f"a number or a list of {size} {what}", value)
+    return vector
