@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import signal
 import statistics
 import sys
@@ -159,7 +160,13 @@ def main(cfg: DictConfig) -> float:
         return _penalty(cfg)
     progress.close()
     text = _summary(metrics, output_dir)
-    log.info(text) if in_sweep else print(text)
+    if in_sweep:
+        log.info(text)
+    else:
+        try:
+            print(text, flush=True)
+        except BrokenPipeError:  # `aac-run | head`: the reader left; the outputs are written already
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # as the Python docs advise
     if metrics["status"] != "ok" and not in_sweep:
         sys.exit(EXIT_CODES[metrics["status"]])
     return objective
