@@ -103,6 +103,16 @@ def _vector(cfg: DictConfig, key: str, size: int) -> torch.Tensor:
     return vector
 
 
+def _limits(cfg: DictConfig) -> Limits:
+    known = Limits.__dataclass_fields__
+    for key, value in cfg.limits.items():
+        if key not in known:
+            raise ConfigError(f"limits.{key}", f"a key among {list(known)}", key)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"limits.{key}", "a number", value)
+    return Limits(**{key: float(value) for key, value in cfg.limits.items()})
+
+
 def initial_states(x0: torch.Tensor, size: int, spread: float, seed: int) -> torch.Tensor:
     """B initial states: run 0 at x0, the others at x0 + spread * U(-1, 1) per component, from a seeded generator."""
     generator = torch.Generator().manual_seed(seed)
@@ -150,7 +160,7 @@ def build(cfg: DictConfig) -> Experiment:
     batch_x0 = initial_states(x0, batch_size, float(cfg.batch.spread), cfg.seed)
     return Experiment(system=system.to(device), x0=batch_x0.to(device), t_final=float(cfg.t_final),
                       dt_sample=float(cfg.dt_sample), solver=solver, camera=camera,
-                      limits=Limits(**{key: float(value) for key, value in cfg.limits.items()}))
+                      limits=_limits(cfg))
 
 
 def run(cfg: DictConfig, output_dir: Path, progress: Any = None,
