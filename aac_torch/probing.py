@@ -12,7 +12,12 @@ from aac_torch.errors import ConfigError
 
 
 class Probe(nn.Module):
-    """A probing signal: forward(t, batch_size, m) -> (B, m), added to u_hat before it reaches the plant."""
+    """A probing signal: forward(t, batch_size, m) -> (B, m), added to u_hat before it reaches the plant.
+
+    ``t`` is either a 0-d tensor, one time for every row (the solver's), or a (batch_size,) tensor, one time per row
+    (the sampling evaluates many instants of a batch as one stack of rows); row i of the result is the signal at its
+    own time. A subclass must accept both.
+    """
 
     def forward(self, t: torch.Tensor, batch_size: int, m: int) -> torch.Tensor:
         raise NotImplementedError
@@ -37,14 +42,25 @@ class PaperProbe(Probe):
         self.amplitude, self.decay = float(amplitude), float(decay)
 
     def signal(self, t: torch.Tensor) -> torch.Tensor:
+        """The signal at every entry of t (any shape)."""
         shape = (torch.sin(math.pi * t / 5) ** 2 * torch.cos(math.pi * t / 2)
                  + torch.sin(2 * math.pi * t / 3) ** 2 * torch.cos(0.1 * t)
                  + torch.sin(-1.2 * torch.exp(-0.01 * t)) ** 2 * torch.cos(0.5 * t)
                  + torch.sin(torch.exp(-0.1 * t)) ** 5)
         return self.amplitude * torch.exp(-self.decay * t) * shape
 
+    def value(self, t: float) -> float:
+        """The signal at one time, in Python floats: the solver's 0-d time costs a dozen tensor ops otherwise."""
+        shape = (math.sin(math.pi * t / 5) ** 2 * math.cos(math.pi * t / 2)
+                 + math.sin(2 * math.pi * t / 3) ** 2 * math.cos(0.1 * t)
+                 + math.sin(-1.2 * math.exp(-0.01 * t)) ** 2 * math.cos(0.5 * t)
+                 + math.sin(math.exp(-0.1 * t)) ** 5)
+        return self.amplitude * math.exp(-self.decay * t) * shape
+
     def forward(self, t: torch.Tensor, batch_size: int, m: int) -> torch.Tensor:
-        return self.signal(t).expand(batch_size, m)
+        if t.ndim == 0:
+            return t.new_full((batch_size, m), self.value(float(t)))
+        return self.signal(t)[:, None].expand(batch_size, m)
 
     def extra_repr(self) -> str:
         return f"amplitude={self.amplitude}, decay={self.decay}"
@@ -99,11 +115,13 @@ class SinesProbe(Probe):
         self.t_off = None if t_off is None else float(t_off)
 
     def signal(self, t: torch.Tensor) -> torch.Tensor:
-        """(channels,) at time t: one row per channel, or one row shared by every channel."""
-        sines = self.amplitudes * torch.sin(self.frequencies * t + self.phases)
-        value = torch.exp(-self.decay * t) * sines.sum(dim=-1)
+        """(channels,) at a 0-d time t, (R, channels) at R times t (R,): one column per channel, or one column shared
+        by every channel."""
+        times = t[..., None, None]  # against the (channels, sines) tables
+        sines = self.amplitudes * torch.sin(self.frequencies * times + self.phases)
+        value = torch.exp(-self.decay * times[..., 0]) * sines.sum(dim=-1)
         if self.t_off is not None:
-            value = torch.where(t < self.t_off, value, torch.zeros_like(value))
+            value = torch.where(times[..., 0] < self.t_off, value, torch.zeros_like(value))
         return value
 
     def forward(self, t: torch.Tensor, batch_size: int, m: int) -> torch.Tensor:
@@ -111,7 +129,7 @@ class SinesProbe(Probe):
         if channels not in (1, m):
             raise ConfigError("probing.amplitudes", f"one row of sines per input channel (the plant has {m})",
                               channels)
-        return self.signal(t).expand(batch_size, m)
+        return self.signal(t).expand(batch_size, m)  # (channels,) or (B, channels), channels 1 or m
 
     def extra_repr(self) -> str:
         return f"channels={self.amplitudes.shape[0]}, sines={self.amplitudes.shape[1]}, decay={self.decay}, " \

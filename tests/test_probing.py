@@ -12,7 +12,7 @@ from aac_torch.cli import CONFIG_DIR
 from aac_torch.errors import ConfigError
 from aac_torch.experiment import build
 from aac_torch.outputs.tensorboard import TensorBoardLogger
-from aac_torch.probing import NoProbe, SinesProbe
+from aac_torch.probing import NoProbe, PaperProbe, SinesProbe
 from aac_torch.simulation import simulate
 
 AMPLITUDES = [[0.5, 0.2], [0.3, 0.0]]
@@ -60,6 +60,43 @@ def test_switch_off_at_t_off():
     assert before.abs().max() > 0.1
     for t in [40.0, 40.5, 100.0]:
         assert torch.equal(probe(torch.tensor(t), 2, 2), torch.zeros(2, 2))
+
+
+def paper_formula(t, amplitude=0.01, decay=1.0):
+    """The paper's probe in plain floats, written out once more."""
+    return amplitude * math.exp(-decay * t) * (
+        math.sin(math.pi * t / 5) ** 2 * math.cos(math.pi * t / 2) + math.sin(2 * math.pi * t / 3) ** 2 * math.cos(0.1 * t)
+        + math.sin(-1.2 * math.exp(-0.01 * t)) ** 2 * math.cos(0.5 * t) + math.sin(math.exp(-0.1 * t)) ** 5)
+
+
+@pytest.mark.parametrize("t", [0.0, 0.37, 1.0, 12.25, 39.99])
+def test_paper_probe_in_floats_matches_its_tensor_formula(t):
+    """The solver's 0-d time takes the Python-float route; it agrees with the tensor formula to rounding."""
+    probe = PaperProbe(amplitude=0.3, decay=0.2)
+    value = probe(torch.tensor(t), 3, 2)
+    assert value.shape == (3, 2) and value.dtype == torch.float64
+    torch.testing.assert_close(value, probe.signal(torch.tensor(t)).expand(3, 2), rtol=1e-13, atol=1e-17)
+    assert value[0, 0].item() == pytest.approx(paper_formula(t, 0.3, 0.2), rel=1e-13, abs=1e-17)
+
+
+PROBES = {
+    "none": lambda: NoProbe(),
+    "paper": lambda: PaperProbe(),
+    "sines_per_channel": lambda: SinesProbe(AMPLITUDES, FREQUENCIES, PHASES, decay=0.1, t_off=1.0),
+    "sines_shared": lambda: SinesProbe(0.4, [1.0, 2.0], 0.1),
+}
+
+
+@pytest.mark.parametrize("name", list(PROBES))
+def test_one_time_per_row_equals_the_calls_at_each_time(name):
+    """forward(t (R,), R, m): row i is the probe at t[i], as a call at that 0-d time gives it (the sampling stacks
+    several instants of a batch as rows)."""
+    probe = PROBES[name]()
+    times = torch.tensor([0.0, 0.37, 0.37, 0.999, 1.0, 2.5, 12.25])
+    rows = probe(times, len(times), 2)
+    assert rows.shape == (len(times), 2)
+    each = torch.cat([probe(t, 1, 2) for t in times])
+    torch.testing.assert_close(rows, each, rtol=1e-13, atol=1e-17)
 
 
 @pytest.mark.parametrize("kwargs, key", [
