@@ -30,6 +30,25 @@ def test_jacobian_matches_autograd(kwargs):
     torch.testing.assert_close(basis.jacobian(x), jac, rtol=0, atol=0)
 
 
+@pytest.mark.parametrize("n, kwargs", [(3, dict(terms=PAPER_WMR_TERMS)), (3, dict(degrees=[2])), (8, dict(degrees=[2])),
+                                       (2, dict(terms=["x2^2", "x1x2", "x1x2"])), (4, dict(terms=[[0, 1, 0, 1]]))])
+def test_quadratic_basis_as_one_matrix_product_equals_the_products(n, kwargs):
+    """A basis of quadratic terms is evaluated as phi' = xbar @ D, phi = 1/2 phi' xbar; the general route of
+    powers and products gives the same features and Jacobian (to rounding), and so does autograd."""
+    basis = PolynomialBasis(n, **kwargs)
+    assert basis.quadratic and basis.hessians.shape == (n, basis.n_features * n)
+    x = torch.randn(30, n, generator=torch.Generator().manual_seed(4)) * 3
+    phi, jac = basis.features_and_jacobian(x)
+    general = PolynomialBasis(n, **kwargs)
+    general.quadratic = False  # the products of powers, as every other basis
+    phi_products, jac_products = general.features_and_jacobian(x)
+    torch.testing.assert_close(phi, phi_products, rtol=1e-15, atol=0)
+    torch.testing.assert_close(jac, jac_products, rtol=1e-15, atol=0)
+    torch.testing.assert_close(basis(x), phi, rtol=0, atol=0)
+    torch.testing.assert_close(jac, autograd_jacobian(basis, x), rtol=0, atol=1e-10)
+    assert not PolynomialBasis(3, degrees=[2, 3]).quadratic and not PolynomialBasis(3, terms=["x1^2", "x2"]).quadratic
+
+
 def test_paper_wmr_terms_are_read_as_written():
     basis = PolynomialBasis(3, terms=PAPER_WMR_TERMS)
     x = torch.tensor([[2.0, 3.0, 5.0]])

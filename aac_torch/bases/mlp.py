@@ -98,7 +98,7 @@ class MLPBasis(CentredBasis):
             a = h @ weight.T + bias
             h = self._sigma(a)
             # d a / d xbar: W / scale for the first layer (no (B, n, n) identity), W (d h / d xbar) after it
-            da = (weight / self.scale)[None] if jac is None else torch.einsum("ij,bjk->bik", weight, jac)
+            da = (weight / self.scale)[None] if jac is None else weight @ jac
             jac = self._sigma_prime(a, h)[..., None] * da
         return h, jac
 

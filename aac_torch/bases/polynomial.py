@@ -55,6 +55,11 @@ class PolynomialBasis(Basis):
 
     Give ``degrees`` (e.g. ``[2]`` for the full quadratic basis, ``[2, 4]``) or ``terms`` (strings as in the paper,
     e.g. ``["x1^2", "x2^2", "x3^2", "x1x2", "x2x3", "x1x3"]``, or rows of exponents); ``terms`` wins when both are set.
+
+    A basis of quadratic terms only (every total degree 2, the paper's choice) is evaluated as one matrix product:
+    phi'(xbar) = (xbar @ D) reshaped to (N, n), with D (n, N*n) the constant coefficients of the linear Jacobian
+    (D[j, k*n + i] = d^2 phi_k / dx_i dx_j), and phi = 1/2 phi' xbar (Euler's theorem for a homogeneous quadratic).
+    Every other basis takes the general route of powers and products.
     """
 
     def __init__(self, n_inputs: int, degrees: Sequence[int] | None = (2,), terms: Sequence | None = None):
@@ -72,6 +77,21 @@ class PolynomialBasis(Basis):
         self.n_inputs = n_inputs
         self.n_features = len(rows)
         self.register_buffer("exponents", torch.tensor(rows, dtype=torch.get_default_dtype()))
+        self.quadratic = all(sum(row) == 2 for row in rows)
+        if self.quadratic:
+            self.register_buffer("hessians", self._hessian_operator(rows), persistent=False)
+
+    def _hessian_operator(self, rows: list[list[int]]) -> torch.Tensor:
+        """D (n, N*n) for quadratic terms: D[j, k*n + i] is the constant second derivative of phi_k in x_i and x_j,
+        so that phi'_ki = sum_j xbar_j D[j, k*n + i] (2 for xi^2 at i = j; 1 for xixj at (i, j) and (j, i))."""
+        n = self.n_inputs
+        hessians = torch.zeros(len(rows), n, n, dtype=torch.get_default_dtype())  # (N, n_i, n_j)
+        for k, row in enumerate(rows):
+            factors = [i for i, e in enumerate(row) for _ in range(e)]  # the two variables of the term
+            i, j = factors
+            hessians[k, i, j] += 1.0
+            hessians[k, j, i] += 1.0
+        return hessians.permute(2, 0, 1).reshape(n, len(rows) * n).contiguous()
 
     def feature_names(self) -> list[str]:
         return [_format_term(row) for row in self.exponents.long().tolist()]
@@ -80,12 +100,17 @@ class PolynomialBasis(Basis):
         return xbar[:, None, :] ** self.exponents  # (B, N, n); 0 ** 0 = 1
 
     def forward(self, xbar: torch.Tensor) -> torch.Tensor:
+        if self.quadratic:
+            return self.features_and_jacobian(xbar)[0]
         return self._powers(xbar).prod(dim=-1)
 
     def jacobian(self, xbar: torch.Tensor) -> torch.Tensor:
         return self.features_and_jacobian(xbar)[1]
 
     def features_and_jacobian(self, xbar: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.quadratic:
+            jacobian = (xbar @ self.hessians).view(xbar.shape[0], self.n_features, self.n_inputs)  # phi' (B, N, n)
+            return 0.5 * (jacobian @ xbar[:, :, None])[..., 0], jacobian  # phi = 1/2 phi' xbar
         powers = self._powers(xbar)
         # d/dx_i x_i^e = e x_i^(e-1); the clamp keeps 0 ** -1 out where e = 0 (the factor e is zero there anyway)
         derivatives = self.exponents * xbar[:, None, :] ** (self.exponents - 1).clamp(min=0)
