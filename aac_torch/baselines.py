@@ -61,7 +61,7 @@ class ClassicIBVS(Policy):
         if not hasattr(plant, "interaction"):
             raise TypeError(f"ClassicIBVS needs an image-based visual servo plant, got {type(plant).__name__}")
         jacobian = plant.interaction(x, self.inverse_depths(x, hidden, plant))
-        return -self.gain * torch.einsum("bmn,bn->bm", torch.linalg.pinv(jacobian), xbar)
+        return -self.gain * (torch.linalg.pinv(jacobian) @ xbar[:, :, None])[..., 0]
 
     def extra_repr(self) -> str:
         return f"gain={self.gain}, depth={self.depth}, inverse_depth={self.inverse_depth.tolist()}"

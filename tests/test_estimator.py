@@ -122,3 +122,25 @@ def test_derivative_stencils_have_their_order(name, order):
 def test_bad_settings_name_the_key(overrides, key):
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
         estimator(**overrides)
+
+
+def test_finite_excitation_is_judged_per_run_and_again_after_each_stack_change():
+    """The test lambda_min > fe_threshold is kept between stack changes; the law uses the CL term on the excited runs
+    and the sigma modification on the others, in a batch where only some are excited."""
+    plant, generator = WheeledMobileRobot(), torch.Generator().manual_seed(5)
+    est = estimator(fe_threshold=1e-3)
+    stack = est.new_stack(batch_size=3, n=3)
+    theta = torch.tensor([[2.0, 3.0], [1.0, 0.5], [0.4, 0.9]])
+    regressor, u_hat, value_gradient = plant.regressor(torch.zeros(3, 3)), torch.zeros(3, 2), torch.zeros(3, 3)
+    assert est.excited(stack).tolist() == [False] * 3
+    torch.testing.assert_close(est.rate(theta, regressor, u_hat, value_gradient, stack), -0.3 * theta)
+    points = [plant.lip_regressor(torch.randn(3, 3, generator=generator), torch.randn(3, 2, generator=generator))[0]
+              for _ in range(2)]
+    for k, calY in enumerate(points):
+        calY[2] = 0.0  # run 2 records nothing exciting
+        stack.offer(calY, calY @ plant.theta_true, float(k))
+        assert est.excited(stack).tolist() == [bool(v > 1e-3) for v in stack.lambda_min]  # judged afresh
+    assert est.excited(stack).tolist() == [True, True, False]
+    concurrent = est.k_cl * est.gamma_theta * (stack.correlation - (stack.information @ theta[:, :, None])[..., 0])
+    expected = torch.cat([concurrent[:2], -0.3 * theta[2:]])
+    torch.testing.assert_close(est.rate(theta, regressor, u_hat, value_gradient, stack), expected, rtol=0, atol=1e-14)

@@ -35,3 +35,16 @@ def test_box_projection_keeps_theta_in_its_box():
     torch.testing.assert_close(project_box(middle, push, lower, upper), push)
     inward = project_box(torch.tensor([[0.1, 1.0]]), torch.tensor([[1.0, -1.0]]), lower, upper)
     torch.testing.assert_close(inward, torch.tensor([[1.0, -1.0]]))
+
+
+def test_ball_projection_in_a_batch_acts_on_the_runs_in_the_shell_only():
+    """One run in the shell radius / sqrt(1.1) < ||W|| <= radius, with an outward rate: only its rate changes, by
+    the formula; with every run inside, the rate comes back as it is (the early return)."""
+    weights = torch.tensor([[0.1, 0.2, 0.0], [0.0, 0.99, 0.0], [0.5, 0.0, 0.0]])
+    rate = torch.tensor([[1.0, 1.0, 1.0], [0.3, 2.0, -1.0], [1.0, 0.0, 0.0]])
+    projected = project_ball(weights, rate, radius=1.0)
+    torch.testing.assert_close(projected[[0, 2]], rate[[0, 2]], rtol=0, atol=0)
+    w, r = weights[1], rate[1]
+    f = (1.1 * (w @ w) - 1.0) / 0.1
+    torch.testing.assert_close(projected[1], r - w * (w @ r) / (w @ w) * f, rtol=1e-15, atol=0)
+    torch.testing.assert_close(project_ball(weights[[0, 2]], rate[[0, 2]], radius=1.0), rate[[0, 2]], rtol=0, atol=0)

@@ -51,7 +51,7 @@ class QuadraticStateCost(nn.Module):
         self.register_buffer("Q", matrix)
 
     def forward(self, xbar: torch.Tensor) -> torch.Tensor:
-        return torch.einsum("bi,ij,bj->b", xbar, self.Q, xbar)
+        return ((xbar @ self.Q) * xbar).sum(dim=-1)
 
 
 def _check_state_cost(function: StateCost, n: int, key: str) -> None:
@@ -108,7 +108,7 @@ class Cost(nn.Module):
 
     def control_cost(self, u: torch.Tensor) -> torch.Tensor:
         """u^T R u: (B,)."""
-        return torch.einsum("bi,ij,bj->b", u, self.R, u)
+        return ((u @ self.R) * u).sum(dim=-1)
 
     def forward(self, xbar: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         return self.state_cost(xbar) + self.control_cost(u)

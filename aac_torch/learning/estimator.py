@@ -91,19 +91,25 @@ class ConcurrentLearningEstimator(nn.Module):
 
     def excited(self, stack: HistoryStack) -> torch.Tensor:
         """The online finite-excitation check (Assumption ass:FiniteExcitation): (B,) bool."""
-        return stack.lambda_min > self.fe_threshold
+        return stack.excitation(self.fe_threshold)[0]
 
     def rate(self, theta_hat: torch.Tensor, regressor: torch.Tensor, u_hat: torch.Tensor,
              value_gradient: torch.Tensor, stack: HistoryStack) -> torch.Tensor:
         """theta_hat_dot (B, p). regressor: Y(x) (B, n*m, p); value_gradient: phi'^T Wc (B, n)."""
         b, n = value_gradient.shape
         # (u_hat^T kron Wc^T phi')^T has entry j*n + i equal to u_hat_j (phi'^T Wc)_i
-        kron = (u_hat[:, :, None] * value_gradient[:, None, :]).reshape(b, -1)
-        gradient_term = self.gamma_theta * torch.einsum("bkp,bk->bp", regressor, kron)
-        concurrent = self.k_cl * self.gamma_theta * (
-            stack.correlation - torch.einsum("bpq,bq->bp", stack.information, theta_hat))
-        sigma_mod = -self.sigma2 * theta_hat
-        rate = gradient_term + torch.where(self.excited(stack)[:, None], concurrent, sigma_mod)
+        kron = (u_hat[:, :, None] * value_gradient[:, None, :]).reshape(b, 1, -1)
+        rate = self.gamma_theta * (kron @ regressor)[:, 0]  # the gradient term gamma_th Y^T (u_hat^T kron Wc^T phi')^T
+        excited, every, some = stack.excitation(self.fe_threshold)
+        if some:  # the CL term k_cl gamma_th sum_j calY_j^T (xdot_j - calY_j th)
+            concurrent = self.k_cl * self.gamma_theta * (
+                stack.correlation - (stack.information @ theta_hat[:, :, None])[..., 0])
+        if every:
+            rate = rate + concurrent
+        elif not some:
+            rate = rate - self.sigma2 * theta_hat  # sigma modification (eq:ParameterUpdateSigmaMod)
+        else:
+            rate = rate + torch.where(excited[:, None], concurrent, -self.sigma2 * theta_hat)
         return project_box(theta_hat, rate, self.theta_min, self.theta_max, self.projection_band)
 
     def extra_repr(self) -> str:

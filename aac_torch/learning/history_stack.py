@@ -12,6 +12,10 @@ class HistoryStack:
     that target_j = calY_j theta for exact data. Until the stack is full a candidate is appended; after that it
     replaces the point whose removal leaves the largest lambda_min(sum calY^T calY), and only if that raises the
     current lambda_min (the singular-value maximising rule of Chowdhary & Johnson, 2011). Decisions are per run.
+
+    The sums sum calY^T calY (``information``), sum calY^T target (``correlation``), their lambda_min and the
+    finite-excitation test (:meth:`excitation`) change only when the stack does, and are computed then, not at each
+    evaluation of the law.
     """
 
     def __init__(self, size: int, batch_size: int, n: int, p: int, dtype: torch.dtype, device: torch.device | str):
@@ -21,12 +25,24 @@ class HistoryStack:
         self.targets = torch.zeros(batch_size, size, n, dtype=dtype, device=device)
         self.times = torch.full((batch_size, size), float("nan"), dtype=dtype, device=device)
         self.replacements = torch.zeros(batch_size, dtype=torch.long, device=device)
+        self._excitation: tuple | None = None
         self._refresh()
 
     def _refresh(self) -> None:
-        self.information = torch.einsum("bmnp,bmnq->bpq", self.regressors, self.regressors)  # sum calY^T calY
-        self.correlation = torch.einsum("bmnp,bmn->bp", self.regressors, self.targets)  # sum calY^T target
+        batch, size, n, p = self.regressors.shape
+        stacked = self.regressors.reshape(batch, size * n, p)  # the M points' calY one above the other
+        self.information = stacked.transpose(1, 2) @ stacked  # sum calY^T calY: (B, p, p)
+        self.correlation = (self.targets.reshape(batch, 1, size * n) @ stacked)[:, 0]  # sum calY^T target: (B, p)
         self.lambda_min = torch.linalg.eigvalsh(self.information)[:, 0]
+
+    def excitation(self, threshold: float) -> tuple[torch.Tensor, bool, bool]:
+        """(lambda_min > threshold per run (B,) bool, whether every run passes, whether any does), evaluated once
+        for each lambda_min the stack holds (the law asks at every evaluation)."""
+        cached = self._excitation
+        if cached is None or cached[0] is not self.lambda_min or cached[1] != threshold:
+            mask = self.lambda_min > threshold
+            cached = self._excitation = (self.lambda_min, threshold, mask, bool(mask.all()), bool(mask.any()))
+        return cached[2:]
 
     @property
     def full(self) -> bool:

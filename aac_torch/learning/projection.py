@@ -14,9 +14,15 @@ def project_ball(weights: torch.Tensor, rate: torch.Tensor, radius: float, toler
 
     With f(W) = ((1 + eps) ||W||^2 - radius^2) / (eps radius^2), an outward rate is scaled down by f along W/||W||,
     so at ||W|| = radius its outward component vanishes. weights, rate: (B, N).
+
+    Where every run is inside the inner radius (f <= 0, the usual case) the rate is returned as it is, after the one
+    norm.
     """
     squared_norm = (weights * weights).sum(dim=-1, keepdim=True)
-    f = ((1.0 + tolerance) * squared_norm - radius**2) / (tolerance * radius**2)
+    shell = (1.0 + tolerance) * squared_norm - radius**2  # f > 0 exactly where shell > 0
+    if not bool((shell > 0).any()):
+        return rate
+    f = shell / (tolerance * radius**2)
     radial = (weights * rate).sum(dim=-1, keepdim=True)
     active = (f > 0) & (radial > 0)
     correction = weights * radial / squared_norm.clamp(min=torch.finfo(weights.dtype).tiny) * f
