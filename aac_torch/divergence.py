@@ -23,7 +23,10 @@ class Limits:
                 raise ConfigError(f"limits.{key}", "a positive bound", getattr(self, key))
 
     def check(self, samples: dict[str, torch.Tensor]) -> tuple[torch.Tensor, list[list[str]]]:
-        """samples (B, S, ...) -> (bad (B, S) bool, per run the quantities that went wrong at its first bad sample)."""
+        """samples (B, S, ...) -> (bad (B, S) bool, per run the quantities that went wrong at its first bad sample).
+
+        The reasons are looked up only for the runs that have a bad sample (an empty list for the others), all in
+        one indexing: a Python loop over every run and quantity was most of a large batch's time."""
         batch, steps = samples["x"].shape[:2]
         problems: dict[str, torch.Tensor] = {}
         for key, value in samples.items():
@@ -31,7 +34,14 @@ class Limits:
                 problems[f"non-finite {key}"] = ~torch.isfinite(value.reshape(batch, steps, -1)).all(dim=-1)
         for key, bound in (("x", self.state), ("Wc", self.weights), ("Wa", self.weights), ("theta_hat", self.theta_hat)):
             problems[f"|{key}| > {bound:g}"] = samples[key].norm(dim=-1) > bound  # NaN compares False
-        bad = torch.stack(list(problems.values())).any(dim=0)
-        first = bad.float().argmax(dim=1)
-        reasons = [[name for name, mask in problems.items() if mask[run, first[run]]] for run in range(batch)]
+        masks = torch.stack(list(problems.values()))  # (quantities, B, S)
+        bad = masks.any(dim=0)
+        reasons: list[list[str]] = [[] for _ in range(batch)]
+        runs = torch.nonzero(bad.any(dim=1)).flatten()
+        if runs.numel():
+            first = bad[runs].float().argmax(dim=1)  # each bad run's first bad sample
+            at_first = masks[:, runs, first].T.tolist()  # (bad runs, quantities)
+            names = list(problems)
+            for run, flags in zip(runs.tolist(), at_first):
+                reasons[run] = [name for name, flag in zip(names, flags) if flag]
         return bad, reasons
