@@ -1,6 +1,9 @@
 """The Hydra app behind ``aac-run`` and ``python -m aac_torch``: compose -> build -> simulate -> write.
 
 Exit codes of a single run: 0 ok, 2 a config error (one line on stderr naming the key), 3 diverged, 130 interrupted.
+A config that does not compose (an unknown key, a value of the wrong type for its schema in config_schema.py, a missing
+group option) is a config error too, and stops a sweep before its jobs run (Hydra's basic sweeper composes them all
+first); HYDRA_FULL_ERROR=1 shows Hydra's own report and traceback instead.
 In a sweep (-m) a failing job is reported, its metrics.json says why, and the sweep goes on. The app returns the
 objective of a sweeper (e.g. optuna): the ``objective`` node picks the metric and how the batch is reduced.
 """
@@ -11,6 +14,7 @@ import json
 import logging
 import math
 import os
+import re
 import signal
 import statistics
 import sys
@@ -22,10 +26,13 @@ from typing import Any
 import hydra
 from hydra.core.hydra_config import HydraConfig
 from hydra.core.override_parser.overrides_parser import OverridesParser
+from hydra.errors import CompactHydraException, MissingConfigException, OverrideParseException
 from hydra.types import RunMode
 from omegaconf import DictConfig
+from omegaconf.errors import OmegaConfBaseException
 from tqdm import tqdm
 
+from aac_torch.config_schema import register as register_schemas
 from aac_torch.errors import ConfigError
 from aac_torch.experiment import run
 from aac_torch.run_dir import register as register_run_dir_resolver
@@ -34,6 +41,7 @@ from aac_torch.outputs.records import write_metrics
 log = logging.getLogger("aac_torch")
 CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 register_run_dir_resolver()
+register_schemas()  # the yaml files name them in their defaults lists: importing CONFIG_DIR to compose gets them
 EXIT_CODES = {"ok": 0, "diverged": 3, "interrupted": 130}
 REDUCTIONS = {"median": statistics.median, "mean": statistics.fmean, "min": min, "max": max}
 
@@ -127,8 +135,23 @@ def _record_failure(output_dir: Path, message: str, trace: str | None = None) ->
     write_metrics(path, metrics)
 
 
+def _composition_error(error: CompactHydraException) -> str:
+    """Hydra's report of a config that did not compose, on one line that starts with the key."""
+    if isinstance(error, OverrideParseException):
+        return f"{error.override}: {str(error).splitlines()[0]}"
+    if isinstance(error, MissingConfigException) and error.missing_cfg_file and error.options is not None:
+        group = error.missing_cfg_file.rpartition("/")[0] or error.missing_cfg_file
+        return f"{group}: Could not find '{error.missing_cfg_file}' (options: {', '.join(error.options)})"
+    cause = error.__cause__ or error.__context__  # a yaml that does not fit its schema comes as the context
+    if isinstance(cause, OmegaConfBaseException) and cause.full_key:
+        where = re.match(r"In '([^']+)'", str(error))  # the yaml file that brought the key, if it was one
+        reason = str(cause).splitlines()[0]  # the lines below repeat the key and name the schema's class
+        return f"{cause.full_key}: {reason}" + (f" (in {where.group(1)}.yaml)" if where else "")
+    return " ".join(line.strip() for line in str(error).splitlines() if line.strip())
+
+
 @hydra.main(version_base=None, config_path=CONFIG_DIR, config_name="config")
-def main(cfg: DictConfig) -> float:
+def _app(cfg: DictConfig) -> float:
     """Run one experiment. Returns the objective (by default the median cost J over the batch) for a sweeper; a job
     that fails or diverges returns ``objective.penalty`` and, in a sweep, lets the others go on."""
     hydra_config = HydraConfig.get()
@@ -170,6 +193,21 @@ def main(cfg: DictConfig) -> float:
     if metrics["status"] != "ok" and not in_sweep:
         sys.exit(EXIT_CODES[metrics["status"]])
     return objective
+
+
+def main() -> None:
+    """``aac-run``: the Hydra app, with a config that does not compose reported like any config error."""
+    if os.environ.get("HYDRA_FULL_ERROR") == "1":  # the debug switch: Hydra's own report and traceback
+        _app()
+        return
+    os.environ["HYDRA_FULL_ERROR"] = "1"  # Hydra then raises, instead of printing its report and exiting with 1
+    try:
+        _app()
+    except CompactHydraException as error:
+        print(f"aac-run: config error: {_composition_error(error)}", file=sys.stderr)
+        sys.exit(2)
+    finally:
+        del os.environ["HYDRA_FULL_ERROR"]
 
 
 if __name__ == "__main__":

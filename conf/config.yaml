@@ -1,12 +1,14 @@
 # aac_torch main config. `aac-run` with no arguments runs experiment=wmr_paper (the paper's section V.B).
 # Every group can be overridden on the command line: aac-run solver=rk4 critic.gamma_c=5 batch.size=8
 defaults:
+  - /schema/config@_here_   # keys and types of every node: aac_torch/config_schema.py
   - plant: wmr
   - basis: polynomial
   - probing: paper
   - estimator: concurrent_learning
   - solver: dopri5
   - controller: aac
+  - batch: single     # batch=monte_carlo draws initial states and true parameters (conf/batch/)
   - _self_
   - experiment: wmr_paper
   - hparams_search: null   # a gain search, e.g. aac-run -m hparams_search=wmr_optuna (conf/hparams_search/)
@@ -22,6 +24,7 @@ x_d: ???             # desired state (n)
 camera: null         # a camera model (image-based experiments): then x0_pixels / x_d_pixels may replace x0 / x_d
 x0_pixels: null      # initial image points, (N, 2) pixels
 x_d_pixels: null     # desired image points, (N, 2) pixels
+theta_range: null    # per-component [low, high] of the true parameters, which batch=monte_carlo draws from
 
 cost:                # r = Q(xbar) + u^T R u (eq:localCost)
   _target_: aac_torch.learning.Cost
@@ -45,10 +48,6 @@ actor:
   gamma_a2: 1.0
   initial_weights: 0.0   # Wa(0)
   weight_bound: 1.0e4
-
-batch:
-  size: 1            # B runs integrated as one system
-  spread: 0.1        # runs 1..B-1 start at x0 + spread * U(-1, 1) per component (seeded); run 0 at x0
 
 limits:              # a run whose norm crosses one of these (or that turns non-finite) diverges; in a batch it is
   state: 1.0e6       # frozen and the others go on

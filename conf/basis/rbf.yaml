@@ -1,6 +1,10 @@
 # Gaussian radial basis functions phi_k = exp(-|z - c_k|^2 / (2 s_k^2)) of z = xbar / scale, centred at the goal:
 # phi_c(x) = phi(x) - phi(0) - phi'(0) x, so phi_c(0) = 0, phi_c'(0) = 0 (V_hat(0) = 0, u_hat(0) = 0) and
 # phi_c = O(|x|^2) there (aac_torch/bases/rbf.py, aac_torch/bases/base.py CentredBasis).
+defaults:
+  - /schema/basis/rbf@_here_   # keys and types: aac_torch/config_schema.py
+  - _self_
+
 _target_: aac_torch.bases.RBFBasis
 layout: random     # random: n_centres drawn uniformly in the box [low, high] (seeded); grid: counts per dimension
 n_centres: 40      # random layout: how many centres to draw (with symmetric: 80 centres, 40 >= 36 pairs for n = 8)

@@ -1,5 +1,9 @@
 # Concurrent-learning estimate of theta (eq:thetaHatDot); sigma modification (eq:ParameterUpdateSigmaMod) until the
 # history stack is exciting. The paper gives the gains per experiment; the rest are the project's choices.
+defaults:
+  - /schema/estimator/concurrent_learning@_here_   # keys and types: aac_torch/config_schema.py
+  - _self_
+
 _target_: aac_torch.learning.ConcurrentLearningEstimator
 gamma_theta: 0.01
 k_cl: 50.0

@@ -1,6 +1,10 @@
 # torchdiffeq solver. Adaptive methods use rtol/atol; fixed-step ones need options.step_size.
 # max_num_steps bounds the steps of one segment between stack recordings: a run that needs more is stiff beyond
 # use (a blow-up) and ends as "diverged" instead of stalling.
+defaults:
+  - /schema/solver/torchdiffeq@_here_   # keys and types: aac_torch/config_schema.py
+  - _self_
+
 method: dopri5
 rtol: 1.0e-7
 atol: 1.0e-9

@@ -1,3 +1,7 @@
+defaults:
+  - /schema/solver/torchdiffeq@_here_   # keys and types: aac_torch/config_schema.py
+  - _self_
+
 method: dopri8
 rtol: 1.0e-9
 atol: 1.0e-11

@@ -1,3 +1,7 @@
+defaults:
+  - /schema/solver/torchdiffeq@_here_   # keys and types: aac_torch/config_schema.py
+  - _self_
+
 method: rk4
 rtol: 1.0e-7     # unused by fixed-step methods
 atol: 1.0e-9
