@@ -84,6 +84,8 @@ class ClosedLoop(nn.Module):
                      x0.new_zeros(batch), self.plant.initial_hidden(x0))
 
     def signals(self, t: torch.Tensor, state: State) -> Signals:
+        """The laws' quantities at time t: a 0-d tensor for every row, or one time per row (R,) where the rows are
+        several instants of the runs (the vectorised sampling); nothing here reads the history stack."""
         x, wc, wa, theta_hat = state.x, state.Wc, state.Wa, state.theta_hat
         xbar = x - self.x_desired
         phi, jacobian = self.basis.features_and_jacobian(xbar)
@@ -91,10 +93,10 @@ class ClosedLoop(nn.Module):
         phi_gain = jacobian @ self.plant.gain(x, theta_hat, regressor)  # phi' g(x, theta_hat): (B, N, m)
         u_hat = self.actor.control(wa, phi_gain) if self.policy is None else self.policy(t, x, xbar, state.hidden, self.plant)
         u = u_hat + self.probe(t, x.shape[0], self.plant.m)
-        w = torch.einsum("bkm,bm->bk", phi_gain, u_hat)  # eq:w
+        w = (phi_gain @ u_hat[:, :, None])[..., 0]  # w = phi' g(x, theta_hat) u_hat (eq:w)
         delta = self.critic.bellman_error(wc, w, self.cost(xbar, u_hat))
-        value_gradient = torch.einsum("bkn,bk->bn", jacobian, wc)
-        return Signals(xbar=xbar, u_hat=u_hat, u=u, xdot=self.plant.true_derivative(t, x, u, state.hidden),
+        value_gradient = (wc[:, None, :] @ jacobian)[:, 0]  # phi'^T Wc: (B, n)
+        return Signals(xbar=xbar, u_hat=u_hat, u=u, xdot=self.plant.true_derivative(t, x, u, state.hidden, regressor),
                        value=self.critic.value(wc, phi), delta=delta, w=w, phi_gain=phi_gain, regressor=regressor,
                        value_gradient=value_gradient)
 
@@ -117,8 +119,9 @@ class ClosedLoop(nn.Module):
         theta_rate = self.estimator.rate(state.theta_hat, s.regressor, s.u_hat, s.value_gradient, self.stack)
         return s.xdot, wc_rate, wa_rate, gamma_rate, theta_rate, self.cost(s.xbar, s.u), hidden_rate
 
-    def record(self, t: float, states: list[State]) -> None:
+    def record(self, t: float, states: list[State]) -> bool:
         """Offer the stack one point per run at time t, from the states sampled at ``estimator.sample_offsets()``.
+        Returns whether any run's stack took it (then the right-hand side has changed).
 
         The regressor is built from the control actually applied (probe included), as a real plant records it.
         """
@@ -131,4 +134,4 @@ class ClosedLoop(nn.Module):
         else:
             xdot = self.estimator.stencil.estimate(torch.stack([s.x for s in states]), self.estimator.derivative_step)
         regressor, drift = self.plant.lip_regressor(centre.x, u)
-        self.stack.offer(regressor, xdot - drift, t)
+        return bool(self.stack.offer(regressor, xdot - drift, t).any())

@@ -10,3 +10,4 @@ rtol: 1.0e-7
 atol: 1.0e-9
 options:
   max_num_steps: 10000
+continued: true   # carry the solver across stack recordings, restart it only where the stack changed; false: every segment

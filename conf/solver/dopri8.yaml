@@ -7,3 +7,4 @@ rtol: 1.0e-9
 atol: 1.0e-11
 options:
   max_num_steps: 10000
+continued: true   # carry the solver across stack recordings, restart it only where the stack changed; false: every segment

@@ -1,0 +1,67 @@
+"""The samples a run keeps for trajectory.npz, figures and metrics, in memory bounded however long the run.
+
+Samples arrive segment by segment at the ``dt_sample`` grid (TensorBoard sees every one as it arrives). The store
+keeps them all up to ``max_samples``; past that it keeps every other one and doubles its stride, again as often as
+needed, so a 1000 s run holds at most ``max_samples`` samples, evenly spaced from t = 0, and always its last one.
+"""
+
+from __future__ import annotations
+
+import torch
+
+Samples = dict[str, torch.Tensor]  # "t": (S,); every other entry (B, S, ...)
+
+
+def _take(chunk: Samples, keep: torch.Tensor) -> Samples:
+    """The samples at ``keep`` along the time axis: the first of "t" (and "index"), the second of the rest."""
+    return {key: value[keep] if value.ndim == 1 else value[:, keep] for key, value in chunk.items()}
+
+
+def _cat(chunks: list[Samples]) -> Samples:
+    return {key: torch.cat([c[key] for c in chunks], dim=0 if chunks[0][key].ndim == 1 else 1) for key in chunks[0]}
+
+
+class SampleStore:
+    def __init__(self, max_samples: int | None = None):
+        if max_samples is not None and max_samples < 3:
+            raise ValueError("max_samples must be at least 3")
+        self.max_samples = max_samples
+        self.stride = 1  # the store keeps the samples whose running index is a multiple of it
+        self.seen = 0  # samples received
+        self._chunks: list[Samples] = []  # kept samples, each chunk with its running indices under "index"
+        self._kept = 0
+        self._last: Samples | None = None  # the latest sample, kept whatever the stride
+
+    def append(self, chunk: Samples) -> None:
+        count = chunk["t"].numel()
+        if not count:
+            return
+        index = torch.arange(self.seen, self.seen + count)
+        self.seen += count
+        self._last = _take(chunk, torch.tensor([count - 1])) | {"index": index[-1:]}
+        keep = index % self.stride == 0
+        if keep.any():
+            self._chunks.append(_take(chunk, keep) | {"index": index[keep]})
+            self._kept += int(keep.sum())
+        if self.max_samples is not None and self._kept > self.max_samples - 1:  # room for the last sample
+            self._decimate()
+
+    def _decimate(self) -> None:
+        kept = _cat(self._chunks)
+        while self._kept > self.max_samples - 1:
+            self.stride *= 2
+            keep = kept["index"] % self.stride == 0
+            kept = _take(kept, keep)
+            self._kept = int(keep.sum())
+        self._chunks = [kept]
+
+    def samples(self) -> Samples:
+        """Every kept sample in time order, the latest included; {} before the first."""
+        if self._last is None:
+            return {}
+        chunks = self._chunks
+        if not chunks or int(chunks[-1]["index"][-1]) != int(self._last["index"][0]):
+            chunks = chunks + [self._last]
+        out = _cat(chunks)
+        del out["index"]
+        return out
