@@ -6,7 +6,7 @@ Knows the config layout but not Hydra's runtime: `cli.py` hands it a config and 
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -19,6 +19,7 @@ from aac_torch.closed_loop import ClosedLoop
 from aac_torch.divergence import Limits
 from aac_torch.errors import ConfigError
 from aac_torch.metrics import run_metrics
+from aac_torch.monte_carlo import BatchSpec, batch_spec
 from aac_torch.outputs.figures import write_figures
 from aac_torch.outputs.records import write_metrics, write_trajectory
 from aac_torch.outputs.tensorboard import TensorBoardLogger
@@ -39,6 +40,7 @@ class Experiment:
     solver: SolverSettings
     camera: PinholeCamera | None = None
     limits: Limits = Limits()
+    batch: BatchSpec = field(default_factory=BatchSpec)
 
 
 def build_node(cfg: DictConfig, key: str, **kwargs: Any) -> Any:
@@ -113,12 +115,17 @@ def _limits(cfg: DictConfig) -> Limits:
     return Limits(**{key: float(value) for key, value in cfg.limits.items()})
 
 
-def initial_states(x0: torch.Tensor, size: int, spread: float, seed: int) -> torch.Tensor:
-    """B initial states: run 0 at x0, the others at x0 + spread * U(-1, 1) per component, from a seeded generator."""
-    generator = torch.Generator().manual_seed(seed)
-    offsets = spread * (2 * torch.rand(size, x0.shape[0], generator=generator, dtype=x0.dtype) - 1)
-    offsets[0] = 0
-    return x0 + offsets
+def _device(cfg: DictConfig) -> torch.device:
+    try:
+        device = torch.device(cfg.device)
+    except (RuntimeError, TypeError):
+        raise ConfigError("device", "cpu, cuda or cuda:<index>", cfg.device) from None
+    if device.type == "cuda" and not (torch.cuda.is_available()
+                                      and (device.index or 0) < torch.cuda.device_count()):
+        raise ConfigError("device", "cpu, or a cuda device that this machine has", cfg.device)
+    if device.type not in ("cpu", "cuda"):
+        raise ConfigError("device", "cpu, cuda or cuda:<index>", cfg.device)
+    return device
 
 
 def build(cfg: DictConfig) -> Experiment:
@@ -130,9 +137,8 @@ def build(cfg: DictConfig) -> Experiment:
     threads = _integer(cfg, "threads", minimum=0)
     if threads:  # the laws work on small tensors, where intra-op threads cost more than they give
         torch.set_num_threads(threads)
-    batch_size = _integer(cfg, "batch.size", minimum=1)
-    if not float(cfg.batch.spread) >= 0:
-        raise ConfigError("batch.spread", "a non-negative number", cfg.batch.spread)
+    batch = batch_spec(cfg.batch)
+    device = _device(cfg)
 
     plant = build_node(cfg, "plant")
     basis = build_node(cfg, "basis", n_inputs=plant.n)
@@ -154,13 +160,15 @@ def build(cfg: DictConfig) -> Experiment:
     x0 = _state(cfg, "x0", plant.n, camera)
     x_d = _state(cfg, "x_d", plant.n, camera)
     solver = SolverSettings(method=cfg.solver.method, rtol=float(cfg.solver.rtol), atol=float(cfg.solver.atol),
-                            options=OmegaConf.to_container(cfg.solver.options) if cfg.solver.options else {})
+                            options=OmegaConf.to_container(cfg.solver.options) if cfg.solver.options else {},
+                            continued=cfg.solver.get("continued", True))
     system = ClosedLoop(plant, basis, cost, critic, actor, estimator, probe, x_d, policy=policy)
-    device = torch.device(cfg.device)
-    batch_x0 = initial_states(x0, batch_size, float(cfg.batch.spread), cfg.seed)
+    batch_x0, batch_theta = batch.draw(x0, plant.theta_true)
+    if batch_theta is not None:
+        plant.set_theta_true(batch_theta)
     return Experiment(system=system.to(device), x0=batch_x0.to(device), t_final=float(cfg.t_final),
                       dt_sample=float(cfg.dt_sample), solver=solver, camera=camera,
-                      limits=_limits(cfg))
+                      limits=_limits(cfg), batch=batch)
 
 
 def run(cfg: DictConfig, output_dir: Path, progress: Any = None,
@@ -178,8 +186,9 @@ def run(cfg: DictConfig, output_dir: Path, progress: Any = None,
         callbacks.append(tensorboard)
     try:
         result = simulate(experiment.system, experiment.x0, experiment.t_final, experiment.dt_sample,
-                          experiment.solver, callbacks=callbacks, progress=progress, limits=experiment.limits)
-        metrics = run_metrics(result, experiment.system, experiment.camera)
+                          experiment.solver, callbacks=callbacks, progress=progress, limits=experiment.limits,
+                          max_samples=_integer(cfg, "output.max_samples", minimum=3))
+        metrics = run_metrics(result, experiment.system, experiment.camera, experiment.batch)
         write_metrics(output_dir / "metrics.json", metrics)
         if tensorboard is not None:
             tensorboard.add_hparams(overrides or {}, metrics)

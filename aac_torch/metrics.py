@@ -8,6 +8,7 @@ import torch
 
 from aac_torch.bases.polynomial import PolynomialBasis
 from aac_torch.closed_loop import ClosedLoop
+from aac_torch.monte_carlo import BatchSpec
 from aac_torch.outputs.tensorboard import STANDARD_KEYS
 from aac_torch.plants.camera import PinholeCamera
 from aac_torch.simulation import SimulationResult
@@ -30,7 +31,7 @@ def image_metrics(samples: dict[str, torch.Tensor], camera: PinholeCamera, x_des
 
 
 def optimal_critic_weights(system: ClosedLoop) -> torch.Tensor | None:
-    """W* (N,): the coefficients of the plant's optimal value xbar^T P xbar on a polynomial basis (P_ii on xi^2,
+    """W* (N,), or (B, N) for per-run true parameters: the coefficients of the plant's optimal value xbar^T P xbar on a polynomial basis (P_ii on xi^2,
     2 P_ij on xixj, 0 on any other term), where the cost is quadratic and the plant knows P; None otherwise, and
     None where the basis lacks a monomial that V* needs."""
     basis, cost = system.basis, system.cost
@@ -42,26 +43,52 @@ def optimal_critic_weights(system: ClosedLoop) -> torch.Tensor | None:
     rows = [tuple(row) for row in basis.exponents.long().tolist()]
     if len(set(rows)) != len(rows):  # a repeated term: W* is not unique
         return None
-    weights = value_matrix.new_zeros(len(rows))
-    n = value_matrix.shape[0]
+    weights = value_matrix.new_zeros(*value_matrix.shape[:-2], len(rows))
+    n = value_matrix.shape[-1]
     for i in range(n):
         for j in range(i, n):
-            coefficient = value_matrix[i, i] if i == j else 2 * value_matrix[i, j]
+            coefficient = value_matrix[..., i, i] if i == j else 2 * value_matrix[..., i, j]
             exponents = [0] * n
             exponents[i] += 1
             exponents[j] += 1
             if tuple(exponents) in rows:
-                weights[rows.index(tuple(exponents))] = coefficient
-            elif coefficient.abs() > 1e-12 * value_matrix.abs().max():
+                weights[..., rows.index(tuple(exponents))] = coefficient
+            elif (coefficient.abs() > 1e-12 * value_matrix.abs().max()).any():
                 return None
     return weights
 
 
-def run_metrics(result: SimulationResult, system: ClosedLoop, camera: PinholeCamera | None = None) -> dict[str, Any]:
+def _quantiles(values: list[float | None]) -> dict[str, float | None]:
+    finite = torch.tensor([v for v in values if v is not None], dtype=torch.float64)
+    finite = finite[torch.isfinite(finite)]
+    if not finite.numel():
+        return {"median": None, "p90": None}
+    return {"median": float(finite.quantile(0.5)), "p90": float(finite.quantile(0.9))}
+
+
+def batch_summary(metrics: dict[str, Any], batch: BatchSpec) -> dict[str, Any]:
+    """Over the runs of a batch: how many finished ok, the success rate (ok and ``batch.success.metric`` below its
+    tolerance), and the median and 90th percentile of final_state_error, theta_error and cost (runs still ok)."""
+    status = metrics["run_status"]
+    ok = [s == "ok" for s in status]
+    judged = metrics.get(batch.success_metric, [None] * len(status))
+    success = [good and value is not None and value < batch.success_tolerance for good, value in zip(ok, judged)]
+    summary: dict[str, Any] = {"runs": len(status), "ok": sum(ok), "diverged": status.count("diverged"),
+                               "success_metric": batch.success_metric, "success_tolerance": batch.success_tolerance,
+                               "successes": sum(success), "success_rate": sum(success) / len(status)}
+    for key in ("final_state_error", "error_ratio", "theta_error", "cost"):
+        if key in metrics:
+            summary[key] = _quantiles([v for v, good in zip(metrics[key], ok) if good])
+    return summary
+
+
+def run_metrics(result: SimulationResult, system: ClosedLoop, camera: PinholeCamera | None = None,
+                batch: BatchSpec | None = None) -> dict[str, Any]:
     """status, t_final, wall_time_s, nfe, and per run: final_state_error, error_ratio (norm of xbar at t_final over
     its norm at 0), theta_hat, theta_true, theta_error, actor_critic_gap, cost, lambda_min, fe_time (the first sample
     at which finite excitation held, or null), stack_replacements, optimal_critic_weights (W*) and critic_error
-    (see :func:`optimal_critic_weights`; both null where W* is unknown); with a camera also :func:`image_metrics`."""
+    (see :func:`optimal_critic_weights`; both null where W* is unknown); with a camera also :func:`image_metrics`;
+    and the batch's ``summary`` (:func:`batch_summary`)."""
     metrics: dict[str, Any] = {"status": result.status, "message": result.message, "t_final": result.t_final,
                                "wall_time_s": result.wall_time_s, "nfe": result.nfe,
                                "run_status": result.run_status, "divergence": result.divergence}
@@ -88,9 +115,10 @@ def run_metrics(result: SimulationResult, system: ClosedLoop, camera: PinholeCam
     optimal = optimal_critic_weights(system)  # critic_error: norm(Wc(T) - W*) / norm(W*), null where W* is unknown
     metrics["optimal_critic_weights"] = None if optimal is None else _per_run(optimal.expand_as(final["Wc"]))
     metrics["critic_error"] = None if optimal is None else \
-        _per_run((final["Wc"] - optimal).norm(dim=-1) / optimal.norm())
+        _per_run((final["Wc"] - optimal).norm(dim=-1) / optimal.norm(dim=-1))
     for key in samples.keys() - STANDARD_KEYS:  # a plant's own signals, e.g. the true inverse depths
         metrics[key] = _per_run(final[key])
     if camera is not None:
         metrics.update(image_metrics(samples, camera, system.x_desired))
+    metrics["summary"] = batch_summary(metrics, batch or BatchSpec(size=int(final["x"].shape[0])))
     return metrics

@@ -60,6 +60,8 @@ output:
   progress: auto     # a progress bar over simulated time: true, false or auto (only on a terminal)
   tb_every: 1        # log every k-th sample to TensorBoard
   histogram_every: 100   # histograms of Wc and Wa every k-th sample
+  max_samples: 10001   # samples kept for trajectory.npz, figures and metrics; a longer run keeps every 2nd, 4th, ...
+                       # (memory stays flat: 1000 s at dt_sample 0.01 keeps every 16th); TensorBoard gets every one
 
 objective:           # what the app returns to a sweeper (hydra/sweeper=optuna minimizes it)
   metric: cost       # a numeric key of metrics.json: cost, final_state_error, theta_error, error_ratio, ...

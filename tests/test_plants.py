@@ -67,5 +67,5 @@ def test_theta_free_part_enters_vec_gain():
 
 def test_theta_true_must_match_p():
     plant = WheeledMobileRobot()
-    with pytest.raises(ValueError, match="2 entries"):
+    with pytest.raises(ValueError, match=r"\(2,\) or \(B, 2\)"):
         plant.set_theta_true([1.0, 2.0, 3.0])

@@ -4,7 +4,8 @@ State-space experiments (the paper's Figs. 3 and 4, WMR): regulation errors, con
 the truth, critic weights and actor weights. Image-based experiments (Figs. 1 and 2, IBVS): the norm of the feature
 errors, the norms of the linear and angular velocities, value, theta_hat with the true inverse depths, critic and
 actor weights, and the feature trajectories in the image plane, in pixels. One PNG per panel and the paper's two
-three-panel figures. With B > 1 run 0 is drawn and the other runs faintly behind it.
+three-panel figures. With B > 1 run 0 is drawn and the other runs faintly behind it; with more than FAINT_RUNS
+runs, the median over the batch and its 10-90 % band.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from aac_torch.plants.camera import PinholeCamera  # noqa: E402
 
 Panel = Callable[[plt.Axes, dict[str, np.ndarray], ClosedLoop], None]
 DPI = 200
+FAINT_RUNS = 20  # a batch of more runs is drawn as median and percentile band; the image plane shows its first ones
 
 
 def _math(name: str) -> str:
@@ -32,15 +34,23 @@ def _math(name: str) -> str:
 
 def _lines(ax: plt.Axes, t: np.ndarray, values: np.ndarray, labels: list[str] | None, linestyle: str = "-",
            colors: list | None = None) -> None:
-    """values: (B, T, k). Run 0 in full, the rest faint."""
-    for run in range(1, values.shape[0]):
-        for i in range(values.shape[2]):
-            ax.plot(t, values[run, :, i], color=f"C{i % 10}", alpha=0.15, linewidth=0.6)
+    """values: (B, T, k). Up to FAINT_RUNS runs: run 0 in full, the rest faint. More: the median over the batch
+    and the band between its 10th and 90th percentiles."""
+    colors = colors or [f"C{j % 10}" for j in range(values.shape[2])]
+    many = values.shape[0] > FAINT_RUNS
     for i in range(values.shape[2]):
-        ax.plot(t, values[0, :, i], linestyle=linestyle, color=(colors or [f"C{j % 10}" for j in range(values.shape[2])])[i],
-                label=labels[i] if labels else None, linewidth=1.3)
+        label = labels[i] if labels else None
+        if many:
+            low, median, high = np.nanquantile(values[:, :, i], [0.1, 0.5, 0.9], axis=0)
+            ax.fill_between(t, low, high, color=colors[i], alpha=0.25, linewidth=0)
+            ax.plot(t, median, linestyle=linestyle, color=colors[i], label=label, linewidth=1.3)
+            continue
+        for run in range(1, values.shape[0]):
+            ax.plot(t, values[run, :, i], color=colors[i], alpha=0.15, linewidth=0.6)
+        ax.plot(t, values[0, :, i], linestyle=linestyle, color=colors[i], label=label, linewidth=1.3)
     if labels and len(labels) <= 12:
-        ax.legend(fontsize=8, ncol=1 + len(labels) // 6)
+        ax.legend(fontsize=8, ncol=1 + len(labels) // 6,
+                  title=f"median, 10-90 % of {values.shape[0]} runs" if many else None, title_fontsize=7)
 
 
 def regulation_errors(ax, s, system):
@@ -101,7 +111,7 @@ def image_plane(ax, s, system, camera: PinholeCamera):
     width, height = camera.image_size
     ax.add_patch(plt.Rectangle((0, 0), width, height, fill=False, color="0.5", linewidth=0.8))
     for i in range(pixels.shape[2]):
-        for run in range(1, pixels.shape[0]):
+        for run in range(1, min(pixels.shape[0], FAINT_RUNS)):
             ax.plot(pixels[run, :, i, 0], pixels[run, :, i, 1], color=f"C{i}", alpha=0.15, linewidth=0.6)
         ax.plot(pixels[0, :, i, 0], pixels[0, :, i, 1], color=f"C{i}", linewidth=1.3, label=f"point {i + 1}")
         ax.plot(*pixels[0, 0, i], "o", color=f"C{i}", markersize=5)

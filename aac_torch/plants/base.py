@@ -46,10 +46,21 @@ class DriftFreePlant(nn.Module):
         self.n, self.m, self.p = n, m, p
 
     def set_theta_true(self, theta: Sequence[float] | torch.Tensor) -> None:
+        """The true parameters: (p,) for every run, or (B, p), one vector per run of a batch (Monte Carlo)."""
         theta = torch.as_tensor(theta, dtype=torch.get_default_dtype())
-        if theta.shape[-1:] != (self.p,):
-            raise ValueError(f"theta_true must have {self.p} entries, got shape {tuple(theta.shape)}")
-        self.register_buffer("theta_true", theta)
+        if theta.ndim not in (1, 2) or theta.shape[-1:] != (self.p,):
+            raise ValueError(f"theta_true must be ({self.p},) or (B, {self.p}), got shape {tuple(theta.shape)}")
+        self.register_buffer("theta_true", theta.to(self.theta_true) if hasattr(self, "theta_true") else theta)
+
+    def theta_rows(self, rows: int) -> torch.Tensor:
+        """theta_true for ``rows`` rows, (rows, p): B runs, or B runs at rows / B instants each, run-major (row
+        b * S + s is run b), as the vectorised sampling evaluates them."""
+        if self.theta_true.ndim == 1:
+            return self.theta_true.expand(rows, self.p)
+        runs = self.theta_true.shape[0]
+        if rows % runs:
+            raise ValueError(f"{rows} rows for a batch of {runs} runs")
+        return self.theta_true.repeat_interleave(rows // runs, dim=0)
 
     # --- the parametrisation -----------------------------------------------------------------------------------
     def regressor(self, x: torch.Tensor) -> torch.Tensor:
@@ -63,7 +74,13 @@ class DriftFreePlant(nn.Module):
     def vec_gain(self, x: torch.Tensor, theta: torch.Tensor, regressor: torch.Tensor | None = None) -> torch.Tensor:
         """vec(g(x, theta)): (B, n*m). Pass ``regressor`` = Y(x) where it is already at hand."""
         regressor = self.regressor(x) if regressor is None else regressor
-        return torch.einsum("bkp,bp->bk", regressor, theta.expand(x.shape[0], self.p)) + self.regressor_offset(x)
+        vec = (regressor @ theta.expand(x.shape[0], self.p)[..., None])[..., 0]
+        return vec + self.regressor_offset(x) if self.has_offset else vec
+
+    @property
+    def has_offset(self) -> bool:
+        """Whether vec(g) has a theta-free part y0(x), i.e. the plant overrides :meth:`regressor_offset`."""
+        return type(self).regressor_offset is not DriftFreePlant.regressor_offset
 
     def gain(self, x: torch.Tensor, theta: torch.Tensor, regressor: torch.Tensor | None = None) -> torch.Tensor:
         """g(x, theta): (B, n, m), undoing the column-major vec (column j is entries j*n ... j*n + n - 1)."""
@@ -77,10 +94,11 @@ class DriftFreePlant(nn.Module):
         return torch.einsum("bm,bmnp->bnp", u, regressor), torch.einsum("bm,bmn->bn", u, offset)
 
     # --- the truth ---------------------------------------------------------------------------------------------
-    def true_derivative(self, t: torch.Tensor, x: torch.Tensor, u: torch.Tensor,
-                        hidden: torch.Tensor | None = None) -> torch.Tensor:
-        """The state derivative that moves the simulated plant: by default g(x, theta_true) u."""
-        return torch.einsum("bnm,bm->bn", self.gain(x, self.theta_true), u)
+    def true_derivative(self, t: torch.Tensor, x: torch.Tensor, u: torch.Tensor, hidden: torch.Tensor | None = None,
+                        regressor: torch.Tensor | None = None) -> torch.Tensor:
+        """The state derivative that moves the simulated plant: by default g(x, theta_true) u. ``regressor`` is
+        Y(x) where the caller has it (an override may ignore it)."""
+        return (self.gain(x, self.theta_rows(x.shape[0]), regressor) @ u[..., None])[..., 0]
 
     def initial_hidden(self, x0: torch.Tensor) -> torch.Tensor:
         """The hidden true state at t = 0: (B, hidden_dim)."""
@@ -93,14 +111,14 @@ class DriftFreePlant(nn.Module):
 
     def true_parameters(self, x: torch.Tensor, hidden: torch.Tensor) -> torch.Tensor:
         """The true theta at this instant, for logging: (B, p). Constant unless a truer model says otherwise."""
-        return self.theta_true.expand(x.shape[0], self.p)
+        return self.theta_rows(x.shape[0])
 
     def extra_signals(self, x: torch.Tensor, hidden: torch.Tensor) -> dict[str, torch.Tensor]:
         """Plant-specific signals to sample beside the standard ones: name -> (B, k). None by default."""
         return {}
 
     def optimal_value_matrix(self, Q: torch.Tensor, R: torch.Tensor) -> torch.Tensor | None:
-        """P (n, n) with V*(xbar) = xbar^T P xbar, the optimal value of the quadratic cost xbar^T Q xbar + u^T R u
-        for the true theta, where a plant knows it (for validation: metrics.json's ``critic_error`` maps P onto a
-        quadratic polynomial basis); None otherwise."""
+        """P with V*(xbar) = xbar^T P xbar, the optimal value of the quadratic cost xbar^T Q xbar + u^T R u for the
+        true theta, where a plant knows it (for validation: metrics.json's ``critic_error`` maps P onto a quadratic
+        polynomial basis): (n, n), or (B, n, n) for per-run true parameters; None otherwise."""
         return None

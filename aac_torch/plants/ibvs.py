@@ -137,7 +137,16 @@ class ImageBasedVisualServo(DriftFreePlant):
         """Each point's true inverse depth 1/Z_i at this instant: (B, N)."""
         if self.depth_model == "rigid":
             return 1.0 / hidden
-        return self.theta_true.expand(x.shape[0], self.p).expand(x.shape[0], self.n_points)
+        return self.theta_rows(x.shape[0]).expand(x.shape[0], self.n_points)
+
+    def initial_inverse_depths(self, rows: int) -> torch.Tensor:
+        """The true 1/Z_i at t = 0, (rows, N): the configured ones, or those of per-run true parameters (a scalar
+        theta scales the configured depths of all points by theta / their mean)."""
+        nominal = self.initial_inverse_depth.expand(rows, self.n_points)
+        if self.theta_true.ndim == 1:
+            return nominal
+        theta = self.theta_rows(rows)
+        return theta if self.per_point_depth else nominal * theta / self.initial_inverse_depth.mean()
 
     def _point_velocities(self, x: torch.Tensor, u: torch.Tensor,
                           depths: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -147,11 +156,11 @@ class ImageBasedVisualServo(DriftFreePlant):
         v, w = u[:, None, :3], u[:, None, 3:].expand_as(points)
         return points, v + torch.linalg.cross(w, points, dim=-1)
 
-    def true_derivative(self, t: torch.Tensor, x: torch.Tensor, u: torch.Tensor,
-                        hidden: torch.Tensor | None = None) -> torch.Tensor:
+    def true_derivative(self, t: torch.Tensor, x: torch.Tensor, u: torch.Tensor, hidden: torch.Tensor | None = None,
+                        regressor: torch.Tensor | None = None) -> torch.Tensor:
         """constant: g(x, theta_true) u. rigid: xdot_i = (Pdot_xy - x_i Pdot_z) / Z_i of the moving points."""
         if self.depth_model == "constant":
-            return super().true_derivative(t, x, u, hidden)
+            return super().true_derivative(t, x, u, hidden, regressor)
         points, rates = self._point_velocities(x, u, hidden)
         features = points[..., :2] / points[..., 2:]
         return ((rates[..., :2] - features * rates[..., 2:]) / points[..., 2:]).reshape(x.shape[0], self.n)
@@ -159,7 +168,7 @@ class ImageBasedVisualServo(DriftFreePlant):
     def initial_hidden(self, x0: torch.Tensor) -> torch.Tensor:
         """rigid: the depths Z_i = 1 / inverse_depth_i at t = 0, (B, N); constant: (B, 0)."""
         if self.depth_model == "rigid":
-            return (1.0 / self.initial_inverse_depth).to(x0).expand(x0.shape[0], self.n_points).clone()
+            return (1.0 / self.initial_inverse_depths(x0.shape[0])).to(x0).clone()
         return x0.new_zeros(x0.shape[0], 0)
 
     def hidden_derivative(self, t: torch.Tensor, x: torch.Tensor, u: torch.Tensor,

@@ -13,7 +13,7 @@ from aac_torch.plants.base import DriftFreePlant
 
 def _symmetric_sqrt(matrix: torch.Tensor) -> torch.Tensor:
     values, vectors = torch.linalg.eigh(matrix)
-    return vectors @ torch.diag(values.clamp(min=0).sqrt()) @ vectors.T
+    return vectors @ torch.diag_embed(values.clamp(min=0).sqrt()) @ vectors.transpose(-1, -2)
 
 
 class LinearDriftFree(DriftFreePlant):
@@ -52,13 +52,14 @@ class LinearDriftFree(DriftFreePlant):
     def optimal_value_matrix(self, Q: torch.Tensor, R: torch.Tensor) -> torch.Tensor | None:
         """P (n, n) of V* = xbar^T P xbar for the true theta, or None where B0 lacks full row rank (no stabilising
         solution: some direction of x cannot be moved)."""
-        b = self.theta_true[0] * self.B0
-        m_matrix = b @ torch.linalg.solve(R, b.T)
-        m_matrix = (m_matrix + m_matrix.T) / 2
+        b = self.theta_true.reshape(-1, 1, 1) * self.B0  # (1 or B, n, m)
+        m_matrix = b @ torch.linalg.solve(R, b.transpose(-1, -2))
+        m_matrix = (m_matrix + m_matrix.transpose(-1, -2)) / 2
         values, vectors = torch.linalg.eigh(m_matrix)
-        if values.min() <= 1e-12 * max(1.0, values.max().item()):
+        if (values.min(dim=-1).values <= 1e-12 * values.max(dim=-1).values.clamp(min=1.0)).any():
             return None
-        root = vectors @ torch.diag(values.sqrt()) @ vectors.T
-        inverse_root = vectors @ torch.diag(values.rsqrt()) @ vectors.T
+        root = vectors @ torch.diag_embed(values.sqrt()) @ vectors.transpose(-1, -2)
+        inverse_root = vectors @ torch.diag_embed(values.rsqrt()) @ vectors.transpose(-1, -2)
         p = inverse_root @ _symmetric_sqrt(root @ Q @ root) @ inverse_root
-        return (p + p.T) / 2
+        p = (p + p.transpose(-1, -2)) / 2
+        return p[0] if self.theta_true.ndim == 1 else p

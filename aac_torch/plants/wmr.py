@@ -26,8 +26,6 @@ class WheeledMobileRobot(DriftFreePlant):
 
     def regressor(self, x: torch.Tensor) -> torch.Tensor:
         psi = x[:, 2]
-        y = x.new_zeros(x.shape[0], 6, 2)
-        y[:, 0, 0] = torch.cos(psi)
-        y[:, 1, 0] = torch.sin(psi)
-        y[:, 5, 1] = 1.0
-        return y
+        zero, one = torch.zeros_like(psi), torch.ones_like(psi)
+        rows = (torch.cos(psi), zero, torch.sin(psi), zero, zero, zero, zero, zero, zero, zero, zero, one)
+        return torch.stack(rows, dim=-1).view(x.shape[0], 6, 2)

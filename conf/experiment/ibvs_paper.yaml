@@ -47,5 +47,10 @@ estimator:
   theta_min: 0.05
   theta_max: 2.0
 
+theta_range: [[0.4, 0.6]]   # batch=monte_carlo: true inverse depths 1/Z from 1.67 m to 2.5 m
+
 batch:
   spread: 0.02       # normalized units: about 16 px
+  success:
+    metric: error_ratio   # the IBVS residual as a fraction of the initial error
+    tolerance: 0.05

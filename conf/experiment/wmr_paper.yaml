@@ -15,6 +15,7 @@ x_d: [0.0, 0.0, 1.5707963267948966]       # (0, 0, pi/2)
 plant:
   a: 1.5
   b: 1.0
+theta_range: [[1.0, 2.0], [0.5, 1.5]]   # batch=monte_carlo: true (a, b) drawn from these
 
 cost:
   Q: 2.0             # 2 I3

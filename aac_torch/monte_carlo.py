@@ -1,0 +1,104 @@
+"""The runs of a batch: initial states around x0 and true parameters drawn from a seed (the ``batch`` config group).
+
+All B runs are integrated as one batched system (simulation.py); this module only draws where they start and what
+plant each one controls, and judges afterwards which of them succeeded (metrics.py's ``summary``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import torch
+from omegaconf import OmegaConf
+
+from aac_torch.errors import ConfigError
+
+DISTRIBUTIONS = ("box", "normal")
+SUCCESS_METRICS = ("final_state_error", "error_ratio", "theta_error", "cost")
+
+
+@dataclass
+class BatchSpec:
+    """How the B runs of a batch differ. Run 0 keeps x0 and the plant's theta when ``nominal_first``."""
+
+    size: int = 1
+    seed: int = 0
+    nominal_first: bool = True
+    x0: str = "box"  # box: x0 + spread * U(-1, 1); normal: x0 + spread * N(0, 1), per component
+    spread: float | Sequence[float] = 0.1
+    theta: Sequence[Sequence[float]] | None = None  # per component [low, high], drawn uniformly; None: the plant's
+    success_metric: str = "final_state_error"
+    success_tolerance: float = 0.1
+
+    def __post_init__(self):
+        if isinstance(self.size, bool) or not isinstance(self.size, int) or self.size < 1:
+            raise ConfigError("batch.size", "an integer >= 1", self.size)
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int):
+            raise ConfigError("batch.seed", "an integer", self.seed)
+        if not isinstance(self.nominal_first, bool):
+            raise ConfigError("batch.nominal_first", "true or false", self.nominal_first)
+        if self.x0 not in DISTRIBUTIONS:
+            raise ConfigError("batch.x0", f"one of {list(DISTRIBUTIONS)}", self.x0)
+        if self.success_metric not in SUCCESS_METRICS:
+            raise ConfigError("batch.success.metric", f"one of {list(SUCCESS_METRICS)}", self.success_metric)
+        if isinstance(self.success_tolerance, bool) or not isinstance(self.success_tolerance, (int, float)) \
+                or not self.success_tolerance > 0:
+            raise ConfigError("batch.success.tolerance", "a positive number", self.success_tolerance)
+
+    def _spread(self, n: int, dtype: torch.dtype) -> torch.Tensor:
+        try:
+            spread = torch.as_tensor(self.spread, dtype=dtype)
+        except (TypeError, ValueError):
+            spread = torch.full((0,), float("nan"), dtype=dtype)
+        if spread.ndim > 1 or spread.numel() not in (1, n) or not (torch.isfinite(spread).all() and (spread >= 0).all()):
+            raise ConfigError("batch.spread", f"a non-negative number or a list of {n}", self.spread)
+        return spread.expand(n)
+
+    def _theta_ranges(self, p: int, dtype: torch.dtype) -> torch.Tensor:
+        try:
+            ranges = torch.as_tensor(self.theta, dtype=dtype)
+        except (TypeError, ValueError):
+            ranges = torch.empty(0, dtype=dtype)
+        if ranges.shape != (p, 2) or not torch.isfinite(ranges).all() or not (ranges[:, 0] <= ranges[:, 1]).all():
+            raise ConfigError("batch.theta", f"{p} pairs [low, high] with low <= high (the plant has {p} parameters)",
+                              self.theta)
+        return ranges
+
+    def draw(self, x0: torch.Tensor, theta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """(B, n) initial states and (B, p) true parameters, or None where every run keeps the plant's theta.
+
+        One generator, seeded by ``seed``, draws the states and then the parameters, so a batch is the same on any
+        device and adding parameter ranges leaves the states unchanged.
+        """
+        generator = torch.Generator().manual_seed(self.seed)
+        n, dtype = x0.shape[0], x0.dtype
+        spread = self._spread(n, dtype)
+        if self.x0 == "box":
+            noise = 2 * torch.rand(self.size, n, generator=generator, dtype=dtype) - 1
+        else:
+            noise = torch.randn(self.size, n, generator=generator, dtype=dtype)
+        states = x0.cpu() + spread * noise
+        thetas = None
+        if self.theta is not None:
+            ranges = self._theta_ranges(theta.shape[-1], dtype)
+            unit = torch.rand(self.size, ranges.shape[0], generator=generator, dtype=dtype)
+            thetas = ranges[:, 0] + unit * (ranges[:, 1] - ranges[:, 0])
+        if self.nominal_first:
+            states[0] = x0.cpu()
+            if thetas is not None:
+                thetas[0] = theta.cpu().reshape(-1)
+        return states.to(x0.device), None if thetas is None else thetas.to(x0.device)
+
+
+def batch_spec(node: Any) -> BatchSpec:
+    """The ``batch`` config node as a :class:`BatchSpec`."""
+    success = node.get("success") or {}
+    return BatchSpec(size=node.get("size", 1), seed=node.get("seed", 0), nominal_first=node.get("nominal_first", True),
+                     x0=node.get("x0", "box"), spread=_plain(node.get("spread", 0.1)), theta=_plain(node.get("theta")),
+                     success_metric=success.get("metric", "final_state_error"),
+                     success_tolerance=success.get("tolerance", 0.1))
+
+
+def _plain(value: Any) -> Any:
+    return OmegaConf.to_container(value) if OmegaConf.is_config(value) else value
