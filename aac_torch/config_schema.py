@@ -264,6 +264,7 @@ class LimitsConf:
     state: float = 1.0e6
     weights: float = 1.0e6
     theta_hat: float = 1.0e6
+    error_ratio: float = 5.0
 
 
 @dataclass

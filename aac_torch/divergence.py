@@ -16,14 +16,20 @@ class Limits:
     state: float = 1e6  # ||x||
     weights: float = 1e6  # ||Wc|| and ||Wa||
     theta_hat: float = 1e6  # ||theta_hat||
+    # ||xbar(t)|| / ||xbar(0)||: a run that goes this much further from the goal than it started has run away. A
+    # runaway gets stiff long before it reaches the absolute bounds, and in a batch it would hold every run to its
+    # tiny steps.
+    error_ratio: float = 5.0
 
     def __post_init__(self):
-        for key in ("state", "weights", "theta_hat"):
+        for key in ("state", "weights", "theta_hat", "error_ratio"):
             if not getattr(self, key) > 0:
                 raise ConfigError(f"limits.{key}", "a positive bound", getattr(self, key))
 
-    def check(self, samples: dict[str, torch.Tensor]) -> tuple[torch.Tensor, list[list[str]]]:
+    def check(self, samples: dict[str, torch.Tensor],
+              initial_error: torch.Tensor | None = None) -> tuple[torch.Tensor, list[list[str]]]:
         """samples (B, S, ...) -> (bad (B, S) bool, per run the quantities that went wrong at its first bad sample).
+        ``initial_error`` (B,) is ||xbar(0)|| per run, for the ``error_ratio`` bound (none without it).
 
         The reasons are looked up only for the runs that have a bad sample (an empty list for the others), all in
         one indexing: a Python loop over every run and quantity was most of a large batch's time."""
@@ -34,6 +40,9 @@ class Limits:
                 problems[f"non-finite {key}"] = ~torch.isfinite(value.reshape(batch, steps, -1)).all(dim=-1)
         for key, bound in (("x", self.state), ("Wc", self.weights), ("Wa", self.weights), ("theta_hat", self.theta_hat)):
             problems[f"|{key}| > {bound:g}"] = samples[key].norm(dim=-1) > bound  # NaN compares False
+        if initial_error is not None:
+            problems[f"|xbar| > {self.error_ratio:g} |xbar(0)|"] = \
+                samples["xbar"].norm(dim=-1) > self.error_ratio * initial_error[:, None]
         masks = torch.stack(list(problems.values()))  # (quantities, B, S)
         bad = masks.any(dim=0)
         reasons: list[list[str]] = [[] for _ in range(batch)]

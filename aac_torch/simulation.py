@@ -139,7 +139,8 @@ def simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: fl
     try:
         initial = sample(system, as_times([0.0]), [state])
         emit(initial)
-        bad, reasons = limits.check(initial)
+        initial_error = initial["xbar"][:, 0].norm(dim=-1)
+        bad, reasons = limits.check(initial, initial_error)
         for run in torch.nonzero(bad[:, 0]).flatten().tolist():  # out of bounds from the start: frozen from t = 0
             divergence.append({"run": run, "time": 0.0, "quantities": reasons[run]})
         system.active &= ~bad[:, 0]
@@ -158,7 +159,7 @@ def simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: fl
                 states_at = lambda ts: [solution[index[t]] for t in ts]  # noqa: E731
                 checked = np.append(in_segment, b) if b not in in_segment else in_segment
                 chunk = sample(system, as_times(checked), states_at(checked.tolist()))
-                bad, reasons = limits.check(chunk)
+                bad, reasons = limits.check(chunk, initial_error)
                 newly = bad.any(dim=1) & system.active
                 if not newly.any():
                     break

@@ -53,6 +53,8 @@ limits:              # a run whose norm crosses one of these (or that turns non-
   state: 1.0e6       # frozen and the others go on
   weights: 1.0e6     # ||Wc||, ||Wa||
   theta_hat: 1.0e6
+  error_ratio: 5.0   # ||xbar|| / ||xbar(0)||: a run this much further from the goal than it started has run away
+                     # (caught before it turns stiff and holds a batch's shared step size down)
 
 output:
   tensorboard: true

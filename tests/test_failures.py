@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-BLOW_UP = ["estimator.k_cl=0", "critic.initial_weights=-5", "actor.initial_weights=-10", "limits.state=100"]
+RUNAWAY = ["estimator.k_cl=0", "critic.initial_weights=-5", "actor.initial_weights=-10"]  # V_hat negative definite
+BLOW_UP = RUNAWAY + ["limits.state=100", "limits.error_ratio=1e6"]
 
 
 def test_a_diverging_run_keeps_its_partial_outputs(aac_run):
@@ -27,6 +28,16 @@ def test_a_diverging_run_keeps_its_partial_outputs(aac_run):
     assert (folder / "figures" / "regulation_errors.png").exists()
     steps = EventAccumulator(str(folder / "tb")).Reload().Scalars("state/xbar_norm")
     assert steps[-1].step == round(trajectory["t"][-1] * 1000)
+
+
+def test_a_runaway_is_stopped_by_the_error_ratio_before_the_absolute_bounds(aac_run):
+    run = aac_run(*RUNAWAY, "output.figures=false", "output.tensorboard=false")
+    assert run.returncode == 3, run.stderr
+    (event,) = run.metrics()["divergence"]
+    assert event["quantities"] == ["|xbar| > 5 |xbar(0)|"]
+    xbar = np.load(run.run_dir() / "trajectory.npz")["xbar"][0]
+    norms = np.linalg.norm(xbar, axis=-1)
+    assert norms[-1] <= 5 * norms[0] < norms[-1] * 1.5  # the last kept sample is the last one within the bound
 
 
 def test_one_diverging_member_does_not_spoil_the_batch(aac_run):

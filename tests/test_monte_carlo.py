@@ -12,6 +12,7 @@ from aac_torch.experiment import build
 from aac_torch.metrics import batch_summary, optimal_critic_weights
 from aac_torch.monte_carlo import BatchSpec
 from aac_torch.plants import ImageBasedVisualServo, LinearDriftFree, WheeledMobileRobot
+from aac_torch.simulation import simulate
 
 X0 = torch.tensor([2.0, 2.0, 0.785])
 THETA = torch.tensor([1.5, 1.0])
@@ -134,3 +135,21 @@ def test_monte_carlo_run_reports_its_summary(aac_run):
     assert summary["final_state_error"]["median"] == pytest.approx(float(np.median(errors)))
     assert len({tuple(t) for t in metrics["theta_true"]}) == 6
     assert (run.run_dir() / "figures" / "fig_regulation.png").stat().st_size > 0
+
+
+def test_a_device_this_machine_lacks_is_a_config_error(aac_run):
+    missing = "cuda:7" if torch.cuda.device_count() < 8 else "tpu"
+    run = aac_run(f"device={missing}", "t_final=0.1")
+    assert run.returncode == 2 and "Traceback" not in run.stderr
+    assert run.stderr.strip().count("\n") == 0 and "device: expected" in run.stderr
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_cuda_gives_the_cpu_result_to_rounding():
+    finals = {}
+    for device in ("cpu", "cuda"):
+        experiment = build(composed("experiment=wmr_paper", "t_final=3", "batch.size=4", f"device={device}"))
+        result = simulate(experiment.system, experiment.x0, experiment.t_final, experiment.dt_sample,
+                          experiment.solver, limits=experiment.limits)
+        finals[device] = torch.cat([result.final_state.x, result.final_state.Wc, result.final_state.theta_hat], -1)
+    assert (finals["cpu"] - finals["cuda"].cpu()).abs().max() < 1e-8
