@@ -56,6 +56,13 @@ def _summary(metrics: dict, output_dir: Path) -> str:
         parts += [f"final_state_error [{fmt(metrics['final_state_error'])}]",
                   f"theta_hat (run 0) [{fmt(metrics['theta_hat'][0], 6)}]",
                   f"cost [{fmt(metrics['cost'])}]"]
+    summary = metrics.get("summary")
+    if summary and summary["runs"] > 1:
+        parts.append(f"success {summary['successes']}/{summary['runs']} "
+                     f"({summary['success_metric']} < {summary['success_tolerance']:g})")
+        errors = summary.get("final_state_error") or {}
+        if errors.get("median") is not None:
+            parts.append(f"final_state_error median {errors['median']:.4g}, p90 {errors['p90']:.4g}")
     if metrics.get("message"):
         parts.append(metrics["message"])
     return " | ".join(parts) + f"\noutputs: {output_dir}"

@@ -18,7 +18,7 @@ class Limits:
     theta_hat: float = 1e6  # ||theta_hat||
     # ||xbar(t)|| / ||xbar(0)||: a run that goes this much further from the goal than it started has run away. A
     # runaway gets stiff long before it reaches the absolute bounds, and in a batch it would hold every run to its
-    # tiny steps.
+    # tiny steps. A run that starts at the goal has no such bound; inf turns it off.
     error_ratio: float = 5.0
 
     def __post_init__(self):
@@ -41,8 +41,8 @@ class Limits:
         for key, bound in (("x", self.state), ("Wc", self.weights), ("Wa", self.weights), ("theta_hat", self.theta_hat)):
             problems[f"|{key}| > {bound:g}"] = samples[key].norm(dim=-1) > bound  # NaN compares False
         if initial_error is not None:
-            problems[f"|xbar| > {self.error_ratio:g} |xbar(0)|"] = \
-                samples["xbar"].norm(dim=-1) > self.error_ratio * initial_error[:, None]
+            bound = torch.where(initial_error > 0, self.error_ratio * initial_error, torch.inf)  # none from the goal
+            problems[f"|xbar| > {self.error_ratio:g} |xbar(0)|"] = samples["xbar"].norm(dim=-1) > bound[:, None]
         masks = torch.stack(list(problems.values()))  # (quantities, B, S)
         bad = masks.any(dim=0)
         reasons: list[list[str]] = [[] for _ in range(batch)]
