@@ -74,6 +74,12 @@ class ClosedLoop(nn.Module):
         self.active: torch.Tensor | None = None  # (B,) runs still integrated; a diverged run is frozen
         self.nfe = 0
 
+    @property
+    def state_size(self) -> int:
+        """Numbers in one run's ODE state: x, Wc, Wa, Gamma, theta_hat, J and the plant's hidden state."""
+        n_features = self.basis.n_features
+        return self.plant.n + 2 * n_features + n_features ** 2 + self.plant.p + 1 + self.plant.hidden_dim
+
     def initial_state(self, x0: torch.Tensor) -> State:
         batch = x0.shape[0]
         self.stack = self.estimator.new_stack(batch, self.plant.n)

@@ -302,7 +302,7 @@ class Config:
     seed: int = 0
     dtype: str = "float64"
     device: str = "cpu"
-    threads: int = 1
+    threads: Any = "auto"  # auto or an integer >= 0 (checked when built)
     t_final: float = 20.0
     dt_sample: float = 0.01
     x0: Any = MISSING  # a list of n, or null beside x0_pixels

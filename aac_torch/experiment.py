@@ -29,6 +29,8 @@ from aac_torch.simulation import SimulationResult, SolverSettings, simulate
 log = logging.getLogger(__name__)
 
 DTYPES = {"float64": torch.float64, "float32": torch.float32}
+DEFAULT_THREADS = torch.get_num_threads()  # torch's own choice, before any run changes it
+AUTO_THREADS_STATE = 16384  # threads: auto uses all of torch's threads for a batched state of at least this many numbers
 
 
 @dataclass
@@ -128,15 +130,25 @@ def _device(cfg: DictConfig) -> torch.device:
     return device
 
 
+def _set_threads(cfg: DictConfig, state_size: int) -> None:
+    """torch's intra-op threads: ``threads`` if a number (0: torch's default), or ``auto``: one thread for a state of
+    fewer than AUTO_THREADS_STATE numbers, where the ops are too small for threads to pay (a single paper run is 5x
+    slower with two on a busy 2-core machine), and all of torch's for a large batch (on 2 idle cores: the 1024-run
+    WMR batch, 60k numbers, 12.7 -> 10.5 s; the 256-run IBVS batch, 353k, 21.3 -> 15.6 s)."""
+    threads = cfg.get("threads")
+    if threads == "auto":
+        threads = 1 if state_size < AUTO_THREADS_STATE else 0
+    elif isinstance(threads, bool) or not isinstance(threads, int) or threads < 0:
+        raise ConfigError("threads", "auto or an integer >= 0", threads)
+    torch.set_num_threads(threads or DEFAULT_THREADS)
+
+
 def build(cfg: DictConfig) -> Experiment:
     """Every object of one run, from the composed config."""
     if cfg.dtype not in DTYPES:
         raise ConfigError("dtype", f"one of {list(DTYPES)}", cfg.dtype)
     torch.set_default_dtype(DTYPES[cfg.dtype])
     torch.manual_seed(_integer(cfg, "seed"))
-    threads = _integer(cfg, "threads", minimum=0)
-    if threads:  # the laws work on small tensors, where intra-op threads cost more than they give
-        torch.set_num_threads(threads)
     batch = batch_spec(cfg.batch)
     device = _device(cfg)
 
@@ -163,6 +175,7 @@ def build(cfg: DictConfig) -> Experiment:
                             options=OmegaConf.to_container(cfg.solver.options) if cfg.solver.options else {},
                             continued=cfg.solver.get("continued", True))
     system = ClosedLoop(plant, basis, cost, critic, actor, estimator, probe, x_d, policy=policy)
+    _set_threads(cfg, batch.size * system.state_size)
     batch_x0, batch_theta = batch.draw(x0, plant.theta_true)
     if batch_theta is not None:
         plant.set_theta_true(batch_theta)

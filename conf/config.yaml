@@ -16,7 +16,7 @@ defaults:
 seed: 0              # seeds torch and the batch spread
 dtype: float64
 device: cpu
-threads: 1           # torch intra-op threads (0: torch's default); the laws' tensors are small, threads cost more
+threads: auto        # torch intra-op threads: auto (1 for a small state, torch's default for a batch of 16k+ numbers), or N (0: torch's default)
 t_final: 20.0        # horizon (s)
 dt_sample: 0.01      # interval of trajectory.npz and TensorBoard samples (s)
 x0: ???              # initial state (n)
