@@ -132,9 +132,9 @@ def _device(cfg: DictConfig) -> torch.device:
 
 def _set_threads(cfg: DictConfig, state_size: int) -> None:
     """torch's intra-op threads: ``threads`` if a number (0: torch's default), or ``auto``: one thread for a state of
-    fewer than AUTO_THREADS_STATE numbers, where the ops are too small for threads to pay (a single paper run is 5x
-    slower with two on a busy 2-core machine), and all of torch's for a large batch (on 2 idle cores: the 1024-run
-    WMR batch, 60k numbers, 12.7 -> 10.5 s; the 256-run IBVS batch, 353k, 21.3 -> 15.6 s)."""
+    fewer than AUTO_THREADS_STATE numbers, where the ops are too small for threads to pay (the WMR paper run: 1.29 s
+    with one, 1.37 s with two on 2 idle cores), and all of torch's for a large batch (the 1024-run WMR batch, 55k
+    numbers: 12.7 -> 10.5 s; the 256-run IBVS batch, 353k: 21.3 -> 15.6 s)."""
     threads = cfg.get("threads")
     if threads == "auto":
         threads = 1 if state_size < AUTO_THREADS_STATE else 0
