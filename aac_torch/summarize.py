@@ -1,8 +1,8 @@
 """``aac-summarize <sweep dir>`` (``python -m aac_torch.summarize``): every job of a sweep in one table and one figure.
 
 The table (summary.csv, summary.md, also printed) has a row per job folder: its overrides, status, final_state_error,
-theta_error, cost and wall time (per-run figures as the median over the batch; error_ratio too when a job is IBVS),
-and the message of a job that failed. A job without a readable metrics.json is a row all the same. The figure
+theta_error, cost and wall time (per-run figures as the median over the batch; error_ratio too when a job is IBVS;
+success_rate, from metrics.json's summary, when a job is a batch), and the message of a job that failed. A job without a readable metrics.json is a row all the same. The figure
 (xbar_norms.png) overlays the norm of xbar over time of run 0 of every job, coloured by one swept key.
 """
 
@@ -146,11 +146,14 @@ def table(jobs: Sequence[Job]) -> tuple[list[str], list[dict[str, Any]]]:
     """(columns, rows): job, overrides, one column per swept key, status, runs, the metrics, message."""
     keys = swept_keys(jobs)
     metrics = METRICS + (IBVS_METRICS if any(job.is_ibvs for job in jobs) else [])
-    columns = ["job", "overrides", *keys, "status", "runs", *metrics, "message"]
+    batches = any((job.metrics.get("batch_size") or 1) > 1 for job in jobs)
+    columns = ["job", "overrides", *keys, "status", "runs", *(["success_rate"] if batches else []), *metrics,
+               "message"]
     rows = []
     for job in jobs:
         row: dict[str, Any] = {"job": job.name, "overrides": " ".join(job.overrides), "status": job.status,
-                               "runs": job.metrics.get("batch_size"), "message": job.message}
+                               "runs": job.metrics.get("batch_size"), "message": job.message,
+                               "success_rate": (job.metrics.get("summary") or {}).get("success_rate")}
         row.update({key: job.values.get(key, "") for key in keys})
         row.update({key: _median(job.metrics.get(key)) for key in metrics})
         rows.append(row)

@@ -5,6 +5,7 @@ import pytest
 import scipy.linalg
 import torch
 from hydra import compose, initialize_config_dir
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from aac_torch.cli import CONFIG_DIR
 from aac_torch.errors import ConfigError
@@ -125,7 +126,7 @@ def test_summary_counts_successes_and_takes_quantiles_over_ok_runs():
 
 
 def test_monte_carlo_run_reports_its_summary(aac_run):
-    run = aac_run("batch=monte_carlo", "batch.size=6", "t_final=2", "output.tensorboard=false")
+    run = aac_run("batch=monte_carlo", "batch.size=6", "t_final=2")
     assert run.returncode == 0, run.stderr
     metrics = run.metrics()
     summary = metrics["summary"]
@@ -153,3 +154,16 @@ def test_cuda_gives_the_cpu_result_to_rounding():
                           experiment.solver, limits=experiment.limits)
         finals[device] = torch.cat([result.final_state.x, result.final_state.Wc, result.final_state.theta_hat], -1)
     assert (finals["cpu"] - finals["cuda"].cpu()).abs().max() < 1e-8
+
+
+def test_a_sweep_of_batches_gets_a_success_rate_column(tmp_path):
+    from aac_torch.summarize import Job, table
+
+    jobs = [Job(tmp_path / str(k), str(k), [f"seed={k}"], status="ok",
+                metrics={"batch_size": 4, "summary": {"success_rate": rate}, "final_state_error": [0.1, 0.2]})
+            for k, rate in enumerate([0.75, 1.0])]
+    columns, rows = table(jobs)
+    assert columns.index("success_rate") == columns.index("runs") + 1
+    assert [row["success_rate"] for row in rows] == [0.75, 1.0]
+    single = [Job(tmp_path / "s", "s", ["seed=0"], status="ok", metrics={"batch_size": 1})]
+    assert "success_rate" not in table(single)[0]

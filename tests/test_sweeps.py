@@ -90,7 +90,7 @@ def test_summary_has_a_row_per_job_with_its_status_and_batch_medians(sweep, caps
     markdown = (sweep / "summary.md").read_text()
     assert "common overrides: experiment=wmr_paper" in markdown and "2 ok, 1 error, 1 missing" in markdown
     table = [line for line in markdown.splitlines() if line.startswith("|")]
-    assert len(table) == 2 + 4 and "| 1_basis=polynomial,seed=1 | polynomial | 1 | ok | 3 | 0.02 |" in table[3]
+    assert len(table) == 2 + 4 and "| 1_basis=polynomial,seed=1 | polynomial | 1 | ok | 3 |  | 0.02 |" in table[3]  # no summary: no success_rate
     assert markdown in capsys.readouterr().out
     assert (sweep / "xbar_norms.png").stat().st_size > 10_000
 

@@ -68,13 +68,18 @@ class TensorBoardLogger:
 
     def add_hparams(self, overrides: Mapping[str, Any], metrics: Mapping[str, Any]) -> None:
         """The run's overrides (and its status) as hyperparameters, and its final numeric metrics as metrics/<key>
-        (the batch median of a per-run list), in this run's own event folder: TensorBoard opened at a sweep's folder
+        (the batch median of a per-run list) and summary/<key> (the batch summary: success_rate,
+        final_state_error_median, ...), in this run's own event folder: TensorBoard opened at a sweep's folder
         then compares its jobs. (SummaryWriter.add_hparams would write them to a sub-run of their own.)"""
         values = {key: value if isinstance(value, (bool, int, float, str)) else str(value)
                   for key, value in overrides.items()}
         values["status"] = str(metrics.get("status"))
         scalars = {f"metrics/{key}": value for key, value in
                    ((key, _final_number(value)) for key, value in metrics.items()) if value is not None}
+        for key, value in (metrics.get("summary") or {}).items():  # the batch: success_rate, final_state_error_p90, ...
+            for name, number in (value.items() if isinstance(value, dict) else [("", value)]):
+                if _final_number(number) is not None:
+                    scalars["summary/" + "_".join(filter(None, (key, name)))] = _final_number(number)
         step = round(float(metrics.get("t_final") or 0) * 1000)
         for summary in hparams(values, scalars):
             self.writer.file_writer.add_summary(summary, step)
