@@ -19,7 +19,7 @@ from aac_torch.closed_loop import ClosedLoop
 from aac_torch.divergence import Limits
 from aac_torch.errors import ConfigError
 from aac_torch.metrics import run_metrics
-from aac_torch.monte_carlo import BatchSpec, batch_spec
+from aac_torch.monte_carlo import BatchSpec
 from aac_torch.outputs.figures import write_figures
 from aac_torch.outputs.records import write_metrics, write_trajectory
 from aac_torch.outputs.tensorboard import TensorBoardLogger
@@ -88,6 +88,15 @@ def _state(cfg: DictConfig, key: str, size: int, camera: PinholeCamera | None) -
     return camera.features_from_pixels(points)
 
 
+def _batch(node: DictConfig) -> BatchSpec:
+    """The ``batch`` node as a :class:`BatchSpec` (which checks its values)."""
+    success = node.get("success") or {}
+    return BatchSpec(size=node.get("size", 1), seed=node.get("seed", 0), nominal_first=node.get("nominal_first", True),
+                     x0=node.get("x0", "box"), spread=_container(node.get("spread", 0.1)),
+                     theta=_container(node.get("theta")), success_metric=success.get("metric", "final_state_error"),
+                     success_tolerance=success.get("tolerance", 0.1))
+
+
 def _integer(cfg: DictConfig, key: str, minimum: int | None = None) -> int:
     value = OmegaConf.select(cfg, key)
     if isinstance(value, bool) or not isinstance(value, int) or (minimum is not None and value < minimum):
@@ -149,7 +158,7 @@ def build(cfg: DictConfig) -> Experiment:
         raise ConfigError("dtype", f"one of {list(DTYPES)}", cfg.dtype)
     torch.set_default_dtype(DTYPES[cfg.dtype])
     torch.manual_seed(_integer(cfg, "seed"))
-    batch = batch_spec(cfg.batch)
+    batch = _batch(cfg.batch)
     device = _device(cfg)
 
     plant = build_node(cfg, "plant")

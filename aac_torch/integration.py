@@ -151,7 +151,3 @@ class ContinuedSolver:
             self.coefficients = torch.stack(_interp_fit(y0, y1, y_mid, f0, f1, h))
             self.t0, self.t1, self.y1, self.f1 = t0, t1, y1, f1
         self.dt = _optimal_step_size(dt, ratio, s.safety, s.ifactor, s.dfactor, s.order).clamp(s.min_step, s.max_step)
-
-    @property
-    def step_size(self) -> float:
-        return float(self.dt)

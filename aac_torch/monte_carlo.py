@@ -7,10 +7,9 @@ plant each one controls, and judges afterwards which of them succeeded (metrics.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Sequence
 
 import torch
-from omegaconf import OmegaConf
 
 from aac_torch.errors import ConfigError
 
@@ -89,16 +88,3 @@ class BatchSpec:
             if thetas is not None:
                 thetas[0] = theta.cpu().reshape(-1)
         return states.to(x0.device), None if thetas is None else thetas.to(x0.device)
-
-
-def batch_spec(node: Any) -> BatchSpec:
-    """The ``batch`` config node as a :class:`BatchSpec`."""
-    success = node.get("success") or {}
-    return BatchSpec(size=node.get("size", 1), seed=node.get("seed", 0), nominal_first=node.get("nominal_first", True),
-                     x0=node.get("x0", "box"), spread=_plain(node.get("spread", 0.1)), theta=_plain(node.get("theta")),
-                     success_metric=success.get("metric", "final_state_error"),
-                     success_tolerance=success.get("tolerance", 0.1))
-
-
-def _plain(value: Any) -> Any:
-    return OmegaConf.to_container(value) if OmegaConf.is_config(value) else value

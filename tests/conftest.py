@@ -26,6 +26,14 @@ class CliRun:
         assert found, f"no run folder under {self.cwd / 'runs'}\n{self.stdout}\n{self.stderr}"
         return found[-1]
 
+    def config_error_line(self) -> str:
+        """The one non-empty stderr line of a config error, after checking exit code 2 and that no traceback shows."""
+        assert self.returncode == 2, self.stdout + self.stderr
+        assert "Traceback" not in self.stdout + self.stderr
+        lines = [line for line in self.stderr.splitlines() if line.strip()]
+        assert len(lines) == 1, self.stderr
+        return lines[0]
+
     def metrics(self) -> dict:
         return json.loads((self.run_dir() / "metrics.json").read_text())
 

@@ -35,9 +35,5 @@ BAD_INPUTS = [
 
 @pytest.mark.parametrize("overrides, key, expected", BAD_INPUTS, ids=[case[1] + ":" + case[0][-1] for case in BAD_INPUTS])
 def test_bad_input_is_one_line_naming_the_key(aac_run, overrides, key, expected):
-    run = aac_run(*overrides)
-    assert run.returncode == 2, run.stdout + run.stderr
-    assert "Traceback" not in run.stdout + run.stderr
-    lines = [line for line in run.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1, run.stderr
-    assert f"{key}: expected" in lines[0] and expected in lines[0], lines[0]
+    line = aac_run(*overrides).config_error_line()
+    assert f"{key}: expected" in line and expected in line, line

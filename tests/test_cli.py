@@ -52,8 +52,5 @@ def test_batch_run_reports_one_value_per_run(aac_run):
 @pytest.mark.parametrize("override, key", [("x0=[1,2]", "x0"), ("cost.R=-2", "cost.R"),
                                            ("estimator.derivative=spline", "estimator.derivative")])
 def test_config_error_is_one_line_and_exit_code_2(aac_run, override, key):
-    run = aac_run(override)
-    assert run.returncode == 2
-    assert "Traceback" not in run.stderr + run.stdout
-    lines = [line for line in run.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1 and f"{key}: expected" in lines[0], run.stderr
+    line = aac_run(override).config_error_line()
+    assert f"{key}: expected" in line, line

@@ -64,12 +64,8 @@ BAD_INPUTS = [
 
 @pytest.mark.parametrize("overrides, key, expected", BAD_INPUTS, ids=[case[0][-1] for case in BAD_INPUTS])
 def test_composition_error_is_one_line_naming_the_key(aac_run, overrides, key, expected):
-    run = aac_run(*overrides)
-    assert run.returncode == 2, run.stdout + run.stderr
-    assert "Traceback" not in run.stdout + run.stderr
-    lines = [line for line in run.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1, run.stderr
-    assert lines[0].startswith(f"aac-run: config error: {key}: ") and expected in lines[0], lines[0]
+    line = aac_run(*overrides).config_error_line()
+    assert line.startswith(f"aac-run: config error: {key}: ") and expected in line, line
 
 
 def test_a_typo_in_a_yaml_file_names_the_key_and_the_file(aac_run, tmp_path):
@@ -77,7 +73,5 @@ def test_a_typo_in_a_yaml_file_names_the_key_and_the_file(aac_run, tmp_path):
     plant.mkdir(parents=True)
     (plant / "typo.yaml").write_text("defaults:\n  - /schema/plant/wmr@_here_\n  - _self_\n\n"
                                      "_target_: aac_torch.plants.WheeledMobileRobot\nbb: 1.0\n")
-    run = aac_run("--config-dir", "conf", "plant=typo")
-    assert run.returncode == 2 and "Traceback" not in run.stderr
-    lines = [line for line in run.stderr.splitlines() if line.strip()]
-    assert lines == ["aac-run: config error: plant.bb: Key 'bb' not in 'WheeledMobileRobotConf' (in plant/typo.yaml)"]
+    line = aac_run("--config-dir", "conf", "plant=typo").config_error_line()
+    assert line == "aac-run: config error: plant.bb: Key 'bb' not in 'WheeledMobileRobotConf' (in plant/typo.yaml)"

@@ -140,9 +140,7 @@ def test_monte_carlo_run_reports_its_summary(aac_run):
 
 def test_a_device_this_machine_lacks_is_a_config_error(aac_run):
     missing = "cuda:7" if torch.cuda.device_count() < 8 else "tpu"
-    run = aac_run(f"device={missing}", "t_final=0.1")
-    assert run.returncode == 2 and "Traceback" not in run.stderr
-    assert run.stderr.strip().count("\n") == 0 and "device: expected" in run.stderr
+    assert "device: expected" in aac_run(f"device={missing}", "t_final=0.1").config_error_line()
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
