@@ -107,9 +107,11 @@ class ClosedLoop(nn.Module):
                        value_gradient=value_gradient)
 
     def forward(self, t: torch.Tensor, state: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, ...]:
-        self.nfe += 1
+        if not torch.compiler.is_compiling():  # a compiled solver step counts its evaluations itself
+            self.nfe += 1
         rates = self.rates(t, State(*state))
-        if self.active is None or self.active.all():
+        # the shortcut reads a tensor's value, which a compiled graph (solver.compile) cannot branch on
+        if self.active is None or (not torch.compiler.is_compiling() and self.active.all()):
             return rates
         return tuple(torch.where(self.active.view(-1, *[1] * (r.ndim - 1)), r, 0.0) for r in rates)
 
@@ -125,19 +127,17 @@ class ClosedLoop(nn.Module):
         theta_rate = self.estimator.rate(state.theta_hat, s.regressor, s.u_hat, s.value_gradient, self.stack)
         return s.xdot, wc_rate, wa_rate, gamma_rate, theta_rate, self.cost(s.xbar, s.u), hidden_rate
 
-    def record(self, t: float, states: list[State]) -> bool:
-        """Offer the stack one point per run at time t, from the states sampled at ``estimator.sample_offsets()``.
-        Returns whether any run's stack took it (then the right-hand side has changed).
+    def candidate(self, t: torch.Tensor, states: State) -> tuple[torch.Tensor, torch.Tensor]:
+        """The point each run offers the history stack at time t (0-d): (calY (B, n, p), xdot - drift (B, n)), from
+        the states sampled at ``estimator.sample_offsets()`` (stacked along a leading axis, one entry per offset).
 
         The regressor is built from the control actually applied (probe included), as a real plant records it.
         """
-        offsets = self.estimator.sample_offsets()
-        centre = states[offsets.index(0.0)]
-        tt = torch.as_tensor(t, dtype=centre.x.dtype)
-        u = self.signals(tt, centre).u
+        centre = State(*(part[self.estimator.sample_offsets().index(0.0)] for part in states))
+        u = self.signals(t, centre).u
         if self.estimator.stencil is None:
-            xdot = self.plant.true_derivative(tt, centre.x, u, centre.hidden)
+            xdot = self.plant.true_derivative(t, centre.x, u, centre.hidden)
         else:
-            xdot = self.estimator.stencil.estimate(torch.stack([s.x for s in states]), self.estimator.derivative_step)
+            xdot = self.estimator.stencil.estimate(states.x, self.estimator.derivative_step)
         regressor, drift = self.plant.lip_regressor(centre.x, u)
-        return bool(self.stack.offer(regressor, xdot - drift, t).any())
+        return regressor, xdot - drift

@@ -159,6 +159,7 @@ class SolverConf:
     # empty here: a dict merges key by key, and an adaptive method's max_num_steps must not reach rk4's options
     options: Dict[str, Any] = field(default_factory=dict)
     continued: bool = True
+    compile: bool = False
 
 
 # --- controller -----------------------------------------------------------------------------------------------------

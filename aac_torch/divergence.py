@@ -26,6 +26,27 @@ class Limits:
             if not getattr(self, key) > 0:
                 raise ConfigError(f"limits.{key}", "a positive bound", getattr(self, key))
 
+    BOUNDED = ("x", "Wc", "Wa", "theta_hat")
+
+    def _bounds(self) -> tuple[float, ...]:
+        return self.state, self.weights, self.weights, self.theta_hat
+
+    def _error_bound(self, initial_error: torch.Tensor) -> torch.Tensor:
+        return torch.where(initial_error > 0, self.error_ratio * initial_error, torch.inf)  # none from the goal
+
+    def exceeded(self, samples: dict[str, torch.Tensor], initial_error: torch.Tensor | None = None) -> torch.Tensor:
+        """The first result of :meth:`check`, (B, S) bool, in tensor operations only (no reasons, no branch on
+        values): what the simulation asks at every sample time, compiled with ``solver.compile``."""
+        batch, steps = samples["x"].shape[:2]
+        norms = [samples[key].norm(dim=-1) for key in self.BOUNDED]
+        within = [norm <= bound for norm, bound in zip(norms, self._bounds())]  # NaN compares False
+        if initial_error is not None:
+            within.append(samples["xbar"].norm(dim=-1) <= self._error_bound(initial_error)[:, None])
+        # a non-finite entry of a bounded part makes its norm non-finite, which its bound (finite) turns down
+        others = [value.reshape(batch, steps, -1) for key, value in samples.items() if key not in ("t", *self.BOUNDED)]
+        within.append(torch.isfinite(torch.cat(others, dim=-1)).all(dim=-1))
+        return ~torch.stack(within).all(dim=0)
+
     def check(self, samples: dict[str, torch.Tensor],
               initial_error: torch.Tensor | None = None) -> tuple[torch.Tensor, list[list[str]]]:
         """samples (B, S, ...) -> (bad (B, S) bool, per run the quantities that went wrong at its first bad sample).
@@ -38,10 +59,10 @@ class Limits:
         for key, value in samples.items():
             if key != "t":
                 problems[f"non-finite {key}"] = ~torch.isfinite(value.reshape(batch, steps, -1)).all(dim=-1)
-        for key, bound in (("x", self.state), ("Wc", self.weights), ("Wa", self.weights), ("theta_hat", self.theta_hat)):
+        for key, bound in zip(self.BOUNDED, self._bounds()):
             problems[f"|{key}| > {bound:g}"] = samples[key].norm(dim=-1) > bound  # NaN compares False
         if initial_error is not None:
-            bound = torch.where(initial_error > 0, self.error_ratio * initial_error, torch.inf)  # none from the goal
+            bound = self._error_bound(initial_error)
             problems[f"|xbar| > {self.error_ratio:g} |xbar(0)|"] = samples["xbar"].norm(dim=-1) > bound[:, None]
         masks = torch.stack(list(problems.values()))  # (quantities, B, S)
         bad = masks.any(dim=0)

@@ -182,7 +182,7 @@ def build(cfg: DictConfig) -> Experiment:
     x_d = _state(cfg, "x_d", plant.n, camera)
     solver = SolverSettings(method=cfg.solver.method, rtol=float(cfg.solver.rtol), atol=float(cfg.solver.atol),
                             options=OmegaConf.to_container(cfg.solver.options) if cfg.solver.options else {},
-                            continued=cfg.solver.get("continued", True))
+                            continued=cfg.solver.get("continued", True), compile=cfg.solver.get("compile", False))
     system = ClosedLoop(plant, basis, cost, critic, actor, estimator, probe, x_d, policy=policy)
     _set_threads(cfg, batch.size * system.state_size)
     batch_x0, batch_theta = batch.draw(x0, plant.theta_true)

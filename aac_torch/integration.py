@@ -21,15 +21,15 @@ from typing import Any, Callable, Sequence
 import torch
 from torchdiffeq import odeint
 from torchdiffeq._impl.interp import _interp_fit
-from torchdiffeq._impl.misc import _check_inputs, _compute_error_ratio, _flat_to_shape, _optimal_step_size
+from torchdiffeq._impl.misc import _check_inputs, _compute_error_ratio, _flat_to_shape
 from torchdiffeq._impl.odeint import SOLVERS as TORCHDIFFEQ_SOLVERS
 from torchdiffeq._impl.rk_common import RKAdaptiveStepsizeODESolver
 
 # torchdiffeq's private API used here (pinned in pyproject.toml): _check_inputs (tuple state -> flat tensor, the norm,
 # the perturb wrapper), the solver classes with their tableaus and settings, _before_integrate (the initial step),
-# _compute_error_ratio, _optimal_step_size and _interp_fit.
+# _compute_error_ratio and _interp_fit; the step-size rule of _optimal_step_size is repeated in ContinuedSolver.
 
-States = list[tuple[torch.Tensor, ...]]
+States = tuple[torch.Tensor, ...]  # every part of the state at T times, stacked along a leading time axis
 
 
 def is_adaptive(method: str) -> bool:
@@ -49,13 +49,24 @@ class SegmentSolver:
         self.t, self.y = t, tuple(y)
 
     def advance(self, times: Sequence[float]) -> States:
-        """The states at increasing ``times`` after the current time; the last becomes the current state."""
+        """The states at increasing ``times`` after the current time, each part (T, ...); the last becomes the
+        current state."""
         grid = torch.as_tensor([self.t, *times], dtype=torch.float64, device=self.y[0].device)
         solution = odeint(self.func, self.y, grid.to(self.y[0].dtype), method=self.method, rtol=self.rtol,
                           atol=self.atol, options=dict(self.options))
-        states = [tuple(part[i] for part in solution) for i in range(1, len(grid))]
-        self.restart(float(times[-1]), states[-1])
+        states = tuple(part[1:] for part in solution)
+        self.restart(float(times[-1]), tuple(part[-1] for part in states))
         return states
+
+
+def compiled(function: Callable) -> Callable:
+    """``function`` compiled by TorchInductor into one C++ kernel sequence with a C++ wrapper, for fixed shapes.
+
+    A step of a single paper run is some 30 tiny tensor operations per stage, each costing more in eager dispatch
+    than in arithmetic; compiled, the whole step is one call (benchmarks/). The first call compiles (seconds; cached
+    on disk for later processes) and a new shape compiles again.
+    """
+    return torch.compile(function, fullgraph=True, dynamic=False, options={"cpp_wrapper": True})
 
 
 class ContinuedSolver:
@@ -73,13 +84,14 @@ class ContinuedSolver:
     UNSUPPORTED_OPTIONS = ("step_t", "jump_t", "perturb")
 
     def __init__(self, func: Callable, t0: float, y0: tuple[torch.Tensor, ...], method: str, rtol: float, atol: float,
-                 options: dict[str, Any]):
+                 options: dict[str, Any], compile: bool = False):
         if not is_adaptive(method):
             raise ValueError(f"{method} is not an adaptive Runge-Kutta method")
         unsupported = sorted(set(options) & set(self.UNSUPPORTED_OPTIONS))
         if unsupported:
             raise ValueError(f"solver options {unsupported} need solver.continued: false")
         y0 = tuple(y0)
+        own_norm = "norm" in options
         grid = torch.tensor([t0, t0 + 1.0], dtype=y0[0].dtype, device=y0[0].device)
         self.shapes, flat_func, flat_y0, grid, rtol, atol, method, options, _, _ = _check_inputs(
             func, y0, grid, rtol, atol, method, dict(options), None, TORCHDIFFEQ_SOLVERS)
@@ -94,6 +106,18 @@ class ContinuedSolver:
         self.t0 = self.t1 = state.t1  # the last accepted step, [t0, t1]
         self.y1, self.f1, self.dt = state.y1, state.f1, state.dt
         self.coefficients: torch.Tensor | None = None  # (5, D) of its interpolant in x = (t - t0) / (t1 - t0)
+        self._powers = torch.arange(5, device=self.y1.device)
+        self._norm = solver.norm if own_norm else self._mixed_rms_norm
+        self._attempt = compiled(self._attempt_eager) if compile else self._attempt_eager
+        self._evaluate = compiled(self.func) if compile else self.func  # f at a restart
+        # a compiled graph cannot count in a Python attribute: the evaluations of its stages are added to func.nfe
+        self._counter = func if compile and hasattr(func, "nfe") else None
+
+    def _mixed_rms_norm(self, flat: torch.Tensor) -> torch.Tensor:
+        """torchdiffeq's default norm, the max over the state's parts of their RMS, over the parts that have entries
+        (an empty part's RMS is NaN, which Python's max in torchdiffeq skips only because it does not come first)."""
+        parts = [part for part in _flat_to_shape(flat, (), self.shapes) if part.numel()]
+        return torch.stack([part.pow(2).mean().sqrt() for part in parts]).max()
 
     def _flat(self, y: tuple[torch.Tensor, ...]) -> torch.Tensor:
         return torch.cat([part.reshape(-1) for part in y])
@@ -102,39 +126,63 @@ class ContinuedSolver:
         """Go on from state y at time t with a fresh evaluation of the right-hand side and the current step size."""
         flat = self._flat(y)
         self.t0 = self.t1 = torch.as_tensor(t, dtype=self.solver.dtype, device=flat.device)
-        self.y1, self.f1, self.coefficients = flat, self.func(self.t1, flat), None
+        self.y1, self.f1, self.coefficients = flat, self._evaluate(self.t1, flat), None
+        if self._counter is not None:
+            self._counter.nfe += 1
 
     def advance(self, times: Sequence[float]) -> States:
-        """The states at increasing ``times`` after the current time (dense output where a step passes them)."""
+        """The states at increasing ``times`` after the current time, each part (T, ...) (dense output where a step
+        passes them)."""
         pending, out, steps = list(times), [], 0
+        t1 = float(self.t1)
         while pending:
             covered = 0
-            while covered < len(pending) and pending[covered] <= self.t1:
+            while covered < len(pending) and pending[covered] <= t1:
                 covered += 1
             if covered:
-                out.extend(self._dense(pending[:covered]))
+                out.append(self._dense(pending[:covered]))
                 pending = pending[covered:]
             if pending:
                 assert steps < self.solver.max_num_steps, f"max_num_steps exceeded ({self.solver.max_num_steps})"
                 self._step()
+                t1 = float(self.t1)
                 steps += 1
-        return [tuple(_flat_to_shape(flat, (), self.shapes)) for flat in out]
+        flat = out[0] if len(out) == 1 else torch.cat(out)
+        return tuple(_flat_to_shape(flat, (len(flat),), self.shapes))
 
-    def _dense(self, times: list[float]) -> list[torch.Tensor]:
+    def _dense(self, times: list[float]) -> torch.Tensor:
+        """(len(times), D) from the last step's interpolant."""
         if self.coefficients is None:  # just restarted: the only time covered is the current one
-            return [self.y1] * len(times)
+            return self.y1.expand(len(times), -1)
         x = (torch.as_tensor(times, dtype=self.t1.dtype, device=self.y1.device) - self.t0) / (self.t1 - self.t0)
-        powers = x[:, None].to(self.y1.dtype) ** torch.arange(5, device=self.y1.device)
-        return list(powers @ self.coefficients)
+        powers = x[:, None].to(self.y1.dtype) ** self._powers
+        return powers @ self.coefficients
 
     def _step(self) -> None:
         """One attempt, accepted or not, with torchdiffeq's tableau, error norm and step-size rule."""
+        t0, y0 = self.t1, self.y1
+        dt, y1, f1, coefficients, next_dt, flags = self._attempt(t0, self.dt, y0, self.f1)
+        accepted, forward, finite = flags.tolist()  # the one synchronisation of a step
+        assert forward, f"underflow in dt {dt.item()}"
+        assert finite, "non-finite values in state `y`"
+        if self._counter is not None:
+            self._counter.nfe += len(self._stages)
+        if accepted:
+            self.coefficients = coefficients
+            self.t0, self.t1, self.y1, self.f1 = t0, t0 + dt, y1, f1
+        self.dt = next_dt
+
+    def _attempt_eager(self, t0: torch.Tensor, dt: torch.Tensor, y0: torch.Tensor,
+                       f0: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """One step attempt from (t0, y0) with f0 = f(t0, y0) and the proposed step dt: (the step taken, y1,
+        f(t1, y1), the (5, D) coefficients of the interpolant on the step, the next proposed step, and the flags
+        (accepted, t0 + dt > t0, y0 finite)).
+
+        Tensors only, with no Python branch on their values, so that ``solver.compile`` can make it one graph; the
+        step-size rule is torchdiffeq's ``_optimal_step_size`` written with ``where`` for that reason.
+        """
         s = self.solver
-        dt = self.dt if torch.isfinite(self.dt) else s.min_step
-        dt = dt.clamp(s.min_step, s.max_step)
-        t0, y0, f0 = self.t1, self.y1, self.f1
-        assert t0 + dt > t0, f"underflow in dt {dt.item()}"
-        assert torch.isfinite(y0).all(), "non-finite values in state `y`"
+        dt = torch.where(torch.isfinite(dt), dt, s.min_step).clamp(s.min_step, s.max_step)
         t1 = t0 + dt
         h = dt.to(y0.dtype)
         k = y0.new_empty(len(self._stages) + 1, y0.numel())  # one row per stage
@@ -144,10 +192,13 @@ class ContinuedSolver:
             k[i + 1] = self.func(t1 if alpha == 1.0 else t0 + alpha * dt, yi)
         y1 = yi if self._fsal else y0 + (s.tableau.c_sol * h) @ k
         error = (s.tableau.c_error * h) @ k
-        ratio = _compute_error_ratio(error, s.rtol, s.atol, y0, y1, s.norm)
-        if (ratio <= 1 and dt <= s.max_step) or dt <= s.min_step:
-            f1 = k[-1]
-            y_mid = y0 + (s.mid * h) @ k
-            self.coefficients = torch.stack(_interp_fit(y0, y1, y_mid, f0, f1, h))
-            self.t0, self.t1, self.y1, self.f1 = t0, t1, y1, f1
-        self.dt = _optimal_step_size(dt, ratio, s.safety, s.ifactor, s.dfactor, s.order).clamp(s.min_step, s.max_step)
+        ratio = _compute_error_ratio(error, s.rtol, s.atol, y0, y1, self._norm).to(dt.dtype)
+        accepted = ((ratio <= 1) & (dt <= s.max_step)) | (dt <= s.min_step)
+        shrink = torch.where(ratio < 1, torch.ones_like(s.dfactor), s.dfactor)
+        factor = torch.where(ratio == 0, s.ifactor, torch.min(s.ifactor, torch.max(
+            s.safety / ratio ** (1.0 / s.order), shrink)))
+        next_dt = (dt * factor).clamp(s.min_step, s.max_step)
+        y_mid = y0 + (s.mid * h) @ k
+        coefficients = torch.stack(_interp_fit(y0, y1, y_mid, f0, k[-1], h))
+        flags = torch.stack([accepted, t1 > t0, torch.isfinite(y0).all()])
+        return dt, y1, k[-1], coefficients, next_dt, flags

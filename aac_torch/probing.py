@@ -59,6 +59,8 @@ class PaperProbe(Probe):
 
     def forward(self, t: torch.Tensor, batch_size: int, m: int) -> torch.Tensor:
         if t.ndim == 0:
+            if torch.compiler.is_compiling():  # a compiled graph keeps t a tensor
+                return self.signal(t).expand(batch_size, m)
             return t.new_full((batch_size, m), self.value(float(t)))
         return self.signal(t)[:, None].expand(batch_size, m)
 

@@ -10,14 +10,14 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Mapping, NamedTuple
 
 import numpy as np
 import torch
 from aac_torch.closed_loop import ClosedLoop, State
 from aac_torch.divergence import Limits
 from aac_torch.errors import ConfigError
-from aac_torch.integration import ContinuedSolver, SegmentSolver, is_adaptive
+from aac_torch.integration import ContinuedSolver, SegmentSolver, compiled, is_adaptive
 from aac_torch.sample_store import Samples, SampleStore
 
 SOLVERS = ("dopri5", "dopri8", "bosh3", "fehlberg2", "adaptive_heun", "rk4", "midpoint", "euler", "explicit_adams",
@@ -35,6 +35,7 @@ class SolverSettings:
     atol: float = 1e-9
     options: Mapping[str, Any] = field(default_factory=dict)
     continued: bool = True  # an adaptive solver is carried across recordings, restarted only where the stack changed
+    compile: bool = False  # each step of the continued solver one compiled graph (integration.compiled)
 
     def __post_init__(self):
         if self.method not in SOLVERS:
@@ -47,10 +48,22 @@ class SolverSettings:
                               (self.options or {}).get("step_size"))
         if not isinstance(self.continued, bool):
             raise ConfigError("solver.continued", "true or false", self.continued)
+        if not isinstance(self.compile, bool):
+            raise ConfigError("solver.compile", "true or false", self.compile)
+        if self.compile and not self.carried:
+            raise ConfigError("solver.compile", "false, or an adaptive method with solver.continued: true",
+                              f"{self.compile} with {self.method}, continued {self.continued}")
+
+    @property
+    def carried(self) -> bool:
+        """Whether one solver is carried across the segments (:class:`ContinuedSolver`)."""
+        return self.continued and is_adaptive(self.method)
 
     def solver_for(self, system: ClosedLoop, t0: float, state: State) -> ContinuedSolver | SegmentSolver:
-        kind = ContinuedSolver if self.continued and is_adaptive(self.method) else SegmentSolver
-        return kind(system, t0, tuple(state), self.method, self.rtol, self.atol, dict(self.options or {}))
+        options = dict(self.options or {})
+        if self.carried:
+            return ContinuedSolver(system, t0, tuple(state), self.method, self.rtol, self.atol, options, self.compile)
+        return SegmentSolver(system, t0, tuple(state), self.method, self.rtol, self.atol, options)
 
 
 @dataclass
@@ -75,25 +88,141 @@ def _grid(start: float, stop: float, step: float) -> np.ndarray:
     return np.round(start + step * np.arange(count + 1), _TIME_DECIMALS)
 
 
-def sample(system: ClosedLoop, times: torch.Tensor, states: list[State]) -> Samples:
+def stacked(states: list[State]) -> State:
+    """The states of several instants as one State whose parts have a leading time axis (S, B, ...)."""
+    return State(*(torch.stack(parts) for parts in zip(*states)))
+
+
+def sample(system: ClosedLoop, times: torch.Tensor, states: State,
+           lambda_min: torch.Tensor | None = None) -> Samples:
     """The logged signals at sampling times: (B, S, ...) each, and "t" (S,).
 
-    One evaluation of the laws for all S times: the states of the B runs are stacked run-major into B * S rows (row
-    b * S + s is run b at times[s], the layout of ``DriftFreePlant.theta_rows``), each row with its own time.
+    ``states`` holds the S instants stacked along a leading axis (S, B, ...), ``lambda_min`` (B, S) the stack's
+    lambda_min at each (None: the stack's current one at all of them). One evaluation of the laws for all S times: the
+    runs' states are laid out run-major in B * S rows (row b * S + s is run b at times[s], the layout of
+    ``DriftFreePlant.theta_rows``), each row with its own time.
     """
-    if not states:
+    steps = len(times)
+    if not steps:
         return {"t": times}
-    batch, steps = states[0].x.shape[0], len(states)
-    rows = State(*(torch.stack(parts, dim=1).reshape(batch * steps, *parts[0].shape[1:]) for parts in zip(*states)))
+    batch = states.x.shape[1]
+    rows = State(*(part.transpose(0, 1).reshape(batch * steps, *part.shape[2:]) for part in states))
+    if lambda_min is None:
+        lambda_min = system.stack.lambda_min[:, None].expand(batch, steps)
     s = system.signals(times.repeat(batch), rows)
     values = {"x": rows.x, "xbar": s.xbar, "u": s.u, "u_hat": s.u_hat, "probe": s.u - s.u_hat,  # as applied
               "Wc": rows.Wc, "Wa": rows.Wa, "theta_hat": rows.theta_hat, "value": s.value, "bellman_error": s.delta,
-              "J": rows.J, "lambda_min": system.stack.lambda_min.repeat_interleave(steps),  # one stack for all S
+              "J": rows.J, "lambda_min": lambda_min.reshape(batch * steps),
               "theta_true": system.plant.true_parameters(rows.x, rows.hidden),
               **system.plant.extra_signals(rows.x, rows.hidden)}
     out = {key: value.reshape(batch, steps, *value.shape[1:]) for key, value in values.items()}
     out["t"] = times
     return out
+
+
+def state_samples(system: ClosedLoop, states: State) -> Samples:
+    """The state's parts at S instants (S, B, ...) as (B, S, ...) samples, with xbar: what the divergence check reads
+    at every sample time (the signals derived from a finite state within its bounds are finite)."""
+    out = {key: part.transpose(0, 1) for key, part in zip(State._fields, states)}
+    out["xbar"] = out["x"] - system.x_desired
+    return out
+
+
+@dataclass
+class _Segment:
+    """The times the solver is asked for on (a, b], computed once for the whole run."""
+
+    a: float
+    b: float
+    request: list[float]  # increasing: the sample times in (a, b], b, and the derivative stencil around record_at
+    checked: np.ndarray  # the sample times in (a, b] and b, each checked for divergence
+    checked_index: torch.Tensor  # their positions in ``request``
+    samples: int  # how many of ``checked`` are sample times (all but b where b is off the sampling grid)
+    record_at: float | None  # the recording time, where b is one
+    stencil_index: torch.Tensor | None  # positions of the stencil times in ``request``, where b is a recording time
+
+
+def _segments(boundaries: np.ndarray, recording_times: np.ndarray, sample_times: np.ndarray,
+              offsets: np.ndarray) -> list[_Segment]:
+    segments = []
+    for a, b in zip(boundaries[:-1], boundaries[1:]):
+        recording = bool(np.isin(b, recording_times))
+        record_at = b - offsets.max()  # the stencil ends at b, inside this segment
+        stencil_times = np.round(record_at + offsets, _TIME_DECIMALS) if recording else np.empty(0)
+        in_segment = sample_times[(sample_times > a) & (sample_times <= b)]
+        request = np.unique(np.concatenate([[b], in_segment, stencil_times]))
+        checked = np.append(in_segment, b) if b not in in_segment else in_segment
+        position = lambda times: torch.as_tensor(np.searchsorted(request, times), dtype=torch.long)  # noqa: E731
+        segments.append(_Segment(float(a), float(b), request.tolist(), checked, position(checked), in_segment.size,
+                                 float(record_at) if recording else None,
+                                 position(stencil_times) if recording else None))
+    return segments
+
+
+def _at(states: State, index: torch.Tensor | int | slice) -> State:
+    return State(*(part[index] for part in states))
+
+
+class _SegmentEnd(NamedTuple):
+    checked: State  # the states at the segment's checked times (S, B, ...)
+    sampled: State  # the first ``samples`` of them, the ones on the sampling grid
+    final: State  # the state at b (B, ...)
+    bad: torch.Tensor  # (B, S) divergence at the checked times
+    newly: torch.Tensor  # (B,) runs still integrated that diverged in the segment
+    any_newly: torch.Tensor  # 0-d bool
+    candidate: tuple | None  # the stack's offer but its time: (regressor, target, best swap or None)
+
+
+def _segment_end(system: ClosedLoop, limits: Limits) -> Callable[..., _SegmentEnd]:
+    """The tensor work at the end of a segment, one function so that ``solver.compile`` makes it one graph:
+
+        (solution (T, B, ...), segment, t_record, initial_error, whether the stack is full) -> _SegmentEnd
+    """
+
+    def segment_end(solution: State, checked_index: torch.Tensor, samples: int, stencil_index: torch.Tensor | None,
+                    t_record: torch.Tensor, initial_error: torch.Tensor, full: bool) -> _SegmentEnd:
+        checked = _at(solution, checked_index)
+        bad = limits.exceeded(state_samples(system, checked), initial_error)
+        newly = bad.any(dim=1) & system.active
+        candidate = None
+        if stencil_index is not None:
+            regressor, target = system.candidate(t_record, _at(solution, stencil_index))
+            candidate = (regressor, target, system.stack.best_swap(regressor) if full else None)
+        return _SegmentEnd(checked, _at(checked, slice(0, samples)), _at(checked, -1), bad, newly, newly.any(),
+                           candidate)
+
+    return segment_end
+
+
+class _SampleBuffer:
+    """States at sample times, held until ``size`` of them are waiting and then turned into samples in one
+    evaluation of the laws (a segment holds ten: one evaluation per segment cost more than the solver's steps)."""
+
+    def __init__(self, system: ClosedLoop, emit: Callable[[Samples], None], size: int = 100):
+        self.system, self.emit, self.size = system, emit, size
+        self.times: list[np.ndarray] = []
+        self.states: list[State] = []
+        self.lambda_min: list[torch.Tensor] = []
+        self.count = 0
+
+    def add(self, times: np.ndarray, states: State) -> None:
+        if not times.size:
+            return
+        self.times.append(times)
+        self.states.append(states)
+        self.lambda_min.append(self.system.stack.lambda_min[:, None].expand(-1, times.size))  # the stack now
+        self.count += times.size
+        if self.count >= self.size:
+            self.flush()
+
+    def flush(self) -> None:
+        if not self.count:
+            return
+        states = State(*(torch.cat(parts) for parts in zip(*self.states)))
+        times = torch.as_tensor(np.concatenate(self.times), dtype=states.x.dtype, device=states.x.device)
+        chunk = sample(self.system, times, states, torch.cat(self.lambda_min, dim=1))
+        self.times, self.states, self.lambda_min, self.count = [], [], [], 0
+        self.emit(chunk)
 
 
 def simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: float = 0.01,
@@ -102,9 +231,10 @@ def simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: fl
     """Integrate the closed loop from x0 (B, n) over [0, t_final].
 
     Args:
-        callbacks: called with each segment's samples as soon as they exist (live TensorBoard, progress).
+        callbacks: called with the samples as soon as they exist (live TensorBoard, progress), about every 100
+            samples.
         progress: a tqdm-like object with ``update(seconds)``, or None.
-        limits: the bounds whose crossing (or a non-finite value) makes a run diverge.
+        limits: the bounds whose crossing (or a non-finite value) makes a run diverge, checked at every sample time.
         max_samples: the most samples kept for the result (see :class:`SampleStore`); None keeps every one.
 
     A run of a batch that diverges is frozen at the start of the segment in which it did, and the segment is
@@ -119,10 +249,9 @@ def simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: fl
         raise ConfigError("dt_sample", f"a sampling interval in (0, t_final = {t_final}]", dt_sample)
     offsets = np.asarray(system.estimator.sample_offsets())
     t_end = round(float(t_final), _TIME_DECIMALS)
-    sample_times = _grid(0.0, t_end, dt_sample)
     recording_times = _grid(0.0, t_end, system.estimator.dt_stack)[1:]
-    boundaries = np.union1d(recording_times, [0.0, t_end])
-    as_times = lambda values: torch.as_tensor(values, dtype=x0.dtype, device=x0.device)  # noqa: E731
+    segments = _segments(np.union1d(recording_times, [0.0, t_end]), recording_times, _grid(0.0, t_end, dt_sample),
+                         offsets)
 
     state = system.initial_state(x0)
     store = SampleStore(max_samples)
@@ -135,9 +264,12 @@ def simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: fl
             for callback in callbacks:
                 callback(chunk)
 
+    buffer = _SampleBuffer(system, emit)
+    # the work of every segment besides the solver's steps, compiled like them with solver.compile
+    segment_end = (compiled if solver.compile else lambda function: function)(_segment_end(system, limits))
     started = time.perf_counter()
     try:
-        initial = sample(system, as_times([0.0]), [state])
+        initial = sample(system, torch.zeros(1, dtype=x0.dtype, device=x0.device), stacked([state]))
         emit(initial)
         initial_error = initial["xbar"][:, 0].norm(dim=-1)
         bad, reasons = limits.check(initial, initial_error)
@@ -147,41 +279,37 @@ def simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: fl
         if not system.active.any():
             raise _NothingLeft
         integrator = solver.solver_for(system, 0.0, state)
-        for a, b in zip(boundaries[:-1], boundaries[1:]):
-            recording = bool(np.isin(b, recording_times))
-            record_at = b - offsets.max()  # the stencil ends at b, inside this segment
-            stencil_times = np.round(record_at + offsets, _TIME_DECIMALS) if recording else np.empty(0)
-            in_segment = sample_times[(sample_times > a) & (sample_times <= b)]
-            request = np.unique(np.concatenate([[b], in_segment, stencil_times]))
+        t_records = torch.as_tensor([s.record_at or s.b for s in segments], dtype=x0.dtype, device=x0.device).unbind()
+        for segment, t_record in zip(segments, t_records):
             while True:  # once, or again after freezing runs that diverged in this segment
-                index = {t: i for i, t in enumerate(request.tolist())}
-                solution = [State(*y) for y in integrator.advance(request.tolist())]
-                states_at = lambda ts: [solution[index[t]] for t in ts]  # noqa: E731
-                checked = np.append(in_segment, b) if b not in in_segment else in_segment
-                chunk = sample(system, as_times(checked), states_at(checked.tolist()))
-                bad, reasons = limits.check(chunk, initial_error)
-                newly = bad.any(dim=1) & system.active
-                if not newly.any():
+                solution = State(*integrator.advance(segment.request))  # (T, B, ...)
+                end = segment_end(solution, segment.checked_index, segment.samples, segment.stencil_index, t_record,
+                                  initial_error, system.stack.full)
+                checked, bad, newly = end.checked, end.bad, end.newly
+                if not end.any_newly:
                     break
+                _, reasons = limits.check(state_samples(system, checked), initial_error)
                 first = bad.float().argmax(dim=1)
                 for run in torch.nonzero(newly).flatten().tolist():
-                    divergence.append({"run": run, "time": float(checked[first[run]]), "quantities": reasons[run]})
+                    divergence.append({"run": run, "time": float(segment.checked[first[run]]),
+                                       "quantities": reasons[run]})
                 if not (system.active & ~newly).any():
                     break
                 system.active &= ~newly
-                integrator.restart(float(a), state)  # the frozen runs changed the right-hand side
+                integrator.restart(segment.a, state)  # the frozen runs changed the right-hand side
             if newly.any():  # no run left: keep the samples before the first bad one and stop
                 stop = int(first[newly].min())
-                emit({k: v[:stop] if k == "t" else v[:, :stop] for k, v in chunk.items()})
+                buffer.add(segment.checked[:stop], _at(checked, slice(0, stop)))
                 status = "diverged"
                 break
-            emit({k: v[:in_segment.size] if k == "t" else v[:, :in_segment.size] for k, v in chunk.items()})
-            (state,) = states_at([b])
-            t_reached = float(b)
-            if recording and system.record(float(record_at), states_at(stencil_times.tolist())):
-                integrator.restart(float(b), state)  # the stack took a point: the right-hand side changed at b
+            buffer.add(segment.checked[:segment.samples], end.sampled)
+            state = end.final
+            t_reached = segment.b
+            candidate = end.candidate
+            if candidate is not None and system.stack.offer(*candidate[:2], segment.record_at, candidate[2]).any():
+                integrator.restart(segment.b, state)  # the stack took the point: the right-hand side changed at b
             if progress is not None:
-                progress.update(float(b - a))
+                progress.update(segment.b - segment.a)
     except _NothingLeft:
         pass
     except KeyboardInterrupt:
@@ -192,6 +320,7 @@ def simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: fl
         status, message = "diverged", f"the solver stalled after t = {t_reached:.6g} s ({error})"
         divergence += [{"run": run, "time": t_reached, "quantities": ["solver stalled"]}
                        for run in torch.nonzero(system.active).flatten().tolist()]
+    buffer.flush()
     run_status = [status if status == "interrupted" else "ok"] * x0.shape[0]
     for event in divergence:
         run_status[event["run"]] = "diverged"

@@ -10,6 +10,10 @@ interleaved (ABAB...) so that the load of a noisy machine falls on both. Times a
 (``aac_torch.simulation.simulate`` and ``numpy_reference.simulate``, both sampling every dt_sample; no TensorBoard,
 no figures, no config composition). Medians over the repeats; the ratio is framework / NumPy of the medians.
 
+The compiled cases (``solver.compile=true``) compile during their first run, which the "first run" column shows; it
+is then not one of the timed repeats, and the memory figure is that of the first repeat. The compiled code is cached
+on disk (torch's inductor cache), so the first run of a later process compiles faster than that of the first one.
+
 Wall time on a shared, noisy machine is stretched by other processes; the process CPU time (time.process_time, all
 threads of this process) is given beside it and is the steadier figure there.
 
@@ -49,6 +53,12 @@ CASES = [  # name, overrides, repeats (full), overrides and repeats for --quick
      ["experiment=wmr_paper", "batch=monte_carlo", "batch.size=16", "t_final=2"], 1),
     ("IBVS constant depth, batch of {B}", ["experiment=ibvs_paper", "batch=monte_carlo", "batch.size=256"], 1,
      ["experiment=ibvs_paper", "batch=monte_carlo", "batch.size=8", "t_final=2"], 1),
+    # solver.compile: every solver step, and the rest of a segment's tensor work, one compiled graph; the first run
+    # compiles (its time is the "first run" column) and is not one of the timed repeats
+    ("WMR, 1 run, compiled", ["experiment=wmr_paper", "solver.compile=true"], 5,
+     ["experiment=wmr_paper", "t_final=2", "solver.compile=true"], 1),
+    ("IBVS constant depth, 1 run, compiled", ["experiment=ibvs_paper", "solver.compile=true"], 5,
+     ["experiment=ibvs_paper", "t_final=2", "solver.compile=true"], 1),
 ]
 
 
@@ -104,16 +114,23 @@ def run_case(name, overrides, repeats):
     worst = max(diffs.values())
     if not worst <= TOLERANCE:
         raise AssertionError(f"{name}: final states differ by {diffs} (tolerance {TOLERANCE})")
-    fw_walls, np_walls, fw_cpus, np_cpus = [fw_wall], [np_wall], [fw_cpu], [np_cpu]
-    for _ in range(repeats - 1):
-        _, wall, cpu, _ = measured(run_framework)
+    first_wall = fw_wall
+    compiles = experiment.solver.compile
+    if compiles:  # the first run compiled: it is no repeat, and its memory is the compiler's
+        fw_walls, np_walls, fw_cpus, np_cpus, extra = [], [], [], [], repeats
+    else:
+        fw_walls, np_walls, fw_cpus, np_cpus, extra = [fw_wall], [np_wall], [fw_cpu], [np_cpu], repeats - 1
+    for _ in range(extra):
+        _, wall, cpu, mem = measured(run_framework)
         fw_walls.append(wall), fw_cpus.append(cpu)
+        fw_mem = mem if compiles else fw_mem
         _, wall, cpu, _ = measured(run_numpy)
         np_walls.append(wall), np_cpus.append(cpu)
     fw_med, np_med = statistics.median(fw_walls), statistics.median(np_walls)
     fw_cpu, np_cpu = statistics.median(fw_cpus), statistics.median(np_cpus)
     segments = np_res.segments
-    row = dict(case=name, B=prob.batch, frozen=len(frozen), t_final=prob.t_final, repeats=repeats, fw=fw_med, np=np_med,
+    row = dict(case=name, B=prob.batch, frozen=len(frozen), t_final=prob.t_final, repeats=repeats, first=first_wall,
+               fw=fw_med, np=np_med,
                ratio=fw_med / np_med, fw_cpu=fw_cpu, np_cpu=np_cpu, cpu_ratio=fw_cpu / np_cpu, fw_nfe=fw.nfe, np_nfe=np_res.nfe, segments=segments,
                fw_us=1e6 * fw_med / fw.nfe, np_us=1e6 * np_med / np_res.nfe, fw_mem=fw_mem, np_mem=np_mem,
                diff=worst, fw_walls=fw_walls, np_walls=np_walls)
@@ -135,7 +152,8 @@ def tight_difference(overrides) -> float:
 
 
 def table(rows) -> str:
-    head = ("| case | B | frozen runs | t_final (s) | repeats | framework median (s) | NumPy median (s) | "
+    head = ("| case | B | frozen runs | t_final (s) | repeats | framework first run (s) | framework median (s) | "
+            "NumPy median (s) | "
             "ratio fw/NumPy | CPU fw (s) | CPU NumPy (s) | CPU ratio | nfe fw | nfe NumPy | NumPy solver starts | "
             "us per nfe fw (all-in) | us per nfe NumPy (all-in) | peak RSS fw (MiB) | peak RSS NumPy (MiB) | "
             "max abs diff fw - NumPy (final x, Wc, Wa, theta_hat) | max abs diff default - 1e-10 tolerances |")
@@ -143,11 +161,12 @@ def table(rows) -> str:
     lines = [head, sep]
     for r in rows:
         tight = "-" if r.get("tight") is None else f"{r['tight']:.1e}"
-        lines.append(f"| {r['case']} | {r['B']} | {r['frozen']} | {r['t_final']:g} | {r['repeats']} | {r['fw']:.3g} | "
+        lines.append(f"| {r['case']} | {r['B']} | {r['frozen']} | {r['t_final']:g} | {r['repeats']} | "
+                     f"{r['first']:.3g} | {r['fw']:.3g} | "
                      f"{r['np']:.3g} | {r['ratio']:.3g} | {r['fw_cpu']:.3g} | {r['np_cpu']:.3g} | "
                      f"{r['cpu_ratio']:.3g} | {r['fw_nfe']} | {r['np_nfe']} | {r['segments']} | {r['fw_us']:.0f} | "
                      f"{r['np_us']:.0f} | {r['fw_mem']:.0f} | {r['np_mem']:.0f} | {r['diff']:.1e} | {tight} |")
-    singles = {r["case"].split(",")[0]: r for r in rows if r["B"] == 1}
+    singles = {r["case"].split(",")[0]: r for r in rows if r["B"] == 1 and "compiled" not in r["case"]}
     for r in rows:
         single = singles.get(r["case"].split(",")[0])
         if r["B"] > 1 and single is not None:
@@ -159,7 +178,8 @@ def table(rows) -> str:
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="a smoke run: 2 s horizons, small batches, 1 repeat")
-    parser.add_argument("--cases", default="", help="comma-separated case numbers (1-4) to run; default all")
+    parser.add_argument("--cases", default="", help=f"comma-separated case numbers (1-{len(CASES)}) to run; "
+                        "default all")
     parser.add_argument("--threads", type=int, default=None, help="the framework's config key threads=N for every "
                         "case (0: torch's default); unset: the config's default")
     args = parser.parse_args(argv)

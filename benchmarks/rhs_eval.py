@@ -52,7 +52,7 @@ def synthetic_state(system, x0: torch.Tensor) -> tuple:
 def measure(experiment_name: str, calls: int, overrides: list[str]) -> dict:
     from aac_torch.experiment import build
     from aac_torch.closed_loop import State
-    from aac_torch.simulation import sample
+    from aac_torch.simulation import sample, stacked
 
     e = build(compose([f"experiment={experiment_name}", *overrides]))
     system = e.system
@@ -67,7 +67,7 @@ def measure(experiment_name: str, calls: int, overrides: list[str]) -> dict:
             system(t, state)
             per_call.append(time.perf_counter() - started)
         times = torch.linspace(2.41, 2.5, 100, dtype=e.x0.dtype)
-        states = [State(*state)] * 100
+        states = stacked([State(*state)] * 100)
         samples = sample(system, times, states)
         per_sample = []
         for _ in range(20):

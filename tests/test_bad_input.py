@@ -22,6 +22,8 @@ BAD_INPUTS = [
     (["estimator.derivative_step=-1e-3"], "estimator.derivative_step", "positive"),
     (["solver.rtol=0"], "solver.rtol", "positive"),
     (["solver.method=leapfrog"], "solver.method", "one of"),
+    (["solver=rk4", "solver.compile=true"], "solver.compile", "adaptive method"),
+    (["solver.continued=false", "solver.compile=true"], "solver.compile", "continued: true"),
     (["batch.size=0"], "batch.size", "integer >= 1"),
     (["threads=-1"], "threads", "auto or an integer >= 0"),
     (["batch=monte_carlo", "batch.theta=[[1,2]]"], "batch.theta", "2 pairs [low, high]"),

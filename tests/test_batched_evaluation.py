@@ -10,7 +10,7 @@ from aac_torch.divergence import Limits
 from aac_torch.learning import Actor, ConcurrentLearningEstimator, Cost, Critic
 from aac_torch.plants import ImageBasedVisualServo, WheeledMobileRobot
 from aac_torch.probing import PaperProbe, SinesProbe
-from aac_torch.simulation import sample
+from aac_torch.simulation import sample, stacked
 
 
 def loop(plant, probe):
@@ -68,7 +68,7 @@ def test_sample_equals_signals_at_each_time(name, batch, steps):
     generator = torch.Generator().manual_seed(batch * 10 + steps)
     states = states_of(system, batch, steps, generator)
     times = torch.linspace(0.0, 0.1, steps)
-    got, expected = sample(system, times, states), sample_one_time_at_a_time(system, times, states)
+    got, expected = sample(system, times, stacked(states)), sample_one_time_at_a_time(system, times, states)
     assert list(got) == list(expected)  # the same keys in the same order
     for key, value in expected.items():
         assert got[key].shape == value.shape and got[key].dtype == value.dtype, key
@@ -79,7 +79,7 @@ def test_sample_equals_signals_at_each_time(name, batch, steps):
 def test_sample_of_no_times_has_only_the_times():
     system = SYSTEMS["wmr_paper_probe"]()
     system.initial_state(torch.zeros(2, 3))
-    assert list(sample(system, torch.zeros(0), [])) == ["t"]
+    assert list(sample(system, torch.zeros(0), State(*[torch.zeros(0)] * len(State._fields)))) == ["t"]
 
 
 def reasons_one_run_at_a_time(limits, samples):
@@ -119,6 +119,29 @@ def test_limits_flag_exactly_the_bad_runs_with_their_reasons():
     assert torch.nonzero(bad.any(dim=1)).flatten().tolist() == [1, 3, 4]
     assert reasons == [[], ["non-finite Wc"], [], ["|x| > 10"], ["non-finite value", "|Wa| > 10"], []]
     assert bad[1].tolist() == [False, False, True, True, True] and bad[3].tolist() == [False, True, False, True, False]
+
+
+@pytest.mark.parametrize("initial_error", [None, torch.tensor([0.0, 1.0, 1.0, 1.0, 1.0, 2.0])])
+def test_exceeded_is_the_mask_of_check(initial_error):
+    """Limits.exceeded, the tensor-only test the simulation runs at every sample, flags what check() flags."""
+    batch, steps = 6, 5
+    generator = torch.Generator().manual_seed(1)
+    samples = {"t": torch.arange(steps) * 0.01, "x": torch.randn(batch, steps, 3, generator=generator),
+               "Wc": torch.randn(batch, steps, 6, generator=generator),
+               "Wa": torch.randn(batch, steps, 6, generator=generator),
+               "theta_hat": torch.rand(batch, steps, 2, generator=generator) + 0.5,
+               "Gamma": torch.randn(batch, steps, 6, 6, generator=generator),
+               "hidden": torch.zeros(batch, steps, 0)}
+    samples["xbar"] = samples["x"] - 0.1
+    samples["Wc"][1, 2, 4] = float("nan")  # non-finite in a bounded part
+    samples["Gamma"][2, 3, 1, 1] = float("inf")  # non-finite in an unbounded part
+    samples["x"][3, 1] = 50.0  # beyond the state bound
+    samples["xbar"][5, 4] = 7.0  # |xbar| 12.1, beyond 5 |xbar(0)| = 10 with run 5's initial error 2
+    samples["xbar"][0, 0] = 1e3  # run 0 starts at the goal: no error_ratio bound
+    limits = Limits(state=10.0, weights=10.0, theta_hat=10.0, error_ratio=5.0)
+    bad, _ = limits.check(samples, initial_error)
+    assert torch.equal(limits.exceeded(samples, initial_error), bad)
+    assert bad.any(dim=1).tolist() == [False, True, True, True, False, initial_error is not None]
 
 
 def test_limits_of_a_sane_batch_give_no_reasons():

@@ -1,6 +1,8 @@
 """The solver carried across stack recordings: same answer as a fresh solver per segment, fewer evaluations, and the
 default tolerances within 1e-4 of a run at rtol = atol = 1e-10."""
 
+import dataclasses
+
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
@@ -45,9 +47,33 @@ def test_both_solvers_follow_a_switched_system(kind):
             func.k = k
             solver.restart(a, state)
         states = solver.advance([a + (b - a) / 3, b])
-        state = states[-1]
+        state = tuple(part[-1] for part in states)
     assert torch.allclose(state[0], exact(ks, bounds, torch.tensor([1.0])), rtol=0, atol=1e-8)
     assert torch.allclose(state[1], 2.0 * torch.exp(torch.tensor(-0.5 * 3.1)), rtol=0, atol=1e-8)
+
+
+def compiled_and_eager(*overrides):
+    """The final state and nfe of one experiment with solver.compile false and true."""
+    out = []
+    for compile in (False, True):
+        experiment = build(composed(*overrides, f"solver.compile={str(compile).lower()}"))
+        result, final = final_state(experiment)
+        assert result.status == "ok", result.message
+        out.append((result.nfe, final, result.samples))
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("overrides", [["experiment=wmr_paper", "t_final=3"],
+                                       ["experiment=ibvs_paper", "t_final=1", "batch.size=2"]])
+def test_a_compiled_run_is_the_eager_run_to_rounding(overrides):
+    """solver.compile makes the steps and the segment ends compiled graphs of the same operations: the same steps
+    (nfe), and the same trajectory to rounding (1e-9 on states of order 1 to 100 over a few hundred steps)."""
+    (nfe_eager, eager, samples_eager), (nfe_compiled, compiled, samples_compiled) = compiled_and_eager(*overrides)
+    assert nfe_compiled == nfe_eager
+    torch.testing.assert_close(compiled, eager, rtol=0, atol=1e-9)
+    for key in ("x", "Wc", "theta_hat", "u", "lambda_min"):
+        torch.testing.assert_close(samples_compiled[key], samples_eager[key], rtol=0, atol=1e-9, msg=key)
 
 
 def composed(*overrides):
@@ -56,10 +82,7 @@ def composed(*overrides):
 
 
 def final_state(experiment, **solver):
-    settings = experiment.solver
-    settings = SolverSettings(method=settings.method, rtol=solver.get("rtol", settings.rtol),
-                              atol=solver.get("atol", settings.atol), options=settings.options,
-                              continued=solver.get("continued", settings.continued))
+    settings = dataclasses.replace(experiment.solver, **solver)
     result = simulate(experiment.system, experiment.x0, experiment.t_final, experiment.dt_sample, settings)
     return result, torch.cat([result.final_state.x, result.final_state.Wc, result.final_state.Wa,
                               result.final_state.theta_hat], dim=-1)

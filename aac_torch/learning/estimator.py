@@ -81,7 +81,8 @@ class ConcurrentLearningEstimator(nn.Module):
         return self.theta_hat0.expand(batch_size, self.p).clone()
 
     def new_stack(self, batch_size: int, n: int) -> HistoryStack:
-        return HistoryStack(self.stack_size, batch_size, n, self.p, self.theta_hat0.dtype, self.theta_hat0.device)
+        return HistoryStack(self.stack_size, batch_size, n, self.p, self.theta_hat0.dtype, self.theta_hat0.device,
+                            threshold=self.fe_threshold)
 
     def sample_offsets(self) -> tuple[float, ...]:
         """Times, relative to a recording time, at which the derivative rule needs the state."""
@@ -91,7 +92,7 @@ class ConcurrentLearningEstimator(nn.Module):
 
     def excited(self, stack: HistoryStack) -> torch.Tensor:
         """The online finite-excitation check (Assumption ass:FiniteExcitation): (B,) bool."""
-        return stack.excitation(self.fe_threshold)[0]
+        return stack.excited
 
     def rate(self, theta_hat: torch.Tensor, regressor: torch.Tensor, u_hat: torch.Tensor,
              value_gradient: torch.Tensor, stack: HistoryStack) -> torch.Tensor:
@@ -100,7 +101,10 @@ class ConcurrentLearningEstimator(nn.Module):
         # (u_hat^T kron Wc^T phi')^T has entry j*n + i equal to u_hat_j (phi'^T Wc)_i
         kron = (u_hat[:, :, None] * value_gradient[:, None, :]).reshape(b, 1, -1)
         rate = self.gamma_theta * (kron @ regressor)[:, 0]  # the gradient term gamma_th Y^T (u_hat^T kron Wc^T phi')^T
-        excited, every, some = stack.excitation(self.fe_threshold)
+        if torch.compiler.is_compiling():  # one graph for every state of the stack: no branch on its test
+            every, some = False, True
+        else:
+            every, some = stack.every_excited, stack.any_excited
         if some:  # the CL term k_cl gamma_th sum_j calY_j^T (xdot_j - calY_j th)
             concurrent = self.k_cl * self.gamma_theta * (
                 stack.correlation - (stack.information @ theta_hat[:, :, None])[..., 0])
@@ -109,7 +113,7 @@ class ConcurrentLearningEstimator(nn.Module):
         elif not some:
             rate = rate - self.sigma2 * theta_hat  # sigma modification (eq:ParameterUpdateSigmaMod)
         else:
-            rate = rate + torch.where(excited[:, None], concurrent, -self.sigma2 * theta_hat)
+            rate = rate + torch.where(stack.excited[:, None], concurrent, -self.sigma2 * theta_hat)
         return project_box(theta_hat, rate, self.theta_min, self.theta_max, self.projection_band)
 
     def extra_repr(self) -> str:

@@ -14,18 +14,19 @@ class HistoryStack:
     current lambda_min (the singular-value maximising rule of Chowdhary & Johnson, 2011). Decisions are per run.
 
     The sums sum calY^T calY (``information``), sum calY^T target (``correlation``), their lambda_min and the
-    finite-excitation test (:meth:`excitation`) change only when the stack does, and are computed then, not at each
-    evaluation of the law.
+    finite-excitation test lambda_min > ``threshold`` (``excited``, ``every_excited``, ``any_excited``) change only when
+    the stack does, and are computed then, not at each evaluation of the law.
     """
 
-    def __init__(self, size: int, batch_size: int, n: int, p: int, dtype: torch.dtype, device: torch.device | str):
+    def __init__(self, size: int, batch_size: int, n: int, p: int, dtype: torch.dtype, device: torch.device | str,
+                 threshold: float = 0.0):
         self.size = size
+        self.threshold = threshold
         self.count = 0
         self.regressors = torch.zeros(batch_size, size, n, p, dtype=dtype, device=device)
         self.targets = torch.zeros(batch_size, size, n, dtype=dtype, device=device)
         self.times = torch.full((batch_size, size), float("nan"), dtype=dtype, device=device)
         self.replacements = torch.zeros(batch_size, dtype=torch.long, device=device)
-        self._excitation: tuple | None = None
         self._refresh()
 
     def _refresh(self) -> None:
@@ -34,22 +35,26 @@ class HistoryStack:
         self.information = stacked.transpose(1, 2) @ stacked  # sum calY^T calY: (B, p, p)
         self.correlation = (self.targets.reshape(batch, 1, size * n) @ stacked)[:, 0]  # sum calY^T target: (B, p)
         self.lambda_min = torch.linalg.eigvalsh(self.information)[:, 0]
-
-    def excitation(self, threshold: float) -> tuple[torch.Tensor, bool, bool]:
-        """(lambda_min > threshold per run (B,) bool, whether every run passes, whether any does), evaluated once
-        for each lambda_min the stack holds (the law asks at every evaluation)."""
-        cached = self._excitation
-        if cached is None or cached[0] is not self.lambda_min or cached[1] != threshold:
-            mask = self.lambda_min > threshold
-            cached = self._excitation = (self.lambda_min, threshold, mask, bool(mask.all()), bool(mask.any()))
-        return cached[2:]
+        self.excited = self.lambda_min > self.threshold  # (B,): finite excitation (Assumption ass:FiniteExcitation)
+        self.every_excited, self.any_excited = bool(self.excited.all()), bool(self.excited.any())
 
     @property
     def full(self) -> bool:
         return self.count >= self.size
 
-    def offer(self, regressor: torch.Tensor, target: torch.Tensor, time: float) -> torch.Tensor:
-        """Offer one candidate per run: regressor (B, n, p), target (B, n). Returns the (B,) mask of runs that took it."""
+    def best_swap(self, regressor: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """For a full stack and a candidate calY (B, n, p): whether swapping it in raises lambda_min (B,) bool, and
+        the slot it would replace (B,), the one whose removal leaves the largest lambda_min. Tensors only."""
+        candidate = regressor.transpose(1, 2) @ regressor  # (B, p, p)
+        slots = self.regressors.transpose(2, 3) @ self.regressors  # (B, M, p, p)
+        swapped = self.information[:, None] - slots + candidate[:, None]
+        best_lambda, best_slot = torch.linalg.eigvalsh(swapped)[..., 0].max(dim=1)
+        return best_lambda > self.lambda_min, best_slot
+
+    def offer(self, regressor: torch.Tensor, target: torch.Tensor, time: float,
+              swap: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
+        """Offer one candidate per run: regressor (B, n, p), target (B, n). Returns the (B,) mask of runs that took it.
+        ``swap`` is :meth:`best_swap` of the regressor where the caller has it (computed here otherwise)."""
         batch = regressor.shape[0]
         if not self.full:
             self.regressors[:, self.count] = regressor
@@ -58,11 +63,7 @@ class HistoryStack:
             self.count += 1
             self._refresh()
             return torch.ones(batch, dtype=torch.bool, device=regressor.device)
-        candidate = regressor.transpose(1, 2) @ regressor  # (B, p, p)
-        slots = self.regressors.transpose(2, 3) @ self.regressors  # (B, M, p, p)
-        swapped = self.information[:, None] - slots + candidate[:, None]
-        best_lambda, best_slot = torch.linalg.eigvalsh(swapped)[..., 0].max(dim=1)
-        accept = best_lambda > self.lambda_min
+        accept, best_slot = self.best_swap(regressor) if swap is None else swap
         rows = torch.nonzero(accept).flatten()
         if rows.numel():
             columns = best_slot[rows]

@@ -16,11 +16,11 @@ def project_ball(weights: torch.Tensor, rate: torch.Tensor, radius: float, toler
     so at ||W|| = radius its outward component vanishes. weights, rate: (B, N).
 
     Where every run is inside the inner radius (f <= 0, the usual case) the rate is returned as it is, after the one
-    norm.
+    norm (in eager mode; a compiled graph always takes the general route, with the same result).
     """
     squared_norm = (weights * weights).sum(dim=-1, keepdim=True)
     shell = (1.0 + tolerance) * squared_norm - radius**2  # f > 0 exactly where shell > 0
-    if not bool((shell > 0).any()):
+    if not torch.compiler.is_compiling() and not bool((shell > 0).any()):  # no branch on values in a compiled graph
         return rate
     f = shell / (tolerance * radius**2)
     radial = (weights * rate).sum(dim=-1, keepdim=True)

@@ -1,4 +1,4 @@
-"""Live TensorBoard logging of a run: a callback that writes each segment's samples as they arrive.
+"""Live TensorBoard logging of a run: a callback that writes the samples as they arrive (about every 100).
 
 Steps are simulated time in milliseconds. Tags are namespaced (state/, control/, value/, critic/, actor/,
 estimator/, bellman/, cost/); with B > 1 run 0 is logged under the plain tag and the batch median under tag + "/median".

@@ -11,3 +11,5 @@ atol: 1.0e-9
 options:
   max_num_steps: 10000
 continued: true   # carry the solver across stack recordings, restart it only where the stack changed; false: every segment
+compile: false    # true: each step is one compiled graph (torch.compile; needs continued: true; compiles for
+                  # seconds on its first run, then a paper run is several times faster: README "Speed")

@@ -8,3 +8,4 @@ atol: 1.0e-9
 options:
   step_size: 1.0e-3
 continued: true  # unused: a fixed-grid method starts afresh each segment
+compile: false   # only for the adaptive methods, with continued: true
