@@ -106,7 +106,7 @@ class ContinuedSolver:
         self.t0 = self.t1 = state.t1  # the last accepted step, [t0, t1]
         self.y1, self.f1, self.dt = state.y1, state.f1, state.dt
         self.coefficients: torch.Tensor | None = None  # (5, D) of its interpolant in x = (t - t0) / (t1 - t0)
-        self._powers = torch.arange(5, device=self.y1.device)
+        self.span = (float(self.t0), float(self.t1))  # [t0, t1] in Python floats, for the dense output's times
         self._norm = solver.norm if own_norm else self._mixed_rms_norm
         self._attempt = compiled(self._attempt_eager) if compile else self._attempt_eager
         self._evaluate = compiled(self.func) if compile else self.func  # f at a restart
@@ -126,6 +126,7 @@ class ContinuedSolver:
         """Go on from state y at time t with a fresh evaluation of the right-hand side and the current step size."""
         flat = self._flat(y)
         self.t0 = self.t1 = torch.as_tensor(t, dtype=self.solver.dtype, device=flat.device)
+        self.span = (float(t), float(t))
         self.y1, self.f1, self.coefficients = flat, self._evaluate(self.t1, flat), None
         if self._counter is not None:
             self._counter.nfe += 1
@@ -134,10 +135,9 @@ class ContinuedSolver:
         """The states at increasing ``times`` after the current time, each part (T, ...) (dense output where a step
         passes them)."""
         pending, out, steps = list(times), [], 0
-        t1 = float(self.t1)
         while pending:
             covered = 0
-            while covered < len(pending) and pending[covered] <= t1:
+            while covered < len(pending) and pending[covered] <= self.span[1]:
                 covered += 1
             if covered:
                 out.append(self._dense(pending[:covered]))
@@ -145,7 +145,6 @@ class ContinuedSolver:
             if pending:
                 assert steps < self.solver.max_num_steps, f"max_num_steps exceeded ({self.solver.max_num_steps})"
                 self._step()
-                t1 = float(self.t1)
                 steps += 1
         flat = out[0] if len(out) == 1 else torch.cat(out)
         return tuple(_flat_to_shape(flat, (len(flat),), self.shapes))
@@ -154,9 +153,9 @@ class ContinuedSolver:
         """(len(times), D) from the last step's interpolant."""
         if self.coefficients is None:  # just restarted: the only time covered is the current one
             return self.y1.expand(len(times), -1)
-        x = (torch.as_tensor(times, dtype=self.t1.dtype, device=self.y1.device) - self.t0) / (self.t1 - self.t0)
-        powers = x[:, None].to(self.y1.dtype) ** self._powers
-        return powers @ self.coefficients
+        t0, t1 = self.span
+        powers = [[x ** k for k in range(5)] for x in ((t - t0) / (t1 - t0) for t in times)]  # a handful: in Python
+        return torch.tensor(powers, dtype=self.y1.dtype, device=self.y1.device) @ self.coefficients
 
     def _step(self) -> None:
         """One attempt, accepted or not, with torchdiffeq's tableau, error norm and step-size rule."""
@@ -170,6 +169,7 @@ class ContinuedSolver:
         if accepted:
             self.coefficients = coefficients
             self.t0, self.t1, self.y1, self.f1 = t0, t0 + dt, y1, f1
+            self.span = (self.span[1], float(self.t1))
         self.dt = next_dt
 
     def _attempt_eager(self, t0: torch.Tensor, dt: torch.Tensor, y0: torch.Tensor,

@@ -194,12 +194,25 @@ def _segment_end(system: ClosedLoop, limits: Limits) -> Callable[..., _SegmentEn
     return segment_end
 
 
+def _buffered_samples(system: ClosedLoop) -> Callable[[torch.Tensor, list[State], list[torch.Tensor]], Samples]:
+    """:func:`sample` of the states of several segments, joined along the time axis (one graph with
+    ``solver.compile``)."""
+
+    def buffered_samples(times: torch.Tensor, states: list[State], lambda_min: list[torch.Tensor]) -> Samples:
+        joined = State(*(torch.cat(parts) for parts in zip(*states)))
+        return sample(system, times, joined, torch.cat(lambda_min, dim=1))
+
+    return buffered_samples
+
+
 class _SampleBuffer:
     """States at sample times, held until ``size`` of them are waiting and then turned into samples in one
     evaluation of the laws (a segment holds ten: one evaluation per segment cost more than the solver's steps)."""
 
-    def __init__(self, system: ClosedLoop, emit: Callable[[Samples], None], size: int = 100):
+    def __init__(self, system: ClosedLoop, emit: Callable[[Samples], None], size: int = 100,
+                 evaluate: Callable | None = None):
         self.system, self.emit, self.size = system, emit, size
+        self.evaluate = evaluate or _buffered_samples(system)
         self.times: list[np.ndarray] = []
         self.states: list[State] = []
         self.lambda_min: list[torch.Tensor] = []
@@ -218,9 +231,9 @@ class _SampleBuffer:
     def flush(self) -> None:
         if not self.count:
             return
-        states = State(*(torch.cat(parts) for parts in zip(*self.states)))
-        times = torch.as_tensor(np.concatenate(self.times), dtype=states.x.dtype, device=states.x.device)
-        chunk = sample(self.system, times, states, torch.cat(self.lambda_min, dim=1))
+        x = self.states[0].x
+        times = torch.as_tensor(np.concatenate(self.times), dtype=x.dtype, device=x.device)
+        chunk = self.evaluate(times, self.states, self.lambda_min)
         self.times, self.states, self.lambda_min, self.count = [], [], [], 0
         self.emit(chunk)
 
@@ -264,9 +277,11 @@ def simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: fl
             for callback in callbacks:
                 callback(chunk)
 
-    buffer = _SampleBuffer(system, emit)
-    # the work of every segment besides the solver's steps, compiled like them with solver.compile
-    segment_end = (compiled if solver.compile else lambda function: function)(_segment_end(system, limits))
+    # the work of every segment besides the solver's steps, and the samples' evaluation, compiled like the steps with
+    # solver.compile
+    maybe_compiled = compiled if solver.compile else lambda function: function
+    segment_end = maybe_compiled(_segment_end(system, limits))
+    buffer = _SampleBuffer(system, emit, evaluate=maybe_compiled(_buffered_samples(system)))
     started = time.perf_counter()
     try:
         initial = sample(system, torch.zeros(1, dtype=x0.dtype, device=x0.device), stacked([state]))
