@@ -133,7 +133,8 @@ class ClosedLoop(nn.Module):
 
         The regressor is built from the control actually applied (probe included), as a real plant records it.
         """
-        centre = State(*(part[self.estimator.sample_offsets().index(0.0)] for part in states))
+        at = self.estimator.sample_offsets().index(0.0)
+        centre = State(*(None if part is None else part[at] for part in states))  # Gamma may be left out: unread
         u = self.signals(t, centre).u
         if self.estimator.stencil is None:
             xdot = self.plant.true_derivative(t, centre.x, u, centre.hidden)

@@ -43,8 +43,8 @@ class Limits:
         if initial_error is not None:
             within.append(samples["xbar"].norm(dim=-1) <= self._error_bound(initial_error)[:, None])
         # a non-finite entry of a bounded part makes its norm non-finite, which its bound (finite) turns down
-        others = [value.reshape(batch, steps, -1) for key, value in samples.items() if key not in ("t", *self.BOUNDED)]
-        within.append(torch.isfinite(torch.cat(others, dim=-1)).all(dim=-1))
+        within += [torch.isfinite(value.reshape(batch, steps, -1)).all(dim=-1) for key, value in samples.items()
+                   if key not in ("t", *self.BOUNDED)]
         return ~torch.stack(within).all(dim=0)
 
     def check(self, samples: dict[str, torch.Tensor],

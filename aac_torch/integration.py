@@ -102,16 +102,32 @@ class ContinuedSolver:
         self._stages = list(zip(tableau.alpha.tolist(), tableau.beta))
         # first same as last (Dormand-Prince): the last stage is already the solution
         self._fsal = bool(tableau.c_sol[-1] == 0 and (tableau.c_sol[:-1] == tableau.beta[-1]).all())
+        self._interpolant = self._interpolant_operator(tableau.c_sol, solver.mid)
         state = solver.rk_state
         self.t0 = self.t1 = state.t1  # the last accepted step, [t0, t1]
         self.y1, self.f1, self.dt = state.y1, state.f1, state.dt
-        self.coefficients: torch.Tensor | None = None  # (5, D) of its interpolant in x = (t - t0) / (t1 - t0)
+        self.rows: torch.Tensor | None = None  # (y0, its stages) (stages + 1, D), for the dense output on [t0, t1]
         self.span = (float(self.t0), float(self.t1))  # [t0, t1] in Python floats, for the dense output's times
         self._norm = solver.norm if own_norm else self._mixed_rms_norm
         self._attempt = compiled(self._attempt_eager) if compile else self._attempt_eager
         self._evaluate = compiled(self.func) if compile else self.func  # f at a restart
         # a compiled graph cannot count in a Python attribute: the evaluations of its stages are added to func.nfe
         self._counter = func if compile and hasattr(func, "nfe") else None
+
+    @staticmethod
+    def _interpolant_operator(c_sol: torch.Tensor, mid: torch.Tensor) -> torch.Tensor:
+        """[u K] (5, 1 + stages): torchdiffeq's interpolant has the coefficients u y0 + h K k of the powers of
+        x = (t - t0) / h, k the stage rows.
+
+        ``_interp_fit`` is linear in y0, y1 = y0 + h c_sol k, y_mid = y0 + h mid k, f0 = k_0 and f1 = k_last, so
+        applying it to y0 alone and to each stage alone (h = 1) gives the operator. The dense output at T times is
+        then one (T, 1 + stages) x (1 + stages, D) product from the rows (y0, k), and a step that no requested time
+        falls in costs nothing: on a batch's state, forming the coefficients took a tenth of each step."""
+        eye = torch.eye(len(c_sol), dtype=c_sol.dtype)
+        one, zeros, unit = torch.ones(()), torch.zeros(len(c_sol), dtype=c_sol.dtype), torch.ones((), dtype=c_sol.dtype)
+        on_y0 = torch.stack(_interp_fit(one, one, one, 0 * one, 0 * one, one))
+        on_k = torch.stack(_interp_fit(zeros, c_sol, mid.to(c_sol), eye[0], eye[-1], unit))
+        return torch.cat([on_y0.to(c_sol)[:, None], on_k], dim=1)
 
     def _mixed_rms_norm(self, flat: torch.Tensor) -> torch.Tensor:
         """torchdiffeq's default norm, the max over the state's parts of their RMS, over the parts that have entries
@@ -127,7 +143,7 @@ class ContinuedSolver:
         flat = self._flat(y)
         self.t0 = self.t1 = torch.as_tensor(t, dtype=self.solver.dtype, device=flat.device)
         self.span = (float(t), float(t))
-        self.y1, self.f1, self.coefficients = flat, self._evaluate(self.t1, flat), None
+        self.y1, self.f1, self.rows = flat, self._evaluate(self.t1, flat), None
         if self._counter is not None:
             self._counter.nfe += 1
 
@@ -151,32 +167,34 @@ class ContinuedSolver:
 
     def _dense(self, times: list[float]) -> torch.Tensor:
         """(len(times), D) from the last step's interpolant."""
-        if self.coefficients is None:  # just restarted: the only time covered is the current one
+        if self.rows is None:  # just restarted: the only time covered is the current one
             return self.y1.expand(len(times), -1)
         t0, t1 = self.span
         powers = [[x ** k for k in range(5)] for x in ((t - t0) / (t1 - t0) for t in times)]  # a handful: in Python
-        return torch.tensor(powers, dtype=self.y1.dtype, device=self.y1.device) @ self.coefficients
+        weights = torch.tensor(powers, dtype=self.y1.dtype, device=self.y1.device) @ self._interpolant
+        weights[:, 1:] *= t1 - t0  # h
+        return weights @ self.rows
 
     def _step(self) -> None:
         """One attempt, accepted or not, with torchdiffeq's tableau, error norm and step-size rule."""
         t0, y0 = self.t1, self.y1
-        dt, y1, f1, coefficients, next_dt, flags = self._attempt(t0, self.dt, y0, self.f1)
-        accepted, forward, finite = flags.tolist()  # the one synchronisation of a step
-        assert forward, f"underflow in dt {dt.item()}"
+        dt, y1, f1, rows, next_dt, flags = self._attempt(t0, self.dt, y0, self.f1)
+        accepted, forward, finite, h = flags.tolist()  # the one synchronisation of a step
+        assert forward, f"underflow in dt {h}"
         assert finite, "non-finite values in state `y`"
         if self._counter is not None:
             self._counter.nfe += len(self._stages)
         if accepted:
-            self.coefficients = coefficients
+            self.rows = rows
             self.t0, self.t1, self.y1, self.f1 = t0, t0 + dt, y1, f1
-            self.span = (self.span[1], float(self.t1))
+            self.span = (self.span[1], self.span[1] + h)  # float(t0 + dt), as the tensor sum rounds alike
         self.dt = next_dt
 
     def _attempt_eager(self, t0: torch.Tensor, dt: torch.Tensor, y0: torch.Tensor,
                        f0: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """One step attempt from (t0, y0) with f0 = f(t0, y0) and the proposed step dt: (the step taken, y1,
-        f(t1, y1), the (5, D) coefficients of the interpolant on the step, the next proposed step, and the flags
-        (accepted, t0 + dt > t0, y0 finite)).
+        f(t1, y1), the rows (y0, stages) (stages + 1, D) of the interpolant, the next proposed step, and the flags
+        (accepted, t0 + dt > t0, y0 finite, the step taken) as numbers).
 
         Tensors only, with no Python branch on their values, so that ``solver.compile`` can make it one graph; the
         step-size rule is torchdiffeq's ``_optimal_step_size`` written with ``where`` for that reason.
@@ -185,7 +203,9 @@ class ContinuedSolver:
         dt = torch.where(torch.isfinite(dt), dt, s.min_step).clamp(s.min_step, s.max_step)
         t1 = t0 + dt
         h = dt.to(y0.dtype)
-        k = y0.new_empty(len(self._stages) + 1, y0.numel())  # one row per stage
+        rows = y0.new_empty(len(self._stages) + 2, y0.numel())  # y0, then one row per stage
+        rows[0] = y0
+        k = rows[1:]
         k[0] = f0
         for i, (alpha, beta) in enumerate(self._stages):
             yi = y0 + (beta * h) @ k[:i + 1]
@@ -198,7 +218,5 @@ class ContinuedSolver:
         factor = torch.where(ratio == 0, s.ifactor, torch.min(s.ifactor, torch.max(
             s.safety / ratio ** (1.0 / s.order), shrink)))
         next_dt = (dt * factor).clamp(s.min_step, s.max_step)
-        y_mid = y0 + (s.mid * h) @ k
-        coefficients = torch.stack(_interp_fit(y0, y1, y_mid, f0, k[-1], h))
-        flags = torch.stack([accepted, t1 > t0, torch.isfinite(y0).all()])
-        return dt, y1, k[-1], coefficients, next_dt, flags
+        flags = torch.stack([accepted, t1 > t0, torch.isfinite(y0).all()]).to(dt.dtype)
+        return dt, y1, k[-1], rows, next_dt, torch.cat([flags, dt[None]])

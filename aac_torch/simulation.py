@@ -97,7 +97,8 @@ def sample(system: ClosedLoop, times: torch.Tensor, states: State,
            lambda_min: torch.Tensor | None = None) -> Samples:
     """The logged signals at sampling times: (B, S, ...) each, and "t" (S,).
 
-    ``states`` holds the S instants stacked along a leading axis (S, B, ...), ``lambda_min`` (B, S) the stack's
+    ``states`` holds the S instants stacked along a leading axis (S, B, ...) (its Gamma may be None: no signal reads
+    it), ``lambda_min`` (B, S) the stack's
     lambda_min at each (None: the stack's current one at all of them). One evaluation of the laws for all S times: the
     runs' states are laid out run-major in B * S rows (row b * S + s is run b at times[s], the layout of
     ``DriftFreePlant.theta_rows``), each row with its own time.
@@ -106,7 +107,8 @@ def sample(system: ClosedLoop, times: torch.Tensor, states: State,
     if not steps:
         return {"t": times}
     batch = states.x.shape[1]
-    rows = State(*(part.transpose(0, 1).reshape(batch * steps, *part.shape[2:]) for part in states))
+    rows = State(*(None if part is None else part.transpose(0, 1).reshape(batch * steps, *part.shape[2:])
+                   for part in states))
     if lambda_min is None:
         lambda_min = system.stack.lambda_min[:, None].expand(batch, steps)
     s = system.signals(times.repeat(batch), rows)
@@ -120,10 +122,14 @@ def sample(system: ClosedLoop, times: torch.Tensor, states: State,
     return out
 
 
+DIVERGENCE_PARTS = ("x", "Wc", "Wa", "theta_hat", "J")
+
+
 def state_samples(system: ClosedLoop, states: State) -> Samples:
-    """The state's parts at S instants (S, B, ...) as (B, S, ...) samples, with xbar: what the divergence check reads
-    at every sample time (the signals derived from a finite state within its bounds are finite)."""
-    out = {key: part.transpose(0, 1) for key, part in zip(State._fields, states)}
+    """The parts of the state at S instants (S, B, ...) that the divergence check reads at every sample time, as
+    (B, S, ...) samples, with xbar. Gamma and the hidden state are left out: a non-finite value there reaches Wc or x
+    within a step, and Gamma is the largest part of a batch's state."""
+    out = {key: getattr(states, key).transpose(0, 1) for key in DIVERGENCE_PARTS}
     out["xbar"] = out["x"] - system.x_desired
     return out
 
@@ -160,13 +166,19 @@ def _segments(boundaries: np.ndarray, recording_times: np.ndarray, sample_times:
 
 
 def _at(states: State, index: torch.Tensor | int | slice) -> State:
-    return State(*(part[index] for part in states))
+    return State(*(None if part is None else part[index] for part in states))
+
+
+def _instants(states: State, index: torch.Tensor) -> State:
+    """The states at some of the solution's instants, without Gamma: what the divergence check, the samples and the
+    stack's candidate read (Gamma is most of a batch's state, and indexing copies)."""
+    return _at(states._replace(Gamma=None), index)
 
 
 class _SegmentEnd(NamedTuple):
-    checked: State  # the states at the segment's checked times (S, B, ...)
+    checked: State  # the states at the segment's checked times (S, B, ...), without Gamma
     sampled: State  # the first ``samples`` of them, the ones on the sampling grid
-    final: State  # the state at b (B, ...)
+    final: State  # the whole state at b (B, ...)
     bad: torch.Tensor  # (B, S) divergence at the checked times
     newly: torch.Tensor  # (B,) runs still integrated that diverged in the segment
     any_newly: torch.Tensor  # 0-d bool
@@ -181,15 +193,15 @@ def _segment_end(system: ClosedLoop, limits: Limits) -> Callable[..., _SegmentEn
 
     def segment_end(solution: State, checked_index: torch.Tensor, samples: int, stencil_index: torch.Tensor | None,
                     t_record: torch.Tensor, initial_error: torch.Tensor, full: bool) -> _SegmentEnd:
-        checked = _at(solution, checked_index)
+        checked = _instants(solution, checked_index)
         bad = limits.exceeded(state_samples(system, checked), initial_error)
         newly = bad.any(dim=1) & system.active
         candidate = None
         if stencil_index is not None:
-            regressor, target = system.candidate(t_record, _at(solution, stencil_index))
+            regressor, target = system.candidate(t_record, _instants(solution, stencil_index))
             candidate = (regressor, target, system.stack.best_swap(regressor) if full else None)
-        return _SegmentEnd(checked, _at(checked, slice(0, samples)), _at(checked, -1), bad, newly, newly.any(),
-                           candidate)
+        final = _at(_at(solution, checked_index[-1:]), 0)  # b is the last checked time (a 1-index: no data branch)
+        return _SegmentEnd(checked, _at(checked, slice(0, samples)), final, bad, newly, newly.any(), candidate)
 
     return segment_end
 
@@ -199,19 +211,22 @@ def _buffered_samples(system: ClosedLoop) -> Callable[[torch.Tensor, list[State]
     ``solver.compile``)."""
 
     def buffered_samples(times: torch.Tensor, states: list[State], lambda_min: list[torch.Tensor]) -> Samples:
-        joined = State(*(torch.cat(parts) for parts in zip(*states)))
+        joined = State(*(None if parts[0] is None else torch.cat(parts) for parts in zip(*states)))
         return sample(system, times, joined, torch.cat(lambda_min, dim=1))
 
     return buffered_samples
 
 
 class _SampleBuffer:
-    """States at sample times, held until ``size`` of them are waiting and then turned into samples in one
-    evaluation of the laws (a segment holds ten: one evaluation per segment cost more than the solver's steps)."""
+    """States at sample times, held until ``size`` instants or ``rows`` run-instants are waiting, then turned into
+    samples in one evaluation of the laws: for one run a segment holds ten instants, and one evaluation per segment
+    cost more than the solver's steps; a batch's segment has rows enough, and far more rows (100 instants of 256 IBVS
+    runs) made each evaluation's temporaries large enough to cost twice as much per row."""
 
-    def __init__(self, system: ClosedLoop, emit: Callable[[Samples], None], size: int = 100,
+    def __init__(self, system: ClosedLoop, emit: Callable[[Samples], None], size: int = 100, rows: int = 1000,
                  evaluate: Callable | None = None):
-        self.system, self.emit, self.size = system, emit, size
+        self.system, self.emit = system, emit
+        self.size = max(1, min(size, rows // system.active.numel()))
         self.evaluate = evaluate or _buffered_samples(system)
         self.times: list[np.ndarray] = []
         self.states: list[State] = []

@@ -59,6 +59,12 @@ CASES = [  # name, overrides, repeats (full), overrides and repeats for --quick
      ["experiment=wmr_paper", "t_final=2", "solver.compile=true"], 1),
     ("IBVS constant depth, 1 run, compiled", ["experiment=ibvs_paper", "solver.compile=true"], 5,
      ["experiment=ibvs_paper", "t_final=2", "solver.compile=true"], 1),
+    ("WMR, batch of {B}, compiled", ["experiment=wmr_paper", "batch=monte_carlo", "batch.size=1024",
+                                     "solver.compile=true"], 1,
+     ["experiment=wmr_paper", "batch=monte_carlo", "batch.size=16", "t_final=2", "solver.compile=true"], 1),
+    ("IBVS constant depth, batch of {B}, compiled", ["experiment=ibvs_paper", "batch=monte_carlo", "batch.size=256",
+                                                     "solver.compile=true"], 1,
+     ["experiment=ibvs_paper", "batch=monte_carlo", "batch.size=8", "t_final=2", "solver.compile=true"], 1),
 ]
 
 
@@ -166,9 +172,10 @@ def table(rows) -> str:
                      f"{r['np']:.3g} | {r['ratio']:.3g} | {r['fw_cpu']:.3g} | {r['np_cpu']:.3g} | "
                      f"{r['cpu_ratio']:.3g} | {r['fw_nfe']} | {r['np_nfe']} | {r['segments']} | {r['fw_us']:.0f} | "
                      f"{r['np_us']:.0f} | {r['fw_mem']:.0f} | {r['np_mem']:.0f} | {r['diff']:.1e} | {tight} |")
-    singles = {r["case"].split(",")[0]: r for r in rows if r["B"] == 1 and "compiled" not in r["case"]}
+    kind = lambda r: (r["case"].split(",")[0], r["case"].endswith("compiled"))  # noqa: E731
+    singles = {kind(r): r for r in rows if r["B"] == 1}
     for r in rows:
-        single = singles.get(r["case"].split(",")[0])
+        single = singles.get(kind(r))
         if r["B"] > 1 and single is not None:
             lines.append(f"\n{r['case']}: {r['fw'] / single['fw']:.3g}x the time of one run "
                          f"(per-run throughput {r['B'] * single['fw'] / r['fw']:.3g}x)")

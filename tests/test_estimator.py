@@ -9,6 +9,7 @@ from torchdiffeq import odeint
 from aac_torch.errors import ConfigError
 from aac_torch.learning import ConcurrentLearningEstimator, HistoryStack
 from aac_torch.learning.derivatives import STENCILS
+from aac_torch.learning.history_stack import smallest_eigenvalue
 from aac_torch.plants import WheeledMobileRobot
 
 
@@ -27,7 +28,7 @@ def random_points(plant, count, generator):
 
 def test_stack_replacement_never_lowers_lambda_min():
     plant, generator = WheeledMobileRobot(), torch.Generator().manual_seed(3)
-    stack = HistoryStack(size=3, batch_size=1, n=3, p=2, dtype=torch.float64, device="cpu")
+    stack = HistoryStack(size=3, batch_size=1, n=3, p=2, dtype=torch.float64, device="cpu", threshold=1e-3)
     history = []
     for k, (regressor, drift) in enumerate(random_points(plant, 200, generator)):
         stack.offer(regressor * (0.2 + k / 50), regressor @ plant.theta_true, float(k))
@@ -40,7 +41,7 @@ def test_stack_replacement_never_lowers_lambda_min():
 
 
 def test_stack_rejects_a_candidate_that_would_lower_lambda_min():
-    stack = HistoryStack(size=2, batch_size=1, n=2, p=2, dtype=torch.float64, device="cpu")
+    stack = HistoryStack(size=2, batch_size=1, n=2, p=2, dtype=torch.float64, device="cpu", threshold=1e-3)
     stack.offer(torch.eye(2)[None] * 2, torch.zeros(1, 2), 0.0)
     stack.offer(torch.eye(2)[None] * 2, torch.zeros(1, 2), 1.0)
     before = stack.information.clone()
@@ -144,3 +145,16 @@ def test_finite_excitation_is_judged_per_run_and_again_after_each_stack_change()
     concurrent = est.k_cl * est.gamma_theta * (stack.correlation - (stack.information @ theta[:, :, None])[..., 0])
     expected = torch.cat([concurrent[:2], -0.3 * theta[2:]])
     torch.testing.assert_close(est.rate(theta, regressor, u_hat, value_gradient, stack), expected, rtol=0, atol=1e-14)
+
+
+@pytest.mark.parametrize("p", [1, 2, 3])
+def test_smallest_eigenvalue_is_eigvalsh_s(p):
+    """The closed forms for p <= 2 against LAPACK, on symmetric matrices from well to badly conditioned (1e-8)."""
+    generator = torch.Generator().manual_seed(p)
+    basis = torch.linalg.qr(torch.randn(500, p, p, generator=generator, dtype=torch.float64)).Q
+    spectrum = torch.rand(500, p, generator=generator, dtype=torch.float64) * torch.logspace(-8, 2, 500)[:, None]
+    matrices = basis @ torch.diag_embed(spectrum) @ basis.transpose(1, 2)
+    matrices = 0.5 * (matrices + matrices.transpose(1, 2))
+    expected = torch.linalg.eigvalsh(matrices)[:, 0]
+    scale = matrices.flatten(1).abs().max(dim=1).values
+    assert ((smallest_eigenvalue(matrices) - expected).abs() <= 1e-14 * scale).all()

@@ -52,6 +52,26 @@ def test_both_solvers_follow_a_switched_system(kind):
     assert torch.allclose(state[1], 2.0 * torch.exp(torch.tensor(-0.5 * 3.1)), rtol=0, atol=1e-8)
 
 
+@pytest.mark.parametrize("method", ["dopri5", "bosh3"])
+def test_the_dense_output_is_torchdiffeqs_interpolant(method):
+    """The operator [u K] applied to the rows (y0, k) gives what torchdiffeq's _interp_fit/_interp_evaluate give."""
+    from torchdiffeq._impl.interp import _interp_evaluate, _interp_fit
+
+    solver = ContinuedSolver(Switched(), 0.0, (torch.tensor([1.0]), torch.tensor([2.0])), method, 1e-6, 1e-8, {})
+    solver.advance([0.3])
+    (t0, t1), rows = solver.span, solver.rows
+    y0, k, h = rows[0], rows[1:], torch.tensor(t1 - t0, dtype=torch.float64)
+    tableau = solver.solver.tableau
+    y1 = y0 + (tableau.c_sol * h) @ k
+    y_mid = y0 + (solver.solver.mid * h) @ k
+    coefficients = _interp_fit(y0, y1, y_mid, k[0], k[-1], h)
+    times = [t0 + f * (t1 - t0) for f in (0.0, 0.3, 0.77, 1.0)]
+    expected = torch.stack([_interp_evaluate(coefficients, torch.tensor(t0), torch.tensor(t1), torch.tensor(t))
+                            for t in times])
+    torch.testing.assert_close(solver._dense(times), expected, rtol=0, atol=1e-14)
+    torch.testing.assert_close(solver._dense([t1])[0], solver.y1, rtol=0, atol=1e-14)  # ends at the step's y1
+
+
 def compiled_and_eager(*overrides):
     """The final state and nfe of one experiment with solver.compile false and true."""
     out = []

@@ -5,6 +5,19 @@ from __future__ import annotations
 import torch
 
 
+def smallest_eigenvalue(matrices: torch.Tensor) -> torch.Tensor:
+    """lambda_min of symmetric matrices (..., p, p): in closed form for p <= 2 (the paper's plants have p = 2 and 1),
+    where it costs a few elementwise operations against eigvalsh's per-matrix LAPACK call (a 1024-run batch offers
+    20480 2x2 matrices at each recording); eigvalsh beyond."""
+    p = matrices.shape[-1]
+    if p == 1:
+        return matrices[..., 0, 0]
+    if p == 2:
+        a, b, c = matrices[..., 0, 0], matrices[..., 0, 1], matrices[..., 1, 1]
+        return 0.5 * (a + c) - torch.hypot(0.5 * (a - c), b)
+    return torch.linalg.eigvalsh(matrices)[..., 0]
+
+
 class HistoryStack:
     """M recorded points for each of B runs, kept in the form the CL law uses.
 
@@ -19,7 +32,7 @@ class HistoryStack:
     """
 
     def __init__(self, size: int, batch_size: int, n: int, p: int, dtype: torch.dtype, device: torch.device | str,
-                 threshold: float = 0.0):
+                 threshold: float):
         self.size = size
         self.threshold = threshold
         self.count = 0
@@ -34,7 +47,7 @@ class HistoryStack:
         stacked = self.regressors.reshape(batch, size * n, p)  # the M points' calY one above the other
         self.information = stacked.transpose(1, 2) @ stacked  # sum calY^T calY: (B, p, p)
         self.correlation = (self.targets.reshape(batch, 1, size * n) @ stacked)[:, 0]  # sum calY^T target: (B, p)
-        self.lambda_min = torch.linalg.eigvalsh(self.information)[:, 0]
+        self.lambda_min = smallest_eigenvalue(self.information)
         self.excited = self.lambda_min > self.threshold  # (B,): finite excitation (Assumption ass:FiniteExcitation)
         self.every_excited, self.any_excited = bool(self.excited.all()), bool(self.excited.any())
 
@@ -48,7 +61,7 @@ class HistoryStack:
         candidate = regressor.transpose(1, 2) @ regressor  # (B, p, p)
         slots = self.regressors.transpose(2, 3) @ self.regressors  # (B, M, p, p)
         swapped = self.information[:, None] - slots + candidate[:, None]
-        best_lambda, best_slot = torch.linalg.eigvalsh(swapped)[..., 0].max(dim=1)
+        best_lambda, best_slot = smallest_eigenvalue(swapped).max(dim=1)
         return best_lambda > self.lambda_min, best_slot
 
     def offer(self, regressor: torch.Tensor, target: torch.Tensor, time: float,
