@@ -39,10 +39,14 @@ class SampleStore:
         index = torch.arange(self.seen, self.seen + count)
         self.seen += count
         self._last = _take(chunk, torch.tensor([count - 1])) | {"index": index[-1:]}
-        keep = index % self.stride == 0
-        if keep.any():
-            self._chunks.append(_take(chunk, keep) | {"index": index[keep]})
-            self._kept += int(keep.sum())
+        if self.stride == 1:  # every sample kept: no copy
+            self._chunks.append(chunk | {"index": index})
+            self._kept += count
+        else:
+            keep = index % self.stride == 0
+            if keep.any():
+                self._chunks.append(_take(chunk, keep) | {"index": index[keep]})
+                self._kept += int(keep.sum())
         if self.max_samples is not None and self._kept > self.max_samples - 1:  # room for the last sample
             self._decimate()
 

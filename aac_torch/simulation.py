@@ -211,6 +211,8 @@ def _buffered_samples(system: ClosedLoop) -> Callable[[torch.Tensor, list[State]
     ``solver.compile``)."""
 
     def buffered_samples(times: torch.Tensor, states: list[State], lambda_min: list[torch.Tensor]) -> Samples:
+        if len(states) == 1:  # a batch's segment alone: no copy
+            return sample(system, times, states[0], lambda_min[0])
         joined = State(*(None if parts[0] is None else torch.cat(parts) for parts in zip(*states)))
         return sample(system, times, joined, torch.cat(lambda_min, dim=1))
 

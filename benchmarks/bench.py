@@ -11,8 +11,9 @@ interleaved (ABAB...) so that the load of a noisy machine falls on both. Times a
 no figures, no config composition). Medians over the repeats; the ratio is framework / NumPy of the medians.
 
 The compiled cases (``solver.compile=true``) compile during their first run, which the "first run" column shows; it
-is then not one of the timed repeats, and the memory figure is that of the first repeat. The compiled code is cached
-on disk (torch's inductor cache), so the first run of a later process compiles faster than that of the first one.
+is then not one of the timed repeats, and no memory figure is given (the process holds the compiler's memory from
+then on, above anything a run adds). The compiled code is cached on disk (torch's inductor cache), so the first run
+of a later process compiles faster than that of the first one.
 
 Wall time on a shared, noisy machine is stretched by other processes; the process CPU time (time.process_time, all
 threads of this process) is given beside it and is the steadier figure there.
@@ -26,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import gc
+import math
 import os
 import platform
 import statistics
@@ -122,14 +124,14 @@ def run_case(name, overrides, repeats):
         raise AssertionError(f"{name}: final states differ by {diffs} (tolerance {TOLERANCE})")
     first_wall = fw_wall
     compiles = experiment.solver.compile
-    if compiles:  # the first run compiled: it is no repeat, and its memory is the compiler's
+    if compiles:  # the first run compiled: it is no repeat, and the process holds the compiler's memory after it
+        fw_mem = float("nan")
         fw_walls, np_walls, fw_cpus, np_cpus, extra = [], [], [], [], repeats
     else:
         fw_walls, np_walls, fw_cpus, np_cpus, extra = [fw_wall], [np_wall], [fw_cpu], [np_cpu], repeats - 1
     for _ in range(extra):
         _, wall, cpu, mem = measured(run_framework)
         fw_walls.append(wall), fw_cpus.append(cpu)
-        fw_mem = mem if compiles else fw_mem
         _, wall, cpu, _ = measured(run_numpy)
         np_walls.append(wall), np_cpus.append(cpu)
     fw_med, np_med = statistics.median(fw_walls), statistics.median(np_walls)
@@ -167,11 +169,12 @@ def table(rows) -> str:
     lines = [head, sep]
     for r in rows:
         tight = "-" if r.get("tight") is None else f"{r['tight']:.1e}"
+        fw_mem = "-" if math.isnan(r["fw_mem"]) else f"{r['fw_mem']:.0f}"
         lines.append(f"| {r['case']} | {r['B']} | {r['frozen']} | {r['t_final']:g} | {r['repeats']} | "
                      f"{r['first']:.3g} | {r['fw']:.3g} | "
                      f"{r['np']:.3g} | {r['ratio']:.3g} | {r['fw_cpu']:.3g} | {r['np_cpu']:.3g} | "
                      f"{r['cpu_ratio']:.3g} | {r['fw_nfe']} | {r['np_nfe']} | {r['segments']} | {r['fw_us']:.0f} | "
-                     f"{r['np_us']:.0f} | {r['fw_mem']:.0f} | {r['np_mem']:.0f} | {r['diff']:.1e} | {tight} |")
+                     f"{r['np_us']:.0f} | {fw_mem} | {r['np_mem']:.0f} | {r['diff']:.1e} | {tight} |")
     kind = lambda r: (r["case"].split(",")[0], r["case"].endswith("compiled"))  # noqa: E731
     singles = {kind(r): r for r in rows if r["B"] == 1}
     for r in rows:
