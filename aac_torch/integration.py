@@ -12,6 +12,9 @@ time and the part of the step beyond it is discarded.
 
 :class:`SegmentSolver` calls ``torchdiffeq.odeint`` afresh for every segment: the fixed-grid methods, and
 ``solver.continued: false`` for comparison.
+
+With ``solver.compile: true`` each step of :class:`ContinuedSolver` (its stages, error ratio, step-size rule and
+flags) is one graph compiled by :func:`compiled`; the eager and compiled steps run the same operations.
 """
 
 from __future__ import annotations
@@ -123,11 +126,10 @@ class ContinuedSolver:
         applying it to y0 alone and to each stage alone (h = 1) gives the operator. The dense output at T times is
         then one (T, 1 + stages) x (1 + stages, D) product from the rows (y0, k), and a step that no requested time
         falls in costs nothing: on a batch's state, forming the coefficients took a tenth of each step."""
-        eye = torch.eye(len(c_sol), dtype=c_sol.dtype)
-        one, zeros, unit = torch.ones(()), torch.zeros(len(c_sol), dtype=c_sol.dtype), torch.ones((), dtype=c_sol.dtype)
-        on_y0 = torch.stack(_interp_fit(one, one, one, 0 * one, 0 * one, one))
-        on_k = torch.stack(_interp_fit(zeros, c_sol, mid.to(c_sol), eye[0], eye[-1], unit))
-        return torch.cat([on_y0.to(c_sol)[:, None], on_k], dim=1)
+        unit, eye = torch.ones((), dtype=c_sol.dtype), torch.eye(len(c_sol), dtype=c_sol.dtype)
+        on_y0 = torch.stack(_interp_fit(unit, unit, unit, 0 * unit, 0 * unit, unit))  # y0 = y1 = y_mid = 1, no slope
+        on_k = torch.stack(_interp_fit(0 * c_sol, c_sol, mid.to(c_sol), eye[0], eye[-1], unit))  # one stage alone
+        return torch.cat([on_y0[:, None], on_k], dim=1)
 
     def _mixed_rms_norm(self, flat: torch.Tensor) -> torch.Tensor:
         """torchdiffeq's default norm, the max over the state's parts of their RMS, over the parts that have entries
