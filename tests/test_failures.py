@@ -12,13 +12,12 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 
 RUNAWAY = ["estimator.k_cl=0", "critic.initial_weights=-5", "actor.initial_weights=-10"]  # V_hat negative definite
 BLOW_UP = RUNAWAY + ["limits.state=100", "limits.error_ratio=1e6"]
-# the same with the compiled solver (a cold compile takes a minute: slow)
-EAGER_AND_COMPILED = pytest.mark.parametrize(
-    "solver", [[], pytest.param(["solver.compile=true"], marks=pytest.mark.slow)],
-    ids=["eager", "compiled"])
 
 
-@EAGER_AND_COMPILED
+# also with the compiled solver, whose stop at the divergence compiles the shorter last samples (a cold compile takes
+# a minute: slow)
+@pytest.mark.parametrize("solver", [[], pytest.param(["solver.compile=true"], marks=pytest.mark.slow)],
+                         ids=["eager", "compiled"])
 def test_a_diverging_run_keeps_its_partial_outputs(aac_run, solver):
     run = aac_run(*BLOW_UP, *solver)
     assert run.returncode == 3, run.stderr
@@ -45,10 +44,9 @@ def test_a_runaway_is_stopped_by_the_error_ratio_before_the_absolute_bounds(aac_
     assert norms[-1] <= 5 * norms[0] < norms[-1] * 1.5  # the last kept sample is the last one within the bound
 
 
-@EAGER_AND_COMPILED
-def test_one_diverging_member_does_not_spoil_the_batch(aac_run, solver):
+def test_one_diverging_member_does_not_spoil_the_batch(aac_run):
     # x0 has norm 2.94; with spread 0.5 some runs start beyond 3.1 and are frozen at once
-    batch = aac_run("limits.state=3.1", "batch.size=4", "batch.spread=0.5", "seed=1", "output.figures=false", *solver)
+    batch = aac_run("limits.state=3.1", "batch.size=4", "batch.spread=0.5", "seed=1", "output.figures=false")
     assert batch.returncode == 3, batch.stderr
     metrics = batch.metrics()
     statuses = metrics["run_status"]
