@@ -107,10 +107,10 @@ class ContinuedSolver:
         self._fsal = bool(tableau.c_sol[-1] == 0 and (tableau.c_sol[:-1] == tableau.beta[-1]).all())
         self._interpolant = self._interpolant_operator(tableau.c_sol, solver.mid)
         state = solver.rk_state
-        self.t0 = self.t1 = state.t1  # the last accepted step, [t0, t1]
+        self.t1 = state.t1  # the end of the last accepted step
         self.y1, self.f1, self.dt = state.y1, state.f1, state.dt
         self.rows: torch.Tensor | None = None  # (y0, its stages) (stages + 1, D), for the dense output on [t0, t1]
-        self.span = (float(self.t0), float(self.t1))  # [t0, t1] in Python floats, for the dense output's times
+        self.span = (float(self.t1), float(self.t1))  # that step [t0, t1] in Python floats, for the dense output
         self._norm = solver.norm if own_norm else self._mixed_rms_norm
         self._attempt = compiled(self._attempt_eager) if compile else self._attempt_eager
         self._evaluate = compiled(self.func) if compile else self.func  # f at a restart
@@ -143,7 +143,7 @@ class ContinuedSolver:
     def restart(self, t: float, y: tuple[torch.Tensor, ...]) -> None:
         """Go on from state y at time t with a fresh evaluation of the right-hand side and the current step size."""
         flat = self._flat(y)
-        self.t0 = self.t1 = torch.as_tensor(t, dtype=self.solver.dtype, device=flat.device)
+        self.t1 = torch.as_tensor(t, dtype=self.solver.dtype, device=flat.device)
         self.span = (float(t), float(t))
         self.y1, self.f1, self.rows = flat, self._evaluate(self.t1, flat), None
         if self._counter is not None:
@@ -188,7 +188,7 @@ class ContinuedSolver:
             self._counter.nfe += len(self._stages)
         if accepted:
             self.rows = rows
-            self.t0, self.t1, self.y1, self.f1 = t0, t0 + dt, y1, f1
+            self.t1, self.y1, self.f1 = t0 + dt, y1, f1
             self.span = (self.span[1], self.span[1] + h)  # float(t0 + dt), as the tensor sum rounds alike
         self.dt = next_dt
 
