@@ -97,14 +97,20 @@ def reasons_one_run_at_a_time(limits, samples):
     return bad, [[name for name, mask in problems.items() if mask[run, first[run]]] for run in range(batch)]
 
 
-def test_limits_flag_exactly_the_bad_runs_with_their_reasons():
-    batch, steps = 6, 5
-    generator = torch.Generator().manual_seed(0)
+def sane_samples(batch: int, steps: int, seed: int) -> tuple[dict, torch.Generator]:
+    """Samples of the quantities the limits bound, all well within them, and the generator for more."""
+    generator = torch.Generator().manual_seed(seed)
     samples = {"t": torch.arange(steps) * 0.01, "x": torch.randn(batch, steps, 3, generator=generator),
                "Wc": torch.randn(batch, steps, 6, generator=generator),
                "Wa": torch.randn(batch, steps, 6, generator=generator),
-               "theta_hat": torch.rand(batch, steps, 2, generator=generator) + 0.5,
-               "value": torch.randn(batch, steps, generator=generator)}
+               "theta_hat": torch.rand(batch, steps, 2, generator=generator) + 0.5}
+    return samples, generator
+
+
+def test_limits_flag_exactly_the_bad_runs_with_their_reasons():
+    batch, steps = 6, 5
+    samples, generator = sane_samples(batch, steps, seed=0)
+    samples["value"] = torch.randn(batch, steps, generator=generator)
     samples["Wc"][1, 2, 4] = float("nan")  # run 1: non-finite Wc from sample 2
     samples["Wc"][1, 3:] = float("inf")
     samples["x"][3, 1] = 50.0  # run 3: |x| beyond the bound at samples 1 and 3, theta_hat non-finite at 3
@@ -125,13 +131,9 @@ def test_limits_flag_exactly_the_bad_runs_with_their_reasons():
 def test_exceeded_is_the_mask_of_check(initial_error):
     """Limits.exceeded, the tensor-only test the simulation runs at every sample, flags what check() flags."""
     batch, steps = 6, 5
-    generator = torch.Generator().manual_seed(1)
-    samples = {"t": torch.arange(steps) * 0.01, "x": torch.randn(batch, steps, 3, generator=generator),
-               "Wc": torch.randn(batch, steps, 6, generator=generator),
-               "Wa": torch.randn(batch, steps, 6, generator=generator),
-               "theta_hat": torch.rand(batch, steps, 2, generator=generator) + 0.5,
-               "Gamma": torch.randn(batch, steps, 6, 6, generator=generator),
-               "hidden": torch.zeros(batch, steps, 0)}
+    samples, generator = sane_samples(batch, steps, seed=1)
+    samples["Gamma"] = torch.randn(batch, steps, 6, 6, generator=generator)
+    samples["hidden"] = torch.zeros(batch, steps, 0)
     samples["xbar"] = samples["x"] - 0.1
     samples["Wc"][1, 2, 4] = float("nan")  # non-finite in a bounded part
     samples["Gamma"][2, 3, 1, 1] = float("inf")  # non-finite in an unbounded part
