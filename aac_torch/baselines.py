@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Sequence
+
 import torch
 
 from aac_torch.closed_loop import Policy
@@ -28,21 +30,26 @@ class ClassicIBVS(Policy):
 
     ``desired`` and ``fixed`` compute the same law from the one value ``inverse_depth``; the two names record intent.
 
-    Args:
-        gain: lambda > 0, in 1/s.
-        depth: one of "true", "desired", "fixed".
-        inverse_depth: the inverse depth 1/Z used by "desired" and "fixed" (a number, or a list of one per point).
+    Parameters
+    ----------
+    gain : float
+        The gain lambda > 0 of u = -lambda g^+ xbar, in 1/s.
+    depth : str
+        Which inverse depths build g: ``true`` (each point's true 1/Z), ``desired`` or ``fixed`` (both use
+        ``inverse_depth``).
+    inverse_depth : float | Sequence[float]
+        The inverse depth 1/Z that ``desired`` and ``fixed`` use: one number, or one per point.
     """
 
-    def __init__(self, gain: float = 0.5, depth: str = "true", inverse_depth: float | list[float] = 0.5):
+    def __init__(self, gain: float = 0.5, depth: str = "true", inverse_depth: float | Sequence[float] = 0.5):
         super().__init__()
         if not float(gain) > 0:
-            raise ConfigError("controller.policy.gain", "a positive gain lambda", gain)
+            raise ConfigError("gain", "a positive gain lambda", gain)
         if depth not in IBVS_DEPTHS:
-            raise ConfigError("controller.policy.depth", f"one of {list(IBVS_DEPTHS)}", depth)
+            raise ConfigError("depth", f"one of {list(IBVS_DEPTHS)}", depth)
         value = torch.as_tensor(inverse_depth, dtype=torch.get_default_dtype()).reshape(-1)
         if not (value.numel() >= 1 and torch.isfinite(value).all() and (value > 0).all()):
-            raise ConfigError("controller.policy.inverse_depth", "positive inverse depths 1/Z", inverse_depth)
+            raise ConfigError("inverse_depth", "positive inverse depths 1/Z", inverse_depth)
         self.gain = float(gain)
         self.depth = depth
         self.register_buffer("inverse_depth", value)
@@ -52,7 +59,7 @@ class ClassicIBVS(Policy):
         if self.depth == "true":
             return plant.true_inverse_depths(x, hidden)
         if self.inverse_depth.numel() not in (1, plant.n_points):
-            raise ConfigError("controller.policy.inverse_depth", f"a number or a list of {plant.n_points}",
+            raise ConfigError("inverse_depth", f"a number or a list of {plant.n_points}",
                               self.inverse_depth.tolist())
         return self.inverse_depth.to(x).expand(x.shape[0], plant.n_points)
 

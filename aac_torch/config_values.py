@@ -1,4 +1,4 @@
-"""Config values turned into tensors, with errors that name the key."""
+"""Config values turned into tensors, with errors that name the argument."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ from aac_torch.errors import ConfigError
 
 
 def broadcast_vector(value: float | Sequence[float], size: int, key: str, what: str) -> torch.Tensor:
-    """A scalar broadcast to ``size`` entries, or an explicit list of that length; ``what`` says what the entries are
-    for the error message, e.g. "weights (the basis has 6 features)"."""
+    """A scalar broadcast to ``size`` entries, or an explicit list of that length; ``key`` is the argument's name and
+    ``what`` says what the entries are for the error message, e.g. "weights (the basis has 6 features)"."""
     try:
         vector = torch.as_tensor(value, dtype=torch.get_default_dtype())
     except (TypeError, ValueError):

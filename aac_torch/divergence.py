@@ -11,20 +11,33 @@ from aac_torch.errors import ConfigError
 
 @dataclass(frozen=True)
 class Limits:
-    """Bounds on norms that a sane run stays within; crossing one ends that run as diverged."""
+    """Bounds on norms that a sane run stays within; crossing one ends that run as diverged.
+
+    A run that turns non-finite diverges too; in a batch a diverged run is frozen and the others go on.
+
+    Parameters
+    ----------
+    state : float
+        The bound on ||x||.
+    weights : float
+        The bound on ||Wc|| and ||Wa||.
+    theta_hat : float
+        The bound on ||theta_hat||.
+    error_ratio : float
+        ||xbar|| / ||xbar(0)|| beyond which a run has run away: it went this much further from the goal than it
+        started. A runaway is caught before it turns stiff and holds a batch's shared step size down; a run that
+        starts at the goal has no such bound, and inf turns it off.
+    """
 
     state: float = 1e6  # ||x||
     weights: float = 1e6  # ||Wc|| and ||Wa||
     theta_hat: float = 1e6  # ||theta_hat||
-    # ||xbar(t)|| / ||xbar(0)||: a run that goes this much further from the goal than it started has run away. A
-    # runaway gets stiff long before it reaches the absolute bounds, and in a batch it would hold every run to its
-    # tiny steps. A run that starts at the goal has no such bound; inf turns it off.
-    error_ratio: float = 5.0
+    error_ratio: float = 5.0  # ||xbar(t)|| / ||xbar(0)||
 
     def __post_init__(self):
         for key in ("state", "weights", "theta_hat", "error_ratio"):
             if not getattr(self, key) > 0:
-                raise ConfigError(f"limits.{key}", "a positive bound", getattr(self, key))
+                raise ConfigError(key, "a positive bound", getattr(self, key))
 
     BOUNDED = ("x", "Wc", "Wa", "theta_hat")
 

@@ -1,4 +1,4 @@
-"""Errors a user can act on: each names the config key, what was expected and what was given."""
+"""Errors a user can act on: each names the key, what was expected and what was given."""
 
 from __future__ import annotations
 
@@ -6,7 +6,8 @@ from typing import Mapping
 
 
 class ConfigError(ValueError):
-    """A config value that cannot be used. The CLI prints it on one line and exits with code 2."""
+    """A value that cannot be used, raised by a module on its own argument names; the builder (experiment.py) adds
+    the config key (:meth:`within`). The CLI prints it on one line and exits with code 2."""
 
     def __init__(self, key: str, expected: str, got: object = None):
         self.key = key
@@ -17,13 +18,17 @@ class ConfigError(ValueError):
             message += f", got {got!r}"
         super().__init__(message)
 
+    def within(self, prefix: str) -> ConfigError:
+        """The same error on ``prefix.key``: the key of the argument inside the config node ``prefix``."""
+        return ConfigError(f"{prefix}.{self.key}", self.expected, self.got)
 
-def check_gains(prefix: str, positive: Mapping[str, float] | None = None,
+
+def check_gains(positive: Mapping[str, float] | None = None,
                 non_negative: Mapping[str, float] | None = None) -> None:
-    """Raise a ConfigError on ``prefix.name`` for the first gain that is not > 0 (or >= 0: a zero switches off)."""
+    """Raise a ConfigError on the argument name of the first gain that is not > 0 (or >= 0: a zero switches off)."""
     for name, value in (positive or {}).items():
         if not value > 0:
-            raise ConfigError(f"{prefix}.{name}", "a positive number", value)
+            raise ConfigError(name, "a positive number", value)
     for name, value in (non_negative or {}).items():
         if not value >= 0:
-            raise ConfigError(f"{prefix}.{name}", "a non-negative number (zero switches the term off)", value)
+            raise ConfigError(name, "a non-negative number (zero switches the term off)", value)

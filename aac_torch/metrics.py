@@ -71,10 +71,10 @@ def batch_summary(metrics: dict[str, Any], batch: BatchSpec) -> dict[str, Any]:
     tolerance), and the median and 90th percentile of final_state_error, theta_error and cost (runs still ok)."""
     status = metrics["run_status"]
     ok = [s == "ok" for s in status]
-    judged = metrics.get(batch.success_metric, [None] * len(status))
-    success = [good and value is not None and value < batch.success_tolerance for good, value in zip(ok, judged)]
+    judged = metrics.get(batch.success.metric, [None] * len(status))
+    success = [good and value is not None and value < batch.success.tolerance for good, value in zip(ok, judged)]
     summary: dict[str, Any] = {"runs": len(status), "ok": sum(ok), "diverged": status.count("diverged"),
-                               "success_metric": batch.success_metric, "success_tolerance": batch.success_tolerance,
+                               "success_metric": batch.success.metric, "success_tolerance": batch.success.tolerance,
                                "successes": sum(success), "success_rate": sum(success) / len(status)}
     for key in ("final_state_error", "error_ratio", "theta_error", "cost"):
         if key in metrics:

@@ -6,8 +6,8 @@ plant each one controls, and judges afterwards which of them succeeded (metrics.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Sequence
+from dataclasses import dataclass, field, fields
+from typing import Mapping, Sequence
 
 import torch
 
@@ -17,9 +17,53 @@ DISTRIBUTIONS = ("box", "normal")
 SUCCESS_METRICS = ("final_state_error", "error_ratio", "theta_error", "cost")
 
 
+@dataclass(frozen=True)
+class SuccessCriterion:
+    """When a run of a batch counts as a success: its metric below the tolerance (metrics.json's summary).
+
+    Parameters
+    ----------
+    metric : str
+        The metric that judges a run: ``final_state_error``, ``error_ratio`` (image-based experiments),
+        ``theta_error`` or ``cost``.
+    tolerance : float
+        The value below which the metric counts a run as a success. For the WMR, 0.1 is 10 cm of a robot that
+        starts 2.8 m away.
+    """
+
+    metric: str = "final_state_error"
+    tolerance: float = 0.1
+
+    def __post_init__(self):
+        if self.metric not in SUCCESS_METRICS:
+            raise ConfigError("metric", f"one of {list(SUCCESS_METRICS)}", self.metric)
+        if isinstance(self.tolerance, bool) or not isinstance(self.tolerance, (int, float)) or not self.tolerance > 0:
+            raise ConfigError("tolerance", "a positive number", self.tolerance)
+
+
 @dataclass
 class BatchSpec:
-    """How the B runs of a batch differ. Run 0 keeps x0 and the plant's theta when ``nominal_first``."""
+    """How the B runs of a batch differ. Run 0 keeps x0 and the plant's theta when ``nominal_first``.
+
+    Parameters
+    ----------
+    size : int
+        B, the number of runs integrated as one system.
+    seed : int
+        Seeds the draws of the initial states and true parameters (the config passes the top-level seed).
+    nominal_first : bool
+        Whether run 0 keeps x0 and the plant's theta, the others being drawn.
+    x0 : str
+        How the initial states are drawn, per component: ``box`` (x0 + spread * U(-1, 1)) or ``normal``
+        (x0 + spread * N(0, 1)).
+    spread : float | Sequence[float]
+        The half-width (box) or standard deviation (normal) of the initial states: a number, or a list of n.
+    theta : Sequence[Sequence[float]] | None
+        Per-component [low, high] of the true parameters, drawn uniformly; None keeps the plant's.
+    success : SuccessCriterion
+        The metric and tolerance below which a run counts as a success; a dict of them (``metric``,
+        ``tolerance``) is accepted too.
+    """
 
     size: int = 1
     seed: int = 0
@@ -27,23 +71,28 @@ class BatchSpec:
     x0: str = "box"  # box: x0 + spread * U(-1, 1); normal: x0 + spread * N(0, 1), per component
     spread: float | Sequence[float] = 0.1
     theta: Sequence[Sequence[float]] | None = None  # per component [low, high], drawn uniformly; None: the plant's
-    success_metric: str = "final_state_error"
-    success_tolerance: float = 0.1
+    success: SuccessCriterion = field(default_factory=SuccessCriterion)
 
     def __post_init__(self):
         if isinstance(self.size, bool) or not isinstance(self.size, int) or self.size < 1:
-            raise ConfigError("batch.size", "an integer >= 1", self.size)
+            raise ConfigError("size", "an integer >= 1", self.size)
         if isinstance(self.seed, bool) or not isinstance(self.seed, int):
-            raise ConfigError("batch.seed", "an integer", self.seed)
+            raise ConfigError("seed", "an integer", self.seed)
         if not isinstance(self.nominal_first, bool):
-            raise ConfigError("batch.nominal_first", "true or false", self.nominal_first)
+            raise ConfigError("nominal_first", "true or false", self.nominal_first)
         if self.x0 not in DISTRIBUTIONS:
-            raise ConfigError("batch.x0", f"one of {list(DISTRIBUTIONS)}", self.x0)
-        if self.success_metric not in SUCCESS_METRICS:
-            raise ConfigError("batch.success.metric", f"one of {list(SUCCESS_METRICS)}", self.success_metric)
-        if isinstance(self.success_tolerance, bool) or not isinstance(self.success_tolerance, (int, float)) \
-                or not self.success_tolerance > 0:
-            raise ConfigError("batch.success.tolerance", "a positive number", self.success_tolerance)
+            raise ConfigError("x0", f"one of {list(DISTRIBUTIONS)}", self.x0)
+        if isinstance(self.success, Mapping):  # the config node batch.success
+            known = [item.name for item in fields(SuccessCriterion)]
+            unknown = sorted(set(self.success) - set(known))
+            if unknown:
+                raise ConfigError("success", f"keys among {known}", unknown)
+            try:
+                self.success = SuccessCriterion(**self.success)
+            except ConfigError as error:
+                raise error.within("success") from None
+        elif not isinstance(self.success, SuccessCriterion):
+            raise ConfigError("success", "a SuccessCriterion or a dict of metric and tolerance", self.success)
 
     def _spread(self, n: int, dtype: torch.dtype) -> torch.Tensor:
         try:
@@ -51,7 +100,7 @@ class BatchSpec:
         except (TypeError, ValueError):
             spread = torch.full((0,), float("nan"), dtype=dtype)
         if spread.ndim > 1 or spread.numel() not in (1, n) or not (torch.isfinite(spread).all() and (spread >= 0).all()):
-            raise ConfigError("batch.spread", f"a non-negative number or a list of {n}", self.spread)
+            raise ConfigError("spread", f"a non-negative number or a list of {n}", self.spread)
         return spread.expand(n)
 
     def _theta_ranges(self, p: int, dtype: torch.dtype) -> torch.Tensor:
@@ -60,7 +109,7 @@ class BatchSpec:
         except (TypeError, ValueError):
             ranges = torch.empty(0, dtype=dtype)
         if ranges.shape != (p, 2) or not torch.isfinite(ranges).all() or not (ranges[:, 0] <= ranges[:, 1]).all():
-            raise ConfigError("batch.theta", f"{p} pairs [low, high] with low <= high (the plant has {p} parameters)",
+            raise ConfigError("theta", f"{p} pairs [low, high] with low <= high (the plant has {p} parameters)",
                               self.theta)
         return ranges
 

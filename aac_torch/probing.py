@@ -24,6 +24,8 @@ class Probe(nn.Module):
 
 
 class NoProbe(Probe):
+    """No exploration signal: u = u_hat. It takes no parameters."""
+
     def forward(self, t: torch.Tensor, batch_size: int, m: int) -> torch.Tensor:
         return t.new_zeros(batch_size, m)
 
@@ -35,6 +37,13 @@ class PaperProbe(Probe):
                                 + sin^2(-1.2 e^(-0.01 t)) cos(0.5 t) + sin^5(e^(-0.1 t)))
 
     with amplitude 0.01 and decay 1 in the paper.
+
+    Parameters
+    ----------
+    amplitude : float
+        The amplitude of the paper's probing signal, added to every input channel.
+    decay : float
+        The exponential decay rate of the signal's envelope e^(-decay t), in 1/s.
     """
 
     def __init__(self, amplitude: float = 0.01, decay: float = 1.0):
@@ -68,8 +77,9 @@ class PaperProbe(Probe):
         return f"amplitude={self.amplitude}, decay={self.decay}"
 
 
-def _table(value: float | Sequence, key: str) -> torch.Tensor:
-    """A number, a flat list (one entry per sine, the same on every channel) or a nested list (a row per channel)."""
+def _table(value: float | Sequence[float] | Sequence[Sequence[float]], key: str) -> torch.Tensor:
+    """A number, a flat list (one entry per sine, the same on every channel) or a nested list (a row per channel);
+    ``key`` is the argument's name, for the error."""
     try:
         table = torch.as_tensor(value, dtype=torch.get_default_dtype())
     except (TypeError, ValueError, RuntimeError):
@@ -85,34 +95,43 @@ class SinesProbe(Probe):
 
         p_i(t) = e^(-decay t) sum_k a_ik sin(w_ik t + phi_ik)     for t < t_off,     0 for t >= t_off
 
-    Args:
-        amplitudes: a_ik. A number, a list (one entry per sine k, the same on every channel) or a nested list
-            (one row per input channel, one column per sine).
-        frequencies: w_ik in rad/s, in the same forms.
-        phases: phi_ik in rad, in the same forms.
-        decay: the exponential rate (1/s), 0 for a sustained signal.
-        t_off: the time (s) from which the probe is 0; None keeps it on. On a stack recording time (a multiple of
-            ``estimator.dt_stack``) the jump falls on a segment boundary, so no solver step straddles it.
+    The three tables broadcast against each other (numpy rules) to (channels, sines), channels 1 or m. Distinct
+    frequencies per channel keep the channels uncorrelated, which the critic regressor's excitation needs when m > 1.
 
-    The three tables broadcast against each other (numpy rules) to (channels, sines), channels 1 or m.
+    Parameters
+    ----------
+    amplitudes : float | Sequence[float] | Sequence[Sequence[float]]
+        The amplitudes a_ik: a number, a list (one per sine k, the same on every channel) or a nested list (a row of
+        sines per input channel i).
+    frequencies : float | Sequence[float] | Sequence[Sequence[float]]
+        The frequencies w_ik in rad/s, in the forms of ``amplitudes``.
+    phases : float | Sequence[float] | Sequence[Sequence[float]]
+        The phases phi_ik in rad, in the forms of ``amplitudes``.
+    decay : float
+        The exponential decay rate in 1/s; 0 keeps the probe sustained.
+    t_off : float | None
+        The time in s from which the probe is 0; None keeps it on. Best a stack recording time (a multiple of the
+        estimator's dt_stack), where the jump falls on a segment boundary, so no solver step straddles it.
     """
 
-    def __init__(self, amplitudes: float | Sequence = 0.1, frequencies: float | Sequence = 1.0,
-                 phases: float | Sequence = 0.0, decay: float = 0.0, t_off: float | None = None):
+    def __init__(self, amplitudes: float | Sequence[float] | Sequence[Sequence[float]] = 0.1,
+                 frequencies: float | Sequence[float] | Sequence[Sequence[float]] = (1.0, 2.3, 3.7),
+                 phases: float | Sequence[float] | Sequence[Sequence[float]] = 0.0, decay: float = 0.0,
+                 t_off: float | None = None):
         super().__init__()
-        tables = {key: _table(value, f"probing.{key}") for key, value in
+        tables = {key: _table(value, key) for key, value in
                   [("amplitudes", amplitudes), ("frequencies", frequencies), ("phases", phases)]}
         try:
             shape = torch.broadcast_shapes(*(table.shape for table in tables.values()))
         except RuntimeError:
-            raise ConfigError("probing.amplitudes", "amplitudes, frequencies and phases of matching shapes",
+            raise ConfigError("amplitudes", "amplitudes, frequencies and phases of matching shapes",
                               {key: list(table.shape) for key, table in tables.items()}) from None
         for key, table in tables.items():
             self.register_buffer(key, table.expand(shape).clone())
         if not float(decay) >= 0:
-            raise ConfigError("probing.decay", "a non-negative rate (1/s)", decay)
+            raise ConfigError("decay", "a non-negative rate (1/s)", decay)
         if t_off is not None and not float(t_off) > 0:
-            raise ConfigError("probing.t_off", "a positive time (s) or null", t_off)
+            raise ConfigError("t_off", "a positive time (s) or null", t_off)
         self.decay = float(decay)
         self.t_off = None if t_off is None else float(t_off)
 
@@ -129,7 +148,7 @@ class SinesProbe(Probe):
     def forward(self, t: torch.Tensor, batch_size: int, m: int) -> torch.Tensor:
         channels = self.amplitudes.shape[0]
         if channels not in (1, m):
-            raise ConfigError("probing.amplitudes", f"one row of sines per input channel (the plant has {m})",
+            raise ConfigError("amplitudes", f"one row of sines per input channel (the plant has {m})",
                               channels)
         return self.signal(t).expand(batch_size, m)  # (channels,) or (B, channels), channels 1 or m
 

@@ -30,6 +30,31 @@ Callback = Callable[[Samples], None]
 
 @dataclass
 class SolverSettings:
+    """The torchdiffeq solver of a run: method, tolerances and options, and how it is carried across the segments.
+
+    Adaptive methods use rtol and atol; fixed-step ones need ``options.step_size``.
+
+    Parameters
+    ----------
+    method : str
+        The torchdiffeq method: an adaptive one (``dopri5``, ``dopri8``, ``bosh3``, ``fehlberg2``, ``adaptive_heun``)
+        or a fixed-step one (``rk4``, ``midpoint``, ``euler``, ``explicit_adams``, ``implicit_adams``).
+    rtol : float
+        The relative tolerance of an adaptive method (unused by fixed-step methods).
+    atol : float
+        The absolute tolerance of an adaptive method (unused by fixed-step methods).
+    options : Mapping[str, Any]
+        torchdiffeq's options of the method, such as ``max_num_steps`` or a fixed-step method's ``step_size``.
+        max_num_steps bounds the steps of one segment between stack recordings: a run that needs more is stiff
+        beyond use (a blow-up) and ends as diverged instead of stalling.
+    continued : bool
+        Whether an adaptive solver is carried across stack recordings and restarted only where the stack changed;
+        false restarts it every segment (a fixed-grid method always starts afresh).
+    compile : bool
+        Whether each step is one compiled graph (torch.compile; needs an adaptive method and continued: true). It
+        compiles for seconds on its first run, then a paper run is several times faster.
+    """
+
     method: str = "dopri5"
     rtol: float = 1e-7
     atol: float = 1e-9
@@ -39,19 +64,19 @@ class SolverSettings:
 
     def __post_init__(self):
         if self.method not in SOLVERS:
-            raise ConfigError("solver.method", f"one of {list(SOLVERS)}", self.method)
+            raise ConfigError("method", f"one of {list(SOLVERS)}", self.method)
         for key in ("rtol", "atol"):
             if not getattr(self, key) > 0:
-                raise ConfigError(f"solver.{key}", "a positive tolerance", getattr(self, key))
+                raise ConfigError(key, "a positive tolerance", getattr(self, key))
         if self.method in FIXED_STEP_SOLVERS and not (self.options or {}).get("step_size", 0) > 0:
-            raise ConfigError("solver.options.step_size", f"a positive step for the fixed-step solver {self.method}",
+            raise ConfigError("options.step_size", f"a positive step for the fixed-step solver {self.method}",
                               (self.options or {}).get("step_size"))
         if not isinstance(self.continued, bool):
-            raise ConfigError("solver.continued", "true or false", self.continued)
+            raise ConfigError("continued", "true or false", self.continued)
         if not isinstance(self.compile, bool):
-            raise ConfigError("solver.compile", "true or false", self.compile)
+            raise ConfigError("compile", "true or false", self.compile)
         if self.compile and not self.carried:
-            raise ConfigError("solver.compile", "false, or an adaptive method with solver.continued: true",
+            raise ConfigError("compile", "false, or an adaptive method with continued: true",
                               f"{self.compile} with {self.method}, continued {self.continued}")
 
     @property

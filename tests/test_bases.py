@@ -2,10 +2,9 @@
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 
 from aac_torch.bases import MLPBasis, PolynomialBasis, RBFBasis
-from aac_torch.cli import CONFIG_DIR
+from aac_torch import compose
 from aac_torch.errors import ConfigError
 from aac_torch.experiment import build
 from aac_torch.learning import Actor, Critic
@@ -72,12 +71,12 @@ def test_quadratic_basis_vanishes_with_its_jacobian_at_zero():
 
 @pytest.mark.parametrize("terms", [["x4^2"], ["y1^2"], ["x1^"], ["x1 + x2"]])
 def test_bad_terms_name_the_key(terms):
-    with pytest.raises(ConfigError, match="basis.terms"):
+    with pytest.raises(ConfigError, match="^terms: expected"):
         PolynomialBasis(3, terms=terms)
 
 
 def test_bad_degrees_name_the_key():
-    with pytest.raises(ConfigError, match="basis.degrees"):
+    with pytest.raises(ConfigError, match="^degrees: expected"):
         PolynomialBasis(3, degrees=[0])
 
 
@@ -210,28 +209,28 @@ def test_seeded_bases_are_reproducible(make):
 
 
 @pytest.mark.parametrize("make, key", [
-    (lambda: RBFBasis(3, layout="hexagonal"), "basis.layout"),
-    (lambda: RBFBasis(3, n_centres=0), "basis.n_centres"),
-    (lambda: RBFBasis(3, n_centres=2.5), "basis.n_centres"),
-    (lambda: RBFBasis(3, layout="grid", counts=[3, 3]), "basis.counts"),
-    (lambda: RBFBasis(3, layout="grid", counts=0), "basis.counts"),
-    (lambda: RBFBasis(3, low=[-1.0, -1.0]), "basis.low"),
-    (lambda: RBFBasis(3, high=-2.0), "basis.high"),
-    (lambda: RBFBasis(3, width=0.0), "basis.width"),
-    (lambda: RBFBasis(3, n_centres=40, width=[1.0, 2.0]), "basis.width"),
-    (lambda: RBFBasis(3, scale=[1.0, -1.0, 1.0]), "basis.scale"),
-    (lambda: RBFBasis(3, seed="abc"), "basis.seed"),
-    (lambda: RBFBasis(3, calibrate="yes"), "basis.calibrate"),
-    (lambda: RBFBasis(8, n_centres=20), "basis.calibrate"),  # 20 curvatures cannot reach an 8 x 8 target
-    (lambda: MLPBasis(3, activation="relu6"), "basis.activation"),
-    (lambda: MLPBasis(3, hidden=[]), "basis.hidden"),
-    (lambda: MLPBasis(3, hidden=[16, 0]), "basis.hidden"),
-    (lambda: MLPBasis(3, hidden=40), "basis.hidden"),
-    (lambda: MLPBasis(3, scale=0.0), "basis.scale"),
-    (lambda: MLPBasis(3, weight_std=-1.0), "basis.weight_std"),
-    (lambda: MLPBasis(3, bias_std=float("nan")), "basis.bias_std"),
-    (lambda: MLPBasis(3, seed=1.5), "basis.seed"),
-    (lambda: MLPBasis(8, hidden=[30]), "basis.calibrate"),
+    (lambda: RBFBasis(3, layout="hexagonal"), "layout"),
+    (lambda: RBFBasis(3, n_centres=0), "n_centres"),
+    (lambda: RBFBasis(3, n_centres=2.5), "n_centres"),
+    (lambda: RBFBasis(3, layout="grid", counts=[3, 3]), "counts"),
+    (lambda: RBFBasis(3, layout="grid", counts=0), "counts"),
+    (lambda: RBFBasis(3, low=[-1.0, -1.0]), "low"),
+    (lambda: RBFBasis(3, high=-2.0), "high"),
+    (lambda: RBFBasis(3, width=0.0), "width"),
+    (lambda: RBFBasis(3, n_centres=40, width=[1.0, 2.0]), "width"),
+    (lambda: RBFBasis(3, scale=[1.0, -1.0, 1.0]), "scale"),
+    (lambda: RBFBasis(3, seed="abc"), "seed"),
+    (lambda: RBFBasis(3, calibrate="yes"), "calibrate"),
+    (lambda: RBFBasis(8, n_centres=20), "calibrate"),  # 20 curvatures cannot reach an 8 x 8 target
+    (lambda: MLPBasis(3, activation="relu6"), "activation"),
+    (lambda: MLPBasis(3, hidden=[]), "hidden"),
+    (lambda: MLPBasis(3, hidden=[16, 0]), "hidden"),
+    (lambda: MLPBasis(3, hidden=40), "hidden"),
+    (lambda: MLPBasis(3, scale=0.0), "scale"),
+    (lambda: MLPBasis(3, weight_std=-1.0), "weight_std"),
+    (lambda: MLPBasis(3, bias_std=float("nan")), "bias_std"),
+    (lambda: MLPBasis(3, seed=1.5), "seed"),
+    (lambda: MLPBasis(8, hidden=[30]), "calibrate"),
 ])
 def test_bad_basis_arguments_name_the_key(make, key):
     with pytest.raises(ConfigError, match=f"^{key}: expected"):
@@ -270,17 +269,16 @@ def test_initial_weight_list_must_match_the_basis(make, size):
     critic = Critic(basis, gamma_c=1.0, c1=1.0, c2=1.0, initial_weights=5.0)
     assert critic.initial_state(2)[0].shape == (2, size) and critic.initial_state(2)[1].shape == (2, size, size)
     assert Critic(basis, gamma_c=1.0, c1=1.0, c2=1.0, initial_weights=[1.0] * size).initial_weights.shape == (size,)
-    with pytest.raises(ConfigError, match=rf"^critic.initial_weights: expected .*{size} weights"):
+    with pytest.raises(ConfigError, match=rf"^initial_weights: expected .*{size} weights"):
         Critic(basis, gamma_c=1.0, c1=1.0, c2=1.0, initial_weights=[5.0] * 6)
-    with pytest.raises(ConfigError, match="^actor.initial_weights: expected"):
+    with pytest.raises(ConfigError, match="^initial_weights: expected"):
         Actor(basis, torch.eye(2), gamma_a=0.01, gamma_a2=1.0, initial_weights=[10.0] * 36)
 
 
 # --- the config group ---------------------------------------------------------------------------------------------
 
 def composed(*overrides):
-    with initialize_config_dir(config_dir=CONFIG_DIR, version_base=None):
-        return compose(config_name="config", overrides=list(overrides))
+    return compose(*overrides)
 
 
 @pytest.mark.parametrize("experiment, n", [("wmr_paper", 3), ("ibvs_paper", 8)])

@@ -18,7 +18,8 @@ def loop(plant, probe):
     cost = Cost(plant.n, plant.m, Q=1.0, R=[1.0] * plant.m)
     return ClosedLoop(plant, basis, cost, Critic(basis, gamma_c=1.0, c1=1.0, c2=10.0, initial_weights=0.5),
                       Actor(basis, cost.R, gamma_a=0.1, gamma_a2=1.0, initial_weights=0.4),
-                      ConcurrentLearningEstimator(plant.p, gamma_theta=1.0, k_cl=1.0, theta_hat0=0.7, stack_size=3),
+                      ConcurrentLearningEstimator(plant.p, gamma_theta=1.0, k_cl=1.0, sigma2=0.0, theta_hat0=0.7,
+                                                  theta_min=1e-2, theta_max=1e2, stack_size=3),
                       probe, torch.zeros(plant.n))
 
 

@@ -5,9 +5,8 @@ import textwrap
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 
-from aac_torch.cli import CONFIG_DIR
+from aac_torch import compose
 from aac_torch.errors import ConfigError
 from aac_torch.experiment import build
 from aac_torch.learning import Cost, QuadraticCost, QuadraticStateCost
@@ -47,8 +46,7 @@ def user_module(tmp_path, monkeypatch):
 
 
 def composed(*overrides):
-    with initialize_config_dir(config_dir=CONFIG_DIR, version_base=None):
-        return compose(config_name="config", overrides=list(overrides))
+    return compose(*overrides)
 
 
 def test_quadratic_forms_give_the_matrix():
@@ -77,12 +75,12 @@ def test_a_callable_state_cost_replaces_the_quadratic():
     (lambda xbar: xbar.not_a_method(), "callable Q"),
 ])
 def test_bad_state_cost_names_the_key(function, expected):
-    with pytest.raises(ConfigError, match=f"^cost.Q: expected .*{expected}"):
+    with pytest.raises(ConfigError, match=f"^Q: expected .*{expected}"):
         Cost(2, 2, Q=function)
 
 
 def test_quadratic_cost_insists_on_a_matrix():
-    with pytest.raises(ConfigError, match="^cost.Q: expected a matrix"):
+    with pytest.raises(ConfigError, match="^Q: expected a matrix"):
         QuadraticCost(2, 2, Q=lambda xbar: (xbar ** 2).sum(dim=-1))
 
 

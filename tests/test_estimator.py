@@ -112,16 +112,16 @@ def test_derivative_stencils_have_their_order(name, order):
 
 
 @pytest.mark.parametrize("overrides, key", [
-    (dict(derivative="spline"), "estimator.derivative"),
-    (dict(theta_hat0=[1.0, 500.0]), "estimator.theta_hat0"),
-    (dict(theta_min=[1.0, 1.0], theta_max=[0.5, 2.0]), "estimator.theta_min"),
-    (dict(theta_hat0=[1.0, 1.0, 1.0]), "estimator.theta_hat0"),
-    (dict(stack_size=0), "estimator.stack_size"),
-    (dict(gamma_theta=0.0), "estimator.gamma_theta"),
-    (dict(dt_stack=1e-3), "estimator.dt_stack"),
+    (dict(derivative="spline"), "derivative"),
+    (dict(theta_hat0=[1.0, 500.0]), "theta_hat0"),
+    (dict(theta_min=[1.0, 1.0], theta_max=[0.5, 2.0]), "theta_min"),
+    (dict(theta_hat0=[1.0, 1.0, 1.0]), "theta_hat0"),
+    (dict(stack_size=0), "stack_size"),
+    (dict(gamma_theta=0.0), "gamma_theta"),
+    (dict(dt_stack=1e-3), "dt_stack"),
 ])
-def test_bad_settings_name_the_key(overrides, key):
-    with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+def test_bad_settings_name_the_argument(overrides, key):
+    with pytest.raises(ConfigError, match=f"^{key}: expected"):
         estimator(**overrides)
 
 

@@ -239,16 +239,16 @@ def test_classic_ibvs_desired_and_fixed_use_the_given_inverse_depth(generator):
 
 # --- (g) config errors ----------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("kwargs, key", [
-    (dict(depth_model="elastic"), "plant.depth_model"),
-    (dict(inverse_depth=-0.5), "plant.inverse_depth"),
-    (dict(inverse_depth=0.0), "plant.inverse_depth"),
-    (dict(inverse_depth=float("inf")), "plant.inverse_depth"),
-    (dict(inverse_depth=[0.5, 0.5]), "plant.inverse_depth"),
-    (dict(inverse_depth=[0.5, 0.5, 0.6, 0.5]), "plant.inverse_depth"),  # constant model, scalar theta
-    (dict(inverse_depth="deep"), "plant.inverse_depth"),
-    (dict(n_points=0), "plant.n_points"),
-    (dict(n_points=2.5), "plant.n_points"),
-    (dict(per_point_depth="yes"), "plant.per_point_depth"),
+    (dict(depth_model="elastic"), "depth_model"),
+    (dict(inverse_depth=-0.5), "inverse_depth"),
+    (dict(inverse_depth=0.0), "inverse_depth"),
+    (dict(inverse_depth=float("inf")), "inverse_depth"),
+    (dict(inverse_depth=[0.5, 0.5]), "inverse_depth"),
+    (dict(inverse_depth=[0.5, 0.5, 0.6, 0.5]), "inverse_depth"),  # constant model, scalar theta
+    (dict(inverse_depth="deep"), "inverse_depth"),
+    (dict(n_points=0), "n_points"),
+    (dict(n_points=2.5), "n_points"),
+    (dict(per_point_depth="yes"), "per_point_depth"),
 ])
 def test_plant_config_errors_name_the_key(kwargs, key):
     with pytest.raises(ConfigError) as error:
@@ -258,12 +258,12 @@ def test_plant_config_errors_name_the_key(kwargs, key):
 
 
 @pytest.mark.parametrize("factory, key", [
-    (lambda: ClassicIBVS(depth="estimated"), "controller.policy.depth"),
-    (lambda: ClassicIBVS(gain=0.0), "controller.policy.gain"),
-    (lambda: ClassicIBVS(depth="fixed", inverse_depth=-1.0), "controller.policy.inverse_depth"),
-    (lambda: PinholeCamera(focal_length=-800.0), "camera.focal_length"),
-    (lambda: PinholeCamera(image_size=(1000, 0)), "camera.image_size"),
-    (lambda: PinholeCamera(principal_point=(1.0, 2.0, 3.0)), "camera.principal_point"),
+    (lambda: ClassicIBVS(depth="estimated"), "depth"),
+    (lambda: ClassicIBVS(gain=0.0), "gain"),
+    (lambda: ClassicIBVS(depth="fixed", inverse_depth=-1.0), "inverse_depth"),
+    (lambda: PinholeCamera(focal_length=-800.0), "focal_length"),
+    (lambda: PinholeCamera(image_size=(1000, 0)), "image_size"),
+    (lambda: PinholeCamera(principal_point=(1.0, 2.0, 3.0)), "principal_point"),
 ])
 def test_baseline_and_camera_config_errors_name_the_key(factory, key):
     with pytest.raises(ConfigError) as error:

@@ -55,11 +55,11 @@ def test_actor_control_and_law_hand_computed():
     torch.testing.assert_close(actor.rate(wa, wc, phi_gain, w, delta), expected, rtol=0, atol=1e-15)
 
 
-def test_initial_weights_of_the_wrong_size_name_the_key():
+def test_initial_weights_of_the_wrong_size_name_the_argument():
     basis = PolynomialBasis(3, degrees=[2])
-    with pytest.raises(ConfigError, match=r"critic.initial_weights.*6"):
+    with pytest.raises(ConfigError, match=r"^initial_weights: expected .*6"):
         Critic(basis, gamma_c=1.0, c1=1.0, c2=1.0, initial_weights=[1.0, 2.0])
-    with pytest.raises(ConfigError, match="actor.initial_weights"):
+    with pytest.raises(ConfigError, match="^initial_weights: expected"):
         Actor(basis, torch.eye(2), gamma_a=1.0, gamma_a2=1.0, initial_weights=[1.0] * 7)
 
 
@@ -74,10 +74,10 @@ def test_quadratic_cost_and_matrix_forms():
 @pytest.mark.parametrize("R, expected", [([[1.0, 2.0], [0.0, 1.0]], "symmetric"), ([[1.0, 2.0], [2.0, 1.0]], "positive definite"),
                                          (-1.0, "positive definite"), ([1.0, 2.0, 3.0], "2x2")])
 def test_bad_R_names_the_key(R, expected):
-    with pytest.raises(ConfigError, match=f"cost.R: expected .*{expected}"):
+    with pytest.raises(ConfigError, match=f"^R: expected .*{expected}"):
         QuadraticCost(2, 2, Q=1.0, R=R)
 
 
 def test_indefinite_Q_names_the_key():
-    with pytest.raises(ConfigError, match="cost.Q"):
+    with pytest.raises(ConfigError, match="^Q: expected"):
         QuadraticCost(2, 2, Q=[1.0, -1.0], R=1.0)

@@ -4,14 +4,13 @@ import numpy as np
 import pytest
 import scipy.linalg
 import torch
-from hydra import compose, initialize_config_dir
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-from aac_torch.cli import CONFIG_DIR
+from aac_torch import compose
 from aac_torch.errors import ConfigError
 from aac_torch.experiment import build
 from aac_torch.metrics import batch_summary, optimal_critic_weights
-from aac_torch.monte_carlo import BatchSpec
+from aac_torch.monte_carlo import BatchSpec, SuccessCriterion
 from aac_torch.plants import ImageBasedVisualServo, LinearDriftFree, WheeledMobileRobot
 from aac_torch.simulation import simulate
 
@@ -21,8 +20,7 @@ RANGES = [[1.0, 2.0], [0.5, 1.5]]
 
 
 def composed(*overrides):
-    with initialize_config_dir(config_dir=CONFIG_DIR, version_base=None):
-        return compose(config_name="config", overrides=list(overrides))
+    return compose(*overrides)
 
 
 def test_box_draws_are_seeded_inside_the_box_and_keep_the_nominal_run_first():
@@ -52,14 +50,31 @@ def test_ranges_leave_the_state_draws_unchanged():
 
 
 @pytest.mark.parametrize("kwargs, key", [
-    (dict(size=0), "batch.size"), (dict(x0="uniform"), "batch.x0"), (dict(spread=[0.1, 0.2]), "batch.spread"),
-    (dict(spread=-0.1), "batch.spread"), (dict(theta=[[1.0, 2.0]]), "batch.theta"),
-    (dict(theta=[[2.0, 1.0], [0.5, 1.5]]), "batch.theta"), (dict(success_metric="luck"), "batch.success.metric"),
-    (dict(success_tolerance=0), "batch.success.tolerance"),
+    (dict(size=0), "size"), (dict(x0="uniform"), "x0"), (dict(spread=[0.1, 0.2]), "spread"),
+    (dict(spread=-0.1), "spread"), (dict(theta=[[1.0, 2.0]]), "theta"),
+    (dict(theta=[[2.0, 1.0], [0.5, 1.5]]), "theta"), (dict(success={"metric": "luck"}), "success.metric"),
+    (dict(success={"tolerance": 0}), "success.tolerance"), (dict(success={"metric": "cost", "tol": 1}), "success"),
 ])
-def test_bad_batch_settings_name_the_key(kwargs, key):
-    with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+def test_bad_batch_settings_name_the_argument(kwargs, key):
+    with pytest.raises(ConfigError, match=f"^{key.replace('.', r'[.]')}: expected") as error:
         BatchSpec(**kwargs).draw(X0, THETA)
+    assert error.value.key == key
+
+
+@pytest.mark.parametrize("kwargs, key", [(dict(metric="luck"), "metric"), (dict(tolerance=-1.0), "tolerance"),
+                                         (dict(tolerance=True), "tolerance")])
+def test_bad_success_criterion_names_its_argument(kwargs, key):
+    with pytest.raises(ConfigError) as error:
+        SuccessCriterion(**kwargs)
+    assert error.value.key == key
+
+
+def test_success_is_a_criterion_or_a_dict_of_one():
+    criterion = SuccessCriterion(metric="error_ratio", tolerance=0.05)
+    assert BatchSpec(success=criterion).success is criterion
+    assert BatchSpec(success={"metric": "error_ratio", "tolerance": 0.05}).success == criterion
+    assert BatchSpec().success == SuccessCriterion()
+    assert BatchSpec(success={}).success == SuccessCriterion()
 
 
 def test_each_run_moves_with_its_own_true_parameters():
@@ -116,7 +131,7 @@ def test_summary_counts_successes_and_takes_quantiles_over_ok_runs():
     metrics = {"run_status": ["ok", "ok", "ok", "diverged", "ok"],
                "final_state_error": [0.01, 0.2, 0.05, 0.01, 0.3], "theta_error": [1, 2, 3, 4, 5],
                "cost": [10.0, 20.0, 30.0, 40.0, 50.0]}
-    summary = batch_summary(metrics, BatchSpec(size=5, success_tolerance=0.1))
+    summary = batch_summary(metrics, BatchSpec(size=5, success=SuccessCriterion(tolerance=0.1)))
     assert (summary["runs"], summary["ok"], summary["diverged"], summary["successes"]) == (5, 4, 1, 2)
     assert summary["success_rate"] == pytest.approx(0.4)
     ok_errors = np.array([0.01, 0.2, 0.05, 0.3])

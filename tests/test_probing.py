@@ -5,10 +5,9 @@ import math
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-from aac_torch.cli import CONFIG_DIR
+from aac_torch import compose
 from aac_torch.errors import ConfigError
 from aac_torch.experiment import build
 from aac_torch.outputs.tensorboard import TensorBoardLogger
@@ -100,12 +99,12 @@ def test_one_time_per_row_equals_the_calls_at_each_time(name):
 
 
 @pytest.mark.parametrize("kwargs, key", [
-    ({"amplitudes": [0.1, 0.2], "frequencies": [1.0, 2.0, 3.0]}, "probing.amplitudes"),
-    ({"amplitudes": [[[0.1]]]}, "probing.amplitudes"),
-    ({"frequencies": "fast"}, "probing.frequencies"),
-    ({"phases": [0.0, float("nan")]}, "probing.phases"),
-    ({"decay": -1.0}, "probing.decay"),
-    ({"t_off": 0.0}, "probing.t_off"),
+    ({"amplitudes": [0.1, 0.2], "frequencies": [1.0, 2.0, 3.0]}, "amplitudes"),
+    ({"amplitudes": [[[0.1]]]}, "amplitudes"),
+    ({"frequencies": "fast"}, "frequencies"),
+    ({"phases": [0.0, float("nan")]}, "phases"),
+    ({"decay": -1.0}, "decay"),
+    ({"t_off": 0.0}, "t_off"),
 ])
 def test_bad_sines_name_the_key(kwargs, key):
     with pytest.raises(ConfigError, match=f"^{key}: expected"):
@@ -114,13 +113,12 @@ def test_bad_sines_name_the_key(kwargs, key):
 
 def test_rows_must_match_the_inputs():
     probe = SinesProbe([[0.1], [0.2], [0.3]], 1.0)
-    with pytest.raises(ConfigError, match="^probing.amplitudes: expected one row .* 2"):
+    with pytest.raises(ConfigError, match="^amplitudes: expected one row .* 2"):
         probe(torch.tensor(0.0), 1, 2)
 
 
 def composed(*overrides):
-    with initialize_config_dir(config_dir=CONFIG_DIR, version_base=None):
-        return compose(config_name="config", overrides=list(overrides))
+    return compose(*overrides)
 
 
 def test_sines_group_builds_from_config():

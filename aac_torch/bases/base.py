@@ -59,8 +59,9 @@ class CentredBasis(Basis):
         """The uncentred (phi (B, N), phi' (B, N, n))."""
         raise NotImplementedError
 
-    def centre(self, calibrate: bool, key: str = "basis.calibrate") -> None:
-        """Store phi(0), phi'(0) and the gains (all ones without ``calibrate``)."""
+    def centre(self, calibrate: bool, key: str = "calibrate") -> None:
+        """Store phi(0), phi'(0) and the gains (all ones without ``calibrate``); ``key`` names the argument that
+        asked for the calibration, in the error of a basis that cannot reach it."""
         zero = torch.zeros(1, self.n_inputs, dtype=torch.get_default_dtype())
         phi0, jac0 = self.raw_features_and_jacobian(zero)
         self.register_buffer("phi0", phi0[0])

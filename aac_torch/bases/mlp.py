@@ -36,20 +36,33 @@ class MLPBasis(CentredBasis):
     b_l ~ N(0, bias_std^2). Biases must not all vanish: with b = 0 an odd activation (tanh, sin) gives an odd network
     whose centred features start at O(|xbar|^3), with no curvature at the goal.
 
-    Args:
-        n_inputs: n, the size of xbar.
-        hidden: the hidden widths; the last is the number of features N.
-        activation: one of ``tanh``, ``sigmoid``, ``softplus``, ``silu``, ``sin``.
-        seed: seeds the weights.
-        scale: h_0 = xbar / scale, a number or a list of n: fits the network to the size of an experiment's errors.
-        weight_std, bias_std: the spreads of the weights and biases above.
-        calibrate: as in CentredBasis (the summed features curve at the goal like the summed quadratic monomials).
-
     The defaults (one hidden layer of 64 softplus units, scale 3) serve both paper experiments, the WMR (n = 3,
     errors up to 3) and the IBVS (n = 8, errors of about 1 per coordinate): 64 >= 36 features let the calibration
     reach the 8 x 8 curvature with moderate gains, and softplus units are convex, so the calibrated sum stays a
     bowl well beyond the goal (within 0.67-1.45 times the summed quadratic monomials on |xbar| = 2.7, n = 8, seeds
     0-3), where tanh units or a second layer let it dip below zero in some directions.
+
+    Parameters
+    ----------
+    n_inputs : int
+        n, the size of the regulation error xbar (the builder passes the plant's).
+    hidden : Sequence[int]
+        The hidden widths; the last is the number of features N (at least 36 for the IBVS calibration).
+    activation : str
+        The activation sigma: ``softplus``, ``tanh``, ``sigmoid``, ``silu`` or ``sin``. Convex softplus units keep
+        the calibrated sum a bowl.
+    seed : int
+        Seeds the weights (the config passes the top-level seed).
+    scale : float | Sequence[float]
+        h_0 = xbar / scale, a number or a list of n: keeps an experiment's errors off saturation.
+    weight_std : float
+        The spread of the weights, W_l ~ N(0, weight_std^2 / fan_in).
+    bias_std : float
+        The spread of the biases, b_l ~ N(0, bias_std^2). It must be > 0: with tanh or sin, zero biases give an odd
+        network with no curvature at the goal.
+    calibrate : bool
+        Whether the summed features curve at the goal like the summed quadratic monomials (as in RBFBasis and
+        CentredBasis); false keeps the raw centred features.
     """
 
     def __init__(self, n_inputs: int, hidden: Sequence[int] = (64,), activation: str = "softplus", seed: int = 0,
@@ -58,24 +71,24 @@ class MLPBasis(CentredBasis):
         super().__init__()
         self.n_inputs = n_inputs
         if activation not in ACTIVATIONS:
-            raise ConfigError("basis.activation", f"one of {list(ACTIVATIONS)}", activation)
+            raise ConfigError("activation", f"one of {list(ACTIVATIONS)}", activation)
         if isinstance(hidden, (str, int, float)) or not hidden:
-            raise ConfigError("basis.hidden", "a non-empty list of layer widths", hidden)
+            raise ConfigError("hidden", "a non-empty list of layer widths", hidden)
         try:
-            widths = [positive_int(w, "basis.hidden") for w in hidden]
+            widths = [positive_int(w, "hidden") for w in hidden]
         except (TypeError, ConfigError):
-            raise ConfigError("basis.hidden", "a non-empty list of positive layer widths", list(hidden)) from None
+            raise ConfigError("hidden", "a non-empty list of positive layer widths", list(hidden)) from None
         if isinstance(seed, bool) or not isinstance(seed, int):
-            raise ConfigError("basis.seed", "an integer", seed)
-        for key, value in [("basis.weight_std", weight_std), ("basis.bias_std", bias_std)]:
+            raise ConfigError("seed", "an integer", seed)
+        for key, value in [("weight_std", weight_std), ("bias_std", bias_std)]:
             number = isinstance(value, (int, float)) and not isinstance(value, bool)
             if not (number and math.isfinite(value) and value > 0):
                 raise ConfigError(key, "a positive number", value)
         if not isinstance(calibrate, bool):
-            raise ConfigError("basis.calibrate", "true or false", calibrate)
+            raise ConfigError("calibrate", "true or false", calibrate)
         self.activation = activation
         self._sigma, self._sigma_prime = ACTIVATIONS[activation]
-        self.register_buffer("scale", per_dimension(scale, n_inputs, "basis.scale", positive=True))
+        self.register_buffer("scale", per_dimension(scale, n_inputs, "scale", positive=True))
         generator = torch.Generator().manual_seed(seed)
         dtype = torch.get_default_dtype()
         fan_in = n_inputs

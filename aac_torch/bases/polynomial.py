@@ -24,11 +24,11 @@ def parse_term(term: str, n_inputs: int) -> list[int]:
             break
         index = int(match.group(1)) - 1
         if not 0 <= index < n_inputs:
-            raise ConfigError("basis.terms", f"variables x1..x{n_inputs}", term)
+            raise ConfigError("terms", f"variables x1..x{n_inputs}", term)
         exponents[index] += int(match.group(2) or 1)
         position = match.end()
     if position != len(text) or position == 0:
-        raise ConfigError("basis.terms", "monomials such as 'x1^2' or 'x1x2'", term)
+        raise ConfigError("terms", "monomials such as 'x1^2' or 'x1x2'", term)
     return exponents
 
 
@@ -60,20 +60,32 @@ class PolynomialBasis(Basis):
     phi'(xbar) = (xbar @ D) reshaped to (N, n), with D (n, N*n) the constant coefficients of the linear Jacobian
     (D[j, k*n + i] = d^2 phi_k / dx_i dx_j), and phi = 1/2 phi' xbar (Euler's theorem for a homogeneous quadratic).
     Every other basis takes the general route of powers and products.
+
+    Parameters
+    ----------
+    n_inputs : int
+        n, the size of the regulation error xbar (the builder passes the plant's).
+    degrees : Sequence[int] | None
+        All monomials of each total degree, in the order of itertools.combinations_with_replacement; ``[2]`` is the
+        full quadratic basis.
+    terms : Sequence[str | Sequence[int]] | None
+        An explicit list of monomials such as ``[x1^2, x1x2]`` (1-based), or rows of exponents, which wins over
+        ``degrees``.
     """
 
-    def __init__(self, n_inputs: int, degrees: Sequence[int] | None = (2,), terms: Sequence | None = None):
+    def __init__(self, n_inputs: int, degrees: Sequence[int] | None = (2,),
+                 terms: Sequence[str | Sequence[int]] | None = None):
         super().__init__()
         if terms:
             rows = [parse_term(t, n_inputs) if isinstance(t, str) else [int(e) for e in t] for t in terms]
             if any(len(r) != n_inputs or min(r) < 0 for r in rows):
-                raise ConfigError("basis.terms", f"{n_inputs} non-negative exponents per term", list(terms))
+                raise ConfigError("terms", f"{n_inputs} non-negative exponents per term", list(terms))
         elif degrees:
             if any(int(d) < 1 for d in degrees):
-                raise ConfigError("basis.degrees", "positive total degrees", list(degrees))
+                raise ConfigError("degrees", "positive total degrees", list(degrees))
             rows = monomial_exponents(n_inputs, [int(d) for d in degrees])
         else:
-            raise ConfigError("basis.degrees", "a list of total degrees or basis.terms", degrees)
+            raise ConfigError("degrees", "a list of total degrees or terms", degrees)
         self.n_inputs = n_inputs
         self.n_features = len(rows)
         self.register_buffer("exponents", torch.tensor(rows, dtype=torch.get_default_dtype()))

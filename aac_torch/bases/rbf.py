@@ -14,7 +14,8 @@ LAYOUTS = ("random", "grid")
 
 
 def per_dimension(value: float | Sequence[float], size: int, key: str, positive: bool = False) -> torch.Tensor:
-    """A number for every dimension or a list of ``size`` numbers, as a (size,) tensor; finite (and > 0)."""
+    """A number for every dimension or a list of ``size`` numbers, as a (size,) tensor; finite (and > 0). ``key`` is
+    the argument's name, for the error."""
     try:
         tensor = torch.as_tensor(value, dtype=torch.get_default_dtype())
     except (TypeError, ValueError, RuntimeError):
@@ -38,31 +39,46 @@ def positive_int(value: object, key: str) -> int:
 class RBFBasis(CentredBasis):
     """phi_k(xbar) = exp(-|z - c_k|^2 / (2 s_k^2)), z = xbar / scale, centred at the goal (see CentredBasis).
 
-    Args:
-        n_inputs: n, the size of xbar.
-        layout: ``"random"``: ``n_centres`` centres drawn uniformly in the box [low, high] from a generator seeded
-            with ``seed``; ``"grid"``: ``counts[i]`` evenly spaced centres from low[i] to high[i] in each dimension
-            (the midpoint where a count is 1), prod(counts) in all.
-        n_centres: the number of random centres.
-        counts: grid centres per dimension: a number for every dimension or a list of n.
-        low, high: the box of centres, in units of z: a number for every dimension or a list of n.
-        width: the Gaussian width s in units of z: one number, or a list of one per centre (in the order of
-            ``centres``: the grid or the draws, then the added mirrors).
-        symmetric: close the centre set under c -> -c: every drawn centre gets its mirror image (2 n_centres
-            centres), a grid the mirrors it lacks (none for a box symmetric about 0). The features then come in
-            pairs phi(z), phi(-z), so a broadcast weight gives an even V_hat, as the quadratic monomials do, with no
-            odd terms to tilt it: for n = 8 the calibrated sum stays within 0.70-1.45 times the summed quadratic
-            monomials on |xbar| = 2.7 (seeds 0-3), where 80 draws alone dip below zero.
-        seed: seeds the random centres.
-        scale: z = xbar / scale, a number or a list of n: the one knob that fits the basis to the size of an
-            experiment's errors (box and widths follow it).
-        calibrate: scale the centred features so that, summed, they curve at the goal like the summed quadratic
-            monomials (CentredBasis); false keeps the raw centred Gaussians.
+    With ``symmetric`` the centre set is closed under c -> -c, so the features come in pairs phi(z), phi(-z) and a
+    broadcast weight gives an even V_hat, as the quadratic monomials do, with no odd terms to tilt it: for n = 8 the
+    calibrated sum stays within 0.70-1.45 times the summed quadratic monomials on |xbar| = 2.7 (seeds 0-3), where 80
+    draws alone dip below zero.
 
     The defaults (40 centres drawn in [-1, 1]^n and their mirrors: 80 features, width 1, scale 4, so Gaussians 4
     wide over a box of +-4 in xbar) serve both paper experiments, the WMR (n = 3, errors up to 3) and the IBVS
     (n = 8, errors of about 1 per coordinate). Mirrored pairs share their curvature at the goal, so the calibration
     of an n = 8 basis needs 36 pairs at least; 40 keep the least-norm gains moderate, and Gamma is 80 x 80.
+
+    Parameters
+    ----------
+    n_inputs : int
+        n, the size of the regulation error xbar (the builder passes the plant's).
+    layout : str
+        How the centres are placed: ``random`` (``n_centres`` drawn uniformly in the box [low, high], seeded) or
+        ``grid`` (``counts`` evenly spaced centres per dimension from low to high, the midpoint where a count is 1).
+    n_centres : int
+        Random layout: how many centres to draw (with ``symmetric``, twice as many features).
+    counts : int | Sequence[int]
+        Grid layout: centres per dimension, a number or a list of n (prod(counts) in all: 27 for n = 3).
+    low : float | Sequence[float]
+        The lower corner of the box of centres, in units of z: a number or a list of n.
+    high : float | Sequence[float]
+        The upper corner of the box of centres, in units of z: a number or a list of n.
+    width : float | Sequence[float]
+        The Gaussian width s in units of z: one number, or a list of one per centre (in the order of ``centres``:
+        the grid or the draws, then the added mirrors).
+    symmetric : bool
+        Whether to add the mirror image -c of every centre, for features in pairs phi(z), phi(-z) and an even V_hat.
+        Every drawn centre gets its mirror (2 n_centres centres), a grid the mirrors it lacks (none for a box
+        symmetric about 0).
+    seed : int
+        Seeds the random centres (the config passes the top-level seed).
+    scale : float | Sequence[float]
+        z = xbar / scale, a number or a list of n: fits box and widths to the size of an experiment's errors.
+    calibrate : bool
+        Whether to scale the centred features so that, summed, they curve at the goal like the summed quadratic
+        monomials (CentredBasis), so a broadcast initial weight starts from the polynomial basis's V_hat near the
+        goal. False keeps the raw centred Gaussians.
     """
 
     def __init__(self, n_inputs: int, layout: str = "random", n_centres: int = 40, counts: int | Sequence[int] = 3,
@@ -72,30 +88,30 @@ class RBFBasis(CentredBasis):
         super().__init__()
         self.n_inputs = n_inputs
         if layout not in LAYOUTS:
-            raise ConfigError("basis.layout", f"one of {list(LAYOUTS)}", layout)
-        for key, flag in [("basis.symmetric", symmetric), ("basis.calibrate", calibrate)]:
+            raise ConfigError("layout", f"one of {list(LAYOUTS)}", layout)
+        for key, flag in [("symmetric", symmetric), ("calibrate", calibrate)]:
             if not isinstance(flag, bool):
                 raise ConfigError(key, "true or false", flag)
         if isinstance(seed, bool) or not isinstance(seed, int):
-            raise ConfigError("basis.seed", "an integer", seed)
-        low_t = per_dimension(low, n_inputs, "basis.low")
-        high_t = per_dimension(high, n_inputs, "basis.high")
+            raise ConfigError("seed", "an integer", seed)
+        low_t = per_dimension(low, n_inputs, "low")
+        high_t = per_dimension(high, n_inputs, "high")
         if not (high_t > low_t).all():
-            raise ConfigError("basis.high", "numbers above basis.low in every dimension", high)
+            raise ConfigError("high", "numbers above low in every dimension", high)
         if layout == "grid":
             if isinstance(counts, (int, float)):
                 counts = [counts] * n_inputs
             try:
-                counts = [positive_int(c, "basis.counts") for c in counts]
+                counts = [positive_int(c, "counts") for c in counts]
             except (TypeError, ConfigError):
-                raise ConfigError("basis.counts", f"a positive integer or a list of {n_inputs}", counts) from None
+                raise ConfigError("counts", f"a positive integer or a list of {n_inputs}", counts) from None
             if len(counts) != n_inputs:
-                raise ConfigError("basis.counts", f"a positive integer or a list of {n_inputs}", counts)
+                raise ConfigError("counts", f"a positive integer or a list of {n_inputs}", counts)
             axes = [torch.linspace(lo, hi, c) if c > 1 else torch.tensor([(lo + hi) / 2])
                     for lo, hi, c in zip(low_t.tolist(), high_t.tolist(), counts)]
             centres = torch.cartesian_prod(*axes).reshape(-1, n_inputs)
         else:
-            n_centres = positive_int(n_centres, "basis.n_centres")
+            n_centres = positive_int(n_centres, "n_centres")
             generator = torch.Generator().manual_seed(seed)
             unit = torch.rand(n_centres, n_inputs, generator=generator, dtype=low_t.dtype)
             centres = low_t + (high_t - low_t) * unit
@@ -106,8 +122,8 @@ class RBFBasis(CentredBasis):
         self.layout, self.symmetric = layout, symmetric
         self.n_features = centres.shape[0]
         self.register_buffer("centres", centres)
-        self.register_buffer("widths", per_dimension(width, self.n_features, "basis.width", positive=True))
-        self.register_buffer("scale", per_dimension(scale, n_inputs, "basis.scale", positive=True))
+        self.register_buffer("widths", per_dimension(width, self.n_features, "width", positive=True))
+        self.register_buffer("scale", per_dimension(scale, n_inputs, "scale", positive=True))
         self.centre(calibrate)
 
     def raw_features_and_jacobian(self, xbar: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

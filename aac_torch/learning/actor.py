@@ -16,25 +16,32 @@ from aac_torch.learning.projection import project_ball
 class Actor(nn.Module):
     """Control and the actor law, on the critic's basis.
 
-    Args:
-        basis: the features phi shared with the critic.
-        R: the control weight (a positive definite (m, m) tensor, from the cost).
-        gamma_a: gain of the Bellman-error gradient term.
-        gamma_a2: gain pulling Wa towards Wc.
-        initial_weights: Wa(0), a scalar or a list of ``basis.n_features``.
-        weight_bound: radius of the projection ball on Wa.
+    Parameters
+    ----------
+    basis : Basis
+        The features phi shared with the critic (the builder passes the ``basis`` node).
+    R : torch.Tensor
+        The control weight, a positive definite (m, m) tensor (the builder passes the cost's).
+    gamma_a : float
+        Gain of the Bellman-error gradient term of the actor law (eq:wAHatUpdate).
+    gamma_a2 : float
+        Gain pulling Wa towards Wc (eq:wAHatUpdate).
+    initial_weights : float | Sequence[float]
+        Wa(0): a number for every weight, or a list of basis size.
+    weight_bound : float
+        Radius of the projection ball on Wa.
     """
 
-    def __init__(self, basis: Basis, R: torch.Tensor, gamma_a: float, gamma_a2: float,
+    def __init__(self, basis: Basis, R: torch.Tensor, gamma_a: float = 0.01, gamma_a2: float = 1.0,
                  initial_weights: float | Sequence[float] = 0.0, weight_bound: float = 1e4):
         super().__init__()
         self.basis = basis
         self.gamma_a, self.gamma_a2 = float(gamma_a), float(gamma_a2)
         self.weight_bound = float(weight_bound)
-        check_gains("actor", positive={"gamma_a2": self.gamma_a2, "weight_bound": self.weight_bound},
+        check_gains(positive={"gamma_a2": self.gamma_a2, "weight_bound": self.weight_bound},
                     non_negative={"gamma_a": self.gamma_a})
         self.register_buffer("R_inv", torch.linalg.inv(R))
-        self.register_buffer("initial_weights", broadcast_weights(initial_weights, basis.n_features, "actor.initial_weights"))
+        self.register_buffer("initial_weights", broadcast_weights(initial_weights, basis.n_features, "initial_weights"))
 
     def initial_state(self, batch_size: int) -> torch.Tensor:
         return self.initial_weights.expand(batch_size, self.basis.n_features).clone()

@@ -6,7 +6,7 @@ The paper asks only that Q(xbar) be a positive definite function and R = R^T > 0
 
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from typing import Callable, Sequence, Union
 
 import torch
 from torch import nn
@@ -14,10 +14,12 @@ from torch import nn
 from aac_torch.errors import ConfigError
 
 StateCost = Callable[[torch.Tensor], torch.Tensor]  # xbar (B, n) -> Q(xbar) (B,)
+MatrixForm = Union[float, Sequence[float], Sequence[Sequence[float]], torch.Tensor]  # s I, a diagonal or a matrix
 
 
-def as_matrix(value: float | Sequence, size: int, key: str) -> torch.Tensor:
-    """A square matrix from config: a scalar s gives s I, a flat list its diagonal, a nested list the matrix."""
+def as_matrix(value: MatrixForm, size: int, key: str) -> torch.Tensor:
+    """A square matrix from config: a scalar s gives s I, a flat list its diagonal, a nested list the matrix; ``key``
+    is the argument's name, for the error."""
     try:
         matrix = torch.as_tensor(value, dtype=torch.get_default_dtype())
     except (TypeError, ValueError, RuntimeError):
@@ -40,14 +42,23 @@ def _check_symmetric(matrix: torch.Tensor, key: str, value: object) -> None:
 
 class QuadraticStateCost(nn.Module):
     """Q(xbar) = xbar^T Q xbar with Q symmetric positive semidefinite (a number s means s I, a list the diagonal,
-    a nested list the matrix)."""
+    a nested list the matrix).
 
-    def __init__(self, n: int, Q: float | Sequence | torch.Tensor = 1.0, key: str = "cost.Q"):
+    Parameters
+    ----------
+    n : int
+        The state size.
+    Q : float | Sequence[float] | Sequence[Sequence[float]] | torch.Tensor
+        The symmetric positive semidefinite matrix Q: a number s means s I, a list the diagonal, a nested list the
+        matrix.
+    """
+
+    def __init__(self, n: int, Q: MatrixForm = 1.0):
         super().__init__()
-        matrix = as_matrix(Q, n, key)
-        _check_symmetric(matrix, key, Q)
+        matrix = as_matrix(Q, n, "Q")
+        _check_symmetric(matrix, "Q", Q)
         if torch.linalg.eigvalsh(matrix).min() < -1e-12 * max(1.0, matrix.abs().max().item()):
-            raise ConfigError(key, "a positive semidefinite matrix", Q)
+            raise ConfigError("Q", "a positive semidefinite matrix", Q)
         self.register_buffer("Q", matrix)
 
     def forward(self, xbar: torch.Tensor) -> torch.Tensor:
@@ -74,26 +85,34 @@ def _check_state_cost(function: StateCost, n: int, key: str) -> None:
 class Cost(nn.Module):
     """r(xbar, u) = Q(xbar) + u^T R u (eq:localCost).
 
-    Args:
-        n, m: state and input sizes.
-        Q: the state cost: a matrix in config form (quadratic, see :class:`QuadraticStateCost`) or a callable
-            xbar (B, n) -> (B,), e.g. an ``nn.Module`` (registered, so it moves with ``.to``).
-        R: the input weight, symmetric positive definite, in the same matrix forms.
-
     ``Q`` (the matrix) is None when the state cost is not quadratic; ``state_function`` is Q(xbar) in every case.
+
+    Parameters
+    ----------
+    n : int
+        The state size (the builder passes the plant's).
+    m : int
+        The input size (the builder passes the plant's).
+    Q : float | Sequence[float] | Sequence[Sequence[float]] | Callable[[torch.Tensor], torch.Tensor]
+        The state cost Q(xbar), quadratic xbar^T Q xbar or any positive definite function (B, n) -> (B,). The
+        quadratic one in matrix form: a number s means s I, a list the diagonal, a nested list the matrix; a
+        function or an ``nn.Module`` (registered, so it moves with ``.to``) from config is a node
+        ``{_target_: mymodule.my_cost, ...}``: a function is called as f(xbar, **other keys), a class built with them.
+    R : float | Sequence[float] | Sequence[Sequence[float]]
+        The input weight, symmetric positive definite, in the matrix forms of Q.
     """
 
-    def __init__(self, n: int, m: int, Q: float | Sequence | StateCost = 1.0, R: float | Sequence = 1.0):
+    def __init__(self, n: int, m: int, Q: MatrixForm | StateCost = 1.0, R: MatrixForm = 1.0):
         super().__init__()
         if callable(Q):
-            _check_state_cost(Q, n, "cost.Q")
+            _check_state_cost(Q, n, "Q")
             self.state_function = Q
         else:  # a number, a list or a nested list (lists may arrive as OmegaConf ListConfig)
             self.state_function = QuadraticStateCost(n, Q)
-        r_matrix = as_matrix(R, m, "cost.R")
-        _check_symmetric(r_matrix, "cost.R", R)
+        r_matrix = as_matrix(R, m, "R")
+        _check_symmetric(r_matrix, "R", R)
         if torch.linalg.eigvalsh(r_matrix).min() <= 0:
-            raise ConfigError("cost.R", "a positive definite matrix", R)
+            raise ConfigError("R", "a positive definite matrix", R)
         self.register_buffer("R", r_matrix)
         self.register_buffer("R_inv", torch.linalg.inv(r_matrix))
 
@@ -115,9 +134,22 @@ class Cost(nn.Module):
 
 
 class QuadraticCost(Cost):
-    """r = xbar^T Q xbar + u^T R u with Q a matrix (symmetric positive semidefinite)."""
+    """r = xbar^T Q xbar + u^T R u with Q a matrix (symmetric positive semidefinite).
 
-    def __init__(self, n: int, m: int, Q: float | Sequence = 1.0, R: float | Sequence = 1.0):
+    Parameters
+    ----------
+    n : int
+        The state size.
+    m : int
+        The input size.
+    Q : float | Sequence[float] | Sequence[Sequence[float]]
+        The symmetric positive semidefinite state weight: a number s means s I, a list the diagonal, a nested list
+        the matrix.
+    R : float | Sequence[float] | Sequence[Sequence[float]]
+        The input weight, symmetric positive definite, in the matrix forms of Q.
+    """
+
+    def __init__(self, n: int, m: int, Q: MatrixForm = 1.0, R: MatrixForm = 1.0):
         if callable(Q):
-            raise ConfigError("cost.Q", "a matrix (number, list, nested list) for the quadratic cost", Q)
+            raise ConfigError("Q", "a matrix (number, list, nested list) for the quadratic cost", Q)
         super().__init__(n, m, Q, R)

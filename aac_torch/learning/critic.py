@@ -14,13 +14,15 @@ from aac_torch.learning.projection import project_ball
 
 
 def broadcast_weights(value: float | Sequence[float], size: int, key: str) -> torch.Tensor:
-    """Weights from config: a scalar broadcast to ``size`` entries, or an explicit list of that length."""
+    """Weights from config: a scalar broadcast to ``size`` entries, or an explicit list of that length; ``key`` is the
+    argument's name."""
     return broadcast_vector(value, size, key, f"weights (the basis has {size} features)")
 
 
 def check_vanishes_at_goal(basis: Basis, tolerance: float = 1e-10) -> None:
     """A value basis must give phi(0) = 0 and phi'(0) = 0, so that V_hat(0) = 0 and u_hat(0) = 0 at the goal for any
-    weights (eq:ApproxValueControl); a constant or linear feature would leave a bias or a push at the goal."""
+    weights (eq:ApproxValueControl); a constant or linear feature would leave a bias or a push at the goal. The error
+    names the argument ``basis`` (of the critic, and the config node of the same name)."""
     buffer = next((b for b in basis.buffers() if b.is_floating_point()), None)  # the basis's dtype and device
     zero = torch.zeros(1, basis.n_inputs, dtype=torch.get_default_dtype() if buffer is None else buffer.dtype,
                        device=None if buffer is None else buffer.device)
@@ -34,27 +36,38 @@ def check_vanishes_at_goal(basis: Basis, tolerance: float = 1e-10) -> None:
 class Critic(nn.Module):
     """Value estimate, Bellman error and the critic laws.
 
-    Args:
-        basis: the features phi shared with the actor.
-        gamma_c: critic gain gamma_c.
-        c1: normalisation constant c1.
-        c2: Gamma(0) = c2 I.
-        gamma: rate of the Gamma law; None uses gamma_c.
-        initial_weights: Wc(0), a scalar or a list of ``basis.n_features``.
-        weight_bound: radius of the projection ball on Wc.
+    Parameters
+    ----------
+    basis : Basis
+        The features phi shared with the actor (the builder passes the ``basis`` node); they must vanish with their
+        Jacobian at the goal.
+    gamma_c : float
+        Critic learning gain (eq:wCHatUpdate).
+    c1 : float
+        Normalisation constant of the critic laws, whose denominator is 1 + c1 w^T Gamma w (eq:wCHatUpdate,
+        eq:GammaUpdate).
+    c2 : float
+        Gamma(0) = c2 I.
+    gamma : float | None
+        Rate of the Gamma law (eq:GammaUpdate); None uses gamma_c.
+    initial_weights : float | Sequence[float]
+        Wc(0): a number for every weight, or a list of basis size.
+    weight_bound : float
+        Radius of the projection ball on Wc.
     """
 
-    def __init__(self, basis: Basis, gamma_c: float, c1: float, c2: float, gamma: float | None = None,
-                 initial_weights: float | Sequence[float] = 0.0, weight_bound: float = 1e4):
+    def __init__(self, basis: Basis, gamma_c: float = 1.0, c1: float = 1.0, c2: float = 100.0,
+                 gamma: float | None = None, initial_weights: float | Sequence[float] = 0.0,
+                 weight_bound: float = 1e4):
         super().__init__()
         self.basis = basis
         self.gamma_c, self.c1, self.c2 = float(gamma_c), float(c1), float(c2)
         self.gamma = self.gamma_c if gamma is None else float(gamma)
         self.weight_bound = float(weight_bound)
-        check_gains("critic", positive={"gamma_c": self.gamma_c, "c2": self.c2, "gamma": self.gamma,
-                                        "weight_bound": self.weight_bound}, non_negative={"c1": self.c1})
+        check_gains(positive={"gamma_c": self.gamma_c, "c2": self.c2, "gamma": self.gamma,
+                              "weight_bound": self.weight_bound}, non_negative={"c1": self.c1})
         check_vanishes_at_goal(basis)
-        self.register_buffer("initial_weights", broadcast_weights(initial_weights, basis.n_features, "critic.initial_weights"))
+        self.register_buffer("initial_weights", broadcast_weights(initial_weights, basis.n_features, "initial_weights"))
 
     def initial_state(self, batch_size: int) -> tuple[torch.Tensor, torch.Tensor]:
         """(Wc(0), Gamma(0) = c2 I), each with a leading batch dimension."""

@@ -27,51 +27,70 @@ class ConcurrentLearningEstimator(nn.Module):
 
     where proj keeps theta_hat in the box [theta_min, theta_max], which the plant needs away from zero.
 
-    Args:
-        n_params: p.
-        gamma_theta, k_cl, sigma2: the gains of the two laws.
-        theta_hat0: theta_hat(0), a scalar or p values.
-        theta_min, theta_max: the projection box.
-        stack_size: M, the number of recorded points.
-        dt_stack: seconds between candidate points.
-        derivative: how xdot_j is obtained, a key of :data:`STENCILS` ("exact", "central", "five_point", "backward").
-        derivative_step: the finite-difference step h in seconds.
-        fe_threshold: the lambda_min above which finite excitation is taken to hold.
-        projection_band: fraction of the box width in which the projection acts.
+    Parameters
+    ----------
+    n_params : int
+        p, the number of parameters theta (the builder passes the plant's).
+    gamma_theta : float
+        Gain gamma_theta of both estimator laws (eq:thetaHatDot, eq:ParameterUpdateSigmaMod).
+    k_cl : float
+        Gain of the concurrent-learning term over the history stack (eq:thetaHatDot).
+    sigma2 : float
+        Sigma-modification gain before finite excitation (eq:ParameterUpdateSigmaMod).
+    theta_hat0 : float | Sequence[float]
+        theta_hat(0): a number for every parameter, or a list of p.
+    theta_min : float | Sequence[float]
+        Lower corner of the projection box, away from zero so that g(x, theta_hat) keeps its rank: a number for
+        every parameter, or a list of p.
+    theta_max : float | Sequence[float]
+        Upper corner of the projection box: a number for every parameter, or a list of p.
+    projection_band : float
+        Fraction of the box width in which the smooth projection acts.
+    stack_size : int
+        M, the number of recorded points in the history stack.
+    dt_stack : float
+        Seconds between candidate points: one every dt_stack.
+    derivative : str
+        How xdot_j is obtained: ``exact`` (the plant's true derivative), or ``central``, ``five_point`` or
+        ``backward`` differences (the keys of :data:`STENCILS`).
+    derivative_step : float
+        Finite-difference step h in seconds.
+    fe_threshold : float
+        Finite excitation holds once lambda_min(sum calY^T calY) exceeds this.
     """
 
-    def __init__(self, n_params: int, gamma_theta: float, k_cl: float, sigma2: float = 0.0,
-                 theta_hat0: float | Sequence[float] = 1.0, theta_min: float | Sequence[float] = 1e-2,
-                 theta_max: float | Sequence[float] = 1e2, stack_size: int = 20, dt_stack: float = 0.1,
-                 derivative: str = "central", derivative_step: float = 1e-3, fe_threshold: float = 1e-3,
-                 projection_band: float = 0.01):
+    def __init__(self, n_params: int, gamma_theta: float = 0.01, k_cl: float = 50.0, sigma2: float = 0.01,
+                 theta_hat0: float | Sequence[float] = 1.0, theta_min: float | Sequence[float] = 0.1,
+                 theta_max: float | Sequence[float] = 10.0, projection_band: float = 0.01, stack_size: int = 20,
+                 dt_stack: float = 0.1, derivative: str = "central", derivative_step: float = 1e-3,
+                 fe_threshold: float = 1e-3):
         super().__init__()
         if derivative not in STENCILS:
-            raise ConfigError("estimator.derivative", f"one of {sorted(STENCILS)}", derivative)
-        check_gains("estimator", positive={"gamma_theta": gamma_theta, "dt_stack": dt_stack,
-                                           "derivative_step": derivative_step, "projection_band": projection_band},
+            raise ConfigError("derivative", f"one of {sorted(STENCILS)}", derivative)
+        check_gains(positive={"gamma_theta": gamma_theta, "dt_stack": dt_stack, "derivative_step": derivative_step,
+                              "projection_band": projection_band},
                     non_negative={"k_cl": k_cl, "sigma2": sigma2, "fe_threshold": fe_threshold})
         if int(stack_size) < 1:
-            raise ConfigError("estimator.stack_size", "a positive integer", stack_size)
+            raise ConfigError("stack_size", "a positive integer", stack_size)
         self.p = n_params
         self.gamma_theta, self.k_cl, self.sigma2 = float(gamma_theta), float(k_cl), float(sigma2)
         self.stack_size, self.dt_stack = int(stack_size), float(dt_stack)
         self.derivative, self.derivative_step = derivative, float(derivative_step)
         self.stencil = STENCILS[derivative]
         if self.stencil is not None and self.dt_stack <= (max(self.stencil.offsets) - min(self.stencil.offsets)) * self.derivative_step:
-            raise ConfigError("estimator.dt_stack", "a stack interval longer than the derivative stencil", dt_stack)
+            raise ConfigError("dt_stack", "a stack interval longer than the derivative stencil", dt_stack)
         self.fe_threshold = float(fe_threshold)
         self.projection_band = float(projection_band)
-        lower = _per_parameter(theta_min, n_params, "estimator.theta_min")
-        upper = _per_parameter(theta_max, n_params, "estimator.theta_max")
-        start = _per_parameter(theta_hat0, n_params, "estimator.theta_hat0")
+        lower = _per_parameter(theta_min, n_params, "theta_min")
+        upper = _per_parameter(theta_max, n_params, "theta_max")
+        start = _per_parameter(theta_hat0, n_params, "theta_hat0")
         if not (lower < upper).all():
-            raise ConfigError("estimator.theta_min", "bounds below estimator.theta_max", lower.tolist())
+            raise ConfigError("theta_min", "bounds below theta_max", lower.tolist())
         if ((lower <= 0) & (upper >= 0)).any():  # proj keeps theta_hat away from zero, where g loses rank
-            raise ConfigError("estimator.theta_min", "a box that excludes zero in every component (with "
-                              "estimator.theta_max)", lower.tolist())
+            raise ConfigError("theta_min", "a box that excludes zero in every component (with theta_max)",
+                              lower.tolist())
         if not ((lower <= start) & (start <= upper)).all():
-            raise ConfigError("estimator.theta_hat0", f"values inside [{lower.tolist()}, {upper.tolist()}]",
+            raise ConfigError("theta_hat0", f"values inside [{lower.tolist()}, {upper.tolist()}]",
                               start.tolist())
         self.register_buffer("theta_min", lower)
         self.register_buffer("theta_max", upper)

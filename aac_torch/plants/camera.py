@@ -33,20 +33,24 @@ def _pair(value: float | Sequence[float], key: str, positive: bool) -> tuple[flo
 class PinholeCamera:
     """Intrinsics of an ideal (distortion-free) pinhole camera.
 
-    Args:
-        focal_length: f in pixels, one number or (f_u, f_v).
-        principal_point: (c_u, c_v) in pixels.
-        image_size: (width, height) in pixels.
-
     Every map works on tensors whose last dimension holds (u, v) pairs: shape (..., 2), or a flat feature vector
     (..., 2N) ordered (u_1, v_1, u_2, v_2, ...), the IBVS state layout.
+
+    Parameters
+    ----------
+    focal_length : float | Sequence[float]
+        The focal length f in pixels: one number, or (f_u, f_v).
+    principal_point : Sequence[float]
+        The principal point (c_u, c_v) in pixels.
+    image_size : Sequence[float]
+        The image size (width, height) in pixels; the image covers [0, width] x [0, height].
     """
 
     def __init__(self, focal_length: float | Sequence[float] = 800.0,
-                 principal_point: Sequence[float] = (500.0, 500.0), image_size: Sequence[float] = (1000, 1000)):
-        self.focal_length = _pair(focal_length, "camera.focal_length", positive=True)
-        self.principal_point = _pair(principal_point, "camera.principal_point", positive=False)
-        self.image_size = _pair(image_size, "camera.image_size", positive=True)
+                 principal_point: Sequence[float] = (500.0, 500.0), image_size: Sequence[float] = (1000.0, 1000.0)):
+        self.focal_length = _pair(focal_length, "focal_length", positive=True)
+        self.principal_point = _pair(principal_point, "principal_point", positive=False)
+        self.image_size = _pair(image_size, "image_size", positive=True)
 
     def _constants(self, like: torch.Tensor, last: int) -> tuple[torch.Tensor, torch.Tensor]:
         if last % 2:

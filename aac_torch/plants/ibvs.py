@@ -30,20 +30,28 @@ DEPTH_MODELS = ("constant", "rigid")
 class ImageBasedVisualServo(DriftFreePlant):
     """IBVS of N points with unknown inverse depth.
 
-    Args:
-        n_points: N, the number of image points (n = 2N states, m = 6 inputs).
-        inverse_depth: the true inverse depth 1/Z at t = 0, in 1/m: one number for every point, or a list of N (one
-            per point; with a scalar theta and the constant model all N must be equal).
-        depth_model: how the simulated truth moves the features.
-            ``"constant"``: the paper's model, xdot = g(x, theta_true) u with theta fixed; no hidden state.
-            ``"rigid"``: the truth a camera sees. The N points are rigidly fixed in the world; in the camera frame
-            P_i = Z_i (x1_i, x2_i, 1) moves as Pdot = v + w x P. The depths Z_i are the hidden state
-            (hidden_dim = N) and the features move by the projection, xdot_i = (Pdot_xy - x_i Pdot_z) / Z_i.
-        per_point_depth: False: theta is one scalar shared by all points (p = 1, the paper). True: theta in R^N, one
-            inverse depth per point (p = N); point i's translational columns use theta_i.
+    The depth models: ``"constant"``: xdot = g(x, theta_true) u with theta fixed; no hidden state. ``"rigid"``: the
+    truth a camera sees. The N points are rigidly fixed in the world; in the camera frame P_i = Z_i (x1_i, x2_i, 1)
+    moves as Pdot = v + w x P. The depths Z_i are the hidden state (hidden_dim = N) and the features move by the
+    projection, xdot_i = (Pdot_xy - x_i Pdot_z) / Z_i.
 
     The true parameters reported for logging (:meth:`true_parameters`) are, with a scalar theta, the MEAN of the N
     true inverse depths 1/Z_i at that instant, and with per-point theta the N inverse depths themselves.
+
+    Parameters
+    ----------
+    n_points : int
+        N, the number of image points (n = 2N states, m = 6 inputs).
+    inverse_depth : float | Sequence[float]
+        The true inverse depth 1/Z at t = 0, in 1/m: one number for every point, or a list of N (one per point;
+        with a scalar theta and the constant model all N must be equal).
+    depth_model : str
+        How the simulated truth moves the features: ``constant`` (the paper's model: one inverse depth held fixed)
+        or ``rigid`` (points fixed in the world, their depths moving with the camera, while the controller still
+        estimates one theta).
+    per_point_depth : bool
+        Whether theta holds one inverse depth per point (theta in R^N, p = N; point i's translational columns use
+        theta_i). False: theta is one scalar shared by all points (p = 1, the paper).
     """
 
     input_names = ("v_x", "v_y", "v_z", "w_x", "w_y", "w_z")
@@ -52,27 +60,27 @@ class ImageBasedVisualServo(DriftFreePlant):
                  depth_model: str = "constant", per_point_depth: bool = False):
         if (isinstance(n_points, bool) or not isinstance(n_points, (int, float)) or not math.isfinite(n_points)
                 or n_points != int(n_points) or n_points < 1):
-            raise ConfigError("plant.n_points", "a positive integer", n_points)
+            raise ConfigError("n_points", "a positive integer", n_points)
         n_points = int(n_points)
         if depth_model not in DEPTH_MODELS:
-            raise ConfigError("plant.depth_model", f"one of {list(DEPTH_MODELS)}", depth_model)
+            raise ConfigError("depth_model", f"one of {list(DEPTH_MODELS)}", depth_model)
         if not isinstance(per_point_depth, bool):
-            raise ConfigError("plant.per_point_depth", "true or false", per_point_depth)
+            raise ConfigError("per_point_depth", "true or false", per_point_depth)
         try:
             depths = torch.as_tensor(inverse_depth, dtype=torch.get_default_dtype())
         except (TypeError, ValueError):
-            raise ConfigError("plant.inverse_depth", f"a positive number or a list of {n_points}",
+            raise ConfigError("inverse_depth", f"a positive number or a list of {n_points}",
                               inverse_depth) from None
         if depths.ndim == 0:
             depths = depths.expand(n_points).clone()
         if depths.shape != (n_points,):
-            raise ConfigError("plant.inverse_depth", f"a positive number or a list of {n_points}", inverse_depth)
+            raise ConfigError("inverse_depth", f"a positive number or a list of {n_points}", inverse_depth)
         if not (torch.isfinite(depths).all() and (depths > 0).all()):
-            raise ConfigError("plant.inverse_depth", "positive finite inverse depths 1/Z (points in front of the "
+            raise ConfigError("inverse_depth", "positive finite inverse depths 1/Z (points in front of the "
                               "camera)", inverse_depth)
         if depth_model == "constant" and not per_point_depth and not torch.all(depths == depths[0]):
-            raise ConfigError("plant.inverse_depth", "one inverse depth for the constant-depth model with a scalar "
-                              "theta (or plant.per_point_depth: true)", inverse_depth)
+            raise ConfigError("inverse_depth", "one inverse depth for the constant-depth model with a scalar "
+                              "theta (or per_point_depth: true)", inverse_depth)
         super().__init__(n=2 * n_points, m=6, p=n_points if per_point_depth else 1)
         self.n_points = n_points
         self.depth_model = depth_model

@@ -25,6 +25,14 @@ class LinearDriftFree(DriftFreePlant):
         P = M^(-1/2) (M^(1/2) Q M^(1/2))^(1/2) M^(-1/2),
 
     so V*(xbar) = xbar^T P xbar and u* = -R^-1 B^T P xbar (see :meth:`optimal_value_matrix`).
+
+    Parameters
+    ----------
+    B0 : Sequence[Sequence[float]]
+        The known input matrix B0 (n x m), as a nested list. For B0 of full row rank the plant knows its optimal
+        value, so metrics.json reports critic_error against the exact optimal critic weights on a quadratic basis.
+    theta : float
+        The true scalar input gain theta > 0, unknown to the controller (p = 1).
     """
 
     param_names = (r"\theta",)
@@ -33,11 +41,11 @@ class LinearDriftFree(DriftFreePlant):
         try:
             b0 = torch.as_tensor(B0, dtype=torch.get_default_dtype())
         except (TypeError, ValueError, RuntimeError):
-            raise ConfigError("plant.B0", "an n x m matrix (a nested list)", B0) from None
+            raise ConfigError("B0", "an n x m matrix (a nested list)", B0) from None
         if b0.ndim != 2 or 0 in b0.shape or not torch.isfinite(b0).all():
-            raise ConfigError("plant.B0", "an n x m matrix of finite numbers (a nested list)", B0)
+            raise ConfigError("B0", "an n x m matrix of finite numbers (a nested list)", B0)
         if not float(theta) > 0:
-            raise ConfigError("plant.theta", "a positive gain", theta)
+            raise ConfigError("theta", "a positive gain", theta)
         n, m = b0.shape
         super().__init__(n=n, m=m, p=1)
         self.state_names = tuple(f"x_{i + 1}" for i in range(n))

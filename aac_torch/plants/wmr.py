@@ -14,6 +14,13 @@ class WheeledMobileRobot(DriftFreePlant):
         Y = [[cos psi, sin psi, 0, 0, 0, 0], [0, 0, 0, 0, 0, 1]]^T.
 
     a relates to the wheel radius and b to the distance between the wheels.
+
+    Parameters
+    ----------
+    a : float
+        The true wheel constant a, related to the wheel radius (g = [[a cos psi, 0], [a sin psi, 0], [0, b]]).
+    b : float
+        The true wheel constant b, related to the distance between the wheels.
     """
 
     state_names = ("X", "Y", r"\psi")
