@@ -1,297 +1,180 @@
-"""Structured config schemas: the keys of every node in conf/ and their types, stored in Hydra's ConfigStore.
+"""Structured config schemas, generated from the signatures of the classes they configure.
 
-Each yaml option names its schema first in its own defaults list (Hydra's pattern of a schema kept in another config
-group), e.g. conf/plant/wmr.yaml::
+A default is written once: in the constructor of the class a node builds (a plant, a basis, the critic, the solver's
+:class:`~aac_torch.simulation.SolverSettings`, ...), or, for the top-level keys, in :class:`Config` below. This
+module turns each signature into a dataclass (a field per argument, its type and default) and stores it in Hydra's
+ConfigStore as ``schema/<group>/<name>``. Each yaml option names its schema first in its own defaults list (Hydra's
+pattern of a schema kept in another config group), e.g. conf/plant/wmr.yaml::
 
     defaults:
       - /schema/plant/wmr@_here_
       - _self_
 
 so an unknown key (``critic.gama_c=1``, a typo in a yaml file) or a value of the wrong type (``t_final=abc``) fails
-when Hydra composes the config, with OmegaConf's message naming the key. The defaults mirror the yaml files. A key
-that takes several shapes (a number, a list or a nested list; a node with its own ``_target_``) is ``Any``: the module
-it configures checks it when it is built, and names the key if it is wrong. An option without a schema (a user's own,
-through --config-dir) composes unchecked.
+when Hydra composes the config, with OmegaConf's message naming the key, before anything is built. The yaml options
+add only what is not a default: links such as ``seed: ${seed}``, or an option's own values (conf/basis/wmr_paper.yaml).
+
+Types: an argument annotated ``float``, ``int``, ``bool``, ``str`` (or one of those ``| None``) is a typed field;
+anything else (a number or a list, a node with its own ``_target_``) is ``Any``, and the class checks it when it is
+built and names its argument (the builder adds the key). An option without a schema (a user's own, through
+--config-dir) composes unchecked. Importing ``aac_torch`` registers the schemas.
 """
 
 from __future__ import annotations
 
+import copy
+import dataclasses
+import importlib
+import inspect
 from dataclasses import dataclass, field
-from typing import Any, Dict, List, Optional
+from typing import Any, Iterable, Optional
 
 from hydra.core.config_store import ConfigStore
-from omegaconf import II, MISSING
+from omegaconf import MISSING
+
+from aac_torch.baselines import ClassicIBVS
+from aac_torch.bases import MLPBasis, PolynomialBasis, RBFBasis
+from aac_torch.divergence import Limits
+from aac_torch.learning import Actor, ConcurrentLearningEstimator, Cost, Critic
+from aac_torch.monte_carlo import BatchSpec
+from aac_torch.objective import Objective
+from aac_torch.outputs.settings import OutputSettings
+from aac_torch.plants import ImageBasedVisualServo, LinearDriftFree, PinholeCamera, WheeledMobileRobot
+from aac_torch.probing import NoProbe, PaperProbe, SinesProbe
+from aac_torch.simulation import SolverSettings
+
+_SCALARS = {"float": float, "int": int, "bool": bool, "str": str}
+_TYPES = {**_SCALARS, **{f"{name} | None": Optional[kind] for name, kind in _SCALARS.items()},
+          **{f"Optional[{name}]": Optional[kind] for name, kind in _SCALARS.items()}}
 
 
-# --- plant ----------------------------------------------------------------------------------------------------------
-
-@dataclass
-class WheeledMobileRobotConf:
-    """plant=wmr: the unicycle, theta = (a, b)."""
-
-    _target_: str = "aac_torch.plants.WheeledMobileRobot"
-    a: float = 1.5
-    b: float = 1.0
+def _field_type(annotation: Any) -> Any:
+    """The schema's type for an argument's annotation (a string under ``from __future__ import annotations``)."""
+    text = annotation if isinstance(annotation, str) else getattr(annotation, "__name__", str(annotation))
+    return _TYPES.get(text.replace("typing.", ""), Any)
 
 
-@dataclass
-class ImageBasedVisualServoConf:
-    """plant=ibvs: N image points, theta = inverse depth."""
-
-    _target_: str = "aac_torch.plants.ImageBasedVisualServo"
-    n_points: int = 4
-    inverse_depth: Any = 0.5  # one number or one per point
-    depth_model: str = "constant"
-    per_point_depth: bool = False
+def _plain(value: Any) -> Any:
+    """A default as OmegaConf holds it: tuples become lists."""
+    if isinstance(value, (tuple, list)):
+        return [_plain(item) for item in value]
+    return value
 
 
-@dataclass
-class LinearDriftFreeConf:
-    """plant=linear: xdot = theta B0 u."""
-
-    _target_: str = "aac_torch.plants.LinearDriftFree"
-    B0: List[List[float]] = field(default_factory=lambda: [[1.0, 0.0], [0.5, 1.0]])
-    theta: float = 2.0
-
-
-# --- basis ----------------------------------------------------------------------------------------------------------
-
-@dataclass
-class PolynomialBasisConf:
-    """basis=polynomial (and wmr_paper, which extends it): monomials by total degree, or explicit terms."""
-
-    _target_: str = "aac_torch.bases.PolynomialBasis"
-    degrees: Optional[List[int]] = field(default_factory=lambda: [2])
-    terms: Optional[List[Any]] = None  # "x1x2" strings or exponent lists
+def target_path(cls: type) -> str:
+    """The path of ``cls`` in its subpackage's public names: ``aac_torch.plants.WheeledMobileRobot`` rather than
+    ``aac_torch.plants.wmr.WheeledMobileRobot`` (never the top level, which is still importing when this runs)."""
+    module = cls.__module__
+    while module.count(".") > 1:
+        parent = module.rpartition(".")[0]
+        if getattr(importlib.import_module(parent), cls.__name__, None) is not cls:
+            break
+        module = parent
+    return f"{module}.{cls.__name__}"
 
 
-@dataclass
-class RBFBasisConf:
-    """basis=rbf: centred Gaussian features."""
-
-    _target_: str = "aac_torch.bases.RBFBasis"
-    layout: str = "random"
-    n_centres: int = 40
-    counts: Any = 3  # a number or a list of n; likewise low, high, width and scale
-    low: Any = -1.0
-    high: Any = 1.0
-    width: Any = 1.0
-    symmetric: bool = True
-    seed: int = II("seed")
-    scale: Any = 4.0
-    calibrate: bool = True
-
-
-@dataclass
-class MLPBasisConf:
-    """basis=mlp: the centred last hidden layer of a fixed random network."""
-
-    _target_: str = "aac_torch.bases.MLPBasis"
-    hidden: List[int] = field(default_factory=lambda: [64])
-    activation: str = "softplus"
-    seed: int = II("seed")
-    scale: Any = 3.0  # a number or a list of n
-    weight_std: float = 1.0
-    bias_std: float = 1.0
-    calibrate: bool = True
+def _arguments(cls: type) -> Iterable[tuple[str, Any, Any]]:
+    """(name, annotation, default) of every constructor argument; a dataclass field's factory is called."""
+    if dataclasses.is_dataclass(cls):
+        for item in dataclasses.fields(cls):
+            if not item.init:
+                continue
+            if item.default_factory is not dataclasses.MISSING:
+                default = item.default_factory()
+            else:
+                default = MISSING if item.default is dataclasses.MISSING else item.default
+            yield item.name, item.type, default
+        return
+    for parameter in inspect.signature(cls).parameters.values():
+        if parameter.kind in (parameter.VAR_POSITIONAL, parameter.VAR_KEYWORD):
+            continue
+        default = MISSING if parameter.default is parameter.empty else parameter.default
+        yield parameter.name, parameter.annotation, default
 
 
-# --- probing --------------------------------------------------------------------------------------------------------
-
-@dataclass
-class PaperProbeConf:
-    """probing=paper: the paper's decaying signal on every input."""
-
-    _target_: str = "aac_torch.probing.PaperProbe"
-    amplitude: float = 0.01
-    decay: float = 1.0
-
-
-@dataclass
-class SinesProbeConf:
-    """probing=sines: sums of sinusoids; each table a number, a list or a nested list (a row per input)."""
-
-    _target_: str = "aac_torch.probing.SinesProbe"
-    amplitudes: Any = 0.1
-    frequencies: Any = field(default_factory=lambda: [1.0, 2.3, 3.7])
-    phases: Any = 0.0
-    decay: float = 0.0
-    t_off: Optional[float] = None
-
-
-@dataclass
-class NoProbeConf:
-    """probing=none: no exploration signal."""
-
-    _target_: str = "aac_torch.probing.NoProbe"
+def schema(cls: type, *, injected: Iterable[str] = (), target: bool = True, name: str | None = None) -> type:
+    """The structured config of ``cls``: a dataclass named ``<cls>Conf`` with a field per constructor argument,
+    except those in ``injected`` (the builder passes them: a basis gets ``n_inputs`` from the plant), and a
+    ``_target_`` first when ``target`` (the node is built with ``hydra.utils.instantiate``)."""
+    skipped = set(injected)
+    fields: list[tuple[str, Any, Any]] = []
+    if target:
+        fields.append(("_target_", str, field(default=target_path(cls))))
+    for argument, annotation, default in _arguments(cls):
+        if argument in skipped:
+            continue
+        if dataclasses.is_dataclass(default) and not isinstance(default, type):  # a nested settings object
+            nested = schema(type(default), target=False)
+            fields.append((argument, nested, field(default_factory=nested)))
+            continue
+        default = _plain(default)
+        kind = _field_type(annotation)
+        if default is None and kind is not Any:
+            kind = Optional[kind]
+        spec = field(default_factory=lambda value=default: copy.deepcopy(value)) \
+            if isinstance(default, (list, dict)) else field(default=default)
+        fields.append((argument, kind, spec))
+    made = dataclasses.make_dataclass(name or f"{cls.__name__}Conf", fields)
+    made.__doc__ = f"The config node of :class:`{target_path(cls)}` (generated from its signature)."
+    made.__aac_class__ = cls
+    return made
 
 
-# --- estimator ------------------------------------------------------------------------------------------------------
-
-@dataclass
-class ConcurrentLearningConf:
-    """estimator=concurrent_learning: gains, history stack, derivative estimate and projection box."""
-
-    _target_: str = "aac_torch.learning.ConcurrentLearningEstimator"
-    gamma_theta: float = 0.01
-    k_cl: float = 50.0
-    sigma2: float = 0.01
-    theta_hat0: Any = 1.0  # a number for every parameter or a list of p; likewise theta_min and theta_max
-    theta_min: Any = 0.1
-    theta_max: Any = 10.0
-    projection_band: float = 0.01
-    stack_size: int = 20
-    dt_stack: float = 0.1
-    derivative: str = "central"
-    derivative_step: float = 1.0e-3
-    fe_threshold: float = 1.0e-3
-
-
-# --- solver ---------------------------------------------------------------------------------------------------------
-
-@dataclass
-class SolverConf:
-    """solver=dopri5, dopri8, rk4: a torchdiffeq method, its tolerances and options."""
-
-    method: str = "dopri5"
-    rtol: float = 1.0e-7
-    atol: float = 1.0e-9
-    # empty here: a dict merges key by key, and an adaptive method's max_num_steps must not reach rk4's options
-    options: Dict[str, Any] = field(default_factory=dict)
-    continued: bool = True
-    compile: bool = False
-
-
-# --- controller -----------------------------------------------------------------------------------------------------
+# --- the groups' options ------------------------------------------------------------------------------------------
 
 @dataclass
 class ControllerConf:
     """controller=aac: the actor's policy (no policy node), or any policy node with a _target_."""
 
-    name: str = "aac"
-    policy: Any = None
+    name: str = field(default="aac", metadata={"doc": "A label of the controller, kept in the run's recorded config."})
+    policy: Any = field(default=None, metadata={"doc": "A fixed feedback law (a node with a _target_, an "
+                                                       "aac_torch.Policy) that replaces the actor; null: the actor."})
 
 
-@dataclass
-class ClassicIBVSConf:
-    """The classic pseudo-inverse IBVS law of controller=classic_ibvs."""
-
-    _target_: str = "aac_torch.baselines.ClassicIBVS"
-    gain: float = 0.5
-    depth: str = "true"
-    inverse_depth: Any = 0.5  # one number or one per point
+ClassicIBVSConf = schema(ClassicIBVS)
 
 
 @dataclass
 class ClassicIBVSControllerConf:
     """controller=classic_ibvs: the baseline law, the learning frozen."""
 
-    name: str = "classic_ibvs"
-    policy: ClassicIBVSConf = field(default_factory=ClassicIBVSConf)
+    name: str = field(default="classic_ibvs", metadata={"doc": "A label of the controller, kept in the run's recorded config."})
+    policy: ClassicIBVSConf = field(default_factory=ClassicIBVSConf,  # type: ignore[valid-type]
+                                    metadata={"doc": "The classic IBVS law, which replaces the actor."})
 
 
-# --- batch ----------------------------------------------------------------------------------------------------------
+SCHEMAS: dict[str, dict[str, type]] = {  # group -> option -> schema; options that extend another share its schema
+    "plant": {"wmr": schema(WheeledMobileRobot), "ibvs": schema(ImageBasedVisualServo),
+              "linear": schema(LinearDriftFree)},
+    "basis": {"polynomial": schema(PolynomialBasis, injected=["n_inputs"]),
+              "rbf": schema(RBFBasis, injected=["n_inputs"]), "mlp": schema(MLPBasis, injected=["n_inputs"])},
+    "probing": {"paper": schema(PaperProbe), "sines": schema(SinesProbe), "none": schema(NoProbe)},
+    "estimator": {"concurrent_learning": schema(ConcurrentLearningEstimator, injected=["n_params"])},
+    "solver": {"torchdiffeq": schema(SolverSettings, target=False)},
+    "controller": {"aac": ControllerConf, "classic_ibvs": ClassicIBVSControllerConf},
+    "batch": {"single": schema(BatchSpec, target=False)},
+}
 
-@dataclass
-class SuccessConf:
-    """batch.success: the metric and tolerance below which a run counts as a success."""
+# --- the top-level nodes ------------------------------------------------------------------------------------------
 
-    metric: str = "final_state_error"
-    tolerance: float = 0.1
-
-
-@dataclass
-class BatchConf:
-    """batch=single (and monte_carlo, which extends it): the B runs and how they differ."""
-
-    size: int = 1
-    seed: int = II("seed")
-    nominal_first: bool = True
-    x0: str = "box"
-    spread: Any = 0.1  # a number or a list of n
-    theta: Any = None  # per-component [low, high], e.g. ${theta_range}
-    success: SuccessConf = field(default_factory=SuccessConf)
-
-
-# --- the top-level nodes --------------------------------------------------------------------------------------------
-
-@dataclass
-class CameraConf:
-    """camera: the pinhole model of image-based experiments."""
-
-    _target_: str = "aac_torch.plants.PinholeCamera"
-    focal_length: Any = 800.0  # one number or (fx, fy)
-    principal_point: List[float] = field(default_factory=lambda: [500.0, 500.0])
-    image_size: List[float] = field(default_factory=lambda: [1000.0, 1000.0])
+CameraConf = schema(PinholeCamera)
+CostConf = schema(Cost, injected=["n", "m"])
+CriticConf = schema(Critic, injected=["basis"])
+ActorConf = schema(Actor, injected=["basis", "R"])
+LimitsConf = schema(Limits, target=False)
+OutputConf = schema(OutputSettings, target=False)
+ObjectiveConf = schema(Objective, target=False)
 
 
-@dataclass
-class CostConf:
-    """cost: r = Q(xbar) + u^T R u; Q a number, a list, a nested list or a node with a _target_, R a matrix form."""
-
-    _target_: str = "aac_torch.learning.Cost"
-    Q: Any = 1.0
-    R: Any = 1.0
-
-
-@dataclass
-class CriticConf:
-    """critic: the value-function weights Wc and their least-squares gain Gamma."""
-
-    _target_: str = "aac_torch.learning.Critic"
-    gamma_c: float = 1.0
-    c1: float = 1.0
-    c2: float = 100.0
-    gamma: Optional[float] = None
-    initial_weights: Any = 0.0  # a number for every weight or a list of basis size
-    weight_bound: float = 1.0e4
-
-
-@dataclass
-class ActorConf:
-    """actor: the policy weights Wa."""
-
-    _target_: str = "aac_torch.learning.Actor"
-    gamma_a: float = 0.01
-    gamma_a2: float = 1.0
-    initial_weights: Any = 0.0
-    weight_bound: float = 1.0e4
-
-
-@dataclass
-class LimitsConf:
-    """limits: the norms beyond which a run diverges."""
-
-    state: float = 1.0e6
-    weights: float = 1.0e6
-    theta_hat: float = 1.0e6
-    error_ratio: float = 5.0
-
-
-@dataclass
-class OutputConf:
-    """output: what a run writes besides metrics.json and trajectory.npz."""
-
-    tensorboard: bool = True
-    figures: bool = True
-    progress: Any = "auto"  # true, false or auto
-    tb_every: int = 1
-    histogram_every: int = 100
-    max_samples: int = 10001
-
-
-@dataclass
-class ObjectiveConf:
-    """objective: what the app returns to a sweeper."""
-
-    metric: str = "cost"
-    reduce: str = "median"
-    penalty: float = 1.0e6
+def _key(default: Any, doc: str) -> Any:
+    """A top-level key's default and its one-line description (docs/configuration.md shows it)."""
+    return field(default=default, metadata={"doc": doc})
 
 
 @dataclass
 class Config:
-    """The primary config (conf/config.yaml). The group nodes are typed by their options' own schemas."""
+    """The primary config (conf/config.yaml): the top-level keys and their defaults, written here once. The group
+    nodes are typed by their options' own schemas."""
 
     plant: Any = MISSING
     basis: Any = MISSING
@@ -300,41 +183,38 @@ class Config:
     solver: Any = MISSING
     controller: Any = MISSING
     batch: Any = MISSING
-    seed: int = 0
-    dtype: str = "float64"
-    device: str = "cpu"
-    threads: Any = "auto"  # auto or an integer >= 0 (checked when built)
-    t_final: float = 20.0
-    dt_sample: float = 0.01
-    x0: Any = MISSING  # a list of n, or null beside x0_pixels
-    x_d: Any = MISSING
-    camera: Optional[CameraConf] = None
-    x0_pixels: Any = None
-    x_d_pixels: Any = None
-    theta_range: Any = None
-    cost: CostConf = field(default_factory=CostConf)
-    critic: CriticConf = field(default_factory=CriticConf)
-    actor: ActorConf = field(default_factory=ActorConf)
-    limits: LimitsConf = field(default_factory=LimitsConf)
-    output: OutputConf = field(default_factory=OutputConf)
-    objective: ObjectiveConf = field(default_factory=ObjectiveConf)
+    seed: int = _key(0, "The seed of the batch draws and of the random bases (their seed: ${seed}).")
+    dtype: str = _key("float64", "float64 or float32: the dtype of every tensor of the run.")
+    device: str = _key("cpu", "cpu, cuda or cuda:<index>.")
+    threads: Any = _key("auto", "torch's intra-op threads, a process setting of the CLI (the library leaves them "
+                                "alone): auto (one for a small state, torch's default for a batched state of 16k "
+                                "numbers or more), or N (0: torch's default).")
+    t_final: float = _key(20.0, "Horizon (s).")
+    dt_sample: float = _key(0.01, "Interval of the samples of trajectory.npz and TensorBoard (s).")
+    x0: Any = _key(MISSING, "Initial state, a list of n numbers; or null beside x0_pixels.")
+    x_d: Any = _key(MISSING, "Desired state, a list of n numbers; or null beside x_d_pixels.")
+    camera: Optional[CameraConf] = _key(None, "The camera model of image-based experiments: then x0_pixels and "  # type: ignore[valid-type]
+                                              "x_d_pixels may replace x0 and x_d.")
+    x0_pixels: Any = _key(None, "Initial image points, (N, 2) pixels, read through the camera.")
+    x_d_pixels: Any = _key(None, "Desired image points, (N, 2) pixels, read through the camera.")
+    theta_range: Any = _key(None, "Per-component [low, high] of the true parameters, which batch=monte_carlo "
+                                  "draws from.")
+    cost: CostConf = field(default_factory=CostConf)  # type: ignore[valid-type]
+    critic: CriticConf = field(default_factory=CriticConf)  # type: ignore[valid-type]
+    actor: ActorConf = field(default_factory=ActorConf)  # type: ignore[valid-type]
+    limits: LimitsConf = field(default_factory=LimitsConf)  # type: ignore[valid-type]
+    output: OutputConf = field(default_factory=OutputConf)  # type: ignore[valid-type]
+    objective: ObjectiveConf = field(default_factory=ObjectiveConf)  # type: ignore[valid-type]
 
 
-SCHEMAS = {  # ConfigStore group -> name -> schema; wmr_paper.yaml and monte_carlo.yaml extend an option that has one
-    "schema": {"config": Config},
-    "schema/plant": {"wmr": WheeledMobileRobotConf, "ibvs": ImageBasedVisualServoConf, "linear": LinearDriftFreeConf},
-    "schema/basis": {"polynomial": PolynomialBasisConf, "rbf": RBFBasisConf, "mlp": MLPBasisConf},
-    "schema/probing": {"paper": PaperProbeConf, "sines": SinesProbeConf, "none": NoProbeConf},
-    "schema/estimator": {"concurrent_learning": ConcurrentLearningConf},
-    "schema/solver": {"torchdiffeq": SolverConf},
-    "schema/controller": {"aac": ControllerConf, "classic_ibvs": ClassicIBVSControllerConf},
-    "schema/batch": {"single": BatchConf},
-}
+NODES = {"cost": CostConf, "critic": CriticConf, "actor": ActorConf, "camera": CameraConf, "limits": LimitsConf,
+         "output": OutputConf, "objective": ObjectiveConf}  # the top-level nodes that are not config groups
 
 
 def register() -> None:
-    """Store every schema in Hydra's ConfigStore, as ``schema/<group>/<name>``. Call before composing conf/."""
+    """Store every schema in Hydra's ConfigStore, as ``schema/<group>/<name>`` (and ``schema/config``)."""
     store = ConfigStore.instance()
-    for group, schemas in SCHEMAS.items():
-        for name, node in schemas.items():
-            store.store(group=group, name=name, node=node)
+    store.store(group="schema", name="config", node=Config)
+    for group, options in SCHEMAS.items():
+        for name, node in options.items():
+            store.store(group=f"schema/{group}", name=name, node=node)

@@ -1,34 +1,46 @@
 """The structured schemas of aac_torch/config_schema.py: every option composes with its own, and an unknown key or a
 value of the wrong type fails at composition, through the CLI as one line naming the key (exit code 2)."""
 
-from pathlib import Path
+import dataclasses
+from typing import Any, Optional, Sequence
 
 import pytest
-from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 from omegaconf.errors import ConfigKeyError, ValidationError
 
-from aac_torch.cli import CONFIG_DIR
-from aac_torch.config_schema import SCHEMAS, BatchConf, CriticConf, SolverConf
+from aac_torch import compose
+from aac_torch.config_schema import SCHEMAS, CriticConf, schema
 
 
 def composed(*overrides):
-    with initialize_config_dir(config_dir=CONFIG_DIR, version_base=None):
-        return compose(config_name="config", overrides=list(overrides))
+    return compose(*overrides)
 
 
-OPTIONS = sorted((path.parent.name, path.stem) for path in Path(CONFIG_DIR).glob("*/*.yaml"))
-# options that go with an experiment other than the default wmr_paper, whose plant keys (a, b) they lack
-NEEDS = {("plant", "ibvs"): ["experiment=ibvs_paper"], ("plant", "linear"): ["experiment=linear_optimal"],
-         ("controller", "classic_ibvs"): ["experiment=ibvs_paper"]}
+BatchConf, SolverConf = SCHEMAS["batch"]["single"], SCHEMAS["solver"]["torchdiffeq"]
 
 
-@pytest.mark.parametrize("group, option", OPTIONS, ids=[f"{group}={option}" for group, option in OPTIONS])
-def test_every_option_composes_with_its_schema(group, option):
-    cfg = composed(*NEEDS.get((group, option), []), f"{group}={option}")
-    assert OmegaConf.get_type(cfg).__name__ == "Config"
-    if f"schema/{group}" in SCHEMAS:  # experiment and hparams_search are _global_: they set the nodes of others
-        assert OmegaConf.get_type(cfg[group]) in SCHEMAS[f"schema/{group}"].values(), f"{group}/{option}.yaml"
+def test_a_schema_is_the_signature_of_its_class():
+    """Typed fields for float, int, bool, str (and their | None), Any for the rest, the signature's defaults, and no
+    field for an argument the builder injects."""
+
+    class Example:
+        """An example."""
+
+        def __init__(self, n_inputs: int, gain: float = 2.0, count: int = 3, name: str = "a", on: bool = True,
+                     rate: float | None = None, table: float | Sequence[float] = (1.0, 2.0), required: float = 0.0):
+            pass
+
+    made = schema(Example, injected=["n_inputs"])
+    fields = {item.name: item for item in dataclasses.fields(made)}
+    assert list(fields) == ["_target_", "gain", "count", "name", "on", "rate", "table", "required"]
+    assert fields["_target_"].default.endswith("Example")
+    assert (fields["gain"].type, fields["count"].type, fields["name"].type, fields["on"].type) == (float, int, str, bool)
+    assert fields["rate"].type == Optional[float] and fields["table"].type == Any
+    node = OmegaConf.structured(made)
+    assert (node.gain, node.count, node.name, node.on, node.rate, list(node.table)) == (2.0, 3, "a", True, None,
+                                                                                       [1.0, 2.0])
+    with pytest.raises(ValidationError):
+        OmegaConf.merge(node, {"count": 2.5})
 
 
 @pytest.mark.parametrize("basis", ["rbf", "mlp"])
@@ -52,7 +64,7 @@ BAD_INPUTS = [
     (["plant.a=big"], "plant.a", "could not be converted to Float"),
     (["critic.gama_c=1"], "critic.gama_c", "not in 'CriticConf'"),
     (["critic.gamma_c=fast"], "critic.gamma_c", "could not be converted to Float"),
-    (["solver.rtoll=1"], "solver.rtoll", "not in 'SolverConf'"),
+    (["solver.rtoll=1"], "solver.rtoll", "not in 'SolverSettingsConf'"),
     (["batch.size=two"], "batch.size", "could not be converted to Integer"),
     (["output.tensorboard=maybe"], "output.tensorboard", "not a valid bool"),
     (["estimator.stack_size=2.5"], "estimator.stack_size", "could not be converted to Integer"),

@@ -6,6 +6,5 @@ defaults:
 
 size: 256
 nominal_first: false
-x0: box
-spread: 0.05       # the WMR law turns its value estimate indefinite for some starts beyond about 0.1 (README)
+spread: 0.05       # the WMR law turns its value estimate indefinite for some starts beyond about 0.1 (docs/experiments.md)
 theta: ${theta_range}

@@ -1,9 +1,9 @@
 # @package _global_
 # Image-based visual servoing of four points, the paper's section V.A, with every number the paper gives.
 # Not given by the paper (the project's choices): the camera intrinsics (f = 800 px, principal point (500, 500),
-# a 1000 x 1000 image), the true inverse depth 0.5 (2 m) at the start, theta_hat(0) = 1, the horizon of 30 s, the
-# theta bounds [0.05, 2], and the estimator settings not listed below (conf/estimator/concurrent_learning.yaml).
-# The depth model is an option: plant.depth_model=rigid.
+# a 1000 x 1000 image: the camera's defaults), the true inverse depth 0.5 (2 m) at the start (the plant's default),
+# theta_hat(0) = 1, the horizon of 30 s, the theta bounds [0.05, 2], and the other estimator settings
+# (docs/configuration.md). The depth model is an option: plant.depth_model=rigid.
 defaults:
   - override /plant: ibvs
   - override /basis: polynomial    # its default degrees [2]: the full quadratic basis in the 8 errors, 36 terms
@@ -13,17 +13,10 @@ defaults:
 t_final: 30.0
 camera:
   _target_: aac_torch.plants.PinholeCamera
-  focal_length: 800.0
-  principal_point: [500.0, 500.0]
-  image_size: [1000, 1000]
 x0: null
 x_d: null
 x0_pixels: [[50, 50], [100, 50], [100, 100], [50, 100]]
 x_d_pixels: [[825, 790], [860, 825], [825, 860], [790, 825]]
-
-plant:
-  n_points: 4
-  inverse_depth: 0.5
 
 cost:
   Q: 800.0                                      # 800 I8
@@ -32,18 +25,15 @@ cost:
 critic:
   gamma_c: 2.0
   c1: 100.0
-  c2: 100.0
   initial_weights: 3.0
 
 actor:
-  gamma_a: 0.01
   gamma_a2: 10.5
   initial_weights: 3.5
 
 estimator:
   gamma_theta: 0.1
   k_cl: 100.0
-  theta_hat0: 1.0
   theta_min: 0.05
   theta_max: 2.0
 

@@ -1,5 +1,4 @@
+# No exploration signal (aac_torch.probing.NoProbe).
 defaults:
-  - /schema/probing/none@_here_   # keys and types: aac_torch/config_schema.py
+  - /schema/probing/none@_here_
   - _self_
-
-_target_: aac_torch.probing.NoProbe

@@ -3,13 +3,7 @@
 # Each table is a number, a list (one per sine, the same on every channel) or a nested list (a row per input channel);
 # they broadcast against each other. Frequencies in rad/s, phases in rad. Distinct frequencies per channel keep the
 # channels uncorrelated, which the critic regressor's excitation needs when m > 1.
+# Every key, its type and its default: docs/configuration.md (generated from the class signatures).
 defaults:
-  - /schema/probing/sines@_here_   # keys and types: aac_torch/config_schema.py
+  - /schema/probing/sines@_here_
   - _self_
-
-_target_: aac_torch.probing.SinesProbe
-amplitudes: 0.1
-frequencies: [1.0, 2.3, 3.7]
-phases: 0.0
-decay: 0.0           # 1/s; 0 = sustained
-t_off: null          # s; null = never off. Best a multiple of estimator.dt_stack (a segment boundary)

@@ -1,5 +1,6 @@
+# The adaptive Dormand-Prince 8 method, at tighter tolerances.
 defaults:
-  - /schema/solver/torchdiffeq@_here_   # keys and types: aac_torch/config_schema.py
+  - /schema/solver/torchdiffeq@_here_
   - _self_
 
 method: dopri8
@@ -7,6 +8,3 @@ rtol: 1.0e-9
 atol: 1.0e-11
 options:
   max_num_steps: 10000
-continued: true   # carry the solver across stack recordings, restart it only where the stack changed; false: every segment
-compile: false    # true: each step is one compiled graph (torch.compile; needs continued: true; compiles for
-                  # seconds on its first run, then a paper run is several times faster: README "Speed")
