@@ -12,38 +12,31 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import os
-import re
 import signal
-import statistics
 import sys
 import threading
 import traceback
+from importlib.resources import files
 from pathlib import Path
 from typing import Any
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
 from hydra.core.override_parser.overrides_parser import OverridesParser
-from hydra.errors import CompactHydraException, MissingConfigException, OverrideParseException
+from hydra.errors import CompactHydraException
 from hydra.types import RunMode
 from omegaconf import DictConfig
-from omegaconf.errors import OmegaConfBaseException
-from tqdm import tqdm
 
-from aac_torch.config_schema import register as register_schemas
-from aac_torch.errors import ConfigError
-from aac_torch.experiment import run
-from aac_torch.run_dir import register as register_run_dir_resolver
+import aac_torch as aac
+from aac_torch.compose import CONFIG_MODULE, composition_error
+from aac_torch.experiment import build_settings
 from aac_torch.outputs.records import write_metrics
+from aac_torch.torch_settings import set_threads
 
 log = logging.getLogger("aac_torch")
-CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
-register_run_dir_resolver()
-register_schemas()  # the yaml files name them in their defaults lists: importing CONFIG_DIR to compose gets them
 EXIT_CODES = {"ok": 0, "diverged": 3, "interrupted": 130}
-REDUCTIONS = {"median": statistics.median, "mean": statistics.fmean, "min": min, "max": max}
+_JOBS_STARTED: list[bool] = []  # a ValueError before the first job is Hydra's, composing the overrides
 
 
 def _summary(metrics: dict, output_dir: Path) -> str:
@@ -78,53 +71,10 @@ def _interrupt_on_sigterm() -> None:
         signal.signal(signal.SIGTERM, handler)
 
 
-def _progress_enabled(setting) -> bool:
-    if isinstance(setting, str) and setting == "auto":
-        return sys.stderr.isatty()
-    return bool(setting)
-
-
 def _overrides(task_overrides) -> dict[str, Any]:
     """The run's command-line overrides as key -> value, typed as Hydra parses them (seed=1 is the int 1)."""
     parsed = OverridesParser.create().parse_overrides([str(item) for item in task_overrides])
     return {override.get_key_element(): override.value() for override in parsed}
-
-
-def _objective_settings(cfg: DictConfig) -> tuple[str, Any, float]:
-    """(metric, reduction, penalty) of the ``objective`` node."""
-    node = cfg.get("objective") or {}
-    metric, reduce, penalty = node.get("metric", "cost"), node.get("reduce", "median"), node.get("penalty", 1.0e6)
-    if not isinstance(metric, str):
-        raise ConfigError("objective.metric", "the name of a numeric key of metrics.json, e.g. cost", metric)
-    if reduce not in REDUCTIONS:
-        raise ConfigError("objective.reduce", f"one of {list(REDUCTIONS)}", reduce)
-    if not isinstance(penalty, (int, float)) or isinstance(penalty, bool) or not math.isfinite(penalty):
-        raise ConfigError("objective.penalty", "a finite number (optuna's sweeper rejects NaN)", penalty)
-    return metric, REDUCTIONS[reduce], float(penalty)
-
-
-def _penalty(cfg: DictConfig) -> float:
-    try:
-        return _objective_settings(cfg)[2]
-    except ConfigError:
-        return math.nan
-
-
-def _objective(cfg: DictConfig, metrics: dict) -> float:
-    """The configured metric, reduced over the batch; the penalty for a run that is not ok or a missing or
-    non-finite value."""
-    metric, reduce, penalty = _objective_settings(cfg)
-    if metrics["status"] != "ok":
-        return penalty
-    value = metrics.get(metric)
-    numbers = value if isinstance(value, list) else [value]
-    if metric not in metrics or not numbers or not all(
-            item is None or (isinstance(item, (int, float)) and not isinstance(item, bool)) for item in numbers):
-        raise ConfigError("objective.metric", "a numeric key of metrics.json, e.g. cost or final_state_error", metric)
-    if any(item is None for item in numbers):
-        return penalty
-    result = float(reduce(numbers))
-    return result if math.isfinite(result) else penalty
 
 
 def _record_failure(output_dir: Path, message: str, trace: str | None = None) -> None:
@@ -142,38 +92,32 @@ def _record_failure(output_dir: Path, message: str, trace: str | None = None) ->
     write_metrics(path, metrics)
 
 
-def _composition_error(error: CompactHydraException) -> str:
-    """Hydra's report of a config that did not compose, on one line that starts with the key."""
-    if isinstance(error, OverrideParseException):
-        return f"{error.override}: {str(error).splitlines()[0]}"
-    if isinstance(error, MissingConfigException) and error.missing_cfg_file and error.options is not None:
-        group = error.missing_cfg_file.rpartition("/")[0] or error.missing_cfg_file
-        return f"{group}: Could not find '{error.missing_cfg_file}' (options: {', '.join(error.options)})"
-    cause = error.__cause__ or error.__context__  # a yaml that does not fit its schema comes as the context
-    if isinstance(cause, OmegaConfBaseException) and cause.full_key:
-        where = re.match(r"In '([^']+)'", str(error))  # the yaml file that brought the key, if it was one
-        reason = str(cause).splitlines()[0]  # the lines below repeat the key and name the schema's class
-        return f"{cause.full_key}: {reason}" + (f" (in {where.group(1)}.yaml)" if where else "")
-    return " ".join(line.strip() for line in str(error).splitlines() if line.strip())
+def _penalty(cfg: DictConfig) -> float:
+    try:
+        return build_settings(aac.Objective, cfg, "objective").penalty
+    except aac.ConfigError:
+        return float("nan")
 
 
-@hydra.main(version_base=None, config_path=CONFIG_DIR, config_name="config")
+@hydra.main(version_base=None, config_path=f"pkg://{CONFIG_MODULE}", config_name="config")
 def _app(cfg: DictConfig) -> float:
     """Run one experiment. Returns the objective (by default the median cost J over the batch) for a sweeper; a job
     that fails or diverges returns ``objective.penalty`` and, in a sweep, lets the others go on."""
+    _JOBS_STARTED.append(True)
     hydra_config = HydraConfig.get()
     output_dir = Path(hydra_config.runtime.output_dir)
     in_sweep = hydra_config.mode == RunMode.MULTIRUN
     _interrupt_on_sigterm()
-    progress = tqdm(total=float(cfg.t_final), unit="s", desc="simulated", leave=False,
-                    disable=not _progress_enabled(cfg.output.progress),
-                    bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} s [{elapsed}<{remaining}]")
     try:
-        _objective_settings(cfg)  # a bad objective node fails before the run, not after it
-        metrics, _ = run(cfg, output_dir, progress=progress, overrides=_overrides(hydra_config.overrides.task))
-        objective = _objective(cfg, metrics)
-    except ConfigError as error:
-        progress.close()
+        objective = build_settings(aac.Objective, cfg, "objective")  # a bad node fails before the run, not after
+        experiment = aac.build(cfg)
+        set_threads(cfg.threads, experiment.state_numbers)  # a process setting: the CLI's, not the library's
+        result = aac.run(experiment, output_dir, hparams=_overrides(hydra_config.overrides.task))
+        try:
+            value = objective.value(result.metrics)
+        except aac.ConfigError as error:
+            raise error.within("objective") from None
+    except aac.ConfigError as error:
         if not in_sweep:
             print(f"aac-run: config error: {error}", file=sys.stderr)
             sys.exit(2)
@@ -181,14 +125,13 @@ def _app(cfg: DictConfig) -> float:
         _record_failure(output_dir, f"config error: {error}")
         return _penalty(cfg)
     except Exception as error:  # noqa: BLE001 - a bug in one job of a sweep must not stop the others
-        progress.close()
         if not in_sweep:
             raise
         message = f"{type(error).__name__}: {error}".strip().splitlines()[0]
         log.error("job failed: %s (traceback in %s)", message, output_dir / "error.txt")
         _record_failure(output_dir, message, traceback.format_exc())
         return _penalty(cfg)
-    progress.close()
+    metrics = result.metrics
     text = _summary(metrics, output_dir)
     if in_sweep:
         log.info(text)
@@ -199,11 +142,58 @@ def _app(cfg: DictConfig) -> float:
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # as the Python docs advise
     if metrics["status"] != "ok" and not in_sweep:
         sys.exit(EXIT_CODES[metrics["status"]])
-    return objective
+    return value
+
+
+def _config_dirs(arguments: list[str]) -> list[Path]:
+    """The folders given with --config-dir / -cd (as ``-cd X`` or ``--config-dir=X``)."""
+    found = []
+    for index, argument in enumerate(arguments):
+        if argument in ("--config-dir", "-cd") and index + 1 < len(arguments):
+            found.append(Path(arguments[index + 1]))
+        elif argument.startswith("--config-dir="):
+            found.append(Path(argument.partition("=")[2]))
+    return found
+
+
+def _groups(folders: list[Any]) -> dict[str, list[str]]:
+    """group -> options of the config folders (packaged ones first), from their yaml files."""
+    groups: dict[str, set[str]] = {}
+    for folder in folders:
+        if not folder.is_dir():
+            continue
+        for group in folder.iterdir():
+            if group.is_dir() and not group.name.startswith(("_", ".")):
+                options = {item.name[:-5] for item in group.iterdir() if item.name.endswith(".yaml")}
+                if options:
+                    groups.setdefault(group.name, set()).update(options)
+    return {group: sorted(options) for group, options in sorted(groups.items())}
+
+
+def help_text(arguments: list[str]) -> str:
+    """``aac-run --help``: the config groups a user picks from (the packaged ones and those of --config-dir)."""
+    groups = _groups([files(CONFIG_MODULE), *_config_dirs(arguments)])
+    width = max(map(len, groups))
+    lines = ["aac-run: continuous-time adaptive actor-critic experiments (aac_torch).", "",
+             "Usage: aac-run [group=option ...] [key=value ...]       one run, in runs/<date>/<time>/",
+             "       aac-run -m key=a,b,c [group=x,y ...]            a sweep, in runs/multirun/<date_time>/", "",
+             "Config groups (group=option):"]
+    lines += [f"  {group:<{width}}  {', '.join(options)}" for group, options in groups.items()]
+    lines += ["", "Launchers and sweepers: hydra/launcher=joblib | submitit_local | submitit_slurm, "
+              "hydra/sweeper=optuna (with aac_torch[sweeps])",
+              "Every key and its default: docs/configuration.md. The composed config: aac-run --cfg job [overrides]",
+              "Your own options: aac-run --config-dir DIR (DIR/<group>/<name>.yaml). Hydra's flags: aac-run "
+              "--hydra-help",
+              "Exit codes: 0 ok, 2 config error, 3 diverged, 130 interrupted."]
+    return "\n".join(lines)
 
 
 def main() -> None:
     """``aac-run``: the Hydra app, with a config that does not compose reported like any config error."""
+    arguments = sys.argv[1:]
+    if "--help" in arguments or "-h" in arguments:
+        print(help_text(arguments))
+        return
     if os.environ.get("HYDRA_FULL_ERROR") == "1":  # the debug switch: Hydra's own report and traceback
         _app()
         return
@@ -211,7 +201,12 @@ def main() -> None:
     try:
         _app()
     except CompactHydraException as error:
-        print(f"aac-run: config error: {_composition_error(error)}", file=sys.stderr)
+        print(f"aac-run: config error: {composition_error(error)}", file=sys.stderr)
+        sys.exit(2)
+    except ValueError as error:  # e.g. experiment=null, where ~experiment removes a group
+        if _JOBS_STARTED:
+            raise
+        print(f"aac-run: config error: overrides: {str(error).splitlines()[0]}", file=sys.stderr)
         sys.exit(2)
     finally:
         del os.environ["HYDRA_FULL_ERROR"]

@@ -1,14 +1,14 @@
-"""From a composed config to the objects of one experiment, and the run itself: build -> simulate -> write.
+"""From a composed config to the objects of one experiment: :func:`build` -> :class:`Experiment`.
 
-Knows the config layout but not Hydra's runtime: `cli.py` hands it a config and an output folder.
+Knows the config layout but neither Hydra's runtime nor files: :func:`aac_torch.run` runs what it builds. The config
+keys are known here only: each module raises on its own argument names, and :func:`build_node` adds the key.
 """
 
 from __future__ import annotations
 
-import logging
-from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any, Mapping
+import math
+from dataclasses import dataclass, field, fields
+from typing import Any
 
 import torch
 from hydra.errors import InstantiationException
@@ -18,31 +18,65 @@ from omegaconf import DictConfig, OmegaConf
 from aac_torch.closed_loop import ClosedLoop
 from aac_torch.divergence import Limits
 from aac_torch.errors import ConfigError
-from aac_torch.metrics import run_metrics
 from aac_torch.monte_carlo import BatchSpec
-from aac_torch.outputs.figures import write_figures
-from aac_torch.outputs.records import write_metrics, write_trajectory
-from aac_torch.outputs.tensorboard import TensorBoardLogger
+from aac_torch.outputs.settings import OutputSettings
 from aac_torch.plants.camera import PinholeCamera
-from aac_torch.simulation import SimulationResult, SolverSettings, simulate
-
-log = logging.getLogger(__name__)
+from aac_torch.simulation import SolverSettings
+from aac_torch.torch_settings import default_dtype
 
 DTYPES = {"float64": torch.float64, "float32": torch.float32}
-DEFAULT_THREADS = torch.get_num_threads()  # torch's own choice, before any run changes it
-AUTO_THREADS_STATE = 16384  # threads: auto uses all of torch's threads for a batched state of at least this many numbers
 
 
 @dataclass
 class Experiment:
+    """Everything :func:`aac_torch.run` needs for one experiment: the closed loop, where its B runs start, the
+    horizon, the solver and the settings of the outputs. :func:`build` makes one from a composed config; one made by
+    hand takes every setting's default from its class.
+
+    Parameters
+    ----------
+    system : ClosedLoop
+        Plant, basis, cost, critic, actor, estimator and probe as one continuous-time system.
+    x0 : torch.Tensor
+        Initial states, (B, n).
+    t_final : float
+        Horizon (s).
+    dt_sample : float
+        Interval of the samples (s).
+    solver, limits, batch, output
+        The settings of the integration, of divergence, of the batch's draws and success, and of the run folder.
+    camera : PinholeCamera or None
+        The camera of an image-based experiment (pixels in the metrics and figures).
+    dtype : torch.dtype
+        The default dtype while the experiment is built and run (torch's own is restored after).
+    config : DictConfig or None
+        The composed config it was built from, written beside its outputs.
+    """
+
     system: ClosedLoop
-    x0: torch.Tensor  # (B, n)
+    x0: torch.Tensor
     t_final: float
     dt_sample: float
-    solver: SolverSettings
-    camera: PinholeCamera | None = None
-    limits: Limits = Limits()
+    solver: SolverSettings = field(default_factory=SolverSettings)
+    limits: Limits = field(default_factory=Limits)
     batch: BatchSpec = field(default_factory=BatchSpec)
+    output: OutputSettings = field(default_factory=OutputSettings)
+    camera: PinholeCamera | None = None
+    dtype: torch.dtype = torch.float64
+    config: DictConfig | None = None
+
+    def __post_init__(self):
+        if isinstance(self.t_final, bool) or not isinstance(self.t_final, (int, float)) \
+                or not 0 < self.t_final < math.inf:
+            raise ConfigError("t_final", "a positive, finite horizon in seconds", self.t_final)
+        if isinstance(self.dt_sample, bool) or not isinstance(self.dt_sample, (int, float)) \
+                or not 0 < self.dt_sample <= self.t_final:
+            raise ConfigError("dt_sample", f"a sampling interval in (0, t_final = {self.t_final}]", self.dt_sample)
+
+    @property
+    def state_numbers(self) -> int:
+        """How many numbers the batched ODE state holds (what torch's thread count should scale with)."""
+        return self.x0.shape[0] * self.system.state_size
 
 
 def build_node(cfg: DictConfig, key: str, **kwargs: Any) -> Any:
@@ -56,14 +90,19 @@ def build_node(cfg: DictConfig, key: str, **kwargs: Any) -> Any:
     except InstantiationException as error:
         cause = error.__cause__
         if isinstance(cause, ConfigError):
-            raise cause from None
+            # on the module's own argument, so on key.<argument>; but an argument injected here that the node does
+            # not hold comes from elsewhere and keeps its name (the critic's basis is the node ``basis``; the cost's
+            # Q, built from cost.Q, is the node's own)
+            argument = cause.key.split(".", 1)[0]
+            injected = argument in kwargs and argument not in node
+            raise (cause if injected else cause.within(key)) from None
         if isinstance(cause, TypeError):  # an unknown or missing argument of the target
             raise ConfigError(key, f"arguments accepted by {node._target_}", str(cause).split(": ", 1)[-1]) from None
         raise ConfigError(key, "an importable _target_ and valid arguments", str(error).splitlines()[0]) from None
 
 
 def _container(value: Any) -> Any:
-    return OmegaConf.to_container(value) if OmegaConf.is_config(value) else value
+    return OmegaConf.to_container(value, resolve=True) if OmegaConf.is_config(value) else value
 
 
 def _state(cfg: DictConfig, key: str, size: int, camera: PinholeCamera | None) -> torch.Tensor:
@@ -88,13 +127,18 @@ def _state(cfg: DictConfig, key: str, size: int, camera: PinholeCamera | None) -
     return camera.features_from_pixels(points)
 
 
-def _batch(node: DictConfig) -> BatchSpec:
-    """The ``batch`` node as a :class:`BatchSpec` (which checks its values)."""
-    success = node.get("success") or {}
-    return BatchSpec(size=node.get("size", 1), seed=node.get("seed", 0), nominal_first=node.get("nominal_first", True),
-                     x0=node.get("x0", "box"), spread=_container(node.get("spread", 0.1)),
-                     theta=_container(node.get("theta")), success_metric=success.get("metric", "final_state_error"),
-                     success_tolerance=success.get("tolerance", 0.1))
+def build_settings(cls: type, cfg: DictConfig, key: str) -> Any:
+    """The settings object of the node at ``key`` (a dataclass such as SolverSettings), its errors on that key."""
+    values = _container(OmegaConf.select(cfg, key)) or {}
+    if not isinstance(values, dict):
+        raise ConfigError(key, f"a config node of {cls.__name__}'s keys", values)
+    try:
+        return cls(**values)
+    except ConfigError as error:
+        raise error.within(key) from None
+    except TypeError as error:  # an unknown key of a node without a schema (a user's own option)
+        known = [item.name for item in fields(cls)]
+        raise ConfigError(key, f"keys among {known}", str(error).split(": ", 1)[-1]) from None
 
 
 def _integer(cfg: DictConfig, key: str, minimum: int | None = None) -> int:
@@ -116,16 +160,6 @@ def _vector(cfg: DictConfig, key: str, size: int) -> torch.Tensor:
     return vector
 
 
-def _limits(cfg: DictConfig) -> Limits:
-    known = Limits.__dataclass_fields__
-    for key, value in cfg.limits.items():
-        if key not in known:
-            raise ConfigError(f"limits.{key}", f"a key among {list(known)}", key)
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"limits.{key}", "a number", value)
-    return Limits(**{key: float(value) for key, value in cfg.limits.items()})
-
-
 def _device(cfg: DictConfig) -> torch.device:
     try:
         device = torch.device(cfg.device)
@@ -139,28 +173,42 @@ def _device(cfg: DictConfig) -> torch.device:
     return device
 
 
-def _set_threads(cfg: DictConfig, state_size: int) -> None:
-    """torch's intra-op threads: ``threads`` if a number (0: torch's default), or ``auto``: one thread for a state of
-    fewer than AUTO_THREADS_STATE numbers, where the ops are too small for threads to pay (the WMR paper run: 1.29 s
-    with one, 1.37 s with two on 2 idle cores), and all of torch's for a large batch (the 1024-run WMR batch, 55k
-    numbers: 12.7 -> 10.5 s; the 256-run IBVS batch, 353k: 21.3 -> 15.6 s)."""
-    threads = cfg.get("threads")
-    if threads == "auto":
-        threads = 1 if state_size < AUTO_THREADS_STATE else 0
-    elif isinstance(threads, bool) or not isinstance(threads, int) or threads < 0:
-        raise ConfigError("threads", "auto or an integer >= 0", threads)
-    torch.set_num_threads(threads or DEFAULT_THREADS)
+def _check_in_the_loop(system: ClosedLoop, x0: torch.Tensor) -> None:
+    """The probe and the policy evaluated once at t = 0, so that what they can check only against the plant (its
+    inputs, its kind) fails here, on their config keys, and not in the first step of the run."""
+    t = x0.new_zeros(())
+    try:
+        system.probe(t, 1, system.plant.m)
+    except ConfigError as error:
+        raise error.within("probing") from None
+    if system.policy is None:
+        return
+    try:
+        system.policy(t, x0, x0 - system.x_desired, system.plant.initial_hidden(x0), system.plant)
+    except ConfigError as error:
+        raise error.within("controller.policy") from None
+    except TypeError as error:  # e.g. a baseline for another kind of plant
+        raise ConfigError("controller.policy", "a policy for this plant", str(error)) from None
 
 
 def build(cfg: DictConfig) -> Experiment:
-    """Every object of one run, from the composed config."""
+    """Every object of one experiment, from a composed config (:func:`aac_torch.compose`).
+
+    Leaves torch's global state as it found it: the default dtype is ``cfg.dtype`` only while building, every random
+    draw uses a generator of its own (seeded from ``seed`` and ``batch.seed``), and the thread count is the CLI's.
+    A value that cannot be used raises a :class:`ConfigError` on its config key.
+    """
     if cfg.dtype not in DTYPES:
         raise ConfigError("dtype", f"one of {list(DTYPES)}", cfg.dtype)
-    torch.set_default_dtype(DTYPES[cfg.dtype])
-    torch.manual_seed(_integer(cfg, "seed"))
-    batch = _batch(cfg.batch)
-    device = _device(cfg)
+    dtype = DTYPES[cfg.dtype]
+    with default_dtype(dtype):
+        return _build(cfg, dtype)
 
+
+def _build(cfg: DictConfig, dtype: torch.dtype) -> Experiment:
+    _integer(cfg, "seed")
+    batch = build_settings(BatchSpec, cfg, "batch")
+    device = _device(cfg)
     plant = build_node(cfg, "plant")
     basis = build_node(cfg, "basis", n_inputs=plant.n)
     # Q(xbar) from a user's node: a class (e.g. an nn.Module) is built with its keys, a function is bound to them
@@ -180,45 +228,15 @@ def build(cfg: DictConfig) -> Experiment:
     camera = build_node(cfg, "camera") if cfg.get("camera") is not None else None
     x0 = _state(cfg, "x0", plant.n, camera)
     x_d = _state(cfg, "x_d", plant.n, camera)
-    solver = SolverSettings(method=cfg.solver.method, rtol=float(cfg.solver.rtol), atol=float(cfg.solver.atol),
-                            options=OmegaConf.to_container(cfg.solver.options) if cfg.solver.options else {},
-                            continued=cfg.solver.get("continued", True), compile=cfg.solver.get("compile", False))
     system = ClosedLoop(plant, basis, cost, critic, actor, estimator, probe, x_d, policy=policy)
-    _set_threads(cfg, batch.size * system.state_size)
-    batch_x0, batch_theta = batch.draw(x0, plant.theta_true)
+    _check_in_the_loop(system, x0[None])
+    try:  # the spread and the theta ranges meet the plant's sizes here
+        batch_x0, batch_theta = batch.draw(x0, plant.theta_true)
+    except ConfigError as error:
+        raise error.within("batch") from None
     if batch_theta is not None:
         plant.set_theta_true(batch_theta)
-    return Experiment(system=system.to(device), x0=batch_x0.to(device), t_final=float(cfg.t_final),
-                      dt_sample=float(cfg.dt_sample), solver=solver, camera=camera,
-                      limits=_limits(cfg), batch=batch)
-
-
-def run(cfg: DictConfig, output_dir: Path, progress: Any = None,
-        overrides: Mapping[str, Any] | None = None) -> tuple[dict, SimulationResult]:
-    """Build, simulate while logging to TensorBoard, then write metrics.json, trajectory.npz and figures/.
-    ``overrides`` (key -> value: the run's command-line overrides) go with the final metrics to TensorBoard HParams."""
-    experiment = build(cfg)
-    output_dir.mkdir(parents=True, exist_ok=True)
-    callbacks = []
-    tensorboard = None
-    if cfg.output.tensorboard:
-        tensorboard = TensorBoardLogger(output_dir / "tb", every=_integer(cfg, "output.tb_every", minimum=1),
-                                        histogram_every=_integer(cfg, "output.histogram_every", minimum=1))
-        tensorboard.add_config(OmegaConf.to_yaml(cfg, resolve=True))
-        callbacks.append(tensorboard)
-    try:
-        result = simulate(experiment.system, experiment.x0, experiment.t_final, experiment.dt_sample,
-                          experiment.solver, callbacks=callbacks, progress=progress, limits=experiment.limits,
-                          max_samples=_integer(cfg, "output.max_samples", minimum=3))
-        metrics = run_metrics(result, experiment.system, experiment.camera, experiment.batch)
-        write_metrics(output_dir / "metrics.json", metrics)
-        if tensorboard is not None:
-            tensorboard.add_hparams(overrides or {}, metrics)
-    finally:
-        if tensorboard is not None:
-            tensorboard.close()
-    if result.samples:
-        write_trajectory(output_dir / "trajectory.npz", result.samples)
-        if cfg.output.figures:
-            write_figures(output_dir / "figures", result.samples, experiment.system, experiment.camera)
-    return metrics, result
+    return Experiment(system=system.to(device), x0=batch_x0.to(device), t_final=cfg.t_final,
+                      dt_sample=cfg.dt_sample, solver=build_settings(SolverSettings, cfg, "solver"),
+                      limits=build_settings(Limits, cfg, "limits"), batch=batch,
+                      output=build_settings(OutputSettings, cfg, "output"), camera=camera, dtype=dtype, config=cfg)

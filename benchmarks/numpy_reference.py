@@ -142,18 +142,22 @@ def problem_from_experiment(experiment) -> Problem:
 
 def compose(overrides=()):
     """The framework's composed Hydra config for these overrides."""
-    from hydra import compose as hydra_compose, initialize_config_dir
-    from aac_torch.cli import CONFIG_DIR
+    import aac_torch as aac
 
-    with initialize_config_dir(config_dir=CONFIG_DIR, version_base=None):
-        return hydra_compose(config_name="config", overrides=list(overrides))
+    return aac.compose(*overrides)
 
 
 def problem_from_overrides(overrides=()) -> tuple[Problem, object]:
     """(Problem, the framework's Experiment) from Hydra overrides, e.g. ["experiment=ibvs_paper", "batch.size=8"]."""
     from aac_torch.experiment import build
+    from aac_torch.torch_settings import set_threads
+    import torch
 
-    experiment = build(compose(overrides))
+    cfg = compose(overrides)
+    experiment = build(cfg)
+    # as aac-run sets them: the run's threads, and its dtype for the framework's simulate() called directly here
+    set_threads(cfg.threads, experiment.state_numbers)
+    torch.set_default_dtype(experiment.dtype)
     return problem_from_experiment(experiment), experiment
 
 

@@ -21,12 +21,9 @@ import torch
 
 
 def compose(overrides):
-    from hydra import compose as hydra_compose, initialize_config_dir
+    import aac_torch as aac
 
-    from aac_torch.cli import CONFIG_DIR
-
-    with initialize_config_dir(config_dir=CONFIG_DIR, version_base=None):
-        return hydra_compose(config_name="config", overrides=list(overrides))
+    return aac.compose(*overrides)
 
 
 def synthetic_state(system, x0: torch.Tensor) -> tuple:
@@ -54,7 +51,12 @@ def measure(experiment_name: str, calls: int, overrides: list[str]) -> dict:
     from aac_torch.closed_loop import State
     from aac_torch.simulation import sample, stacked
 
-    e = build(compose([f"experiment={experiment_name}", *overrides]))
+    from aac_torch.torch_settings import set_threads
+
+    cfg = compose([f"experiment={experiment_name}", *overrides])
+    e = build(cfg)
+    set_threads(cfg.threads, e.state_numbers)  # as aac-run sets them
+    torch.set_default_dtype(e.dtype)
     system = e.system
     state = synthetic_state(system, e.x0)
     t = torch.tensor(2.53, dtype=e.x0.dtype)

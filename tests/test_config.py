@@ -4,16 +4,14 @@ import math
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 
-from aac_torch.cli import CONFIG_DIR
+from aac_torch import compose
 from aac_torch.errors import ConfigError
 from aac_torch.experiment import build
 
 
 def composed(*overrides):
-    with initialize_config_dir(config_dir=CONFIG_DIR, version_base=None):
-        return compose(config_name="config", overrides=list(overrides))
+    return compose(*overrides)
 
 
 def test_default_config_is_the_paper_wmr_experiment():

@@ -5,9 +5,8 @@ import dataclasses
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 
-from aac_torch.cli import CONFIG_DIR
+from aac_torch import compose
 from aac_torch.experiment import build
 from aac_torch.integration import ContinuedSolver, SegmentSolver
 from aac_torch.simulation import SolverSettings, simulate
@@ -97,8 +96,7 @@ def test_a_compiled_run_is_the_eager_run_to_rounding(overrides):
 
 
 def composed(*overrides):
-    with initialize_config_dir(config_dir=CONFIG_DIR, version_base=None):
-        return compose(config_name="config", overrides=list(overrides))
+    return compose(*overrides)
 
 
 def final_state(experiment, **solver):

@@ -6,10 +6,9 @@ import numpy as np
 import pytest
 import scipy.linalg
 import torch
-from hydra import compose, initialize_config_dir
 
 from aac_torch.bases import PolynomialBasis
-from aac_torch.cli import CONFIG_DIR
+from aac_torch import compose
 from aac_torch.errors import ConfigError
 from aac_torch.experiment import build
 from aac_torch.metrics import optimal_critic_weights
@@ -25,8 +24,7 @@ def riccati(b0, theta, q, r):
 
 
 def composed(*overrides):
-    with initialize_config_dir(config_dir=CONFIG_DIR, version_base=None):
-        return compose(config_name="config", overrides=["experiment=linear_optimal", *overrides])
+    return compose("experiment=linear_optimal", *overrides)
 
 
 @pytest.mark.parametrize("b0, theta, q, r", [
@@ -61,9 +59,9 @@ def test_gain_regressor_and_derivative():
     assert drift.abs().max() == 0
 
 
-@pytest.mark.parametrize("kwargs, key", [({"B0": [1.0, 2.0]}, "plant.B0"), ({"B0": "eye"}, "plant.B0"),
-                                         ({"theta": 0.0}, "plant.theta")])
-def test_bad_plant_config_names_the_key(kwargs, key):
+@pytest.mark.parametrize("kwargs, key", [({"B0": [1.0, 2.0]}, "B0"), ({"B0": "eye"}, "B0"),
+                                         ({"theta": 0.0}, "theta")])
+def test_bad_plant_arguments_name_the_argument(kwargs, key):
     with pytest.raises(ConfigError, match=f"^{key}: expected"):
         LinearDriftFree(**kwargs)
 

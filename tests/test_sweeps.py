@@ -17,6 +17,7 @@ from tensorboard.plugins.hparams import plugin_data_pb2
 
 from aac_torch import cli, summarize
 from aac_torch.errors import ConfigError
+from aac_torch.objective import Objective
 from aac_torch.outputs.tensorboard import TensorBoardLogger
 
 BROKEN_PLANT = '''
@@ -138,26 +139,29 @@ def test_a_folder_that_is_not_a_sweep_is_a_one_line_error(tmp_path, sweep, capsy
 # ---------------------------------------------------------------- the objective and the hparams
 
 
-def _cfg(**objective) -> OmegaConf:
-    return OmegaConf.create({"objective": {"metric": "cost", "reduce": "median", "penalty": 1e6, **objective}})
-
-
 def test_the_objective_reduces_the_metric_over_the_batch_and_penalizes_failures():
     metrics = {"status": "ok", "cost": [3.0, 1.0, 8.0], "final_state_error": [0.1, 0.3, 0.2], "nfe": 7}
-    assert cli._objective(_cfg(), metrics) == 3.0
-    assert cli._objective(_cfg(reduce="mean"), metrics) == 4.0
-    assert cli._objective(_cfg(metric="final_state_error", reduce="max"), metrics) == 0.3
-    assert cli._objective(_cfg(metric="nfe"), metrics) == 7
-    assert cli._objective(_cfg(), {**metrics, "status": "diverged"}) == 1e6
-    assert cli._objective(_cfg(penalty=50), {**metrics, "cost": [math.nan]}) == 50  # optuna rejects NaN
-    with pytest.raises(ConfigError, match="objective.metric: expected a numeric key"):
-        cli._objective(_cfg(metric="theta_hat"), {**metrics, "theta_hat": [[1.0, 2.0]]})
-    with pytest.raises(ConfigError, match="objective.metric"):
-        cli._objective(_cfg(metric="costs"), metrics)
-    with pytest.raises(ConfigError, match="objective.reduce: expected one of"):
-        cli._objective_settings(_cfg(reduce="sum"))
-    with pytest.raises(ConfigError, match="objective.penalty: expected a finite number"):
-        cli._objective_settings(_cfg(penalty=".nan"))
+    assert Objective().value(metrics) == 3.0
+    assert Objective(reduce="mean").value(metrics) == 4.0
+    assert Objective(metric="final_state_error", reduce="max").value(metrics) == 0.3
+    assert Objective(metric="nfe").value(metrics) == 7
+    assert Objective().value({**metrics, "status": "diverged"}) == 1e6
+    assert Objective(penalty=50).value({**metrics, "cost": [math.nan]}) == 50  # optuna rejects NaN
+    with pytest.raises(ConfigError, match="^metric: expected a numeric key"):
+        Objective(metric="theta_hat").value({**metrics, "theta_hat": [[1.0, 2.0]]})
+    with pytest.raises(ConfigError, match="^metric"):
+        Objective(metric="costs").value(metrics)
+    with pytest.raises(ConfigError, match="^reduce: expected one of"):
+        Objective(reduce="sum")
+    with pytest.raises(ConfigError, match="^penalty: expected a finite number"):
+        Objective(penalty=math.nan)
+
+
+@pytest.mark.parametrize("override, key", [("objective.reduce=sum", "objective.reduce"),
+                                           ("objective.metric=costs", "objective.metric")])
+def test_a_bad_objective_is_a_config_error_on_its_key(aac_run, override, key):
+    line = aac_run(override, "t_final=0.1", "output.figures=false", "output.tensorboard=false").config_error_line()
+    assert line.startswith(f"aac-run: config error: {key}: expected"), line
 
 
 def test_overrides_become_typed_hparams():

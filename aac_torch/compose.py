@@ -1,0 +1,69 @@
+"""The packaged Hydra configs composed from Python, as ``aac-run`` composes them from the command line."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Iterable
+
+from hydra import compose as hydra_compose
+from hydra import initialize_config_module
+from hydra.errors import CompactHydraException, MissingConfigException, OverrideParseException
+from omegaconf import DictConfig
+from omegaconf.errors import OmegaConfBaseException
+
+from aac_torch.errors import ConfigError
+
+CONFIG_MODULE = "aac_torch.conf"  # the repository's conf/, mapped into the package at build time (pyproject.toml)
+
+
+class CompositionError(ConfigError):
+    """A config that Hydra could not compose; the message is Hydra's reason, on one line after the key."""
+
+    def __init__(self, key: str, reason: str):
+        ValueError.__init__(self, f"{key}: {reason}")
+        self.key, self.expected, self.got = key, reason, None
+
+
+def composition_error(error: CompactHydraException) -> CompositionError:
+    """Hydra's report of a config that did not compose, as a ConfigError on the key it names."""
+    if isinstance(error, OverrideParseException):
+        return CompositionError(error.override, str(error).splitlines()[0])
+    if isinstance(error, MissingConfigException) and error.missing_cfg_file and error.options is not None:
+        group = error.missing_cfg_file.rpartition("/")[0] or error.missing_cfg_file
+        options = ", ".join(error.options)
+        return CompositionError(group, f"Could not find '{error.missing_cfg_file}' (options: {options})")
+    cause = error.__cause__ or error.__context__  # a yaml that does not fit its schema comes as the context
+    if isinstance(cause, OmegaConfBaseException) and cause.full_key:
+        where = re.match(r"In '([^']+)'", str(error))  # the yaml file that brought the key, if it was one
+        reason = str(cause).splitlines()[0]  # the lines below repeat the key and name the schema's class
+        return CompositionError(cause.full_key, reason + (f" (in {where.group(1)}.yaml)" if where else ""))
+    return CompositionError("config", " ".join(line.strip() for line in str(error).splitlines() if line.strip()))
+
+
+def compose(*overrides: str, config_dirs: Iterable[str | Path] = ()) -> DictConfig:
+    """The config of ``aac-run <overrides>``: conf/config.yaml with its groups and the overrides applied.
+
+    Parameters
+    ----------
+    *overrides : str
+        Command-line overrides, e.g. ``"experiment=ibvs_paper"``, ``"critic.gamma_c=5"``, ``"+plant.mass=3"``.
+    config_dirs : iterable of str or Path
+        Folders of the user's own options, searched before the packaged ones (``aac-run --config-dir``).
+
+    Raises
+    ------
+    CompositionError
+        A ConfigError, on a config that does not compose: an unknown key, a value of the wrong type, a missing option.
+    """
+    search = [f"file://{Path(folder).resolve()}" for folder in config_dirs]
+    arguments = list(overrides) + ([f"hydra.searchpath=[{','.join(search)}]"] if search else [])
+    try:
+        with initialize_config_module(config_module=CONFIG_MODULE, version_base=None):
+            return hydra_compose(config_name="config", overrides=arguments)
+    except CompactHydraException as error:
+        raise composition_error(error) from None
+    except ValueError as error:  # e.g. experiment=null (~experiment removes a group)
+        if isinstance(error, ConfigError):
+            raise
+        raise CompositionError("overrides", str(error).splitlines()[0]) from None

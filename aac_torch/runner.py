@@ -1,0 +1,146 @@
+"""Running an :class:`~aac_torch.experiment.Experiment`: simulate, then (only when asked) write its run folder.
+
+A run folder is the contract of docs/cli.md: ``metrics.json``, ``trajectory.npz``, ``tb/`` (TensorBoard events),
+``figures/*.png`` and ``.hydra/config.yaml``. :func:`load_run` reads one back.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+
+from aac_torch.experiment import Experiment
+from aac_torch.metrics import run_metrics
+from aac_torch.outputs.records import read_trajectory, write_metrics, write_trajectory
+from aac_torch.simulation import SimulationResult, simulate
+from aac_torch.torch_settings import default_dtype
+
+
+@dataclass
+class Result:
+    """What a run gives back.
+
+    Attributes
+    ----------
+    metrics : dict
+        The final figures and status, as metrics.json holds them.
+    trajectory : dict of numpy.ndarray
+        The sampled signals, as trajectory.npz holds them: ``t`` (T,) and the others batch first, (B, T, ...).
+    config : DictConfig or None
+        The composed config of the run (None for an experiment built by hand and not written).
+    output_dir : Path or None
+        The run folder, where one was written or read.
+    simulation : SimulationResult or None
+        The samples and final state as tensors (None for a run read back by :func:`load_run`).
+    """
+
+    metrics: dict[str, Any]
+    trajectory: dict[str, np.ndarray]
+    config: DictConfig | None = None
+    output_dir: Path | None = None
+    simulation: SimulationResult | None = None
+
+
+def _progress_bar(setting: Any, t_final: float) -> Any:
+    from tqdm import tqdm  # noqa: PLC0415 - only a run that shows one pays for the import
+
+    show = sys.stderr.isatty() if setting == "auto" else bool(setting)
+    return tqdm(total=float(t_final), unit="s", desc="simulated", leave=False, disable=not show,
+                bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} s [{elapsed}<{remaining}]")
+
+
+def run(experiment: Experiment, output_dir: str | Path | None = None, *, progress: Any = None,
+        hparams: Mapping[str, Any] | None = None) -> Result:
+    """Simulate ``experiment`` and return its :class:`Result`; with ``output_dir``, also write the run folder.
+
+    Parameters
+    ----------
+    experiment : Experiment
+        What :func:`aac_torch.build` made (or one assembled by hand).
+    output_dir : str or Path, optional
+        The run folder to write (created if need be): TensorBoard events while the run goes (``output.tensorboard``),
+        then metrics.json, trajectory.npz, figures (``output.figures``) and, for a run built from a config that
+        Hydra has not recorded there, ``.hydra/config.yaml``. None writes nothing.
+    progress : bool, "auto" or a tqdm-like object, optional
+        A progress bar over simulated time; None takes ``output.progress``.
+    hparams : mapping, optional
+        Key -> value pairs shown beside the final metrics in TensorBoard's HParams tab (the CLI gives its overrides).
+
+    Torch's thread count, default dtype and global random state are as they were when it returns.
+    """
+    with default_dtype(experiment.dtype):
+        return _run(experiment, None if output_dir is None else Path(output_dir), progress, hparams or {})
+
+
+def _run(experiment: Experiment, output_dir: Path | None, progress: Any, hparams: Mapping[str, Any]) -> Result:
+    settings = experiment.output
+    bar = progress if hasattr(progress, "update") else _progress_bar(
+        settings.progress if progress is None else progress, experiment.t_final)
+    callbacks, tensorboard = [], None
+    if output_dir is not None:
+        output_dir.mkdir(parents=True, exist_ok=True)
+        if settings.tensorboard:
+            from aac_torch.outputs.tensorboard import TensorBoardLogger  # noqa: PLC0415 - TensorBoard imports slowly
+
+            tensorboard = TensorBoardLogger(output_dir / "tb", every=settings.tb_every,
+                                            histogram_every=settings.histogram_every)
+            if experiment.config is not None:
+                tensorboard.add_config(OmegaConf.to_yaml(experiment.config, resolve=True))
+            callbacks.append(tensorboard)
+    try:
+        result = simulate(experiment.system, experiment.x0, experiment.t_final, experiment.dt_sample,
+                          experiment.solver, callbacks=callbacks, progress=bar, limits=experiment.limits,
+                          max_samples=settings.max_samples)
+        metrics = run_metrics(result, experiment.system, experiment.camera, experiment.batch)
+        if output_dir is not None:
+            write_metrics(output_dir / "metrics.json", metrics)
+        if tensorboard is not None:
+            tensorboard.add_hparams(hparams, metrics)
+    finally:
+        if bar is not progress:
+            bar.close()
+        if tensorboard is not None:
+            tensorboard.close()
+    trajectory = {key: value.detach().cpu().numpy() for key, value in result.samples.items()}
+    if output_dir is not None:
+        _write_outputs(experiment, result, output_dir)
+    return Result(metrics=metrics, trajectory=trajectory, config=experiment.config, output_dir=output_dir,
+                  simulation=result)
+
+
+def _write_outputs(experiment: Experiment, result: SimulationResult, output_dir: Path) -> None:
+    recorded = output_dir / ".hydra" / "config.yaml"
+    if experiment.config is not None and not recorded.exists():  # aac-run's Hydra has written it already
+        recorded.parent.mkdir(exist_ok=True)
+        OmegaConf.save(experiment.config, recorded)
+    if result.samples:
+        write_trajectory(output_dir / "trajectory.npz", result.samples)
+        if experiment.output.figures:
+            from aac_torch.outputs.figures import write_figures  # noqa: PLC0415 - matplotlib imports slowly
+
+            write_figures(output_dir / "figures", result.samples, experiment.system, experiment.camera)
+
+
+def load_run(path: str | Path) -> Result:
+    """A finished run folder (of ``aac-run`` or of :func:`run` with an ``output_dir``) as a :class:`Result`.
+
+    Raises
+    ------
+    FileNotFoundError
+        Where ``path`` holds no metrics.json.
+    """
+    folder = Path(path)
+    metrics_file = folder / "metrics.json"
+    if not metrics_file.is_file():
+        raise FileNotFoundError(f"{folder}: not a run folder (no metrics.json)")
+    metrics = json.loads(metrics_file.read_text())
+    trajectory_file, config_file = folder / "trajectory.npz", folder / ".hydra" / "config.yaml"
+    trajectory = read_trajectory(trajectory_file) if trajectory_file.is_file() else {}
+    config = OmegaConf.load(config_file) if config_file.is_file() else None
+    return Result(metrics=metrics, trajectory=trajectory, config=config, output_dir=folder)
