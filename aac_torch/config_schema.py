@@ -122,11 +122,14 @@ def schema(cls: type, *, injected: Iterable[str] = (), target: bool = True, name
 
 # --- the groups' options ------------------------------------------------------------------------------------------
 
+_LABEL = "A label of the controller, kept in the run's recorded config."
+
+
 @dataclass
 class ControllerConf:
     """controller=aac: the actor's policy (no policy node), or any policy node with a _target_."""
 
-    name: str = field(default="aac", metadata={"doc": "A label of the controller, kept in the run's recorded config."})
+    name: str = field(default="aac", metadata={"doc": _LABEL})
     policy: Any = field(default=None, metadata={"doc": "A fixed feedback law (a node with a _target_, an "
                                                        "aac_torch.Policy) that replaces the actor; null: the actor."})
 
@@ -138,7 +141,7 @@ ClassicIBVSConf = schema(ClassicIBVS)
 class ClassicIBVSControllerConf:
     """controller=classic_ibvs: the baseline law, the learning frozen."""
 
-    name: str = field(default="classic_ibvs", metadata={"doc": "A label of the controller, kept in the run's recorded config."})
+    name: str = field(default="classic_ibvs", metadata={"doc": _LABEL})
     policy: ClassicIBVSConf = field(default_factory=ClassicIBVSConf,  # type: ignore[valid-type]
                                     metadata={"doc": "The classic IBVS law, which replaces the actor."})
 
@@ -193,8 +196,8 @@ class Config:
     dt_sample: float = _key(0.01, "Interval of the samples of trajectory.npz and TensorBoard (s).")
     x0: Any = _key(MISSING, "Initial state, a list of n numbers; or null beside x0_pixels.")
     x_d: Any = _key(MISSING, "Desired state, a list of n numbers; or null beside x_d_pixels.")
-    camera: Optional[CameraConf] = _key(None, "The camera model of image-based experiments: then x0_pixels and "  # type: ignore[valid-type]
-                                              "x_d_pixels may replace x0 and x_d.")
+    camera: Optional[CameraConf] = _key(  # type: ignore[valid-type]
+        None, "The camera model of image-based experiments: then x0_pixels and x_d_pixels may replace x0 and x_d.")
     x0_pixels: Any = _key(None, "Initial image points, (N, 2) pixels, read through the camera.")
     x_d_pixels: Any = _key(None, "Desired image points, (N, 2) pixels, read through the camera.")
     theta_range: Any = _key(None, "Per-component [low, high] of the true parameters, which batch=monte_carlo "

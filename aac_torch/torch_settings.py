@@ -11,7 +11,7 @@ import torch
 from aac_torch.errors import ConfigError
 
 DEFAULT_THREADS = torch.get_num_threads()  # torch's own choice, before anything changes it
-AUTO_THREADS_STATE = 16384  # threads: auto uses all of torch's threads for a batched state of at least this many numbers
+AUTO_THREADS_STATE = 16384  # threads: auto uses all of torch's threads for a batched state of this many numbers
 
 
 @contextmanager
