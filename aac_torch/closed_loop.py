@@ -12,7 +12,7 @@ from aac_torch.learning.actor import Actor
 from aac_torch.learning.cost import QuadraticCost
 from aac_torch.learning.critic import Critic
 from aac_torch.learning.estimator import ConcurrentLearningEstimator
-from aac_torch.learning.history_stack import HistoryStack
+from aac_torch.learning.history_stack import HistoryStack, StackRows
 from aac_torch.plants.base import DriftFreePlant
 from aac_torch.probing import Probe
 
@@ -56,7 +56,8 @@ class Policy(nn.Module):
 
 
 class ClosedLoop(nn.Module):
-    """dx/dt of State. The history stack is discrete state held beside it, changed only between solver calls.
+    """dx/dt of State (:meth:`rates`). The history stack is discrete state held by the run beside it (simulation.py's
+    :class:`~aac_torch.simulation.RunState`), changed only between solver calls and passed to :meth:`rates`.
 
     With a ``policy`` the loop runs that baseline instead of the actor, and the critic, actor and estimator laws are
     frozen, so a baseline is measured on the same plant, cost, probing and outputs.
@@ -70,9 +71,6 @@ class ClosedLoop(nn.Module):
         self.critic, self.actor, self.estimator, self.probe = critic, actor, estimator, probe
         self.policy = policy
         self.register_buffer("x_desired", x_desired)
-        self.stack: HistoryStack | None = None
-        self.active: torch.Tensor | None = None  # (B,) runs still integrated; a diverged run is frozen
-        self.nfe = 0
 
     @property
     def state_size(self) -> int:
@@ -81,10 +79,8 @@ class ClosedLoop(nn.Module):
         return self.plant.n + 2 * n_features + n_features ** 2 + self.plant.p + 1 + self.plant.hidden_dim
 
     def initial_state(self, x0: torch.Tensor) -> State:
+        """The ODE state at t = 0 of runs starting at x0 (B, n)."""
         batch = x0.shape[0]
-        self.stack = self.estimator.new_stack(batch, self.plant.n)
-        self.active = torch.ones(batch, dtype=torch.bool, device=x0.device)
-        self.nfe = 0
         wc, gamma = self.critic.initial_state(batch)
         return State(x0, wc, self.actor.initial_state(batch), gamma, self.estimator.initial_state(batch),
                      x0.new_zeros(batch), self.plant.initial_hidden(x0))
@@ -106,17 +102,13 @@ class ClosedLoop(nn.Module):
                        value=self.critic.value(wc, phi), delta=delta, w=w, phi_gain=phi_gain, regressor=regressor,
                        value_gradient=value_gradient)
 
-    def forward(self, t: torch.Tensor, state: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, ...]:
-        if not torch.compiler.is_compiling():  # a compiled solver step counts its evaluations itself
-            self.nfe += 1
-        rates = self.rates(t, State(*state))
-        # the shortcut reads a tensor's value, which a compiled graph (solver.compile) cannot branch on
-        if self.active is None or (not torch.compiler.is_compiling() and self.active.all()):
-            return rates
-        return tuple(torch.where(self.active.view(-1, *[1] * (r.ndim - 1)), r, 0.0) for r in rates)
+    def new_stack(self, batch_size: int) -> HistoryStack:
+        """An empty history stack for B runs: the run's discrete state, which :meth:`rates` reads."""
+        return self.estimator.new_stack(batch_size, self.plant.n)
 
-    def rates(self, t: torch.Tensor, state: State) -> tuple[torch.Tensor, ...]:
-        """d/dt of every State entry, for every run."""
+    def rates(self, t: torch.Tensor, state: State, stack: HistoryStack | StackRows) -> tuple[torch.Tensor, ...]:
+        """d/dt of every State entry, for every row: a pure function of the time, the state and the history stack
+        (its sums for these rows), which changes only between solver calls."""
         s = self.signals(t, state)
         hidden_rate = self.plant.hidden_derivative(t, state.x, s.u, state.hidden)
         if self.policy is not None:
@@ -124,7 +116,7 @@ class ClosedLoop(nn.Module):
             return (s.xdot, *frozen, self.cost(s.xbar, s.u), hidden_rate)
         wc_rate, gamma_rate = self.critic.rates(state.Wc, state.Gamma, s.w, s.delta)
         wa_rate = self.actor.rate(state.Wa, state.Wc, s.phi_gain, s.w, s.delta)
-        theta_rate = self.estimator.rate(state.theta_hat, s.regressor, s.u_hat, s.value_gradient, self.stack)
+        theta_rate = self.estimator.rate(state.theta_hat, s.regressor, s.u_hat, s.value_gradient, stack)
         return s.xdot, wc_rate, wa_rate, gamma_rate, theta_rate, self.cost(s.xbar, s.u), hidden_rate
 
     def candidate(self, t: torch.Tensor, states: State) -> tuple[torch.Tensor, torch.Tensor]:

@@ -26,7 +26,8 @@ from torchdiffeq import odeint
 from torchdiffeq._impl.interp import _interp_fit
 from torchdiffeq._impl.misc import _check_inputs, _compute_error_ratio, _flat_to_shape
 from torchdiffeq._impl.odeint import SOLVERS as TORCHDIFFEQ_SOLVERS
-from torchdiffeq._impl.rk_common import RKAdaptiveStepsizeODESolver
+
+from aac_torch.stepper import ADAPTIVE_METHODS, AdaptiveStepper, SolverStalled
 
 # torchdiffeq's private API used here (pinned in pyproject.toml): _check_inputs (tuple state -> flat tensor, the norm,
 # the perturb wrapper), the solver classes with their tableaus and settings, _before_integrate (the initial step),
@@ -36,27 +37,48 @@ States = tuple[torch.Tensor, ...]  # every part of the state at T times, stacked
 
 
 def is_adaptive(method: str) -> bool:
-    return issubclass(TORCHDIFFEQ_SOLVERS[method], RKAdaptiveStepsizeODESolver)
+    return method in ADAPTIVE_METHODS
 
 
 class SegmentSolver:
-    """``odeint`` from the last state reached to the times asked for: one solver start per :meth:`advance`."""
+    """``odeint`` from the last state reached to the times asked for: one solver start per :meth:`advance`.
+
+    A stall is :class:`SolverStalled` here too, also under ``python -O`` (which strips torchdiffeq's assertions):
+    with ``max_num_steps`` in the options, an advance that evaluates the right-hand side more often than that many
+    steps of the method could stops."""
 
     def __init__(self, func: Callable, t0: float, y0: tuple[torch.Tensor, ...], method: str, rtol: float, atol: float,
                  options: dict[str, Any]):
         self.func, self.method, self.rtol, self.atol, self.options = func, method, rtol, atol, options
+        steps = options.get("max_num_steps")
+        stages = len(TORCHDIFFEQ_SOLVERS[method].tableau.alpha) + 1 if is_adaptive(method) else 4
+        self.max_evaluations = None if steps is None else (int(steps) + 2) * stages
         self.restart(t0, y0)
 
-    def restart(self, t: float, y: tuple[torch.Tensor, ...]) -> None:
-        """Go on from state y at time t (the right-hand side may have changed)."""
+    def restart(self, t: float, y: tuple[torch.Tensor, ...], runs: torch.Tensor | None = None) -> None:
+        """Go on from state y at time t (the right-hand side may have changed; every run restarts)."""
         self.t, self.y = t, tuple(y)
 
     def advance(self, times: Sequence[float]) -> States:
         """The states at increasing ``times`` after the current time, each part (T, ...); the last becomes the
         current state."""
         grid = torch.as_tensor([self.t, *times], dtype=torch.float64, device=self.y[0].device)
-        solution = odeint(self.func, self.y, grid.to(self.y[0].dtype), method=self.method, rtol=self.rtol,
-                          atol=self.atol, options=dict(self.options))
+        evaluations = 0
+
+        def counted(t, y):
+            nonlocal evaluations
+            evaluations += 1
+            if self.max_evaluations is not None and evaluations > self.max_evaluations:
+                raise SolverStalled(f"max_num_steps exceeded ({self.options['max_num_steps']})")
+            return self.func(t, y)
+
+        try:
+            solution = odeint(counted, self.y, grid.to(self.y[0].dtype), method=self.method, rtol=self.rtol,
+                              atol=self.atol, options=dict(self.options))
+        except AssertionError as error:  # torchdiffeq's own checks, where assertions run
+            if not any(text in str(error) for text in ("underflow in dt", "max_num_steps")):
+                raise
+            raise SolverStalled(str(error)) from None
         states = tuple(part[1:] for part in solution)
         self.restart(float(times[-1]), tuple(part[-1] for part in states))
         return states
@@ -140,8 +162,9 @@ class ContinuedSolver:
     def _flat(self, y: tuple[torch.Tensor, ...]) -> torch.Tensor:
         return torch.cat([part.reshape(-1) for part in y])
 
-    def restart(self, t: float, y: tuple[torch.Tensor, ...]) -> None:
-        """Go on from state y at time t with a fresh evaluation of the right-hand side and the current step size."""
+    def restart(self, t: float, y: tuple[torch.Tensor, ...], runs: torch.Tensor | None = None) -> None:
+        """Go on from state y at time t with a fresh evaluation of the right-hand side and the current step size
+        (every run: the step is shared)."""
         flat = self._flat(y)
         self.t1 = torch.as_tensor(t, dtype=self.solver.dtype, device=flat.device)
         self.span = (float(t), float(t))
@@ -161,7 +184,8 @@ class ContinuedSolver:
                 out.append(self._dense(pending[:covered]))
                 pending = pending[covered:]
             if pending:
-                assert steps < self.solver.max_num_steps, f"max_num_steps exceeded ({self.solver.max_num_steps})"
+                if steps >= self.solver.max_num_steps:
+                    raise SolverStalled(f"max_num_steps exceeded ({int(self.solver.max_num_steps)})")
                 self._step()
                 steps += 1
         flat = out[0] if len(out) == 1 else torch.cat(out)
@@ -182,8 +206,10 @@ class ContinuedSolver:
         t0, y0 = self.t1, self.y1
         dt, y1, f1, rows, next_dt, flags = self._attempt(t0, self.dt, y0, self.f1)
         accepted, forward, finite, h = flags.tolist()  # the one synchronisation of a step
-        assert forward, f"underflow in dt {h}"
-        assert finite, "non-finite values in state `y`"
+        if not forward:
+            raise SolverStalled(f"underflow in dt {h}")
+        if not finite:
+            raise SolverStalled("non-finite values in the state")
         if self._counter is not None:
             self._counter.nfe += len(self._stages)
         if accepted:
@@ -222,3 +248,48 @@ class ContinuedSolver:
         next_dt = (dt * factor).clamp(s.min_step, s.max_step)
         flags = torch.stack([accepted, t1 > t0, torch.isfinite(y0).all()]).to(dt.dtype)
         return dt, y1, k[-1], rows, next_dt, torch.cat([flags, dt[None]])
+
+
+class PerRunSolver:
+    """The project's :class:`~aac_torch.stepper.AdaptiveStepper` over a tuple state: every run has its own time and
+    step, carried across segments; :meth:`restart` restarts only the runs it is given.
+
+    ``func(t, state, runs)`` evaluates the rows of the runs ``runs`` (R,): times (R,) and the parts of their
+    states, (R, ...) each. ``active`` (B,) is the run's mask of runs still integrated (changed in place by the caller):
+    a frozen run is never evaluated."""
+
+    OPTIONS = ("max_num_steps", "first_step", "min_step", "max_step", "safety", "ifactor", "dfactor")
+
+    def __init__(self, func: Callable, t0: float, y0: tuple[torch.Tensor, ...], method: str, rtol: float, atol: float,
+                 options: dict[str, Any], active: torch.Tensor):
+        unsupported = sorted(set(options) - set(self.OPTIONS))
+        if unsupported:
+            raise ValueError(f"solver options {unsupported} need solver.continued: false")
+        self.batch = y0[0].shape[0]
+        self.shapes = [part.shape[1:] for part in y0]
+        self.sizes = [int(torch.Size(shape).numel()) for shape in self.shapes]
+        self.active = active
+        self.stepper = AdaptiveStepper(lambda t, y, runs: self._flat(func(t, self._parts(y), runs)), t0,
+                                       self._flat(y0), self.sizes, method, rtol, atol, **options)
+
+    def _flat(self, parts: Sequence[torch.Tensor]) -> torch.Tensor:
+        return torch.cat([part.reshape(part.shape[0], -1) for part in parts], dim=1)
+
+    def _parts(self, flat: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        lead = flat.shape[:-1]
+        return tuple(part.reshape(*lead, *shape) for part, shape in zip(flat.split(self.sizes, dim=-1), self.shapes))
+
+    @property
+    def accepted(self) -> torch.Tensor:
+        """Accepted steps per run, (B,)."""
+        return self.stepper.accepted
+
+    def restart(self, t: float, y: tuple[torch.Tensor, ...], runs: torch.Tensor | None = None) -> None:
+        """Runs ``runs`` (a (B,) mask, or None: every active run) go on from their states in ``y`` (B, ...) at t."""
+        mask = self.active if runs is None else runs & self.active
+        index = mask.nonzero().flatten()
+        self.stepper.restart(t, self._flat(y)[index], index)
+
+    def advance(self, times: Sequence[float]) -> States:
+        """The states at increasing ``times``, each part (T, B, ...); a frozen run holds its state."""
+        return self._parts(self.stepper.advance(times, self.active))

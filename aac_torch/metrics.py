@@ -87,7 +87,8 @@ def run_metrics(result: SimulationResult, system: ClosedLoop, camera: PinholeCam
     """status, t_final, wall_time_s, nfe, and per run: final_state_error, error_ratio (norm of xbar at t_final over
     its norm at 0), theta_hat, theta_true, theta_error, actor_critic_gap, cost, lambda_min, fe_time (the first sample
     at which finite excitation held, or null), stack_replacements, optimal_critic_weights (W*) and critic_error
-    (see :func:`optimal_critic_weights`; both null where W* is unknown); with a camera also :func:`image_metrics`;
+    (see :func:`optimal_critic_weights`; both null where W* is unknown), accepted_steps (each run's accepted solver
+    steps, null where the runs share one step); with a camera also :func:`image_metrics`;
     and the batch's ``summary`` (:func:`batch_summary`)."""
     metrics: dict[str, Any] = {"status": result.status, "message": result.message, "t_final": result.t_final,
                                "wall_time_s": result.wall_time_s, "nfe": result.nfe,
@@ -110,7 +111,8 @@ def run_metrics(result: SimulationResult, system: ClosedLoop, camera: PinholeCam
         "cost": _per_run(final["J"]),
         "lambda_min": _per_run(final["lambda_min"]),
         "fe_time": [float(samples["t"][i]) if i >= 0 else None for i in first.tolist()],
-        "stack_replacements": _per_run(system.stack.replacements),
+        "stack_replacements": _per_run(result.stack.replacements),
+        "accepted_steps": result.accepted_steps,
     })
     optimal = optimal_critic_weights(system)  # critic_error: norm(Wc(T) - W*) / norm(W*), null where W* is unknown
     metrics["optimal_critic_weights"] = None if optimal is None else _per_run(optimal.expand_as(final["Wc"]))

@@ -10,14 +10,16 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Any, Callable, Mapping, NamedTuple
+from typing import Any, Callable, Iterator, Mapping, NamedTuple
 
 import numpy as np
 import torch
 from aac_torch.closed_loop import ClosedLoop, State
 from aac_torch.divergence import Limits
 from aac_torch.errors import ConfigError
-from aac_torch.integration import ContinuedSolver, SegmentSolver, compiled, is_adaptive
+from aac_torch.integration import ContinuedSolver, PerRunSolver, SegmentSolver, compiled, is_adaptive
+from aac_torch.learning.history_stack import HistoryStack
+from aac_torch.stepper import SolverStalled
 from aac_torch.sample_store import Samples, SampleStore
 
 SOLVERS = ("dopri5", "dopri8", "bosh3", "fehlberg2", "adaptive_heun", "rk4", "midpoint", "euler", "explicit_adams",
@@ -53,6 +55,10 @@ class SolverSettings:
     compile : bool
         Whether each step is one compiled graph (torch.compile; needs an adaptive method and continued: true). It
         compiles for seconds on its first run, then a paper run is several times faster.
+    per_run : bool
+        Whether each run of a batch keeps its own time and step size (the project's stepper: a run that turns stiff
+        costs its own steps); false shares one step across the batch (torchdiffeq's norm over the whole batch). With
+        ``compile`` the step is shared.
     """
 
     method: str = "dopri5"
@@ -61,6 +67,7 @@ class SolverSettings:
     options: Mapping[str, Any] = field(default_factory=dict)
     continued: bool = True  # an adaptive solver is carried across recordings, restarted only where the stack changed
     compile: bool = False  # each step of the continued solver one compiled graph (integration.compiled)
+    per_run: bool = True  # each run of a batch its own step size (the project's stepper); false: one shared step
 
     def __post_init__(self):
         if self.method not in SOLVERS:
@@ -73,6 +80,8 @@ class SolverSettings:
                               (self.options or {}).get("step_size"))
         if not isinstance(self.continued, bool):
             raise ConfigError("continued", "true or false", self.continued)
+        if not isinstance(self.per_run, bool):
+            raise ConfigError("per_run", "true or false", self.per_run)
         if not isinstance(self.compile, bool):
             raise ConfigError("compile", "true or false", self.compile)
         if self.compile and not self.carried:
@@ -84,11 +93,74 @@ class SolverSettings:
         """Whether one solver is carried across the segments (:class:`ContinuedSolver`)."""
         return self.continued and is_adaptive(self.method)
 
-    def solver_for(self, system: ClosedLoop, t0: float, state: State) -> ContinuedSolver | SegmentSolver:
+    def solver_for(self, system: ClosedLoop, run: RunState, t0: float,
+                   state: State) -> PerRunSolver | ContinuedSolver | SegmentSolver:
+        """The integrator of ``system`` for ``run``: per-run steps for an adaptive method carried across segments
+        (eager), the shared-step carried solver for ``compile``, ``odeint`` per segment otherwise."""
         options = dict(self.options or {})
+        if self.carried and self.per_run and not self.compile:
+            return PerRunSolver(_RowRates(system, run), t0, tuple(state), self.method, self.rtol, self.atol, options,
+                                run.active)
         if self.carried:
-            return ContinuedSolver(system, t0, tuple(state), self.method, self.rtol, self.atol, options, self.compile)
-        return SegmentSolver(system, t0, tuple(state), self.method, self.rtol, self.atol, options)
+            return ContinuedSolver(_BatchRates(system, run), t0, tuple(state), self.method, self.rtol, self.atol,
+                                   options, self.compile)
+        return SegmentSolver(_BatchRates(system, run), t0, tuple(state), self.method, self.rtol, self.atol, options)
+
+
+@dataclass
+class RunState:
+    """What a simulation changes besides the ODE state, held by the run and passed explicitly: the history stack,
+    the mask of runs still integrated (a diverged run is frozen) and the count of right-hand-side evaluations."""
+
+    stack: HistoryStack
+    active: torch.Tensor  # (B,) bool
+    nfe: int = 0
+
+    @classmethod
+    def start(cls, system: ClosedLoop, batch_size: int, device: torch.device) -> RunState:
+        return cls(system.new_stack(batch_size), torch.ones(batch_size, dtype=torch.bool, device=device))
+
+
+class _RowRates:
+    """The closed loop's rates on the rows of some runs, ``(t (R,), state (R, ...), runs (R,))``, for the per-run
+    solver: per-run parameters (the stack's sums, the plant's true theta) follow the rows."""
+
+    def __init__(self, system: ClosedLoop, run: RunState):
+        self.system, self.run = system, run
+
+    def __call__(self, t: torch.Tensor, parts: tuple[torch.Tensor, ...], runs: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        self.run.nfe += 1
+        state = State(*parts)
+        if len(runs) == len(self.run.active):  # every run: no gathering
+            return self.system.rates(t, state, self.run.stack)
+        with self.system.plant.for_runs(runs):
+            return self.system.rates(t, state, self.run.stack.rows(runs))
+
+
+class _BatchRates:
+    """The closed loop's rates on the whole batch ``(t, state)``, zero for frozen runs: the shared-step solvers'
+    right-hand side. Its ``nfe`` is the run's count (a compiled step adds its stages to it)."""
+
+    def __init__(self, system: ClosedLoop, run: RunState):
+        self.system, self.run = system, run
+
+    @property
+    def nfe(self) -> int:
+        return self.run.nfe
+
+    @nfe.setter
+    def nfe(self, value: int) -> None:
+        self.run.nfe = value
+
+    def __call__(self, t: torch.Tensor, parts: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, ...]:
+        compiling = torch.compiler.is_compiling()  # a compiled graph counts and masks without Python branches
+        if not compiling:
+            self.run.nfe += 1
+        rates = self.system.rates(t, State(*parts), self.run.stack)
+        active = self.run.active
+        if not compiling and bool(active.all()):
+            return rates
+        return tuple(torch.where(active.view(-1, *[1] * (r.ndim - 1)), r, 0.0) for r in rates)
 
 
 @dataclass
@@ -102,15 +174,12 @@ class SimulationResult:
     message: str = ""
     run_status: list[str] = field(default_factory=list)  # per run: "ok", "diverged" or "interrupted"
     divergence: list[dict] = field(default_factory=list)  # per diverged run: run, time, quantities
+    stack: HistoryStack | None = None  # the history stack at the end
+    accepted_steps: list[int] | None = None  # per run, where each run has its own steps (the per-run solver)
 
 
 class _NothingLeft(Exception):
     """Every run of the batch has diverged."""
-
-
-def _grid(start: float, stop: float, step: float) -> np.ndarray:
-    count = int(math.floor((stop - start) / step + 1e-9))
-    return np.round(start + step * np.arange(count + 1), _TIME_DECIMALS)
 
 
 def stacked(states: list[State]) -> State:
@@ -118,13 +187,11 @@ def stacked(states: list[State]) -> State:
     return State(*(torch.stack(parts) for parts in zip(*states)))
 
 
-def sample(system: ClosedLoop, times: torch.Tensor, states: State,
-           lambda_min: torch.Tensor | None = None) -> Samples:
+def sample(system: ClosedLoop, times: torch.Tensor, states: State, lambda_min: torch.Tensor) -> Samples:
     """The logged signals at sampling times: (B, S, ...) each, and "t" (S,).
 
     ``states`` holds the S instants stacked along a leading axis (S, B, ...) (its Gamma may be None: no signal reads
-    it), ``lambda_min`` (B, S) the stack's
-    lambda_min at each (None: the stack's current one at all of them). One evaluation of the laws for all S times: the
+    it), ``lambda_min`` (B, S) the history stack's lambda_min at each (or (B, 1) for all of them). One evaluation of the laws for all S times: the
     runs' states are laid out run-major in B * S rows (row b * S + s is run b at times[s], the layout of
     ``DriftFreePlant.theta_rows``), each row with its own time.
     """
@@ -134,8 +201,7 @@ def sample(system: ClosedLoop, times: torch.Tensor, states: State,
     batch = states.x.shape[1]
     rows = State(*(None if part is None else part.transpose(0, 1).reshape(batch * steps, *part.shape[2:])
                    for part in states))
-    if lambda_min is None:
-        lambda_min = system.stack.lambda_min[:, None].expand(batch, steps)
+    lambda_min = lambda_min.expand(batch, steps)
     s = system.signals(times.repeat(batch), rows)
     values = {"x": rows.x, "xbar": s.xbar, "u": s.u, "u_hat": s.u_hat, "probe": s.u - s.u_hat,  # as applied
               "Wc": rows.Wc, "Wa": rows.Wa, "theta_hat": rows.theta_hat, "value": s.value, "bellman_error": s.delta,
@@ -173,21 +239,31 @@ class _Segment:
     stencil_index: torch.Tensor | None  # positions of the stencil times in ``request``, where b is a recording time
 
 
-def _segments(boundaries: np.ndarray, recording_times: np.ndarray, sample_times: np.ndarray,
-              offsets: np.ndarray) -> list[_Segment]:
-    segments = []
-    for a, b in zip(boundaries[:-1], boundaries[1:]):
-        recording = bool(np.isin(b, recording_times))
+def _grid_between(a: float, b: float, step: float) -> np.ndarray:
+    """The times k * step (rounded like :func:`_grid`) in (a, b]: a few index computations, whatever the horizon."""
+    first, last = max(int(math.floor(a / step)) - 1, 0), int(math.floor(b / step + 1e-9)) + 1
+    times = np.round(step * np.arange(first, last + 1), _TIME_DECIMALS)
+    return times[(times > a) & (times <= b)]
+
+
+def _segments(t_end: float, dt_stack: float, dt_sample: float, offsets: np.ndarray) -> Iterator[_Segment]:
+    """The segments between the stack's recording times k dt_stack (and t_end), each made when the run reaches it,
+    so the time to the first step does not grow with the horizon."""
+    recordings = int(math.floor(t_end / dt_stack + 1e-9))
+    for k in range(recordings + 1):
+        a = 0.0 if k == 0 else round(k * dt_stack, _TIME_DECIMALS)
+        recording = k < recordings
+        b = round((k + 1) * dt_stack, _TIME_DECIMALS) if recording else t_end
+        if b <= a:  # t_end is the last recording time: no segment after it
+            return
         record_at = b - offsets.max()  # the stencil ends at b, inside this segment
         stencil_times = np.round(record_at + offsets, _TIME_DECIMALS) if recording else np.empty(0)
-        in_segment = sample_times[(sample_times > a) & (sample_times <= b)]
+        in_segment = _grid_between(a, b, dt_sample)
         request = np.unique(np.concatenate([[b], in_segment, stencil_times]))
         checked = np.append(in_segment, b) if b not in in_segment else in_segment
         position = lambda times: torch.as_tensor(np.searchsorted(request, times), dtype=torch.long)  # noqa: E731
-        segments.append(_Segment(float(a), float(b), request.tolist(), checked, position(checked), in_segment.size,
-                                 float(record_at) if recording else None,
-                                 position(stencil_times) if recording else None))
-    return segments
+        yield _Segment(float(a), float(b), request.tolist(), checked, position(checked), in_segment.size,
+                       float(record_at) if recording else None, position(stencil_times) if recording else None)
 
 
 def _at(states: State, index: torch.Tensor | int | slice) -> State:
@@ -210,7 +286,7 @@ class _SegmentEnd(NamedTuple):
     candidate: tuple | None  # the stack's offer but its time: (regressor, target, best swap or None)
 
 
-def _segment_end(system: ClosedLoop, limits: Limits) -> Callable[..., _SegmentEnd]:
+def _segment_end(system: ClosedLoop, limits: Limits, run: RunState) -> Callable[..., _SegmentEnd]:
     """The tensor work at the end of a segment, one function so that ``solver.compile`` makes it one graph:
 
         (solution (T, B, ...), segment, t_record, initial_error, whether the stack is full) -> _SegmentEnd
@@ -220,11 +296,11 @@ def _segment_end(system: ClosedLoop, limits: Limits) -> Callable[..., _SegmentEn
                     t_record: torch.Tensor, initial_error: torch.Tensor, full: bool) -> _SegmentEnd:
         checked = _instants(solution, checked_index)
         bad = limits.exceeded(state_samples(system, checked), initial_error)
-        newly = bad.any(dim=1) & system.active
+        newly = bad.any(dim=1) & run.active
         candidate = None
         if stencil_index is not None:
             regressor, target = system.candidate(t_record, _instants(solution, stencil_index))
-            candidate = (regressor, target, system.stack.best_swap(regressor) if full else None)
+            candidate = (regressor, target, run.stack.best_swap(regressor) if full else None)
         final = _at(_at(solution, checked_index[-1:]), 0)  # b is the last checked time (a 1-index: no data branch)
         return _SegmentEnd(checked, _at(checked, slice(0, samples)), final, bad, newly, newly.any(), candidate)
 
@@ -250,10 +326,10 @@ class _SampleBuffer:
     cost more than the solver's steps; a batch's segment has rows enough, and far more rows (100 instants of 256 IBVS
     runs) made each evaluation's temporaries large enough to cost twice as much per row."""
 
-    def __init__(self, system: ClosedLoop, emit: Callable[[Samples], None], size: int = 100, rows: int = 1000,
-                 evaluate: Callable | None = None):
-        self.system, self.emit = system, emit
-        self.size = max(1, min(size, rows // system.active.numel()))
+    def __init__(self, system: ClosedLoop, run: RunState, emit: Callable[[Samples], None], size: int = 100,
+                 rows: int = 1000, evaluate: Callable | None = None):
+        self.system, self.run, self.emit = system, run, emit
+        self.size = max(1, min(size, rows // run.active.numel()))
         self.evaluate = evaluate or _buffered_samples(system)
         self.times: list[np.ndarray] = []
         self.states: list[State] = []
@@ -265,7 +341,7 @@ class _SampleBuffer:
             return
         self.times.append(times)
         self.states.append(states)
-        self.lambda_min.append(self.system.stack.lambda_min[:, None].expand(-1, times.size))  # the stack now
+        self.lambda_min.append(self.run.stack.lambda_min[:, None].expand(-1, times.size))  # the stack now
         self.count += times.size
         if self.count >= self.size:
             self.flush()
@@ -280,10 +356,10 @@ class _SampleBuffer:
         self.emit(chunk)
 
 
-def simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: float = 0.01,
+def simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: float,
              solver: SolverSettings | None = None, callbacks: list[Callback] = (), progress: Any = None,
              limits: Limits | None = None, max_samples: int | None = None) -> SimulationResult:
-    """Integrate the closed loop from x0 (B, n) over [0, t_final].
+    """Integrate the closed loop from x0 (B, n) over [0, t_final], sampling every ``dt_sample`` seconds.
 
     Args:
         callbacks: called with the samples as soon as they exist (live TensorBoard, progress), about every 100
@@ -292,9 +368,12 @@ def simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: fl
         limits: the bounds whose crossing (or a non-finite value) makes a run diverge, checked at every sample time.
         max_samples: the most samples kept for the result (see :class:`SampleStore`); None keeps every one.
 
-    A run of a batch that diverges is frozen at the start of the segment in which it did, and the segment is
-    integrated again without it, so the other runs finish as if alone; when no run is left the integration stops.
-    Returns the samples at the ``dt_sample`` grid (decimated beyond ``max_samples``), up to the stop.
+    The loop, segment by segment between the history stack's recording times: advance the solver to the segment's
+    times, check them for divergence, freeze the runs that diverged (and integrate the segment again without them,
+    so the others finish as if alone), record the stack's candidate, sample. When no run is left the integration
+    stops. A run the solver stalls on diverges too. Ctrl-C (or SIGTERM turned into it) at any point ends the run as
+    "interrupted" with what it has. Returns the samples at the ``dt_sample`` grid (decimated beyond
+    ``max_samples``), up to the stop.
     """
     solver = solver or SolverSettings()
     limits = limits or Limits()
@@ -304,14 +383,12 @@ def simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: fl
         raise ConfigError("dt_sample", f"a sampling interval in (0, t_final = {t_final}]", dt_sample)
     offsets = np.asarray(system.estimator.sample_offsets())
     t_end = round(float(t_final), _TIME_DECIMALS)
-    recording_times = _grid(0.0, t_end, system.estimator.dt_stack)[1:]
-    segments = _segments(np.union1d(recording_times, [0.0, t_end]), recording_times, _grid(0.0, t_end, dt_sample),
-                         offsets)
-
-    state = system.initial_state(x0)
     store = SampleStore(max_samples)
     status, message, t_reached = "ok", "", 0.0
     divergence: list[dict] = []
+    run = RunState.start(system, x0.shape[0], x0.device)
+    state = system.initial_state(x0)
+    integrator = None
 
     def emit(chunk: Samples) -> None:
         if chunk["t"].numel():
@@ -319,40 +396,56 @@ def simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: fl
             for callback in callbacks:
                 callback(chunk)
 
+    def freeze(newly: torch.Tensor, when: Callable[[int], float], why: Callable[[int], list[str]]) -> bool:
+        """Freeze the runs ``newly`` (B,) and record why; False when no run would be left (then none is frozen)."""
+        for index in torch.nonzero(newly).flatten().tolist():
+            divergence.append({"run": index, "time": when(index), "quantities": why(index)})
+        if not (run.active & ~newly).any():
+            return False
+        run.active &= ~newly
+        return True
+
     # the work of every segment besides the solver's steps, and the samples' evaluation, compiled like the steps with
     # solver.compile
     maybe_compiled = compiled if solver.compile else lambda function: function
-    segment_end = maybe_compiled(_segment_end(system, limits))
-    buffer = _SampleBuffer(system, emit, evaluate=maybe_compiled(_buffered_samples(system)))
+    segment_end = maybe_compiled(_segment_end(system, limits, run))
+    buffer = _SampleBuffer(system, run, emit, evaluate=maybe_compiled(_buffered_samples(system)))
     started = time.perf_counter()
     try:
-        initial = sample(system, torch.zeros(1, dtype=x0.dtype, device=x0.device), stacked([state]))
+        initial = sample(system, torch.zeros(1, dtype=x0.dtype, device=x0.device), stacked([state]),
+                         run.stack.lambda_min[:, None])
         emit(initial)
         initial_error = initial["xbar"][:, 0].norm(dim=-1)
         bad, reasons = limits.check(initial, initial_error)
-        for run in torch.nonzero(bad[:, 0]).flatten().tolist():  # out of bounds from the start: frozen from t = 0
-            divergence.append({"run": run, "time": 0.0, "quantities": reasons[run]})
-        system.active &= ~bad[:, 0]
-        if not system.active.any():
+        for index in torch.nonzero(bad[:, 0]).flatten().tolist():  # out of bounds from the start: frozen at t = 0
+            divergence.append({"run": index, "time": 0.0, "quantities": reasons[index]})
+        run.active &= ~bad[:, 0]
+        if not run.active.any():
             raise _NothingLeft
-        integrator = solver.solver_for(system, 0.0, state)
-        t_records = torch.as_tensor([s.record_at or s.b for s in segments], dtype=x0.dtype, device=x0.device).unbind()
-        for segment, t_record in zip(segments, t_records):
-            while True:  # once, or again after freezing runs that diverged in this segment
-                solution = State(*integrator.advance(segment.request))  # (T, B, ...)
+        integrator = solver.solver_for(system, run, 0.0, state)
+        for segment in _segments(t_end, system.estimator.dt_stack, dt_sample, offsets):
+            t_record = torch.tensor(segment.record_at or segment.b, dtype=x0.dtype, device=x0.device)
+            while True:  # once, or again after freezing runs that diverged (or stalled) in this segment
+                try:
+                    solution = State(*integrator.advance(segment.request))  # (T, B, ...)
+                except SolverStalled as stall:
+                    stalled = torch.zeros_like(run.active)
+                    stalled[stall.runs if stall.runs is not None else run.active.nonzero().flatten()] = True
+                    stalled &= run.active
+                    if not freeze(stalled, lambda _: t_reached, lambda _: [f"solver stalled ({stall})"]):
+                        status, message = "diverged", f"the solver stalled after t = {t_reached:.6g} s ({stall})"
+                        raise _NothingLeft from None
+                    integrator.restart(segment.a, state)
+                    continue
                 end = segment_end(solution, segment.checked_index, segment.samples, segment.stencil_index, t_record,
-                                  initial_error, system.stack.full)
+                                  initial_error, run.stack.full)
                 checked, bad, newly = end.checked, end.bad, end.newly
                 if not end.any_newly:
                     break
                 _, reasons = limits.check(state_samples(system, checked), initial_error)
                 first = bad.float().argmax(dim=1)
-                for run in torch.nonzero(newly).flatten().tolist():
-                    divergence.append({"run": run, "time": float(segment.checked[first[run]]),
-                                       "quantities": reasons[run]})
-                if not (system.active & ~newly).any():
+                if not freeze(newly, lambda index: float(segment.checked[first[index]]), reasons.__getitem__):
                     break
-                system.active &= ~newly
                 integrator.restart(segment.a, state)  # the frozen runs changed the right-hand side
             if newly.any():  # no run left: keep the samples before the first bad one and stop
                 stop = int(first[newly].min())
@@ -363,20 +456,16 @@ def simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: fl
             state = end.final
             t_reached = segment.b
             candidate = end.candidate
-            if candidate is not None and system.stack.offer(*candidate[:2], segment.record_at, candidate[2]).any():
-                integrator.restart(segment.b, state)  # the stack took the point: the right-hand side changed at b
+            if candidate is not None:
+                took = run.stack.offer(*candidate[:2], segment.record_at, candidate[2])
+                if took.any():
+                    integrator.restart(segment.b, state, took)  # their right-hand side changed at b
             if progress is not None:
                 progress.update(segment.b - segment.a)
     except _NothingLeft:
         pass
     except KeyboardInterrupt:
         status, message = "interrupted", f"interrupted after t = {t_reached:.6g} s"
-    except AssertionError as error:  # torchdiffeq's step-size underflow or max_num_steps: a stiff blow-up
-        if not any(text in str(error) for text in ("underflow in dt", "max_num_steps")):
-            raise
-        status, message = "diverged", f"the solver stalled after t = {t_reached:.6g} s ({error})"
-        divergence += [{"run": run, "time": t_reached, "quantities": ["solver stalled"]}
-                       for run in torch.nonzero(system.active).flatten().tolist()]
     buffer.flush()
     run_status = [status if status == "interrupted" else "ok"] * x0.shape[0]
     for event in divergence:
@@ -385,6 +474,8 @@ def simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: fl
         status = "diverged" if status != "interrupted" else status
         message = message or "; ".join(f"run {e['run']} at t = {e['time']:.6g} s: {', '.join(e['quantities'])}"
                                        for e in divergence[:5]) + (" ..." if len(divergence) > 5 else "")
-    return SimulationResult(samples=store.samples(), final_state=state, status=status, t_final=t_reached, nfe=system.nfe,
+    steps = getattr(integrator, "accepted", None)
+    return SimulationResult(samples=store.samples(), final_state=state, status=status, t_final=t_reached, nfe=run.nfe,
                             wall_time_s=time.perf_counter() - started, message=message, run_status=run_status,
-                            divergence=divergence)
+                            divergence=divergence, stack=run.stack,
+                            accepted_steps=None if steps is None else steps.tolist())

@@ -542,7 +542,7 @@ def main(argv):
           f"theta_hat[0] {ref.final['theta_hat'][0]}, replacements {ref.stack.replacements[:4]}")
     print(f"framework: wall {torch_result.wall_time_s:.3f} s, nfe {torch_result.nfe}, "
           f"theta_hat[0] {torch_result.final_state.theta_hat[0].tolist()}, "
-          f"replacements {experiment.system.stack.replacements[:4].tolist()}")
+          f"replacements {torch_result.stack.replacements[:4].tolist()}")
     print("max |numpy - framework| at t_final:", {k: f"{v:.2e}" for k, v in diffs.items()})
 
 

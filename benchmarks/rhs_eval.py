@@ -27,11 +27,13 @@ def compose(overrides):
 
 
 def synthetic_state(system, x0: torch.Tensor) -> tuple:
-    """A fixed state away from the goal with non-trivial weights, and a full history stack (finite excitation):
+    """A fixed state away from the goal with non-trivial weights, and a full history stack (finite excitation), as
+    (state, stack):
     the same on every tree (no integration, whose solver others change), so the results can be compared."""
 
     state = system.initial_state(x0)
     plant, b = system.plant, x0.shape[0]
+    stack = system.new_stack(b)
     n, m = plant.n, plant.m
     k = torch.arange(system.basis.n_features, dtype=x0.dtype)
     t = torch.tensor(0.0, dtype=x0.dtype)
@@ -39,11 +41,11 @@ def synthetic_state(system, x0: torch.Tensor) -> tuple:
         xj = x0 + 0.05 * torch.sin(j + torch.arange(n, dtype=x0.dtype))
         uj = (0.3 * torch.cos(0.7 * j + torch.arange(m, dtype=x0.dtype))).expand(b, m)
         regressor, drift = plant.lip_regressor(xj, uj)
-        system.stack.offer(regressor, plant.true_derivative(t, xj, uj, plant.initial_hidden(xj)) - drift, 0.1 * j)
+        stack.offer(regressor, plant.true_derivative(t, xj, uj, plant.initial_hidden(xj)) - drift, 0.1 * j)
     x = x0 + 0.1 * torch.cos(torch.arange(n, dtype=x0.dtype))
     wc = (1.0 + 0.1 * k).expand(b, -1).clone()
     gamma = state.Gamma * 0.5 + 0.01
-    return (x, wc, 0.9 * wc, gamma, state.theta_hat * 1.05, state.J + 0.3, plant.initial_hidden(x))
+    return (x, wc, 0.9 * wc, gamma, state.theta_hat * 1.05, state.J + 0.3, plant.initial_hidden(x)), stack
 
 
 def measure(experiment_name: str, calls: int, overrides: list[str]) -> dict:
@@ -58,30 +60,30 @@ def measure(experiment_name: str, calls: int, overrides: list[str]) -> dict:
     set_threads(cfg.threads, e.state_numbers)  # as aac-run sets them
     torch.set_default_dtype(e.dtype)
     system = e.system
-    state = synthetic_state(system, e.x0)
+    state, stack = synthetic_state(system, e.x0)
     t = torch.tensor(2.53, dtype=e.x0.dtype)
     with torch.no_grad():
         for _ in range(50):
-            rates = system(t, state)
+            rates = system.rates(t, State(*state), stack)
         per_call = []
         for _ in range(calls):
             started = time.perf_counter()
-            system(t, state)
+            system.rates(t, State(*state), stack)
             per_call.append(time.perf_counter() - started)
         times = torch.linspace(2.41, 2.5, 100, dtype=e.x0.dtype)
         states = stacked([State(*state)] * 100)
-        samples = sample(system, times, states)
+        samples = sample(system, times, states, stack.lambda_min[:, None])
         per_sample = []
         for _ in range(20):
             started = time.perf_counter()
-            sample(system, times, states)
+            sample(system, times, states, stack.lambda_min[:, None])
             per_sample.append(time.perf_counter() - started)
     reference = {"rates": [r.clone() for r in rates], "samples": {k: v.clone() for k, v in samples.items()}}
     checksum_rates = sum(float(r.double().abs().sum()) for r in rates)
     checksum_samples = sum(float(v.double().abs().sum()) for k, v in samples.items())
     return {"experiment": experiment_name, "B": e.x0.shape[0], "eval_us": statistics.median(per_call) * 1e6,
             "sample_ms": statistics.median(per_sample) * 1e3, "checksum_rates": checksum_rates,
-            "checksum_samples": checksum_samples, "lambda_min": system.stack.lambda_min.tolist(), "reference": reference}
+            "checksum_samples": checksum_samples, "lambda_min": stack.lambda_min.tolist(), "reference": reference}
 
 
 def largest_relative_difference(new: dict, old: dict) -> float:

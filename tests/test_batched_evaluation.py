@@ -37,14 +37,14 @@ def states_of(system, batch, steps, generator):
     return states
 
 
-def sample_one_time_at_a_time(system, times, states):
+def sample_one_time_at_a_time(system, times, states, lambda_min):
     """The definition: signals() at each sample time, stacked along dim 1 (the loop sample() replaced)."""
     rows = {}
     for t, state in zip(times, states):
         s = system.signals(t, state)
         values = {"x": state.x, "xbar": s.xbar, "u": s.u, "u_hat": s.u_hat, "probe": s.u - s.u_hat,
                   "Wc": state.Wc, "Wa": state.Wa, "theta_hat": state.theta_hat, "value": s.value,
-                  "bellman_error": s.delta, "J": state.J, "lambda_min": system.stack.lambda_min,
+                  "bellman_error": s.delta, "J": state.J, "lambda_min": lambda_min,
                   "theta_true": system.plant.true_parameters(state.x, state.hidden),
                   **system.plant.extra_signals(state.x, state.hidden)}
         for key, value in values.items():
@@ -69,7 +69,9 @@ def test_sample_equals_signals_at_each_time(name, batch, steps):
     generator = torch.Generator().manual_seed(batch * 10 + steps)
     states = states_of(system, batch, steps, generator)
     times = torch.linspace(0.0, 0.1, steps)
-    got, expected = sample(system, times, stacked(states)), sample_one_time_at_a_time(system, times, states)
+    lambda_min = system.new_stack(batch).lambda_min
+    got = sample(system, times, stacked(states), lambda_min[:, None])
+    expected = sample_one_time_at_a_time(system, times, states, lambda_min)
     assert list(got) == list(expected)  # the same keys in the same order
     for key, value in expected.items():
         assert got[key].shape == value.shape and got[key].dtype == value.dtype, key
@@ -79,8 +81,8 @@ def test_sample_equals_signals_at_each_time(name, batch, steps):
 
 def test_sample_of_no_times_has_only_the_times():
     system = SYSTEMS["wmr_paper_probe"]()
-    system.initial_state(torch.zeros(2, 3))
-    assert list(sample(system, torch.zeros(0), State(*[torch.zeros(0)] * len(State._fields)))) == ["t"]
+    empty = State(*[torch.zeros(0)] * len(State._fields))
+    assert list(sample(system, torch.zeros(0), empty, system.new_stack(2).lambda_min[:, None])) == ["t"]
 
 
 def reasons_one_run_at_a_time(limits, samples):

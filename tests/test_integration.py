@@ -72,10 +72,11 @@ def test_the_dense_output_is_torchdiffeqs_interpolant(method):
 
 
 def compiled_and_eager(*overrides):
-    """The final state and nfe of one experiment with solver.compile false and true."""
+    """The final state and nfe of one experiment with solver.compile false and true, both with the step shared by
+    the batch (compiled steps are)."""
     out = []
     for compile in (False, True):
-        experiment = build(composed(*overrides, f"solver.compile={str(compile).lower()}"))
+        experiment = build(composed(*overrides, "solver.per_run=false", f"solver.compile={str(compile).lower()}"))
         result, final = final_state(experiment)
         assert result.status == "ok", result.message
         out.append((result.nfe, final, result.samples))

@@ -39,6 +39,7 @@ def test_one_evaluation_and_the_stack_agree_to_rounding(name):
     prob, experiment = ref.problem_from_overrides(EXPERIMENTS[name] + ["batch.size=3"])
     system = experiment.system
     state = system.initial_state(experiment.x0)
+    stack = system.new_stack(experiment.x0.shape[0])
     loop = ref.ClosedLoop(prob)
     generator = torch.Generator().manual_seed(1)
     n, p = prob.n, prob.p
@@ -46,19 +47,19 @@ def test_one_evaluation_and_the_stack_agree_to_rounding(name):
         scale = 1.0 + 3.0 * float(torch.rand((), generator=generator))  # some candidates more exciting than others
         regressor = scale * torch.randn(prob.batch, n, p, generator=generator)
         target = torch.randn(prob.batch, n, generator=generator)
-        took = system.stack.offer(regressor, target, 0.1 * k)
+        took = stack.offer(regressor, target, 0.1 * k)
         took_numpy = loop.stack.offer(regressor.numpy().copy(), target.numpy().copy(), 0.1 * k)
         np.testing.assert_array_equal(took.numpy(), took_numpy)
-    assert system.stack.replacements.sum() > 0, "the replacement rule never acted"
-    np.testing.assert_allclose(loop.stack.information, system.stack.information.numpy(), rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(loop.stack.correlation, system.stack.correlation.numpy(), rtol=1e-12, atol=1e-12)
+    assert stack.replacements.sum() > 0, "the replacement rule never acted"
+    np.testing.assert_allclose(loop.stack.information, stack.information.numpy(), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(loop.stack.correlation, stack.correlation.numpy(), rtol=1e-12, atol=1e-12)
     # a state away from the initial one, inside the projection sets
     perturbed = State(state.x + 0.05 * torch.randn(state.x.shape, generator=generator),
                       state.Wc + 0.3 * torch.randn(state.Wc.shape, generator=generator),
                       state.Wa + 0.3 * torch.randn(state.Wa.shape, generator=generator),
                       state.Gamma * 0.7, state.theta_hat * 1.1, state.J + 1.0, state.hidden)
     t = 0.37
-    rates = system(torch.tensor(t, dtype=torch.float64), tuple(perturbed))
+    rates = system.rates(torch.tensor(t, dtype=torch.float64), perturbed, stack)
     y = loop.pack([perturbed.x, perturbed.Wc, perturbed.Wa, perturbed.Gamma, perturbed.theta_hat, perturbed.J])
     numpy_rates = loop.unpack(loop.rhs(t, y.numpy() if isinstance(y, torch.Tensor) else y))
     names = ["x", "Wc", "Wa", "Gamma", "theta_hat", "J"]
@@ -73,7 +74,7 @@ def test_one_evaluation_and_the_stack_agree_to_rounding(name):
 def test_short_runs_agree(overrides):
     """2.5 s: the stack fills (20 points at 0.1 s) and finite excitation switches the theta law on both sides."""
     prob, experiment, framework, numpy_result = _run_both(overrides)
-    assert experiment.system.stack.full and loop_full(numpy_result)
+    assert framework.stack.full and loop_full(numpy_result)
     differences = ref.max_differences(numpy_result.final, ref.framework_final(framework))
     assert max(differences.values()) <= TOLERANCE, differences
 
@@ -90,4 +91,4 @@ def test_paper_runs_agree(name):
     differences = ref.max_differences(numpy_result.final, ref.framework_final(framework))
     assert max(differences.values()) <= TOLERANCE, differences
     # both stacks took the same decisions
-    np.testing.assert_array_equal(numpy_result.stack.replacements, experiment.system.stack.replacements.numpy())
+    np.testing.assert_array_equal(numpy_result.stack.replacements, framework.stack.replacements.numpy())

@@ -10,7 +10,7 @@ from torch import nn
 from aac_torch.config_values import broadcast_vector
 from aac_torch.errors import ConfigError, check_gains
 from aac_torch.learning.derivatives import STENCILS
-from aac_torch.learning.history_stack import HistoryStack
+from aac_torch.learning.history_stack import HistoryStack, StackRows
 from aac_torch.learning.projection import project_box
 
 
@@ -114,7 +114,7 @@ class ConcurrentLearningEstimator(nn.Module):
         return stack.excited
 
     def rate(self, theta_hat: torch.Tensor, regressor: torch.Tensor, u_hat: torch.Tensor,
-             value_gradient: torch.Tensor, stack: HistoryStack) -> torch.Tensor:
+             value_gradient: torch.Tensor, stack: HistoryStack | StackRows) -> torch.Tensor:
         """theta_hat_dot (B, p). regressor: Y(x) (B, n*m, p); value_gradient: phi'^T Wc (B, n)."""
         b, n = value_gradient.shape
         # (u_hat^T kron Wc^T phi')^T has entry j*n + i equal to u_hat_j (phi'^T Wc)_i

@@ -2,7 +2,19 @@
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import torch
+
+
+class StackRows(NamedTuple):
+    """What the CL law reads of a history stack, for some of its runs (the rows a solver step evaluates)."""
+
+    information: torch.Tensor  # (R, p, p)
+    correlation: torch.Tensor  # (R, p)
+    excited: torch.Tensor  # (R,)
+    every_excited: bool
+    any_excited: bool
 
 
 def smallest_eigenvalue(matrices: torch.Tensor) -> torch.Tensor:
@@ -50,6 +62,12 @@ class HistoryStack:
         self.lambda_min = smallest_eigenvalue(self.information)
         self.excited = self.lambda_min > self.threshold  # (B,): finite excitation (Assumption ass:FiniteExcitation)
         self.every_excited, self.any_excited = bool(self.excited.all()), bool(self.excited.any())
+
+    def rows(self, runs: torch.Tensor) -> StackRows:
+        """The sums of the runs ``runs`` (R,), for the law evaluated on those rows only."""
+        excited = self.excited[runs]
+        return StackRows(self.information[runs], self.correlation[runs], excited, bool(excited.all()),
+                         bool(excited.any()))
 
     @property
     def full(self) -> bool:

@@ -11,7 +11,8 @@ Every tensor carries a leading batch dimension B.
 
 from __future__ import annotations
 
-from typing import Sequence
+from contextlib import contextmanager
+from typing import Iterator, Sequence
 
 import torch
 from torch import nn
@@ -51,6 +52,20 @@ class DriftFreePlant(nn.Module):
         if theta.ndim not in (1, 2) or theta.shape[-1:] != (self.p,):
             raise ValueError(f"theta_true must be ({self.p},) or (B, {self.p}), got shape {tuple(theta.shape)}")
         self.register_buffer("theta_true", theta.to(self.theta_true) if hasattr(self, "theta_true") else theta)
+
+    @contextmanager
+    def for_runs(self, runs: torch.Tensor) -> Iterator[DriftFreePlant]:
+        """Inside the block the plant is that of the runs ``runs`` (R,) of its batch: per-run true parameters are
+        theirs, so that a solver can evaluate only the rows of the runs that still step."""
+        if self.theta_true.ndim == 1:
+            yield self
+            return
+        every = self.theta_true
+        self._buffers["theta_true"] = every[runs]
+        try:
+            yield self
+        finally:
+            self._buffers["theta_true"] = every
 
     def theta_rows(self, rows: int) -> torch.Tensor:
         """theta_true for ``rows`` rows, (rows, p): B runs, or B runs at rows / B instants each, run-major (row

@@ -1,0 +1,283 @@
+"""An embedded Runge-Kutta integrator for batches whose runs each keep their own time and step size.
+
+The method's data (Butcher tableau, dense-output weights, order) is torchdiffeq's, read as constants; everything
+else is ours and follows torchdiffeq's adaptive solvers step for step, so that a single run takes the same steps:
+the initial step of Hairer, Norsett & Wanner (Solving ODEs I, II.4), the error ratio against
+``atol + rtol max(|y0|, |y1|)`` in the mixed RMS norm (the largest RMS over the state's parts), the step-size rule
+``dt min(ifactor, max(safety / ratio^(1/order), dfactor))`` and the fourth-order dense output through y0, y1, the
+midpoint and both slopes.
+
+Unlike torchdiffeq, each of the B runs has its own norm, time, step and accept/reject decision (as torchode does
+per sample), and a step evaluates the right-hand side only on the runs that still have times to reach: a run that
+turns stiff costs its own steps and no one else's, and a finished or frozen run costs nothing. The right-hand side
+is called as ``func(t, y, runs)`` with the rows of those runs only: times (R,), states (R, D) and their run indices
+(R,), so that per-run parameters can follow the rows.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import torch
+from torchdiffeq._impl.odeint import SOLVERS as _TORCHDIFFEQ_SOLVERS  # the methods' constants only
+
+RowFunction = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
+
+ADAPTIVE_METHODS = ("dopri5", "dopri8", "bosh3", "fehlberg2", "adaptive_heun")
+
+
+class SolverStalled(RuntimeError):
+    """The solver could not go on: a step size that underflows, or more steps than ``max_num_steps`` between two
+    requested times. ``runs`` are the batch's runs it stalled on (None: not known per run)."""
+
+    def __init__(self, message: str, runs: list[int] | None = None):
+        super().__init__(message)
+        self.runs = runs
+
+
+@dataclass(frozen=True)
+class Tableau:
+    """An embedded explicit Runge-Kutta method: stage times ``alpha``, stage weights ``beta`` (one row per stage),
+    solution weights ``c_sol``, error weights ``c_error``, the weights ``c_mid`` of the midpoint for the dense
+    output, and the ``order`` of its step-size rule."""
+
+    alpha: tuple[float, ...]
+    beta: tuple[tuple[float, ...], ...]
+    c_sol: tuple[float, ...]
+    c_error: tuple[float, ...]
+    c_mid: tuple[float, ...]
+    order: int
+
+    @property
+    def stages(self) -> int:
+        return len(self.alpha) + 1
+
+    @property
+    def fsal(self) -> bool:
+        """First same as last: the last stage is the solution and its slope the next step's first."""
+        return self.c_sol[-1] == 0 and tuple(self.c_sol[:-1]) == tuple(self.beta[-1])
+
+
+def tableau(method: str) -> Tableau:
+    """The constants of a torchdiffeq adaptive method, e.g. ``tableau("dopri5")``."""
+    if method not in ADAPTIVE_METHODS:
+        raise ValueError(f"method: expected one of {list(ADAPTIVE_METHODS)}, got {method!r}")
+    solver = _TORCHDIFFEQ_SOLVERS[method]
+    data = solver.tableau
+    return Tableau(alpha=tuple(data.alpha.tolist()), beta=tuple(tuple(row.tolist()) for row in data.beta),
+                   c_sol=tuple(data.c_sol.tolist()), c_error=tuple(data.c_error.tolist()),
+                   c_mid=tuple(solver.mid.tolist()), order=solver.order)
+
+
+def interpolant(method: Tableau, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """The dense output as an operator (5, 1 + stages): row k holds the coefficient of x^k, x = (t - t0) / h, as a
+    combination of y0 (column 0) and of h times each stage (the others).
+
+    It is torchdiffeq's quartic through y0, y1, y_mid and the slopes f0 = k_0, f1 = k_last, with y1 = y0 + h c_sol k
+    and y_mid = y0 + h c_mid k written out; the dense output at T times is then (T, 1 + stages) @ (1 + stages, D)."""
+    c_sol = torch.tensor(method.c_sol, dtype=torch.float64)
+    c_mid = torch.tensor(method.c_mid, dtype=torch.float64)
+    f0, f1 = torch.eye(method.stages, dtype=torch.float64)[[0, -1]]
+    # coefficients of (y0 | h k) in e, d, c, b, a of y(x) = e + d x + c x^2 + b x^3 + a x^4 (torchdiffeq's _interp_fit)
+    on_y0 = torch.tensor([1.0, 0.0, 0.0, 0.0, 0.0], dtype=torch.float64)  # y0 = y1 = y_mid: only e survives
+    on_k = torch.stack([0 * c_sol, f0, (f1 - 4 * f0) - 5 * c_sol + 16 * c_mid,
+                        (5 * f0 - 3 * f1) + 14 * c_sol - 32 * c_mid, 2 * (f1 - f0) - 8 * c_sol + 16 * c_mid])
+    return torch.cat([on_y0[:, None], on_k], dim=1).to(dtype=dtype, device=device)
+
+
+class AdaptiveStepper:
+    """Integrates ``func`` for B runs, each with its own time and step, through requested times.
+
+    Parameters
+    ----------
+    func : callable
+        ``func(t, y, runs) -> dy/dt`` on rows: t (R,), y (R, D), runs (R,) the run of each row.
+    t0 : float
+        The common start time.
+    y0 : torch.Tensor
+        The initial states, (B, D).
+    parts : sequence of int
+        The sizes of the state's parts along D, for the mixed RMS norm (torchdiffeq's default norm).
+    method : str
+        An adaptive method of torchdiffeq (:data:`ADAPTIVE_METHODS`).
+    rtol, atol : float
+        Tolerances.
+    max_num_steps : int
+        The most step attempts a run may take between two requested times before :class:`SolverStalled`.
+    first_step, min_step, max_step, safety, ifactor, dfactor
+        torchdiffeq's options of the same names and defaults.
+    """
+
+    def __init__(self, func: RowFunction, t0: float, y0: torch.Tensor, parts: Sequence[int], method: str = "dopri5",
+                 rtol: float = 1e-7, atol: float = 1e-9, max_num_steps: int = 2 ** 31 - 1,
+                 first_step: float | None = None, min_step: float = 0.0, max_step: float = math.inf,
+                 safety: float = 0.9, ifactor: float = 10.0, dfactor: float = 0.2):
+        self.func, self.method = func, tableau(method)
+        self.rtol, self.atol, self.max_num_steps = float(rtol), float(atol), int(max_num_steps)
+        self.min_step, self.max_step = float(min_step), float(max_step)
+        self.safety, self.ifactor, self.dfactor = float(safety), float(ifactor), float(dfactor)
+        dtype, device = y0.dtype, y0.device
+        time = torch.promote_types(torch.float64, dtype)  # times in float64 whatever the state's dtype, as torchdiffeq
+        self._beta = [torch.tensor(row, dtype=dtype, device=device) for row in self.method.beta]
+        self._c_sol = torch.tensor(self.method.c_sol, dtype=dtype, device=device)
+        self._c_error = torch.tensor(self.method.c_error, dtype=dtype, device=device)
+        self._interpolant = interpolant(self.method, dtype, device)
+        self._part_ends = torch.tensor(list(parts), device=device).cumsum(0).tolist()
+        self.batch, self.size = y0.shape
+        every = torch.arange(self.batch, device=device)
+        self.t1 = torch.full((self.batch,), float(t0), dtype=time, device=device)  # each run's time
+        self.y1 = y0.clone()
+        self.f1 = self._evaluate(self.t1, self.y1, every)
+        self.t0 = self.t1.clone()  # the start of each run's last accepted step (t0 == t1: no step yet)
+        self.rows = y0.new_zeros(self.method.stages + 1, self.batch, self.size)  # (y0, stages) of that step, stage-major
+        self.accepted = torch.zeros(self.batch, dtype=torch.long, device=device)
+        self.rejected = torch.zeros(self.batch, dtype=torch.long, device=device)
+        self.dt = (torch.full_like(self.t1, float(first_step)) if first_step is not None
+                   else self._initial_step(self.t1, self.y1, self.f1, every))
+
+    # --- the method's pieces, on rows ---------------------------------------------------------------------------
+    def _evaluate(self, t: torch.Tensor, y: torch.Tensor, runs: torch.Tensor) -> torch.Tensor:
+        return self.func(t.to(y.dtype), y, runs)
+
+    def norm(self, values: torch.Tensor) -> torch.Tensor:
+        """The mixed RMS norm of each row (R, D) -> (R,): the largest RMS over the state's non-empty parts."""
+        squares, start, norms = values * values, 0, []
+        for end in self._part_ends:
+            if end > start:
+                norms.append(squares[:, start:end].mean(dim=1))
+            start = end
+        return torch.stack(norms, dim=1).amax(dim=1).sqrt()
+
+    def _initial_step(self, t0: torch.Tensor, y0: torch.Tensor, f0: torch.Tensor, runs: torch.Tensor) -> torch.Tensor:
+        """Hairer's initial step per run, as torchdiffeq's _select_initial_step (order = the method's - 1)."""
+        scale = self.atol + y0.abs() * self.rtol
+        d0, d1 = self.norm(y0 / scale), self.norm(f0 / scale)
+        h0 = torch.where((d0 < 1e-5) | (d1 < 1e-5), torch.full_like(d0, 1e-6), 0.01 * d0 / d1).abs()
+        f1 = self._evaluate(t0 + h0, y0 + h0[:, None] * f0, runs)
+        d2 = (self.norm((f1 - f0) / scale) / h0).abs()
+        small = (d1 <= 1e-15) & (d2 <= 1e-15)
+        h1 = torch.where(small, torch.clamp(h0 * 1e-3, min=1e-6),
+                         (0.01 / torch.maximum(d1, d2)) ** (1.0 / self.method.order)).abs()
+        return torch.minimum(100 * h0, h1).to(t0.dtype)
+
+    def _take(self, rows: torch.Tensor | None) -> tuple[torch.Tensor, ...]:
+        """(t1, y1, f1, dt) of the runs ``rows`` (None: all, without a copy)."""
+        if rows is None:
+            return self.t1, self.y1, self.f1, self.dt
+        return self.t1[rows], self.y1[rows], self.f1[rows], self.dt[rows]
+
+    def _attempt(self, rows: torch.Tensor, every: bool) -> tuple[torch.Tensor, ...]:
+        """One step attempt of the runs ``rows`` (``every``: they are all the runs): (t0, dt, t1, y1, f1, the
+        interpolant rows (1 + stages, R, D), the error ratio (R,))."""
+        t0, y0, f0, dt = self._take(None if every else rows)
+        dt = dt.clamp(self.min_step, self.max_step)
+        t1 = t0 + dt
+        # stage-major (1 + stages, R, D): each combination of stages is one (stages) x (R D) product
+        k = y0.new_empty(self.method.stages + 1, len(rows), self.size)
+        k[0] = y0
+        k[1] = f0
+        h = dt[:, None].to(y0.dtype)
+        for i, (alpha, beta) in enumerate(zip(self.method.alpha, self._beta)):
+            yi = y0 + h * torch.tensordot(beta, k[1:i + 2], dims=1)
+            k[i + 2] = self._evaluate(t1 if alpha == 1.0 else t0 + alpha * dt, yi, rows)
+        stages = k[1:]
+        y1 = yi if self.method.fsal else y0 + h * torch.tensordot(self._c_sol, stages, dims=1)
+        error = h * torch.tensordot(self._c_error, stages, dims=1)
+        ratio = self.norm(error / (self.atol + self.rtol * torch.maximum(y0.abs(), y1.abs()))).to(dt.dtype)
+        return t0, dt, t1, y1, stages[-1], k, ratio
+
+    def _next_step(self, dt: torch.Tensor, ratio: torch.Tensor) -> torch.Tensor:
+        """torchdiffeq's _optimal_step_size, per run."""
+        shrink = torch.where(ratio < 1, torch.ones_like(ratio), torch.full_like(ratio, self.dfactor))
+        factor = torch.minimum(torch.full_like(ratio, self.ifactor),
+                               torch.maximum(self.safety / ratio ** (1.0 / self.method.order), shrink))
+        factor = torch.where(ratio == 0, torch.full_like(ratio, self.ifactor), factor)
+        return (dt * factor).clamp(self.min_step, self.max_step)
+
+    def _dense(self, runs: torch.Tensor, times: torch.Tensor) -> torch.Tensor:
+        """The states of ``runs`` (R,) at ``times`` (T,) from their last accepted steps: (R, T, D), one product per
+        run from its rows (y0, stages) (a run without a step yet: its state)."""
+        t0, t1 = self.t0[runs, None], self.t1[runs, None]
+        h = t1 - t0  # (R, 1)
+        stepped = h > 0
+        x = torch.where(stepped, (times[None] - t0) / torch.where(stepped, h, 1.0), 1.0)  # (R, T)
+        powers = x[..., None] ** torch.arange(5, device=x.device, dtype=x.dtype)
+        weights = powers.to(self.rows.dtype) @ self._interpolant  # (R, T, 1 + stages)
+        weights[..., 1:] *= h[..., None].to(weights.dtype)
+        dense = weights @ self.rows[:, runs].transpose(0, 1)  # (R, T, 1 + stages) @ (R, 1 + stages, D)
+        if bool(stepped.all()):
+            return dense
+        return torch.where(stepped[..., None], dense, self.y1[runs, None])
+
+    # --- driving ------------------------------------------------------------------------------------------------
+    def restart(self, t: float, y: torch.Tensor, runs: torch.Tensor | None = None) -> None:
+        """Runs ``runs`` (all: None) go on from states ``y`` (R, D) at time t with a fresh slope and their steps."""
+        runs = torch.arange(self.batch, device=y.device) if runs is None else runs
+        if not len(runs):
+            return
+        t_rows = torch.full((len(runs),), float(t), dtype=self.t1.dtype, device=y.device)
+        self.t0[runs], self.t1[runs], self.y1[runs] = t_rows, t_rows, y
+        self.f1[runs] = self._evaluate(t_rows, y, runs)
+
+    def advance(self, times: Sequence[float], active: torch.Tensor | None = None) -> torch.Tensor:
+        """The states at increasing ``times`` (after each run's last output), (T, B, D): each active run steps until
+        its own steps have passed the last time; an inactive run holds its state."""
+        grid = torch.tensor(list(times), dtype=self.t1.dtype, device=self.y1.device)
+        count = len(grid)
+        active = torch.ones(self.batch, dtype=torch.bool, device=grid.device) if active is None else active
+        out = self.y1.new_empty(count, self.batch, self.size)  # every active run writes each of its times
+        held = (~active).nonzero().flatten()
+        if len(held):
+            out[:, held] = self.y1[held]
+        done = torch.zeros(self.batch, dtype=torch.long, device=grid.device)  # times output per run
+        attempts = torch.zeros(self.batch, dtype=torch.long, device=grid.device)
+        self._emit(out, grid, active.nonzero().flatten(), done)
+        while True:
+            stepping = active & (done < count)
+            rows = stepping.nonzero().flatten()
+            if not len(rows):
+                return out
+            every = len(rows) == self.batch
+            if bool((attempts[rows] >= self.max_num_steps).any()):
+                stalled = rows[attempts[rows] >= self.max_num_steps].tolist()
+                raise SolverStalled(f"max_num_steps exceeded ({self.max_num_steps})", stalled)
+            t0, dt, t1, y1, f1, k, ratio = self._attempt(rows, every)
+            underflow = t1 <= t0
+            if bool(underflow.any()):
+                raise SolverStalled(f"underflow in dt {float(dt[underflow].min()):.3g}", rows[underflow].tolist())
+            attempts[rows] += 1
+            accept = ((ratio <= 1) & (dt <= self.max_step)) | (dt <= self.min_step)
+            next_dt = self._next_step(dt, ratio)
+            if every and bool(accept.all()):  # the usual step of a calm batch: no indexing
+                self.dt, self.t0, self.t1, self.y1, self.f1, self.rows = next_dt, self.t1, t1, y1, f1, k
+                self.accepted += 1
+                self._emit(out, grid, rows, done)
+                continue
+            self.dt[rows] = next_dt
+            taken = rows[accept]
+            self.rejected[rows[~accept]] += 1
+            if len(taken):
+                self.t0[taken], self.t1[taken] = self.t1[taken], t1[accept]
+                self.y1[taken], self.f1[taken], self.rows[:, taken] = y1[accept], f1[accept], k[:, accept]
+                self.accepted[taken] += 1
+                self._emit(out, grid, taken, done)
+
+    def _emit(self, out: torch.Tensor, grid: torch.Tensor, runs: torch.Tensor, done: torch.Tensor) -> None:
+        """Write the dense output of ``runs`` at the requested times their last steps reach."""
+        if not len(runs):
+            return
+        index = torch.arange(len(grid), device=grid.device)
+        covered = (index[None] >= done[runs, None]) & (grid[None] <= self.t1[runs, None])  # (R, T)
+        counts = covered.sum(dim=1)
+        some = counts > 0
+        if not bool(some.any()):
+            return
+        runs, covered, counts = runs[some], covered[some], counts[some]
+        columns = covered.any(dim=0).nonzero().flatten()  # the times some of them reach
+        first, last = int(columns[0]), int(columns[-1]) + 1
+        dense = self._dense(runs, grid[first:last])  # (R, T', D)
+        pairs = covered[:, first:last].nonzero()
+        out[first + pairs[:, 1], runs[pairs[:, 0]]] = dense[pairs[:, 0], pairs[:, 1]]
+        done[runs] += counts

@@ -1,0 +1,107 @@
+"""The simulation core: the run owns its state, each run of a batch its own steps, segments made as the run goes, and
+a stall that is a typed exception whatever the interpreter's flags."""
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+import aac_torch as aac
+from aac_torch.simulation import _segments, simulate
+
+
+def _experiment(*overrides):
+    return aac.build(aac.compose(*overrides))
+
+
+def _simulate(experiment, **kwargs):
+    torch.set_default_dtype(experiment.dtype)
+    return simulate(experiment.system, experiment.x0, experiment.t_final, experiment.dt_sample, experiment.solver,
+                    limits=experiment.limits, **kwargs)
+
+
+def _final(result):
+    return torch.cat([result.final_state.x, result.final_state.Wc, result.final_state.theta_hat], dim=1)
+
+
+def test_two_simulations_of_one_system_interleaved_give_what_each_gives_alone():
+    """The history stack, the frozen runs and the counters are the run's, not the system's: a second simulation of
+    the same ClosedLoop started in the middle of the first (from its live callback) changes neither."""
+    first, second = _experiment("t_final=3"), _experiment("t_final=3", "batch.size=3", "seed=4")
+    second.system = first.system  # the same module; its own initial states
+    alone_first, alone_second = _simulate(first), _simulate(second)
+    nested = []
+
+    def start_the_other(samples):
+        if not nested:
+            nested.append(_simulate(second))
+
+    interleaved = _simulate(first, callbacks=[start_the_other])
+    assert len(nested) == 1
+    for together, alone in ((interleaved, alone_first), (nested[0], alone_second)):
+        assert together.nfe == alone.nfe and together.status == alone.status == "ok"
+        torch.testing.assert_close(_final(together), _final(alone), rtol=0, atol=0)
+        assert torch.equal(together.stack.information, alone.stack.information)
+
+
+def test_a_batch_member_takes_the_steps_it_takes_alone():
+    batch = _experiment("t_final=4", "batch.size=6", "batch.spread=0.3", "seed=2")
+    together = _simulate(batch)
+    for run in (0, 3, 5):
+        alone = _experiment("t_final=4")
+        alone.x0 = batch.x0[run:run + 1]
+        result = _simulate(alone)
+        assert result.accepted_steps == [together.accepted_steps[run]]
+        torch.testing.assert_close(_final(result)[0], _final(together)[run], rtol=1e-10, atol=1e-12)
+
+
+def test_the_shared_step_solver_is_still_one_option_away():
+    per_run = _simulate(_experiment("t_final=2", "batch.size=4"))
+    shared = _simulate(_experiment("t_final=2", "batch.size=4", "solver.per_run=false"))
+    assert per_run.accepted_steps is not None and shared.accepted_steps is None
+    torch.testing.assert_close(_final(per_run), _final(shared), rtol=0, atol=1e-5)  # both within the tolerances
+
+
+def _segments_by_definition(t_end, dt_stack, dt_sample, offsets):
+    """Every segment from the whole horizon's grids at once (what the lazy plan replaced)."""
+    grid = lambda step: np.round(step * np.arange(int(math.floor(t_end / step + 1e-9)) + 1), 12)  # noqa: E731
+    recordings = grid(dt_stack)[1:]
+    bounds = np.union1d(recordings, [0.0, t_end])
+    samples = grid(dt_sample)
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        recording = b in recordings
+        stencil = np.round(b - offsets.max() + offsets, 12) if recording else np.empty(0)
+        inside = samples[(samples > a) & (samples <= b)]
+        yield float(a), float(b), np.unique(np.concatenate([[b], inside, stencil])).tolist(), inside.size, recording
+
+
+@pytest.mark.parametrize("t_end, dt_stack, dt_sample, offsets", [
+    (20.0, 0.1, 0.01, [-1e-3, 0.0, 1e-3]), (2.05, 0.1, 0.01, [-1e-3, 0.0, 1e-3]), (0.05, 0.1, 0.01, [0.0]),
+    (3.0, 0.3, 0.07, [-2e-3, -1e-3, 0.0, 1e-3, 2e-3]), (60.0, 0.1, 0.01, [-1e-3, 0.0])])
+def test_the_segments_made_as_the_run_goes_are_those_of_the_whole_grid(t_end, dt_stack, dt_sample, offsets):
+    offsets = np.asarray(offsets)
+    lazy = [(s.a, s.b, s.request, s.samples, s.record_at is not None)
+            for s in _segments(t_end, dt_stack, dt_sample, offsets)]
+    assert lazy == list(_segments_by_definition(t_end, dt_stack, dt_sample, offsets))
+
+
+def test_the_plan_of_a_long_run_is_made_one_segment_at_a_time():
+    plan = _segments(1.0e9, 0.1, 0.01, np.asarray([-1e-3, 0.0, 1e-3]))  # ten billion segments: only lazily
+    first = next(plan)
+    assert (first.a, first.b, first.samples) == (0.0, 0.1, 10)
+
+
+@pytest.mark.parametrize("overrides", [[], ["solver.continued=false"]], ids=["per-run", "odeint"])
+def test_a_stall_is_a_diverged_run_even_under_python_O(tmp_path, overrides):
+    """python -O strips assert statements: a stall must not rest on them."""
+    process = subprocess.run([sys.executable, "-O", "-m", "aac_torch", "solver.options.max_num_steps=5", "t_final=1",
+                              "output.figures=false", "output.tensorboard=false", *overrides],
+                             cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert process.returncode == 3, process.stdout + process.stderr
+    (metrics_file,) = tmp_path.glob("runs/*/*/metrics.json")
+    metrics = json.loads(metrics_file.read_text())
+    assert metrics["status"] == "diverged" and "stalled" in metrics["message"]

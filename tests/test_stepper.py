@@ -1,0 +1,179 @@
+"""The project's adaptive Runge-Kutta stepper, tested as torchdiffeq tests its solvers: problems with exact solutions
+for every method and dtype, and torchdiffeq's own odeint for the same steps and evaluations; then what is its own:
+every run of a batch steps as it would alone, a frozen run costs nothing, a stall is a typed exception."""
+
+import math
+
+import pytest
+import torch
+from torchdiffeq import odeint
+
+from aac_torch.stepper import ADAPTIVE_METHODS, AdaptiveStepper, SolverStalled, interpolant, tableau
+
+
+def decay_and_forcing(rates):
+    """y1' = -k y1 + sin t, y2' = -y2 / 2, with k = rates[run]: each run's own problem, exact below."""
+
+    def func(t, y, runs):
+        k = rates[runs]
+        return torch.stack([-k * y[:, 0] + torch.sin(t), -0.5 * y[:, 1]], dim=1)
+
+    return func
+
+
+def exact(rates, t, y0):
+    k = rates[:, None]
+    particular = lambda s: (k * torch.sin(s) - torch.cos(s)) / (k * k + 1)  # noqa: E731
+    first = particular(t) + (y0[:, :1] - particular(torch.zeros_like(t))) * torch.exp(-k * t)
+    return torch.stack([first, y0[:, 1:] * torch.exp(-0.5 * t)], dim=-1)  # (B, T, 2)
+
+
+# rtol (per method: a second-order method at 1e-9 takes a hundred thousand steps) and the error allowed at the
+# requested times: they fall between steps, where the dense output is torchdiffeq's quartic for every method,
+# fourth-order accurate whatever the method's own order (dopri8's long steps)
+RTOL = {torch.float64: {"dopri5": 1e-9, "dopri8": 1e-10, "bosh3": 1e-8, "fehlberg2": 1e-7, "adaptive_heun": 1e-7},
+        torch.float32: dict.fromkeys(ADAPTIVE_METHODS, 1e-5)}
+ALLOWED = {torch.float64: 1e-5, torch.float32: 2e-3}
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["float64", "float32"])
+@pytest.mark.parametrize("method", ADAPTIVE_METHODS)
+def test_every_method_and_dtype_meets_the_exact_solution(method, dtype):
+    rtol, allowed = RTOL[dtype][method], ALLOWED[dtype]
+    atol = rtol / 100
+    rates = torch.tensor([0.5, 3.0, 20.0], dtype=dtype)
+    y0 = torch.tensor([[1.0, 2.0], [-1.0, 0.5], [0.3, 1.0]], dtype=dtype)
+    stepper = AdaptiveStepper(decay_and_forcing(rates), 0.0, y0, [1, 1], method, rtol, atol)
+    times = [0.25, 0.5, 1.0, 1.7, 3.0]
+    got = stepper.advance(times).transpose(0, 1)  # (B, T, 2)
+    want = exact(rates.double(), torch.tensor(times, dtype=torch.float64), y0.double()).to(dtype)
+    assert got.dtype == dtype
+    torch.testing.assert_close(got, want, rtol=0, atol=allowed)
+    assert (stepper.accepted[2] > stepper.accepted[0]).item()  # the stiffer run took more steps, and its own
+
+
+@pytest.mark.parametrize("method", ADAPTIVE_METHODS)
+def test_a_single_run_takes_torchdiffeqs_steps(method):
+    """Same initial step, error norm, step-size rule and dense output: odeint's values to rounding, and as many
+    evaluations."""
+    rates = torch.tensor([4.0], dtype=torch.float64)
+    y0 = torch.tensor([[1.0, 2.0]], dtype=torch.float64)
+    row_func = decay_and_forcing(rates)
+    calls = {"ours": 0, "odeint": 0}
+
+    def ours(t, y, runs):
+        calls["ours"] += 1
+        return row_func(t, y, runs)
+
+    def theirs(t, y):
+        calls["odeint"] += 1
+        return row_func(t.reshape(1), y[None], torch.zeros(1, dtype=torch.long))[0]
+
+    times = [0.3, 0.9, 2.0, 4.5]
+    stepper = AdaptiveStepper(ours, 0.0, y0, [2], method, 1e-7, 1e-9)  # one part: odeint's norm of one tensor
+    got = stepper.advance(times)[:, 0]
+    want = odeint(theirs, y0[0], torch.tensor([0.0, *times], dtype=torch.float64), method=method, rtol=1e-7,
+                  atol=1e-9)[1:]
+    # dopri8's midpoint weights are large (tens), so the two ways of combining the stages round differently
+    tolerance = 1e-9 if method == "dopri8" else 1e-12
+    torch.testing.assert_close(got, want, rtol=tolerance, atol=1e-14)
+    assert calls["ours"] == calls["odeint"]
+
+
+def test_each_run_of_a_batch_steps_as_it_would_alone():
+    rates = torch.tensor([0.5, 40.0, 3.0, 400.0], dtype=torch.float64)
+    y0 = torch.tensor([[1.0, 2.0], [-1.0, 0.5], [0.3, 1.0], [2.0, -1.0]], dtype=torch.float64)
+    times = [0.1, 0.2, 0.7, 1.5]
+    batch = AdaptiveStepper(decay_and_forcing(rates), 0.0, y0, [1, 1])
+    together = batch.advance(times)
+    for run in range(4):
+        alone = AdaptiveStepper(decay_and_forcing(rates[run:run + 1]), 0.0, y0[run:run + 1], [1, 1])
+        torch.testing.assert_close(together[:, run], alone.advance(times)[:, 0], rtol=1e-13, atol=1e-15)
+        assert batch.accepted[run] == alone.accepted[0] and batch.rejected[run] == alone.rejected[0]
+
+
+def test_a_stiff_run_costs_only_its_own_evaluations():
+    rates = torch.tensor([0.5, 0.5, 0.5, 2000.0], dtype=torch.float64)
+    rows = []
+
+    def func(t, y, runs):
+        rows.append(len(runs))
+        return decay_and_forcing(rates)(t, y, runs)
+
+    stepper = AdaptiveStepper(func, 0.0, torch.ones(4, 2, dtype=torch.float64), [1, 1])
+    stepper.advance([1.0])
+    calm, stiff = int(stepper.accepted[0]), int(stepper.accepted[3])
+    assert stiff > 20 * calm
+    evaluated_rows = sum(rows)
+    # every run's evaluations: 2 to start, 6 per attempt (dopri5); the stiff one's do not multiply the calm ones'
+    attempts = stepper.accepted + stepper.rejected
+    assert evaluated_rows == 2 * 4 + 6 * int(attempts.sum())
+
+
+def test_a_frozen_run_is_never_evaluated_and_holds_its_state():
+    rates = torch.tensor([1.0, 2.0, 3.0], dtype=torch.float64)
+    seen = set()
+
+    def func(t, y, runs):
+        seen.update(runs.tolist())
+        return decay_and_forcing(rates)(t, y, runs)
+
+    y0 = torch.tensor([[1.0, 1.0], [2.0, 2.0], [3.0, 3.0]], dtype=torch.float64)
+    stepper = AdaptiveStepper(func, 0.0, y0, [1, 1])
+    seen.clear()
+    out = stepper.advance([0.5, 1.0], active=torch.tensor([True, False, True]))
+    assert seen == {0, 2}
+    assert torch.equal(out[:, 1], y0[1].expand(2, 2))
+
+
+def test_too_many_steps_and_an_underflowing_step_are_stalls_on_their_runs():
+    rates = torch.tensor([0.5, 1e6], dtype=torch.float64)
+    stepper = AdaptiveStepper(decay_and_forcing(rates), 0.0, torch.ones(2, 2, dtype=torch.float64), [1, 1],
+                              max_num_steps=50)
+    with pytest.raises(SolverStalled, match="max_num_steps exceeded") as stall:
+        stepper.advance([1.0])
+    assert stall.value.runs == [1]
+
+    def blows_up(t, y, runs):
+        return y * y * 1e3
+
+    stepper = AdaptiveStepper(blows_up, 0.0, torch.ones(1, 2, dtype=torch.float64), [2])
+    with pytest.raises(SolverStalled) as stall:
+        stepper.advance([1.0])
+    assert stall.value.runs == [0]
+
+
+def test_a_restart_goes_on_from_the_given_state_with_the_step_it_had():
+    rates = torch.tensor([1.0, 1.0], dtype=torch.float64)
+    stepper = AdaptiveStepper(decay_and_forcing(rates), 0.0, torch.ones(2, 2, dtype=torch.float64), [1, 1])
+    first = stepper.advance([0.5])[0]
+    dt = stepper.dt.clone()
+    stepper.restart(0.5, 2 * first[1:], torch.tensor([1]))
+    assert torch.equal(stepper.dt, dt) and stepper.t1[1] == 0.5
+    second = stepper.advance([1.0])[0]
+    # run 1 doubled at 0.5: the problem is linear in y but for the forcing, so compare with the exact solution
+    want = exact(rates[1:].double(), torch.tensor([0.5]), 2 * first[1:])[0, 0]
+    particular = lambda s: (torch.sin(s) - torch.cos(s)) / 2  # noqa: E731
+    t = torch.tensor(0.5, dtype=torch.float64)
+    expected = particular(t + 0.5) + (2 * first[1, 0] - particular(t)) * math.exp(-0.5)
+    torch.testing.assert_close(second[1, 0], expected, rtol=0, atol=1e-6)
+    assert want.shape == (2,)
+
+
+@pytest.mark.parametrize("method", ADAPTIVE_METHODS)
+def test_the_dense_output_operator_is_torchdiffeqs_interpolant(method):
+    from torchdiffeq._impl.interp import _interp_evaluate, _interp_fit
+
+    data = tableau(method)
+    generator = torch.Generator().manual_seed(3)
+    y0 = torch.randn(5, generator=generator, dtype=torch.float64)
+    k = torch.randn(data.stages, 5, generator=generator, dtype=torch.float64)
+    h = 0.3
+    c_sol, c_mid = torch.tensor(data.c_sol, dtype=torch.float64), torch.tensor(data.c_mid, dtype=torch.float64)
+    coefficients = _interp_fit(y0, y0 + h * c_sol @ k, y0 + h * c_mid @ k, k[0], k[-1], torch.tensor(h))
+    operator = interpolant(data, torch.float64, torch.device("cpu"))
+    for x in (0.0, 0.25, 0.6, 1.0):
+        weights = torch.tensor([x ** p for p in range(5)], dtype=torch.float64) @ operator
+        ours = weights[0] * y0 + h * weights[1:] @ k
+        theirs = _interp_evaluate(coefficients, torch.tensor(0.0), torch.tensor(h), torch.tensor(x * h))
+        torch.testing.assert_close(ours, theirs, rtol=1e-13, atol=1e-13)
