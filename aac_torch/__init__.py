@@ -7,30 +7,46 @@ The public face, as ``import aac_torch as aac``::
     result.metrics["status"], result.trajectory["x"]           # metrics.json and trajectory.npz, in memory
 
 and the building blocks a researcher assembles or subclasses: plants, bases, the learning laws, probes, the closed
-loop and :func:`simulate`. Importing the package registers the config schemas with Hydra (so ``compose`` and Hydra's
-own ``initialize``/``compose`` find them) and changes no torch setting.
+loop and :func:`simulate`. Each name is imported when first used. The config schemas are registered with Hydra when
+the packaged configs are (``aac_torch.conf``: by ``compose``, ``aac-run`` or Hydra's own
+``initialize_config_module("aac_torch.conf")``); nothing changes a torch setting.
 """
 
-from aac_torch import config_schema as _config_schema
-from aac_torch import run_dir as _run_dir
-from aac_torch.baselines import ClassicIBVS
-from aac_torch.bases import Basis, CentredBasis, MLPBasis, PolynomialBasis, RBFBasis
-from aac_torch.closed_loop import ClosedLoop, Policy, State
-from aac_torch.compose import CompositionError, compose
-from aac_torch.divergence import Limits
-from aac_torch.errors import ConfigError
-from aac_torch.experiment import Experiment, build
-from aac_torch.learning import Actor, ConcurrentLearningEstimator, Cost, Critic, HistoryStack
-from aac_torch.monte_carlo import BatchSpec
-from aac_torch.objective import Objective
-from aac_torch.outputs.settings import OutputSettings
-from aac_torch.plants import DriftFreePlant, ImageBasedVisualServo, LinearDriftFree, PinholeCamera, WheeledMobileRobot
-from aac_torch.probing import NoProbe, PaperProbe, Probe, SinesProbe
-from aac_torch.runner import Result, load_run, run
-from aac_torch.simulation import SimulationResult, SolverSettings, simulate
+from __future__ import annotations
 
-_config_schema.register()
-_run_dir.register()
+import importlib
+from typing import Any
+
+# public name -> the module that defines it; imported on first use, so that `import aac_torch` (and the aac-run
+# launcher, which must answer Ctrl-C from its first instant) stays cheap until something is used
+_HOMES = {
+    "compose": "composition", "CompositionError": "composition", "build": "experiment", "Experiment": "experiment",
+    "run": "runner", "load_run": "runner", "Result": "runner", "ConfigError": "errors",
+    "DriftFreePlant": "plants", "WheeledMobileRobot": "plants", "ImageBasedVisualServo": "plants",
+    "LinearDriftFree": "plants", "PinholeCamera": "plants",
+    "Basis": "bases", "CentredBasis": "bases", "PolynomialBasis": "bases", "RBFBasis": "bases", "MLPBasis": "bases",
+    "Cost": "learning", "Critic": "learning", "Actor": "learning", "ConcurrentLearningEstimator": "learning",
+    "HistoryStack": "learning",
+    "Probe": "probing", "PaperProbe": "probing", "SinesProbe": "probing", "NoProbe": "probing",
+    "Policy": "closed_loop", "ClassicIBVS": "baselines", "ClosedLoop": "closed_loop", "State": "closed_loop",
+    "simulate": "simulation", "SimulationResult": "simulation", "SolverSettings": "simulation",
+    "RunState": "simulation", "SolverStalled": "stepper", "Limits": "divergence", "BatchSpec": "monte_carlo",
+    "OutputSettings": "outputs.settings", "Objective": "objective",
+}
+
+
+def __getattr__(name: str) -> Any:
+    home = _HOMES.get(name)
+    if home is None:
+        raise AttributeError(f"module 'aac_torch' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"aac_torch.{home}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
+
 
 __version__ = "0.1.0"
 
@@ -46,6 +62,6 @@ __all__ = [
     # probes and baselines
     "Probe", "PaperProbe", "SinesProbe", "NoProbe", "Policy", "ClassicIBVS",
     # the closed loop and its integration
-    "ClosedLoop", "State", "simulate", "SimulationResult", "SolverSettings", "Limits", "BatchSpec",
-    "OutputSettings", "Objective",
+    "ClosedLoop", "State", "simulate", "SimulationResult", "SolverSettings", "RunState", "SolverStalled", "Limits",
+    "BatchSpec", "OutputSettings", "Objective",
 ]

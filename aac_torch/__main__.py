@@ -1,3 +1,3 @@
-from aac_torch.cli import main
+from aac_torch.launch import main
 
 main()

@@ -13,9 +13,7 @@ from __future__ import annotations
 import json
 import logging
 import os
-import signal
 import sys
-import threading
 import traceback
 from importlib.resources import files
 from pathlib import Path
@@ -29,8 +27,9 @@ from hydra.types import RunMode
 from omegaconf import DictConfig
 
 import aac_torch as aac
-from aac_torch.compose import CONFIG_MODULE, composition_error
+from aac_torch.composition import CONFIG_MODULE, composition_error
 from aac_torch.experiment import build_settings
+from aac_torch.launch import interrupt_on_sigterm
 from aac_torch.outputs.records import write_metrics
 from aac_torch.torch_settings import set_threads
 
@@ -61,25 +60,16 @@ def _summary(metrics: dict, output_dir: Path) -> str:
     return " | ".join(parts) + f"\noutputs: {output_dir}"
 
 
-def _interrupt_on_sigterm() -> None:
-    """SIGTERM (a scheduler's kill, a timeout) ends a run like Ctrl-C: cleanly, with its partial outputs."""
-
-    def handler(signum, frame):
-        raise KeyboardInterrupt
-
-    if threading.current_thread() is threading.main_thread():  # a launcher may run jobs in threads
-        signal.signal(signal.SIGTERM, handler)
-
-
 def _overrides(task_overrides) -> dict[str, Any]:
     """The run's command-line overrides as key -> value, typed as Hydra parses them (seed=1 is the int 1)."""
     parsed = OverridesParser.create().parse_overrides([str(item) for item in task_overrides])
     return {override.get_key_element(): override.value() for override in parsed}
 
 
-def _record_failure(output_dir: Path, message: str, trace: str | None = None) -> None:
-    """A sweep job that raised: its metrics.json (kept, if it had written one) gets status "error" and the message,
-    so the sweep's summary shows the job and why; an unexpected error leaves its traceback in error.txt."""
+def _record_failure(output_dir: Path, message: str, trace: str | None = None, status: str = "error") -> None:
+    """A job that raised (or was interrupted before its run): its metrics.json (kept, if it had written one) gets
+    the status and the message, so the sweep's summary shows the job and why; an unexpected error leaves its
+    traceback in error.txt."""
     output_dir.mkdir(parents=True, exist_ok=True)
     if trace is not None:
         (output_dir / "error.txt").write_text(trace)
@@ -88,7 +78,7 @@ def _record_failure(output_dir: Path, message: str, trace: str | None = None) ->
         metrics = json.loads(path.read_text())
     except (OSError, ValueError):
         metrics = {}
-    metrics.update(status="error", message=message)
+    metrics.update(status=status, message=message)
     write_metrics(path, metrics)
 
 
@@ -107,7 +97,7 @@ def _app(cfg: DictConfig) -> float:
     hydra_config = HydraConfig.get()
     output_dir = Path(hydra_config.runtime.output_dir)
     in_sweep = hydra_config.mode == RunMode.MULTIRUN
-    _interrupt_on_sigterm()
+    interrupt_on_sigterm()  # a job of a launcher's own process, too
     try:
         objective = build_settings(aac.Objective, cfg, "objective")  # a bad node fails before the run, not after
         experiment = aac.build(cfg)
@@ -117,6 +107,10 @@ def _app(cfg: DictConfig) -> float:
             value = objective.value(result.metrics)
         except aac.ConfigError as error:
             raise error.within("objective") from None
+    except KeyboardInterrupt:  # before the integration started or while the outputs were written: recorded, then out
+        if not (output_dir / "metrics.json").exists():
+            _record_failure(output_dir, "interrupted before the integration started", status="interrupted")
+        raise
     except aac.ConfigError as error:
         if not in_sweep:
             print(f"aac-run: config error: {error}", file=sys.stderr)

@@ -16,7 +16,7 @@ from typing import Any
 
 from omegaconf import MISSING, OmegaConf
 
-from aac_torch.compose import CONFIG_MODULE
+from aac_torch.composition import CONFIG_MODULE
 from aac_torch.config_schema import NODES, SCHEMAS, Config, target_path
 
 _ENTRY = re.compile(r"^(\w[\w, ]*?)\s*(?::\s*(.*))?$")

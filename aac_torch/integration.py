@@ -290,6 +290,11 @@ class PerRunSolver:
         index = mask.nonzero().flatten()
         self.stepper.restart(t, self._flat(y)[index], index)
 
+    def hold(self, runs: torch.Tensor, y: tuple[torch.Tensor, ...]) -> None:
+        """Runs ``runs`` (a (B,) mask, frozen by the caller) hold their states in ``y`` from now on."""
+        index = runs.nonzero().flatten()
+        self.stepper.y1[index] = self._flat(y)[index]
+
     def advance(self, times: Sequence[float]) -> States:
         """The states at increasing ``times``, each part (T, B, ...); a frozen run holds its state."""
         return self._parts(self.stepper.advance(times, self.active))

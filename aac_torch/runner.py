@@ -109,7 +109,12 @@ def _run(experiment: Experiment, output_dir: Path | None, progress: Any, hparams
             tensorboard.close()
     trajectory = {key: value.detach().cpu().numpy() for key, value in result.samples.items()}
     if output_dir is not None:
-        _write_outputs(experiment, result, output_dir)
+        try:
+            _write_outputs(experiment, result, output_dir)
+        except KeyboardInterrupt:  # what was written stays; metrics.json says the outputs are incomplete
+            metrics.update(status="interrupted", message="interrupted while the outputs were written, after the "
+                                                         f"integration reached t = {metrics['t_final']:.6g} s")
+            write_metrics(output_dir / "metrics.json", metrics)
     return Result(metrics=metrics, trajectory=trajectory, config=experiment.config, output_dir=output_dir,
                   simulation=result)
 

@@ -446,7 +446,16 @@ def simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: fl
                 first = bad.float().argmax(dim=1)
                 if not freeze(newly, lambda index: float(segment.checked[first[index]]), reasons.__getitem__):
                     break
-                integrator.restart(segment.a, state)  # the frozen runs changed the right-hand side
+                if isinstance(integrator, PerRunSolver):  # the others' steps never saw them: nothing to redo
+                    integrator.hold(newly, state)
+                    solution = State(*(None if part is None else torch.where(
+                        newly.view(1, -1, *[1] * (part.ndim - 2)), start[None], part)
+                        for part, start in zip(solution, state)))
+                    end = segment_end(solution, segment.checked_index, segment.samples, segment.stencil_index,
+                                      t_record, initial_error, run.stack.full)
+                    checked, bad, newly = end.checked, end.bad, end.newly
+                    break
+                integrator.restart(segment.a, state)  # the shared step saw the frozen runs: integrate again
             if newly.any():  # no run left: keep the samples before the first bad one and stop
                 stop = int(first[newly].min())
                 buffer.add(segment.checked[:stop], _at(checked, slice(0, stop)))

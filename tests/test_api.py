@@ -3,6 +3,7 @@
 import os
 import subprocess
 import sys
+import types
 from pathlib import Path
 
 import numpy as np
@@ -16,8 +17,12 @@ REPO = Path(__file__).resolve().parent.parent
 
 def test_every_public_name_exists_and_is_documented():
     assert len(aac.__all__) == len(set(aac.__all__))
+    import aac_torch.composition  # noqa: F401 - a submodule imported first must not shadow a public name
+    import aac_torch.runner  # noqa: F401
+
     for name in aac.__all__:
         item = getattr(aac, name)
+        assert not isinstance(item, types.ModuleType), f"aac.{name} is a module"
         assert (item.__doc__ or "").strip(), f"aac.{name} has no docstring"
 
 

@@ -12,7 +12,7 @@ from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
 import aac_torch as aac
-from aac_torch.compose import CONFIG_MODULE
+from aac_torch.composition import CONFIG_MODULE
 from aac_torch.config_schema import NODES, SCHEMAS
 from aac_torch.experiment import build_settings
 

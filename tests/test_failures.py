@@ -1,9 +1,11 @@
 """Divergence, interruption and repeatability through the real CLI: partial outputs are kept and complete."""
 
 import json
+import re
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -70,23 +72,81 @@ def test_the_batch_survivor_matches_its_run_alone(aac_run):
     assert np.abs(x_batch - x_alone).max() < 1e-5
 
 
-def test_sigint_ends_the_run_cleanly_with_partial_outputs(tmp_path):
-    process = subprocess.Popen([sys.executable, "-m", "aac_torch", "t_final=1000", "output.figures=true"],
-                               cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+class _Stderr:
+    """A child's stderr read as it comes, on a thread (tqdm writes its bar with carriage returns, not lines)."""
+
+    def __init__(self, process):
+        self.text = ""
+        self.thread = threading.Thread(target=self._read, args=(process.stderr,), daemon=True)
+        self.thread.start()
+
+    def _read(self, stream):
+        for chunk in iter(lambda: stream.read(1), ""):
+            self.text += chunk
+
+    def simulated(self) -> float:
+        """The simulated seconds the progress bar last showed (0 before the integration)."""
+        shown = re.findall(r"(\d+\.\d\d)/\d+\.\d\d s", self.text)
+        return float(shown[-1]) if shown else 0.0
+
+
+def _aac_run(tmp_path, *overrides):
+    return subprocess.Popen([sys.executable, "-m", "aac_torch", *overrides], cwd=tmp_path, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("interrupt", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_an_interrupt_during_the_integration_keeps_the_partial_outputs(tmp_path, interrupt):
+    process = _aac_run(tmp_path, "t_final=1000", "output.figures=true", "output.progress=true")
+    stderr = _Stderr(process)
     deadline = time.monotonic() + 120
-    while not list(tmp_path.glob("runs/*/*/tb/events.*")) and time.monotonic() < deadline:
-        time.sleep(0.2)
-    time.sleep(3)  # well into the integration
-    process.send_signal(signal.SIGINT)
-    stdout, stderr = process.communicate(timeout=120)
-    assert process.returncode == 130, stderr
-    assert "Traceback" not in stderr
+    while stderr.simulated() < 0.5 and time.monotonic() < deadline:  # the bar has moved: integrating
+        time.sleep(0.05)
+    assert stderr.simulated() >= 0.5, stderr.text
+    process.send_signal(interrupt)
+    process.wait(timeout=120)
+    stderr.thread.join(timeout=10)
+    assert process.returncode == 130, stderr.text
+    assert "Traceback" not in stderr.text
     folder = next(tmp_path.glob("runs/*/*"))
     metrics = json.loads((folder / "metrics.json").read_text())
     assert metrics["status"] == "interrupted" and 0 < metrics["t_final"] < 1000
     trajectory = np.load(folder / "trajectory.npz")
     assert trajectory["t"][-1] == pytest.approx(metrics["t_final"])
     assert (folder / "figures" / "parameters.png").exists()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("interrupt", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+@pytest.mark.parametrize("delay", [0.3, 1.2, 2.5])
+def test_an_interrupt_before_the_integration_ends_cleanly(tmp_path, interrupt, delay):
+    """At any moment of the start (imports, composition, build, set-up): exit 130, one line, no traceback, and a run
+    folder, where there is one already, whose metrics.json says interrupted."""
+    process = _aac_run(tmp_path, "t_final=1000", "output.progress=true")
+    stderr = _Stderr(process)
+    time.sleep(delay)
+    process.send_signal(interrupt)
+    process.wait(timeout=120)
+    stderr.thread.join(timeout=10)
+    assert process.returncode == 130, stderr.text
+    assert "Traceback" not in stderr.text, stderr.text
+    for metrics_file in tmp_path.glob("runs/*/*/metrics.json"):
+        assert json.loads(metrics_file.read_text())["status"] == "interrupted"
+
+
+def test_an_interrupt_while_the_outputs_are_written_says_so_and_keeps_what_was_written(tmp_path, monkeypatch):
+    import aac_torch as aac
+    from aac_torch.outputs import figures
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(figures, "write_figures", interrupted)
+    result = aac.run(aac.build(aac.compose("t_final=0.5")), output_dir=tmp_path)
+    assert result.metrics["status"] == "interrupted" and "outputs were written" in result.metrics["message"]
+    assert json.loads((tmp_path / "metrics.json").read_text())["status"] == "interrupted"
+    assert np.load(tmp_path / "trajectory.npz")["t"][-1] == pytest.approx(0.5)
 
 
 def test_same_config_and_seed_give_identical_outputs(aac_run):

@@ -49,10 +49,13 @@ def test_two_simulations_of_one_system_interleaved_give_what_each_gives_alone():
 
 
 def test_a_batch_member_takes_the_steps_it_takes_alone():
-    batch = _experiment("t_final=4", "batch.size=6", "batch.spread=0.3", "seed=2")
+    """Even beside members that run away and are frozen: their freezing restarts no one else."""
+    batch = _experiment("t_final=10", "batch.size=12", "batch.spread=0.6", "seed=3")
     together = _simulate(batch)
-    for run in (0, 3, 5):
-        alone = _experiment("t_final=4")
+    finished = [run for run, status in enumerate(together.run_status) if status == "ok"]
+    assert 3 <= len(finished) < 12  # some diverged
+    for run in finished[:3]:
+        alone = _experiment("t_final=10")
         alone.x0 = batch.x0[run:run + 1]
         result = _simulate(alone)
         assert result.accepted_steps == [together.accepted_steps[run]]
