@@ -233,39 +233,44 @@ class AdaptiveStepper:
             out[:, held] = self.y1[held]
         done = torch.zeros(self.batch, dtype=torch.long, device=grid.device)  # times output per run
         attempts = torch.zeros(self.batch, dtype=torch.long, device=grid.device)
-        self._emit(out, grid, active.nonzero().flatten(), done)
+        self.emit(out, grid, active.nonzero().flatten(), done)
         while True:
-            stepping = active & (done < count)
-            rows = stepping.nonzero().flatten()
+            rows = (active & (done < count)).nonzero().flatten()
             if not len(rows):
                 return out
-            every = len(rows) == self.batch
             if bool((attempts[rows] >= self.max_num_steps).any()):
                 stalled = rows[attempts[rows] >= self.max_num_steps].tolist()
                 raise SolverStalled(f"max_num_steps exceeded ({self.max_num_steps})", stalled)
-            t0, dt, t1, y1, f1, k, ratio = self._attempt(rows, every)
-            underflow = t1 <= t0
-            if bool(underflow.any()):
-                raise SolverStalled(f"underflow in dt {float(dt[underflow].min()):.3g}", rows[underflow].tolist())
+            taken = self.step(rows)
             attempts[rows] += 1
-            accept = ((ratio <= 1) & (dt <= self.max_step)) | (dt <= self.min_step)
-            next_dt = self._next_step(dt, ratio)
-            if every and bool(accept.all()):  # the usual step of a calm batch: no indexing
-                self.dt, self.t0, self.t1, self.y1, self.f1, self.rows = next_dt, self.t1, t1, y1, f1, k
-                self.accepted += 1
-                self._emit(out, grid, rows, done)
-                continue
-            self.dt[rows] = next_dt
-            taken = rows[accept]
-            self.rejected[rows[~accept]] += 1
-            if len(taken):
-                self.t0[taken], self.t1[taken] = self.t1[taken], t1[accept]
-                self.y1[taken], self.f1[taken], self.rows[:, taken] = y1[accept], f1[accept], k[:, accept]
-                self.accepted[taken] += 1
-                self._emit(out, grid, taken, done)
+            self.emit(out, grid, taken, done)
 
-    def _emit(self, out: torch.Tensor, grid: torch.Tensor, runs: torch.Tensor, done: torch.Tensor) -> None:
-        """Write the dense output of ``runs`` at the requested times their last steps reach."""
+    def step(self, rows: torch.Tensor) -> torch.Tensor:
+        """One step attempt of the runs ``rows`` (R,), each with its own step; returns the runs that accepted theirs
+        (their state, time and dense output moved on). A step that no longer moves a run's time is a stall."""
+        every = len(rows) == self.batch
+        t0, dt, t1, y1, f1, k, ratio = self._attempt(rows, every)
+        underflow = t1 <= t0
+        if bool(underflow.any()):
+            raise SolverStalled(f"underflow in dt {float(dt[underflow].min()):.3g}", rows[underflow].tolist())
+        accept = ((ratio <= 1) & (dt <= self.max_step)) | (dt <= self.min_step)
+        next_dt = self._next_step(dt, ratio)
+        if every and bool(accept.all()):  # the usual step of a calm batch: no indexing
+            self.dt, self.t0, self.t1, self.y1, self.f1, self.rows = next_dt, self.t1, t1, y1, f1, k
+            self.accepted += 1
+            return rows
+        self.dt[rows] = next_dt
+        taken = rows[accept]
+        self.rejected[rows[~accept]] += 1
+        if len(taken):
+            self.t0[taken], self.t1[taken] = self.t1[taken], t1[accept]
+            self.y1[taken], self.f1[taken], self.rows[:, taken] = y1[accept], f1[accept], k[:, accept]
+            self.accepted[taken] += 1
+        return taken
+
+    def emit(self, out: torch.Tensor, grid: torch.Tensor, runs: torch.Tensor, done: torch.Tensor) -> None:
+        """Write into ``out`` (T, B, D) the dense output of ``runs`` at the times of ``grid`` (T,) their last steps
+        reach, from index ``done[run]`` on, and move ``done`` past them."""
         if not len(runs):
             return
         index = torch.arange(len(grid), device=grid.device)
