@@ -435,7 +435,9 @@ def simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: fl
                     if not freeze(stalled, lambda _: t_reached, lambda _: [f"solver stalled ({stall})"]):
                         status, message = "diverged", f"the solver stalled after t = {t_reached:.6g} s ({stall})"
                         raise _NothingLeft from None
-                    integrator.restart(segment.a, state)
+                    if isinstance(integrator, PerRunSolver):
+                        integrator.hold(stalled, state)
+                    integrator.restart(segment.a, state)  # the segment again (its advance was cut short)
                     continue
                 end = segment_end(solution, segment.checked_index, segment.samples, segment.stencil_index, t_record,
                                   initial_error, run.stack.full)

@@ -108,3 +108,22 @@ def test_a_stall_is_a_diverged_run_even_under_python_O(tmp_path, overrides):
     (metrics_file,) = tmp_path.glob("runs/*/*/metrics.json")
     metrics = json.loads(metrics_file.read_text())
     assert metrics["status"] == "diverged" and "stalled" in metrics["message"]
+
+
+def test_a_member_the_solver_stalls_on_diverges_alone_and_holds_its_state():
+    """A member driven to blow up within a segment: the per-run solver stalls on it alone, it is frozen where its
+    segment began, and the others finish."""
+    experiment = _experiment("t_final=2", "batch.size=3", "solver.options.max_num_steps=200",
+                             "limits.error_ratio=1e9", "limits.state=1e12")
+    experiment.system.actor.initial_weights[:] = 10.0
+    x0 = experiment.x0.clone()
+    x0[1] = torch.tensor([200.0, -150.0, 3.0])  # far out: the laws' rates grow like its square
+    experiment.x0 = x0
+    result = _simulate(experiment)
+    assert result.run_status == ["ok", "diverged", "ok"], result.message
+    (event,) = result.divergence
+    assert event["run"] == 1 and "solver stalled" in event["quantities"][0], event
+    frozen_at = event["time"]
+    later = result.samples["t"] > frozen_at + 0.1
+    held = result.samples["x"][1, later]
+    assert torch.equal(held, held[:1].expand_as(held))  # frozen: the same state at every later sample
