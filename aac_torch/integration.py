@@ -1,8 +1,11 @@
-"""torchdiffeq solvers driven segment by segment, for a right-hand side that changes only at known instants.
+"""The solvers over the closed loop's tuple state, driven segment by segment, for a right-hand side that changes only
+at known instants.
 
 The closed loop's right-hand side changes when the history stack takes a point or a diverged run is frozen, and at no
-other time. Between such changes nothing calls for a new solver start: :class:`ContinuedSolver` keeps one adaptive
-torchdiffeq solver (its step size, its last evaluation) across the stack's recording times and restarts it, with the
+other time. Between such changes nothing calls for a new solver start. :class:`PerRunSolver` (the default for the
+adaptive methods) carries the project's stepper (aac_torch/stepper.py) across segments with each run's own step and
+restarts only the runs whose right-hand side changed. :class:`ContinuedSolver` (``solver.per_run: false`` and
+``solver.compile``) keeps one adaptive torchdiffeq solver for the whole batch (its step size, its last evaluation) across the stack's recording times and restarts it, with the
 step size it had, only where the right-hand side did change. Restarting at every recording costs an evaluation, an
 initial-step search and a few short steps each time: more than half the evaluations of a paper run (benchmarks/).
 
