@@ -432,7 +432,8 @@ def simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: fl
                     stalled = torch.zeros_like(run.active)
                     stalled[stall.runs if stall.runs is not None else run.active.nonzero().flatten()] = True
                     stalled &= run.active
-                    if not freeze(stalled, lambda _: t_reached, lambda _: [f"solver stalled ({stall})"]):
+                    why = [f"solver stalled ({stall})"]
+                    if not freeze(stalled, lambda _: t_reached, lambda _: why):
                         status, message = "diverged", f"the solver stalled after t = {t_reached:.6g} s ({stall})"
                         raise _NothingLeft from None
                     if isinstance(integrator, PerRunSolver):
