@@ -5,7 +5,8 @@ The closed loop's right-hand side changes when the history stack takes a point o
 other time. Between such changes nothing calls for a new solver start. :class:`PerRunSolver` (the default for the
 adaptive methods) carries the project's stepper (aac_torch/stepper.py) across segments with each run's own step and
 restarts only the runs whose right-hand side changed. :class:`ContinuedSolver` (``solver.per_run: false`` and
-``solver.compile``) keeps one adaptive torchdiffeq solver for the whole batch (its step size, its last evaluation) across the stack's recording times and restarts it, with the
+``solver.compile``) keeps one adaptive torchdiffeq solver for the whole batch (its step size, its last evaluation)
+across the stack's recording times and restarts it, with the
 step size it had, only where the right-hand side did change. Restarting at every recording costs an evaluation, an
 initial-step search and a few short steps each time: more than half the evaluations of a paper run (benchmarks/).
 
@@ -268,7 +269,6 @@ class PerRunSolver:
         unsupported = sorted(set(options) - set(self.OPTIONS))
         if unsupported:
             raise ValueError(f"solver options {unsupported} need solver.continued: false")
-        self.batch = y0[0].shape[0]
         self.shapes = [part.shape[1:] for part in y0]
         self.sizes = [int(torch.Size(shape).numel()) for shape in self.shapes]
         self.active = active

@@ -128,7 +128,8 @@ class _RowRates:
     def __init__(self, system: ClosedLoop, run: RunState):
         self.system, self.run = system, run
 
-    def __call__(self, t: torch.Tensor, parts: tuple[torch.Tensor, ...], runs: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    def __call__(self, t: torch.Tensor, parts: tuple[torch.Tensor, ...],
+                 runs: torch.Tensor) -> tuple[torch.Tensor, ...]:
         self.run.nfe += 1
         state = State(*parts)
         if len(runs) == len(self.run.active):  # every run: no gathering
@@ -191,9 +192,9 @@ def sample(system: ClosedLoop, times: torch.Tensor, states: State, lambda_min: t
     """The logged signals at sampling times: (B, S, ...) each, and "t" (S,).
 
     ``states`` holds the S instants stacked along a leading axis (S, B, ...) (its Gamma may be None: no signal reads
-    it), ``lambda_min`` (B, S) the history stack's lambda_min at each (or (B, 1) for all of them). One evaluation of the laws for all S times: the
-    runs' states are laid out run-major in B * S rows (row b * S + s is run b at times[s], the layout of
-    ``DriftFreePlant.theta_rows``), each row with its own time.
+    it), ``lambda_min`` (B, S) the history stack's lambda_min at each (or (B, 1) for all of them). One evaluation of
+    the laws for all S times: the runs' states are laid out run-major in B * S rows (row b * S + s is run b at
+    times[s], the layout of ``DriftFreePlant.theta_rows``), each row with its own time.
     """
     steps = len(times)
     if not steps:

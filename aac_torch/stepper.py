@@ -131,7 +131,8 @@ class AdaptiveStepper:
         self.y1 = y0.clone()
         self.f1 = self._evaluate(self.t1, self.y1, every)
         self.t0 = self.t1.clone()  # the start of each run's last accepted step (t0 == t1: no step yet)
-        self.rows = y0.new_zeros(self.method.stages + 1, self.batch, self.size)  # (y0, stages) of that step, stage-major
+        # (y0, stages) of that step, stage-major
+        self.rows = y0.new_zeros(self.method.stages + 1, self.batch, self.size)
         self.accepted = torch.zeros(self.batch, dtype=torch.long, device=device)
         self.rejected = torch.zeros(self.batch, dtype=torch.long, device=device)
         self.dt = (torch.full_like(self.t1, float(first_step)) if first_step is not None

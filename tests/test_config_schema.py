@@ -34,7 +34,8 @@ def test_a_schema_is_the_signature_of_its_class():
     fields = {item.name: item for item in dataclasses.fields(made)}
     assert list(fields) == ["_target_", "gain", "count", "name", "on", "rate", "table", "required"]
     assert fields["_target_"].default.endswith("Example")
-    assert (fields["gain"].type, fields["count"].type, fields["name"].type, fields["on"].type) == (float, int, str, bool)
+    kinds = (fields["gain"].type, fields["count"].type, fields["name"].type, fields["on"].type)
+    assert kinds == (float, int, str, bool)
     assert fields["rate"].type == Optional[float] and fields["table"].type == Any
     node = OmegaConf.structured(made)
     assert (node.gain, node.count, node.name, node.on, node.rate, list(node.table)) == (2.0, 3, "a", True, None,
