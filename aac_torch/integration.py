@@ -260,17 +260,22 @@ class PerRunSolver:
 
     ``func(t, state, runs)`` evaluates the rows of the runs ``runs`` (R,): times (R,) and the parts of their
     states, (R, ...) each. ``active`` (B,) is the run's mask of runs still integrated (changed in place by the caller):
-    a frozen run is never evaluated."""
+    a frozen run is never evaluated. ``light`` (one flag per part) names the parts :meth:`advance_through` returns at
+    every time; the others (a batch's Gamma, most of its state) only at the segments' ends."""
 
     OPTIONS = ("max_num_steps", "first_step", "min_step", "max_step", "safety", "ifactor", "dfactor")
 
     def __init__(self, func: Callable, t0: float, y0: tuple[torch.Tensor, ...], method: str, rtol: float, atol: float,
-                 options: dict[str, Any], active: torch.Tensor):
+                 options: dict[str, Any], active: torch.Tensor, light: Sequence[bool] | None = None):
         unsupported = sorted(set(options) - set(self.OPTIONS))
         if unsupported:
             raise ValueError(f"solver options {unsupported} need solver.continued: false")
         self.shapes = [part.shape[1:] for part in y0]
         self.sizes = [int(torch.Size(shape).numel()) for shape in self.shapes]
+        self.light = [True] * len(y0) if light is None else list(light)
+        starts = torch.tensor([0, *self.sizes]).cumsum(0).tolist()
+        self._columns = torch.cat([torch.arange(starts[i], starts[i + 1]) for i, keep in enumerate(self.light)
+                                   if keep]).to(y0[0].device)
         self.active = active
         self.stepper = AdaptiveStepper(lambda t, y, runs: self._flat(func(t, self._parts(y), runs)), t0,
                                        self._flat(y0), self.sizes, method, rtol, atol, **options)
@@ -278,19 +283,30 @@ class PerRunSolver:
     def _flat(self, parts: Sequence[torch.Tensor]) -> torch.Tensor:
         return torch.cat([part.reshape(part.shape[0], -1) for part in parts], dim=1)
 
-    def _parts(self, flat: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    def _parts(self, flat: torch.Tensor, light: bool = False) -> tuple[torch.Tensor | None, ...]:
+        """The parts of flat states (..., D) (``light``: of their light columns, None for the others)."""
         lead = flat.shape[:-1]
-        return tuple(part.reshape(*lead, *shape) for part, shape in zip(flat.split(self.sizes, dim=-1), self.shapes))
+        if not light:
+            return tuple(part.reshape(*lead, *shape)
+                         for part, shape in zip(flat.split(self.sizes, dim=-1), self.shapes))
+        kept = [size for size, keep in zip(self.sizes, self.light) if keep]
+        parts = iter(flat.split(kept, dim=-1))
+        return tuple(next(parts).reshape(*lead, *shape) if keep else None
+                     for shape, keep in zip(self.shapes, self.light))
 
     @property
     def accepted(self) -> torch.Tensor:
         """Accepted steps per run, (B,)."""
         return self.stepper.accepted
 
-    def restart(self, t: float, y: tuple[torch.Tensor, ...], runs: torch.Tensor | None = None) -> None:
-        """Runs ``runs`` (a (B,) mask, or None: every active run) go on from their states in ``y`` (B, ...) at t."""
+    def restart(self, t: float, y: tuple[torch.Tensor, ...], runs: torch.Tensor | None = None,
+                steps: torch.Tensor | None = None) -> None:
+        """Runs ``runs`` (a (B,) mask, or None: every active run) go on from their states in ``y`` (B, ...) at t;
+        ``steps`` (B, 3), what :meth:`advance_through` gave at that time, takes back the steps they took beyond it."""
         mask = self.active if runs is None else runs & self.active
         index = mask.nonzero().flatten()
+        if steps is not None:
+            self.stepper.rewind(index, steps[index])
         self.stepper.restart(t, self._flat(y)[index], index)
 
     def hold(self, runs: torch.Tensor, y: tuple[torch.Tensor, ...]) -> None:
@@ -301,3 +317,20 @@ class PerRunSolver:
     def advance(self, times: Sequence[float]) -> States:
         """The states at increasing ``times``, each part (T, B, ...); a frozen run holds its state."""
         return self._parts(self.stepper.advance(times, self.active))
+
+    def advance_through(self, times: Sequence[float], ends: Sequence[int],
+                        runs: torch.Tensor | None = None) -> tuple[States, States, torch.Tensor]:
+        """Through several segments: (the light parts at every time (T, B, ...), the others None; every part at
+        the positions ``ends`` of the segments' ends (E, B, ...); each run's proposed step and counts there
+        (E, B, 3), for :meth:`restart`). Only the active runs of ``runs`` (a (B,) mask; None: all) step; the others'
+        entries are their current states."""
+        active = self.active if runs is None else self.active & runs
+        light, ends_out = self.stepper.advance_through(times, active, self._columns, ends)
+        return self._parts(light, light=True), self._parts(ends_out), self.stepper.last_outputs.kept_steps
+
+    def snapshot(self) -> dict[str, torch.Tensor]:
+        """The stepper's state (:meth:`AdaptiveStepper.snapshot`)."""
+        return self.stepper.snapshot()
+
+    def restore(self, snapshot: dict[str, torch.Tensor]) -> None:
+        self.stepper.restore(snapshot)

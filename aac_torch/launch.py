@@ -5,6 +5,7 @@ run has started, the app records it in the run's metrics.json (status "interrupt
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import threading
@@ -21,6 +22,15 @@ def interrupt_on_sigterm() -> None:
         signal.signal(signal.SIGTERM, _interrupt)
 
 
+def _exit_interrupted() -> None:
+    """Exit with status 130 at once. A KeyboardInterrupt that escaped code run by ``exec`` (dataclasses and torch
+    build classes that way while they import) marks CPython 3.11, which then ends the process with SIGINT at exit
+    (status -2) whatever the code given to sys.exit; ``os._exit`` skips that, after the output is flushed."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(130)
+
+
 def main() -> None:
     interrupt_on_sigterm()
     try:
@@ -31,4 +41,8 @@ def main() -> None:
         try:
             print("aac-run: interrupted", file=sys.stderr)
         finally:
-            sys.exit(130)
+            _exit_interrupted()
+    except SystemExit as exit_:  # the app's own exit after an interrupted run: its outputs are written
+        if exit_.code == 130:
+            _exit_interrupted()
+        raise

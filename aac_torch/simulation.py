@@ -7,6 +7,7 @@ sampling grid (for outputs) and for the stencil times of the derivative estimate
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from dataclasses import dataclass, field
@@ -100,7 +101,7 @@ class SolverSettings:
         options = dict(self.options or {})
         if self.carried and self.per_run and not self.compile:
             return PerRunSolver(_RowRates(system, run), t0, tuple(state), self.method, self.rtol, self.atol, options,
-                                run.active)
+                                run.active, light=[name != "Gamma" for name in State._fields])
         if self.carried:
             return ContinuedSolver(_BatchRates(system, run), t0, tuple(state), self.method, self.rtol, self.atol,
                                    options, self.compile)
@@ -290,11 +291,13 @@ class _SegmentEnd(NamedTuple):
 def _segment_end(system: ClosedLoop, limits: Limits, run: RunState) -> Callable[..., _SegmentEnd]:
     """The tensor work at the end of a segment, one function so that ``solver.compile`` makes it one graph:
 
-        (solution (T, B, ...), segment, t_record, initial_error, whether the stack is full) -> _SegmentEnd
+        (solution (T, B, ...), the state at b, segment, t_record, initial_error, whether the stack is full)
+        -> _SegmentEnd
     """
 
-    def segment_end(solution: State, checked_index: torch.Tensor, samples: int, stencil_index: torch.Tensor | None,
-                    t_record: torch.Tensor, initial_error: torch.Tensor, full: bool) -> _SegmentEnd:
+    def segment_end(solution: State, final: State, checked_index: torch.Tensor, samples: int,
+                    stencil_index: torch.Tensor | None, t_record: torch.Tensor, initial_error: torch.Tensor,
+                    full: bool) -> _SegmentEnd:
         checked = _instants(solution, checked_index)
         bad = limits.exceeded(state_samples(system, checked), initial_error)
         newly = bad.any(dim=1) & run.active
@@ -302,7 +305,6 @@ def _segment_end(system: ClosedLoop, limits: Limits, run: RunState) -> Callable[
         if stencil_index is not None:
             regressor, target = system.candidate(t_record, _instants(solution, stencil_index))
             candidate = (regressor, target, run.stack.best_swap(regressor) if full else None)
-        final = _at(_at(solution, checked_index[-1:]), 0)  # b is the last checked time (a 1-index: no data branch)
         return _SegmentEnd(checked, _at(checked, slice(0, samples)), final, bad, newly, newly.any(), candidate)
 
     return segment_end
@@ -357,6 +359,179 @@ class _SampleBuffer:
         self.emit(chunk)
 
 
+# A window's outputs (every time's light parts, every segment end's whole state) stay under this many numbers
+# (64 MiB in float64) and this many segments: a 256-run IBVS batch's window then holds about a dozen segments.
+_WINDOW_NUMBERS = 2 ** 23
+_WINDOW_SEGMENTS = 64
+
+
+@dataclass
+class _Window:
+    """Consecutive segments that the per-run solver integrates in one call; their requests one after the other."""
+
+    segments: list[_Segment]
+    times: list[float]
+    starts: list[int]  # where each segment's request starts in ``times``, then len(times)
+
+    @classmethod
+    def of(cls, segments: list[_Segment]) -> _Window:
+        times, starts = [], [0]
+        for segment in segments:
+            times += segment.request
+            starts.append(len(times))
+        return cls(segments, times, starts)
+
+    def from_segment(self, first: int) -> tuple[list[float], list[int]]:
+        """The times of the segments from ``first`` on, and the positions of their ends (b ends each request)."""
+        offset = self.starts[first]
+        return self.times[offset:], [start - 1 - offset for start in self.starts[first + 1:]]
+
+
+def _overwrite(target: State, source: State, runs: torch.Tensor, first: int = 0) -> None:
+    """target[first:, runs] = source, part by part: ``source`` holds the same times (T', B, ...) or one state
+    (B, ...) for all of them."""
+    for into, value in zip(target, source):
+        if into is not None and value is not None:
+            into[first:, runs] = value[:, runs] if value.ndim == into.ndim else value[runs]
+
+
+class _Simulation:
+    """One call of :func:`simulate`: the loop over windows of segments and what it changes (the run's state, the
+    divergences, the time reached)."""
+
+    def __init__(self, system: ClosedLoop, limits: Limits, solver: SolverSettings, run: RunState, state: State,
+                 buffer: _SampleBuffer, segment_end: Callable[..., _SegmentEnd], initial_error: torch.Tensor,
+                 progress: Any):
+        self.system, self.limits, self.run, self.state, self.buffer = system, limits, run, state, buffer
+        self.segment_end, self.initial_error, self.progress = segment_end, initial_error, progress
+        self.integrator = solver.solver_for(system, run, 0.0, state)
+        self.per_run = isinstance(self.integrator, PerRunSolver)
+        self.divergence: list[dict] = []
+        self.status, self.message, self.t_reached = "ok", "", 0.0
+        self.took = False  # whether a stack changed at the end of the segment settled last
+
+    def freeze(self, newly: torch.Tensor, when: Callable[[int], float], why: Callable[[int], list[str]]) -> bool:
+        """Freeze the runs ``newly`` (B,) and record why; False when no run would be left (then none is frozen)."""
+        for index in torch.nonzero(newly).flatten().tolist():
+            self.divergence.append({"run": index, "time": when(index), "quantities": why(index)})
+        if not (self.run.active & ~newly).any():
+            return False
+        self.run.active &= ~newly
+        return True
+
+    def run_through(self, segments: Iterator[_Segment]) -> None:
+        """Window after window: integrate, then settle each segment (check, freeze, record, sample).
+
+        A stack that changes mid-window restarts its runs there, and their later steps in the window are taken
+        again; so a window is one segment after a change and doubles after a window without one, up to about one
+        change in four windows (a running average of the segments with a change) and to the memory of
+        ``_WINDOW_NUMBERS``. Windows serve batches, whose runs would otherwise wait at every segment's end for the
+        slowest (a 256-run IBVS batch: half the wall time); a run alone and the shared-step solvers take one
+        segment at a time."""
+        size, change_rate, numbers_per_segment = 1, 1.0, None
+        while True:
+            batch = list(itertools.islice(segments, size))
+            if not batch:
+                return
+            window = _Window.of(batch)
+            light, ends, steps = self.integrate(window)
+            changed = []
+            for j in range(len(batch)):
+                if not self.settle(window, j, light, ends, steps):
+                    return
+                changed.append(self.took)
+                change_rate = 0.9 * change_rate + 0.1 * self.took
+            if not self.per_run or len(self.run.active) == 1:  # a run alone has no slower run to wait for
+                continue
+            if numbers_per_segment is None:  # light numbers of every time and a whole state per segment
+                numbers_per_segment = (sum(part.numel() for part in light if part is not None)
+                                       + sum(part.numel() for part in ends)) / len(batch)
+            cap = min(_WINDOW_SEGMENTS, int(_WINDOW_NUMBERS / numbers_per_segment), int(0.25 / change_rate))
+            size = 1 if any(changed) else max(1, min(2 * size, cap))
+
+    def integrate(self, window: _Window, first: int = 0,
+                  runs: torch.Tensor | None = None) -> tuple[State, State, torch.Tensor | None]:
+        """The solution on the window's segments from ``first`` on (the runs ``runs``, all: None), from the time
+        reached: (its states at every time (T, B, ...), Gamma left out by the per-run solver; the states at the
+        segments' ends (E, B, ...); the per-run solver's steps there (E, B, 3), else None). Runs the solver stalls on diverge there; the others are integrated again
+        from the same start, the per-run ones exactly as before."""
+        times, ends = window.from_segment(first)
+        while True:
+            snapshot = self.integrator.snapshot() if self.per_run else None
+            try:
+                if self.per_run:
+                    light, at_ends, steps = self.integrator.advance_through(times, ends, runs)
+                    return State(*light), State(*at_ends), steps
+                solution = State(*self.integrator.advance(times))
+                return solution, _at(solution, torch.tensor(ends)), None
+            except SolverStalled as stall:
+                stalled = torch.zeros_like(self.run.active)
+                stalled[stall.runs if stall.runs is not None else self.run.active.nonzero().flatten()] = True
+                stalled &= self.run.active if runs is None else self.run.active & runs
+                why, t = [f"solver stalled ({stall})"], self.t_reached
+                if not self.freeze(stalled, lambda _: t, lambda _: why):
+                    self.status, self.message = "diverged", f"the solver stalled after t = {t:.6g} s ({stall})"
+                    raise _NothingLeft from None
+                if self.per_run:  # back to the start: the others take exactly the steps they took
+                    self.integrator.restore(snapshot)
+                    self.integrator.hold(stalled, self.state)
+                else:
+                    self.integrator.restart(t, self.state)
+
+    def settle(self, window: _Window, j: int, light: State, ends: State, steps: torch.Tensor | None) -> bool:
+        """The end of the window's segment j: freeze the runs that diverged in it, sample it, offer the stack its
+        point. False when no run is left."""
+        segment, start = window.segments[j], window.starts[j]
+        self.took = False
+        t_record = torch.tensor(segment.record_at or segment.b, dtype=self.state.x.dtype, device=self.state.x.device)
+
+        def end_of_segment() -> _SegmentEnd:
+            return self.segment_end(_at(light, slice(start, window.starts[j + 1])), _at(ends, j),
+                                    segment.checked_index, segment.samples, segment.stencil_index, t_record,
+                                    self.initial_error, self.run.stack.full)
+
+        end = end_of_segment()
+        while end.any_newly:
+            newly = end.newly
+            _, reasons = self.limits.check(state_samples(self.system, end.checked), self.initial_error)
+            first = end.bad.float().argmax(dim=1)
+            if not self.freeze(newly, lambda index: float(segment.checked[first[index]]), reasons.__getitem__):
+                stop = int(first[newly].min())  # no run left: the samples before the first bad one, and stop
+                self.buffer.add(segment.checked[:stop], _at(end.checked, slice(0, stop)))
+                self.status = "diverged"
+                return False
+            if self.per_run:  # the others' steps never saw them: they hold their state from the segment's start
+                self.integrator.hold(newly, self.state)
+                _overwrite(light, self.state, newly, start)
+                _overwrite(ends, self.state, newly, j)
+            else:  # the shared step saw the frozen runs: the segment again (a window is one segment)
+                self.integrator.restart(self.t_reached, self.state)
+                again, again_ends, _ = self.integrate(window, j)
+                every = torch.ones_like(newly)
+                _overwrite(light, again, every, start)
+                _overwrite(ends, again_ends, every, j)
+            end = end_of_segment()
+        self.buffer.add(segment.checked[:segment.samples], end.sampled)
+        self.state, self.t_reached = end.final, segment.b
+        if end.candidate is not None:
+            took = self.run.stack.offer(*end.candidate[:2], segment.record_at, end.candidate[2])
+            if took.any():
+                # their right-hand side changed at b; their steps beyond it saw the old stack and are taken again
+                if steps is None:
+                    self.integrator.restart(segment.b, self.state, took)
+                else:
+                    self.integrator.restart(segment.b, self.state, took, steps[j])
+                self.took = True
+                if j + 1 < len(window.segments):
+                    again, again_ends, again_steps = self.integrate(window, j + 1, took)
+                    _overwrite(light, again, took, window.starts[j + 1])
+                    _overwrite(ends, again_ends, took, j + 1)
+                    steps[j + 1:, took] = again_steps[:, took]
+        if self.progress is not None:
+            self.progress.update(segment.b - segment.a)
+        return True
+
+
 def simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: float,
              solver: SolverSettings | None = None, callbacks: list[Callback] = (), progress: Any = None,
              limits: Limits | None = None, max_samples: int | None = None) -> SimulationResult:
@@ -370,10 +545,11 @@ def simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: fl
         max_samples: the most samples kept for the result (see :class:`SampleStore`); None keeps every one.
 
     The loop, segment by segment between the history stack's recording times: advance the solver to the segment's
-    times, check them for divergence, freeze the runs that diverged (and integrate the segment again without them,
-    so the others finish as if alone), record the stack's candidate, sample. When no run is left the integration
-    stops. A run the solver stalls on diverges too. Ctrl-C (or SIGTERM turned into it) at any point ends the run as
-    "interrupted" with what it has. Returns the samples at the ``dt_sample`` grid (decimated beyond
+    times, check them for divergence, freeze the runs that diverged (each run's own steps never saw them; the shared
+    step integrates the segment again without them), record the stack's candidate, sample. The per-run solver
+    advances through several segments at once while no stack changes (:class:`_Simulation`). When no run is left
+    the integration stops. A run the solver stalls on diverges too. Ctrl-C (or SIGTERM turned into it) at any point
+    ends the run as "interrupted" with what it has. Returns the samples at the ``dt_sample`` grid (decimated beyond
     ``max_samples``), up to the stop.
     """
     solver = solver or SolverSettings()
@@ -385,26 +561,16 @@ def simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: fl
     offsets = np.asarray(system.estimator.sample_offsets())
     t_end = round(float(t_final), _TIME_DECIMALS)
     store = SampleStore(max_samples)
-    status, message, t_reached = "ok", "", 0.0
-    divergence: list[dict] = []
     run = RunState.start(system, x0.shape[0], x0.device)
     state = system.initial_state(x0)
-    integrator = None
+    divergence: list[dict] = []
+    loop, interrupted = None, False
 
     def emit(chunk: Samples) -> None:
         if chunk["t"].numel():
             store.append(chunk)
             for callback in callbacks:
                 callback(chunk)
-
-    def freeze(newly: torch.Tensor, when: Callable[[int], float], why: Callable[[int], list[str]]) -> bool:
-        """Freeze the runs ``newly`` (B,) and record why; False when no run would be left (then none is frozen)."""
-        for index in torch.nonzero(newly).flatten().tolist():
-            divergence.append({"run": index, "time": when(index), "quantities": why(index)})
-        if not (run.active & ~newly).any():
-            return False
-        run.active &= ~newly
-        return True
 
     # the work of every segment besides the solver's steps, and the samples' evaluation, compiled like the steps with
     # solver.compile
@@ -423,63 +589,18 @@ def simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: fl
         run.active &= ~bad[:, 0]
         if not run.active.any():
             raise _NothingLeft
-        integrator = solver.solver_for(system, run, 0.0, state)
-        for segment in _segments(t_end, system.estimator.dt_stack, dt_sample, offsets):
-            t_record = torch.tensor(segment.record_at or segment.b, dtype=x0.dtype, device=x0.device)
-            while True:  # once, or again after freezing runs that diverged (or stalled) in this segment
-                try:
-                    solution = State(*integrator.advance(segment.request))  # (T, B, ...)
-                except SolverStalled as stall:
-                    stalled = torch.zeros_like(run.active)
-                    stalled[stall.runs if stall.runs is not None else run.active.nonzero().flatten()] = True
-                    stalled &= run.active
-                    why = [f"solver stalled ({stall})"]
-                    if not freeze(stalled, lambda _: t_reached, lambda _: why):
-                        status, message = "diverged", f"the solver stalled after t = {t_reached:.6g} s ({stall})"
-                        raise _NothingLeft from None
-                    if isinstance(integrator, PerRunSolver):
-                        integrator.hold(stalled, state)
-                    integrator.restart(segment.a, state)  # the segment again (its advance was cut short)
-                    continue
-                end = segment_end(solution, segment.checked_index, segment.samples, segment.stencil_index, t_record,
-                                  initial_error, run.stack.full)
-                checked, bad, newly = end.checked, end.bad, end.newly
-                if not end.any_newly:
-                    break
-                _, reasons = limits.check(state_samples(system, checked), initial_error)
-                first = bad.float().argmax(dim=1)
-                if not freeze(newly, lambda index: float(segment.checked[first[index]]), reasons.__getitem__):
-                    break
-                if isinstance(integrator, PerRunSolver):  # the others' steps never saw them: nothing to redo
-                    integrator.hold(newly, state)
-                    solution = State(*(None if part is None else torch.where(
-                        newly.view(1, -1, *[1] * (part.ndim - 2)), start[None], part)
-                        for part, start in zip(solution, state)))
-                    end = segment_end(solution, segment.checked_index, segment.samples, segment.stencil_index,
-                                      t_record, initial_error, run.stack.full)
-                    checked, bad, newly = end.checked, end.bad, end.newly
-                    break
-                integrator.restart(segment.a, state)  # the shared step saw the frozen runs: integrate again
-            if newly.any():  # no run left: keep the samples before the first bad one and stop
-                stop = int(first[newly].min())
-                buffer.add(segment.checked[:stop], _at(checked, slice(0, stop)))
-                status = "diverged"
-                break
-            buffer.add(segment.checked[:segment.samples], end.sampled)
-            state = end.final
-            t_reached = segment.b
-            candidate = end.candidate
-            if candidate is not None:
-                took = run.stack.offer(*candidate[:2], segment.record_at, candidate[2])
-                if took.any():
-                    integrator.restart(segment.b, state, took)  # their right-hand side changed at b
-            if progress is not None:
-                progress.update(segment.b - segment.a)
+        loop = _Simulation(system, limits, solver, run, state, buffer, segment_end, initial_error, progress)
+        loop.divergence = divergence
+        loop.run_through(_segments(t_end, system.estimator.dt_stack, dt_sample, offsets))
     except _NothingLeft:
         pass
     except KeyboardInterrupt:
-        status, message = "interrupted", f"interrupted after t = {t_reached:.6g} s"
+        interrupted = True
     buffer.flush()
+    state, t_reached = (state, 0.0) if loop is None else (loop.state, loop.t_reached)
+    status, message = ("ok", "") if loop is None else (loop.status, loop.message)
+    if interrupted:
+        status, message = "interrupted", f"interrupted after t = {t_reached:.6g} s"
     run_status = [status if status == "interrupted" else "ok"] * x0.shape[0]
     for event in divergence:
         run_status[event["run"]] = "diverged"
@@ -487,7 +608,7 @@ def simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: fl
         status = "diverged" if status != "interrupted" else status
         message = message or "; ".join(f"run {e['run']} at t = {e['time']:.6g} s: {', '.join(e['quantities'])}"
                                        for e in divergence[:5]) + (" ..." if len(divergence) > 5 else "")
-    steps = getattr(integrator, "accepted", None)
+    steps = None if loop is None else getattr(loop.integrator, "accepted", None)
     return SimulationResult(samples=store.samples(), final_state=state, status=status, t_final=t_reached, nfe=run.nfe,
                             wall_time_s=time.perf_counter() - started, message=message, run_status=run_status,
                             divergence=divergence, stack=run.stack,

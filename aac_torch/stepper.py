@@ -29,8 +29,8 @@ ADAPTIVE_METHODS = ("dopri5", "dopri8", "bosh3", "fehlberg2", "adaptive_heun")
 
 
 class SolverStalled(RuntimeError):
-    """The solver could not go on: a step size that underflows, or more steps than ``max_num_steps`` between two
-    requested times. ``runs`` are the batch's runs it stalled on (None: not known per run)."""
+    """The solver could not go on: a step size that underflows, or more step attempts than ``max_num_steps`` in
+    one segment. ``runs`` are the batch's runs it stalled on (None: not known per run)."""
 
     def __init__(self, message: str, runs: list[int] | None = None):
         super().__init__(message)
@@ -105,10 +105,13 @@ class AdaptiveStepper:
     rtol, atol : float
         Tolerances.
     max_num_steps : int
-        The most step attempts a run may take between two requested times before :class:`SolverStalled`.
+        The most step attempts a run may take in one call of :meth:`advance` (in one segment of
+        :meth:`advance_through`) before :class:`SolverStalled`.
     first_step, min_step, max_step, safety, ifactor, dfactor
         torchdiffeq's options of the same names and defaults.
     """
+
+    CARRIED = ("t0", "t1", "y1", "f1", "dt", "rows", "accepted", "rejected")  # the stepper's state
 
     def __init__(self, func: RowFunction, t0: float, y0: torch.Tensor, parts: Sequence[int], method: str = "dopri5",
                  rtol: float = 1e-7, atol: float = 1e-9, max_num_steps: int = 2 ** 31 - 1,
@@ -197,9 +200,10 @@ class AdaptiveStepper:
         factor = torch.where(ratio == 0, torch.full_like(ratio, self.ifactor), factor)
         return (dt * factor).clamp(self.min_step, self.max_step)
 
-    def _dense(self, runs: torch.Tensor, times: torch.Tensor) -> torch.Tensor:
+    def _dense(self, runs: torch.Tensor, times: torch.Tensor, columns: torch.Tensor | None = None) -> torch.Tensor:
         """The states of ``runs`` (R,) at ``times`` (T,) from their last accepted steps: (R, T, D), one product per
-        run from its rows (y0, stages) (a run without a step yet: its state)."""
+        run from its rows (y0, stages) (a run without a step yet: its state); only ``columns`` of D where given
+        (gathering every column of a batch's rows, Gamma's included, was most of the dense output's time)."""
         t0, t1 = self.t0[runs, None], self.t1[runs, None]
         h = t1 - t0  # (R, 1)
         stepped = h > 0
@@ -207,10 +211,12 @@ class AdaptiveStepper:
         powers = x[..., None] ** torch.arange(5, device=x.device, dtype=x.dtype)
         weights = powers.to(self.rows.dtype) @ self._interpolant  # (R, T, 1 + stages)
         weights[..., 1:] *= h[..., None].to(weights.dtype)
-        dense = weights @ self.rows[:, runs].transpose(0, 1)  # (R, T, 1 + stages) @ (R, 1 + stages, D)
+        rows = self.rows[:, runs] if columns is None else self.rows[:, runs[:, None], columns[None]]
+        dense = weights @ rows.transpose(0, 1)  # (R, T, 1 + stages) @ (R, 1 + stages, D)
         if bool(stepped.all()):
             return dense
-        return torch.where(stepped[..., None], dense, self.y1[runs, None])
+        held = self.y1[runs, None] if columns is None else self.y1[runs[:, None], columns[None]][:, None]
+        return torch.where(stepped[..., None], dense, held)
 
     # --- driving ------------------------------------------------------------------------------------------------
     def restart(self, t: float, y: torch.Tensor, runs: torch.Tensor | None = None) -> None:
@@ -225,26 +231,73 @@ class AdaptiveStepper:
     def advance(self, times: Sequence[float], active: torch.Tensor | None = None) -> torch.Tensor:
         """The states at increasing ``times`` (after each run's last output), (T, B, D): each active run steps until
         its own steps have passed the last time; an inactive run holds its state."""
+        return self.advance_through(times, active)[0]
+
+    def advance_through(self, times: Sequence[float], active: torch.Tensor | None = None,
+                        columns: torch.Tensor | None = None,
+                        ends: Sequence[int] = ()) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`advance` through several segments at once: (the states' ``columns`` (all: None) at every time,
+        (T, B, D'), the whole states at the time positions ``ends`` (E, B, D)).
+
+        ``ends`` are the positions in ``times`` where a segment ends; a run's ``max_num_steps`` counts its step
+        attempts within one segment (from one end to the next), whatever the number of segments asked for."""
         grid = torch.tensor(list(times), dtype=self.t1.dtype, device=self.y1.device)
         count = len(grid)
         active = torch.ones(self.batch, dtype=torch.bool, device=grid.device) if active is None else active
-        out = self.y1.new_empty(count, self.batch, self.size)  # every active run writes each of its times
+        end_index = torch.tensor(list(ends), dtype=torch.long, device=grid.device)
+        sink = _Outputs(self.y1.new_empty(count, self.batch, self.size if columns is None else len(columns)), columns,
+                        end_index, self.y1.new_empty(len(ends), self.batch, self.size),
+                        torch.zeros(len(ends), self.batch, 3, dtype=self.t1.dtype, device=grid.device))
         held = (~active).nonzero().flatten()
-        if len(held):
-            out[:, held] = self.y1[held]
+        if len(held):  # every active run writes each of its times
+            sink.out[:, held] = self.y1[held] if columns is None else self.y1[held][:, columns]
+            sink.kept[:, held] = self.y1[held]
+            sink.kept_steps[:, held] = self._steps(held).to(sink.kept_steps)
+        self.last_outputs = sink
         done = torch.zeros(self.batch, dtype=torch.long, device=grid.device)  # times output per run
-        attempts = torch.zeros(self.batch, dtype=torch.long, device=grid.device)
-        self.emit(out, grid, active.nonzero().flatten(), done)
+        attempts = torch.zeros(self.batch, dtype=torch.long, device=grid.device)  # in the run's current segment
+        segment = torch.zeros(self.batch, dtype=torch.long, device=grid.device)  # ends each run has passed
+        self.emit(sink, grid, active.nonzero().flatten(), done)
         while True:
             rows = (active & (done < count)).nonzero().flatten()
             if not len(rows):
-                return out
+                return sink.out, sink.kept
+            if len(end_index):  # a run past a segment's end has that segment's budget afresh
+                passed = (done[rows, None] > end_index[None]).sum(dim=1)
+                attempts[rows] = torch.where(passed > segment[rows], 0, attempts[rows])
+                segment[rows] = passed
             if bool((attempts[rows] >= self.max_num_steps).any()):
                 stalled = rows[attempts[rows] >= self.max_num_steps].tolist()
                 raise SolverStalled(f"max_num_steps exceeded ({self.max_num_steps})", stalled)
             taken = self.step(rows)
             attempts[rows] += 1
-            self.emit(out, grid, taken, done)
+            self.emit(sink, grid, taken, done)
+
+    def _steps(self, runs: torch.Tensor) -> torch.Tensor:
+        """(R, 3): the proposed step and the accepted and rejected counts of ``runs``."""
+        return torch.stack([self.dt[runs], self.accepted[runs].to(self.dt), self.rejected[runs].to(self.dt)], dim=1)
+
+    def rewind(self, runs: torch.Tensor, steps: torch.Tensor) -> None:
+        """Runs ``runs`` (R,) take back the proposed step and the counts ``steps`` (R, 3) they had at an earlier
+        time (the ``kept_steps`` of the last :meth:`advance_through` at one of its ends): before a restart there,
+        so that the steps they took beyond it neither change their next step nor count."""
+        self.dt[runs] = steps[:, 0].to(self.dt)
+        self.accepted[runs] = steps[:, 1].round().long()
+        self.rejected[runs] = steps[:, 2].round().long()
+
+    def snapshot(self) -> dict[str, torch.Tensor]:
+        """Copies of everything the stepper carries (times, states, slopes, steps, last steps' rows, counters):
+        :meth:`restore` takes it back, and a checkpoint saves it."""
+        return {key: getattr(self, key).clone() for key in self.CARRIED}
+
+    def restore(self, snapshot: dict[str, torch.Tensor]) -> None:
+        """Go back to a :meth:`snapshot`."""
+        for key in self.CARRIED:
+            current = getattr(self, key)
+            if snapshot[key].shape != current.shape:
+                raise ValueError(f"snapshot: {key} of shape {tuple(snapshot[key].shape)} for a stepper's "
+                                 f"{tuple(current.shape)}")
+            setattr(self, key, snapshot[key].to(current).clone())
 
     def step(self, rows: torch.Tensor) -> torch.Tensor:
         """One step attempt of the runs ``rows`` (R,), each with its own step; returns the runs that accepted theirs
@@ -269,9 +322,9 @@ class AdaptiveStepper:
             self.accepted[taken] += 1
         return taken
 
-    def emit(self, out: torch.Tensor, grid: torch.Tensor, runs: torch.Tensor, done: torch.Tensor) -> None:
-        """Write into ``out`` (T, B, D) the dense output of ``runs`` at the times of ``grid`` (T,) their last steps
-        reach, from index ``done[run]`` on, and move ``done`` past them."""
+    def emit(self, out: torch.Tensor | _Outputs, grid: torch.Tensor, runs: torch.Tensor, done: torch.Tensor) -> None:
+        """Write into ``out`` (T, B, D) (or :class:`_Outputs`) the dense output of ``runs`` at the times of ``grid``
+        (T,) their last steps reach, from index ``done[run]`` on, and move ``done`` past them."""
         if not len(runs):
             return
         index = torch.arange(len(grid), device=grid.device)
@@ -283,7 +336,29 @@ class AdaptiveStepper:
         runs, covered, counts = runs[some], covered[some], counts[some]
         columns = covered.any(dim=0).nonzero().flatten()  # the times some of them reach
         first, last = int(columns[0]), int(columns[-1]) + 1
-        dense = self._dense(runs, grid[first:last])  # (R, T', D)
+        sink = out if isinstance(out, _Outputs) else _Outputs(out)
+        dense = self._dense(runs, grid[first:last], sink.columns)  # (R, T', D')
         pairs = covered[:, first:last].nonzero()
-        out[first + pairs[:, 1], runs[pairs[:, 0]]] = dense[pairs[:, 0], pairs[:, 1]]
+        sink.out[first + pairs[:, 1], runs[pairs[:, 0]]] = dense[pairs[:, 0], pairs[:, 1]]
+        if len(sink.ends):
+            at_end = covered[:, sink.ends]  # (R, E): the segment ends each run reached now, whole states there
+            reached = at_end.any(dim=1)
+            if bool(reached.any()):
+                which, ends = reached.nonzero().flatten(), at_end.any(dim=0).nonzero().flatten()
+                whole = self._dense(runs[which], grid[sink.ends[ends]])  # (R_e, E', D)
+                pairs = at_end[which][:, ends].nonzero()
+                rows, where = runs[which][pairs[:, 0]], ends[pairs[:, 1]]
+                sink.kept[where, rows] = whole[pairs[:, 0], pairs[:, 1]]
+                sink.kept_steps[where, rows] = self._steps(rows).to(sink.kept_steps)
         done[runs] += counts
+
+
+class _Outputs:
+    """What :meth:`AdaptiveStepper.advance_through` fills: some ``columns`` (all: None) of the states at every time
+    (T, B, D'), and at the segments' ends (positions ``ends``) the whole states (E, B, D) and each run's proposed
+    step and counts then (E, B, 3)."""
+
+    def __init__(self, out: torch.Tensor, columns: torch.Tensor | None = None, ends: torch.Tensor | None = None,
+                 kept: torch.Tensor | None = None, kept_steps: torch.Tensor | None = None):
+        self.out, self.columns, self.kept, self.kept_steps = out, columns, kept, kept_steps
+        self.ends = torch.zeros(0, dtype=torch.long, device=out.device) if ends is None else ends

@@ -127,3 +127,21 @@ def test_a_member_the_solver_stalls_on_diverges_alone_and_holds_its_state():
     later = result.samples["t"] > frozen_at + 0.1
     held = result.samples["x"][1, later]
     assert torch.equal(held, held[:1].expand_as(held))  # frozen: the same state at every later sample
+
+
+def test_windows_of_segments_change_no_run(monkeypatch):
+    """The per-run solver integrates a batch through several segments at once while no stack changes; a member
+    whose stack changes mid-window is taken again from there. Same steps, states and stacks as one segment at a
+    time."""
+    from aac_torch import simulation
+
+    overrides = ("t_final=6", "batch=monte_carlo", "batch.size=24", "seed=5")
+    windowed = _simulate(_experiment(*overrides))
+    monkeypatch.setattr(simulation, "_WINDOW_SEGMENTS", 1)
+    one_at_a_time = _simulate(_experiment(*overrides))
+    assert windowed.run_status == one_at_a_time.run_status
+    assert windowed.accepted_steps == one_at_a_time.accepted_steps
+    assert torch.equal(windowed.stack.replacements, one_at_a_time.stack.replacements)
+    assert int(windowed.stack.replacements.sum()) > 0  # stacks did change mid-run
+    torch.testing.assert_close(_final(windowed), _final(one_at_a_time), rtol=1e-12, atol=1e-14)
+    assert windowed.nfe < one_at_a_time.nfe

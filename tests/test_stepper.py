@@ -177,3 +177,54 @@ def test_the_dense_output_operator_is_torchdiffeqs_interpolant(method):
         ours = weights[0] * y0 + h * weights[1:] @ k
         theirs = _interp_evaluate(coefficients, torch.tensor(0.0), torch.tensor(h), torch.tensor(x * h))
         torch.testing.assert_close(ours, theirs, rtol=1e-13, atol=1e-13)
+
+
+def test_several_segments_in_one_call_take_the_steps_of_one_call_per_segment():
+    """advance_through: the same steps and values as one advance per segment, some columns at every time and the
+    whole state at the ends, and max_num_steps counted per segment."""
+    rates = torch.tensor([0.5, 3.0, 40.0], dtype=torch.float64)
+    y0 = torch.tensor([[1.0, 2.0], [0.5, -1.0], [2.0, 1.0]], dtype=torch.float64)
+    segments = [[0.05, 0.1], [0.15, 0.2], [0.3]]
+    one_by_one = AdaptiveStepper(decay_and_forcing(rates), 0.0, y0, [1, 1])
+    expected = torch.cat([one_by_one.advance(times) for times in segments])
+    through = AdaptiveStepper(decay_and_forcing(rates), 0.0, y0, [1, 1])
+    times = [t for segment in segments for t in segment]
+    light, ends = through.advance_through(times, columns=torch.tensor([1]), ends=[1, 3, 4])
+    torch.testing.assert_close(light, expected[..., 1:], rtol=1e-13, atol=1e-15)
+    torch.testing.assert_close(ends, expected[[1, 3, 4]], rtol=1e-13, atol=1e-15)
+    assert torch.equal(through.accepted, one_by_one.accepted)
+    budget = int((one_by_one.accepted + one_by_one.rejected).max())  # the stiff run's attempts in all three
+    per_segment = AdaptiveStepper(decay_and_forcing(rates), 0.0, y0, [1, 1], max_num_steps=budget // 2)
+    per_segment.advance_through(times, ends=[1, 3, 4])  # no segment needs that many
+    with pytest.raises(SolverStalled):
+        AdaptiveStepper(decay_and_forcing(rates), 0.0, y0, [1, 1], max_num_steps=budget // 2).advance(times)
+
+
+def test_a_restart_inside_a_call_rewinds_to_the_steps_at_that_end():
+    """A run restarted at a segment's end after stepping beyond it goes on exactly as if it had stopped there."""
+    rates = torch.tensor([2.0, 7.0], dtype=torch.float64)
+    y0 = torch.ones(2, 2, dtype=torch.float64)
+    stopped = AdaptiveStepper(decay_and_forcing(rates), 0.0, y0, [1, 1])
+    at_end = stopped.advance([0.1, 0.2])[-1]
+    stopped.restart(0.2, 1.5 * at_end)
+    expected = stopped.advance([0.3, 0.4])
+    ahead = AdaptiveStepper(decay_and_forcing(rates), 0.0, y0, [1, 1])
+    ahead.advance_through([0.1, 0.2, 0.3, 0.4], ends=[1, 3])
+    kept = ahead.last_outputs
+    runs = torch.arange(2)
+    ahead.rewind(runs, kept.kept_steps[0])
+    ahead.restart(0.2, 1.5 * kept.kept[0])
+    torch.testing.assert_close(ahead.advance([0.3, 0.4]), expected, rtol=1e-13, atol=1e-15)
+    assert torch.equal(ahead.accepted, stopped.accepted) and torch.equal(ahead.rejected, stopped.rejected)
+
+
+def test_a_snapshot_taken_back_repeats_the_same_steps():
+    rates = torch.tensor([1.0, 30.0], dtype=torch.float64)
+    stepper = AdaptiveStepper(decay_and_forcing(rates), 0.0, torch.ones(2, 2, dtype=torch.float64), [1, 1])
+    stepper.advance([0.2])
+    snapshot = stepper.snapshot()
+    first = stepper.advance([0.5, 1.0])
+    stepper.restore(snapshot)
+    assert torch.equal(stepper.advance([0.5, 1.0]), first)
+    with pytest.raises(ValueError, match="snapshot: y1 of shape"):
+        stepper.restore({**snapshot, "y1": torch.ones(3, 2, dtype=torch.float64)})
