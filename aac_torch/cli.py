@@ -125,17 +125,10 @@ def _app(cfg: DictConfig) -> float:
         log.error("job failed: %s (traceback in %s)", message, output_dir / "error.txt")
         _record_failure(output_dir, message, traceback.format_exc())
         return _penalty(cfg)
-    metrics = result.metrics
-    text = _summary(metrics, output_dir)
     if in_sweep:
-        log.info(text)
+        log.info(_summary(result.metrics, output_dir))
     else:
-        try:
-            print(text, flush=True)
-        except BrokenPipeError:  # `aac-run | head`: the reader left; the outputs are written already
-            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # as the Python docs advise
-    if metrics["status"] != "ok" and not in_sweep:
-        sys.exit(EXIT_CODES[metrics["status"]])
+        _finish(result.metrics, output_dir)
     return value
 
 
@@ -170,7 +163,9 @@ def help_text(arguments: list[str]) -> str:
     width = max(map(len, groups))
     lines = ["aac-run: continuous-time adaptive actor-critic experiments (aac_torch).", "",
              "Usage: aac-run [group=option ...] [key=value ...]       one run, in runs/<date>/<time>/",
-             "       aac-run -m key=a,b,c [group=x,y ...]            a sweep, in runs/multirun/<date_time>/", "",
+             "       aac-run -m key=a,b,c [group=x,y ...]            a sweep, in runs/multirun/<date_time>/",
+             "       aac-run resume=RUN_FOLDER                       an interrupted run goes on from its checkpoint",
+             "",
              "Config groups (group=option):"]
     lines += [f"  {group:<{width}}  {', '.join(options)}" for group, options in groups.items()]
     lines += ["", "Launchers and sweepers: hydra/launcher=joblib | submitit_local | submitit_slurm, "
@@ -182,11 +177,46 @@ def help_text(arguments: list[str]) -> str:
     return "\n".join(lines)
 
 
+def _finish(metrics: dict, output_dir: Path) -> None:
+    """Print a single run's summary line and exit with its status's code where it did not end well."""
+    try:
+        print(_summary(metrics, output_dir), flush=True)
+    except BrokenPipeError:  # `aac-run | head`: the reader left; the outputs are written already
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # as the Python docs advise
+    if metrics["status"] != "ok":
+        sys.exit(EXIT_CODES[metrics["status"]])
+
+
+def _resume(arguments: list[str]) -> None:
+    """``aac-run resume=<run folder>``: go on with an interrupted run, as it was configured, in its folder."""
+    folders = [argument.partition("=")[2] for argument in arguments if argument.startswith("resume=")]
+    others = [argument for argument in arguments if not argument.startswith("resume=")]
+    if len(folders) != 1 or others or not folders[0]:
+        print("aac-run: config error: resume: one run folder, and no other argument (a run goes on as it was "
+              f"configured); got {' '.join(arguments)}", file=sys.stderr)
+        sys.exit(2)
+    folder = Path(folders[0])
+    try:
+        experiment, checkpoint, hparams = aac.resumable(folder)
+    except (FileNotFoundError, ValueError) as error:
+        print(f"aac-run: config error: resume: {error}", file=sys.stderr)
+        sys.exit(2)
+    except aac.ConfigError as error:
+        print(f"aac-run: config error: resume: {folder / '.hydra' / 'config.yaml'}: {error}", file=sys.stderr)
+        sys.exit(2)
+    set_threads(experiment.config.threads, experiment.state_numbers)
+    _finish(aac.run(experiment, folder, hparams=hparams, resume=checkpoint).metrics, folder)
+
+
 def main() -> None:
-    """``aac-run``: the Hydra app, with a config that does not compose reported like any config error."""
+    """``aac-run``: the Hydra app, with a config that does not compose reported like any config error; or, with
+    ``resume=<run folder>``, an interrupted run taken up again."""
     arguments = sys.argv[1:]
     if "--help" in arguments or "-h" in arguments:
         print(help_text(arguments))
+        return
+    if any(argument.startswith("resume=") for argument in arguments):
+        _resume(arguments)
         return
     if os.environ.get("HYDRA_FULL_ERROR") == "1":  # the debug switch: Hydra's own report and traceback
         _app()

@@ -47,39 +47,36 @@ class Limits:
     def _error_bound(self, initial_error: torch.Tensor) -> torch.Tensor:
         return torch.where(initial_error > 0, self.error_ratio * initial_error, torch.inf)  # none from the goal
 
-    def exceeded(self, samples: dict[str, torch.Tensor], initial_error: torch.Tensor | None = None) -> torch.Tensor:
-        """The first result of :meth:`check`, (B, S) bool, in tensor operations only (no reasons, no branch on
-        values): what the simulation asks at every sample time, compiled with ``solver.compile``."""
+    def problems(self, samples: dict[str, torch.Tensor],
+                 initial_error: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """quantity that went wrong -> (B, S) bool, for samples (B, S, ...): a non-finite entry of any sample, a
+        bounded norm beyond its bound, and (with ``initial_error`` (B,), ||xbar(0)|| per run) the ``error_ratio``
+        bound. Tensor operations only, no branch on values (compiled with ``solver.compile``)."""
         batch, steps = samples["x"].shape[:2]
-        norms = [samples[key].norm(dim=-1) for key in self.BOUNDED]
-        within = [norm <= bound for norm, bound in zip(norms, self._bounds())]  # NaN compares False
-        if initial_error is not None:
-            within.append(samples["xbar"].norm(dim=-1) <= self._error_bound(initial_error)[:, None])
-        # a non-finite entry of a bounded part makes its norm non-finite, which its bound (finite) turns down
-        within += [torch.isfinite(value.reshape(batch, steps, -1)).all(dim=-1) for key, value in samples.items()
-                   if key not in ("t", *self.BOUNDED)]
-        return ~torch.stack(within).all(dim=0)
-
-    def check(self, samples: dict[str, torch.Tensor],
-              initial_error: torch.Tensor | None = None) -> tuple[torch.Tensor, list[list[str]]]:
-        """samples (B, S, ...) -> (bad (B, S) bool, per run the quantities that went wrong at its first bad sample).
-        ``initial_error`` (B,) is ||xbar(0)|| per run, for the ``error_ratio`` bound (none without it).
-
-        The reasons are looked up only for the runs that have a bad sample (an empty list for the others), all in
-        one indexing: a Python loop over every run and quantity was most of a large batch's time."""
-        batch, steps = samples["x"].shape[:2]
-        problems: dict[str, torch.Tensor] = {}
-        for key, value in samples.items():
-            if key != "t":
-                problems[f"non-finite {key}"] = ~torch.isfinite(value.reshape(batch, steps, -1)).all(dim=-1)
+        problems = {f"non-finite {key}": ~torch.isfinite(value.reshape(batch, steps, -1)).all(dim=-1)
+                    for key, value in samples.items() if key != "t"}
         for key, bound in zip(self.BOUNDED, self._bounds()):
             problems[f"|{key}| > {bound:g}"] = samples[key].norm(dim=-1) > bound  # NaN compares False
         if initial_error is not None:
             bound = self._error_bound(initial_error)
             problems[f"|xbar| > {self.error_ratio:g} |xbar(0)|"] = samples["xbar"].norm(dim=-1) > bound[:, None]
+        return problems
+
+    def exceeded(self, samples: dict[str, torch.Tensor], initial_error: torch.Tensor | None = None) -> torch.Tensor:
+        """(B, S) bool: whether any of :meth:`problems` holds, what the simulation asks at every sample time."""
+        return torch.stack(list(self.problems(samples, initial_error).values())).any(dim=0)
+
+    def check(self, samples: dict[str, torch.Tensor],
+              initial_error: torch.Tensor | None = None) -> tuple[torch.Tensor, list[list[str]]]:
+        """samples (B, S, ...) -> (:meth:`exceeded`, per run the quantities that went wrong at its first bad
+        sample). ``initial_error`` (B,) is ||xbar(0)|| per run, for the ``error_ratio`` bound (none without it).
+
+        The reasons are looked up only for the runs that have a bad sample (an empty list for the others), all in
+        one indexing: a Python loop over every run and quantity was most of a large batch's time."""
+        problems = self.problems(samples, initial_error)
         masks = torch.stack(list(problems.values()))  # (quantities, B, S)
         bad = masks.any(dim=0)
-        reasons: list[list[str]] = [[] for _ in range(batch)]
+        reasons: list[list[str]] = [[] for _ in range(bad.shape[0])]
         runs = torch.nonzero(bad.any(dim=1)).flatten()
         if runs.numel():
             first = bad[runs].float().argmax(dim=1)  # each bad run's first bad sample

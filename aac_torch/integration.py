@@ -63,6 +63,13 @@ class SegmentSolver:
         """Go on from state y at time t (the right-hand side may have changed; every run restarts)."""
         self.t, self.y = t, tuple(y)
 
+    def snapshot(self) -> dict[str, Any]:
+        """The time and state it goes on from (each advance starts the solver afresh)."""
+        return {"t": self.t, "y": tuple(part.clone() for part in self.y)}
+
+    def restore(self, snapshot: dict[str, Any]) -> None:
+        self.restart(float(snapshot["t"]), snapshot["y"])
+
     def advance(self, times: Sequence[float]) -> States:
         """The states at increasing ``times`` after the current time, each part (T, ...); the last becomes the
         current state."""
@@ -175,6 +182,18 @@ class ContinuedSolver:
         self.y1, self.f1, self.rows = flat, self._evaluate(self.t1, flat), None
         if self._counter is not None:
             self._counter.nfe += 1
+
+    CARRIED = ("t1", "y1", "f1", "dt", "rows")  # tensors; with ``span``, everything a step reads
+
+    def snapshot(self) -> dict[str, Any]:
+        """Copies of the last accepted step (its end, state, slope and rows) and the proposed step size."""
+        return {"span": self.span, **{key: None if getattr(self, key) is None else getattr(self, key).clone()
+                                      for key in self.CARRIED}}
+
+    def restore(self, snapshot: dict[str, Any]) -> None:
+        for key in self.CARRIED:
+            setattr(self, key, None if snapshot[key] is None else snapshot[key].clone())
+        self.span = tuple(snapshot["span"])
 
     def advance(self, times: Sequence[float]) -> States:
         """The states at increasing ``times`` after the current time, each part (T, ...) (dense output where a step

@@ -8,6 +8,7 @@ from typing import Sequence
 import torch
 from torch import nn
 
+from aac_torch.eager import eager
 from aac_torch.errors import ConfigError
 
 
@@ -50,27 +51,27 @@ class PaperProbe(Probe):
         super().__init__()
         self.amplitude, self.decay = float(amplitude), float(decay)
 
+    def _formula(self, t, functions):
+        """The signal, with ``functions`` math (t a float) or torch (t a tensor): one formula for both."""
+        sin, cos, exp = functions.sin, functions.cos, functions.exp
+        shape = (sin(math.pi * t / 5) ** 2 * cos(math.pi * t / 2) + sin(2 * math.pi * t / 3) ** 2 * cos(0.1 * t)
+                 + sin(-1.2 * exp(-0.01 * t)) ** 2 * cos(0.5 * t) + sin(exp(-0.1 * t)) ** 5)
+        return self.amplitude * exp(-self.decay * t) * shape
+
     def signal(self, t: torch.Tensor) -> torch.Tensor:
         """The signal at every entry of t (any shape)."""
-        shape = (torch.sin(math.pi * t / 5) ** 2 * torch.cos(math.pi * t / 2)
-                 + torch.sin(2 * math.pi * t / 3) ** 2 * torch.cos(0.1 * t)
-                 + torch.sin(-1.2 * torch.exp(-0.01 * t)) ** 2 * torch.cos(0.5 * t)
-                 + torch.sin(torch.exp(-0.1 * t)) ** 5)
-        return self.amplitude * torch.exp(-self.decay * t) * shape
+        return self._formula(t, torch)
 
     def value(self, t: float) -> float:
-        """The signal at one time, in Python floats: the solver's 0-d time costs a dozen tensor ops otherwise."""
-        shape = (math.sin(math.pi * t / 5) ** 2 * math.cos(math.pi * t / 2)
-                 + math.sin(2 * math.pi * t / 3) ** 2 * math.cos(0.1 * t)
-                 + math.sin(-1.2 * math.exp(-0.01 * t)) ** 2 * math.cos(0.5 * t)
-                 + math.sin(math.exp(-0.1 * t)) ** 5)
-        return self.amplitude * math.exp(-self.decay * t) * shape
+        """The signal at one time, in Python floats: at a shared solver's 0-d time, a dozen tensor operations fewer
+        (aac_torch/eager.py)."""
+        return self._formula(t, math)
 
     def forward(self, t: torch.Tensor, batch_size: int, m: int) -> torch.Tensor:
         if t.ndim == 0:
-            if torch.compiler.is_compiling():  # a compiled graph keeps t a tensor
-                return self.signal(t).expand(batch_size, m)
-            return t.new_full((batch_size, m), self.value(float(t)))
+            if eager():
+                return t.new_full((batch_size, m), self.value(float(t)))
+            return self.signal(t).expand(batch_size, m)
         return self.signal(t)[:, None].expand(batch_size, m)
 
     def extra_repr(self) -> str:

@@ -13,9 +13,11 @@ from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
+import torch
 from omegaconf import DictConfig, OmegaConf
 
-from aac_torch.experiment import Experiment
+from aac_torch.checkpoint import Checkpoint
+from aac_torch.experiment import Experiment, build
 from aac_torch.metrics import run_metrics
 from aac_torch.outputs.records import read_trajectory, write_metrics, write_trajectory
 from aac_torch.simulation import SimulationResult, simulate
@@ -55,8 +57,11 @@ def _progress_bar(setting: Any, t_final: float) -> Any:
                 bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} s [{elapsed}<{remaining}]")
 
 
+CHECKPOINT = "checkpoint.pt"  # in the run folder, while the run can go on
+
+
 def run(experiment: Experiment, output_dir: str | Path | None = None, *, progress: Any = None,
-        hparams: Mapping[str, Any] | None = None) -> Result:
+        hparams: Mapping[str, Any] | None = None, resume: Checkpoint | None = None) -> Result:
     """Simulate ``experiment`` and return its :class:`Result`; with ``output_dir``, also write the run folder.
 
     Parameters
@@ -71,14 +76,52 @@ def run(experiment: Experiment, output_dir: str | Path | None = None, *, progres
         A progress bar over simulated time; None takes ``output.progress``.
     hparams : mapping, optional
         Key -> value pairs shown beside the final metrics in TensorBoard's HParams tab (the CLI gives its overrides).
+    resume : Checkpoint, optional
+        Go on from this checkpoint of the same experiment (see :func:`resume`) instead of starting at t = 0.
 
-    Torch's thread count, default dtype and global random state are as they were when it returns.
+    With ``output_dir``, an interrupted run leaves ``checkpoint.pt`` there (and ``output.checkpoint_every`` writes
+    one as the run goes); a run that ends removes it. Torch's thread count, default dtype and global random state
+    are as they were when it returns.
     """
-    with default_dtype(experiment.dtype):
-        return _run(experiment, None if output_dir is None else Path(output_dir), progress, hparams or {})
+    with default_dtype(experiment.dtype), torch.random.fork_rng(devices=[]):
+        return _run(experiment, None if output_dir is None else Path(output_dir), progress, hparams or {}, resume)
 
 
-def _run(experiment: Experiment, output_dir: Path | None, progress: Any, hparams: Mapping[str, Any]) -> Result:
+def resumable(path: str | Path) -> tuple[Experiment, Checkpoint, dict[str, Any]]:
+    """What :func:`resume` runs: the experiment built from the run folder's recorded config, its checkpoint, and
+    the overrides it was launched with (for TensorBoard's HParams).
+
+    Raises
+    ------
+    FileNotFoundError
+        Where ``path`` has no recorded config or no checkpoint (the run ended, or stopped before its first window).
+    ValueError
+        Where the checkpoint file is not one.
+    """
+    folder = Path(path)
+    config_file, overrides_file = folder / ".hydra" / "config.yaml", folder / ".hydra" / "overrides.yaml"
+    if not config_file.is_file():
+        raise FileNotFoundError(f"{folder}: not a run folder (no .hydra/config.yaml)")
+    if not (folder / CHECKPOINT).is_file():
+        raise FileNotFoundError(f"{folder}: no {CHECKPOINT} to go on from (the run ended, or was stopped before "
+                                "its integration started)")
+    experiment = build(OmegaConf.load(config_file))
+    overrides = OmegaConf.to_container(OmegaConf.load(overrides_file)) if overrides_file.is_file() else []
+    hparams = dict(str(item).split("=", 1) for item in overrides if "=" in str(item))
+    return experiment, Checkpoint.load(folder / CHECKPOINT), hparams
+
+
+def resume(path: str | Path, *, progress: Any = None) -> Result:
+    """Go on with the interrupted (or checkpointed) run in folder ``path`` from its checkpoint.pt, as configured,
+    writing into the same folder; the result, metrics.json and trajectory.npz are those of the run never stopped
+    (the wall time adds up both parts). TensorBoard gets the samples from the checkpoint's time on, again for those
+    between it and the interruption."""
+    experiment, checkpoint, hparams = resumable(path)
+    return run(experiment, path, progress=progress, hparams=hparams, resume=checkpoint)
+
+
+def _run(experiment: Experiment, output_dir: Path | None, progress: Any, hparams: Mapping[str, Any],
+         resume: Checkpoint | None) -> Result:
     settings = experiment.output
     bar = progress if hasattr(progress, "update") else _progress_bar(
         settings.progress if progress is None else progress, experiment.t_final)
@@ -93,11 +136,22 @@ def _run(experiment: Experiment, output_dir: Path | None, progress: Any, hparams
             if experiment.config is not None:
                 tensorboard.add_config(OmegaConf.to_yaml(experiment.config, resolve=True))
             callbacks.append(tensorboard)
+    checkpoints = {}
+    if output_dir is not None:  # checkpoints go to the run folder
+        checkpoints = dict(on_checkpoint=lambda checkpoint: checkpoint.save(output_dir / CHECKPOINT),
+                           checkpoint_every=settings.checkpoint_every)
     try:
         result = simulate(experiment.system, experiment.x0, experiment.t_final, experiment.dt_sample,
                           experiment.solver, callbacks=callbacks, progress=bar, limits=experiment.limits,
-                          max_samples=settings.max_samples)
+                          max_samples=settings.max_samples, resume=resume, **checkpoints)
+        if output_dir is not None:
+            if result.checkpoint is not None:
+                result.checkpoint.save(output_dir / CHECKPOINT)
+            elif result.status != "interrupted":  # nothing to go on with
+                (output_dir / CHECKPOINT).unlink(missing_ok=True)
         metrics = run_metrics(result, experiment.system, experiment.camera, experiment.batch)
+        if resume is not None:
+            metrics["resumed_from_t"] = float(resume.t)
         if output_dir is not None:
             write_metrics(output_dir / "metrics.json", metrics)
         if tensorboard is not None:

@@ -59,6 +59,15 @@ class SampleStore:
             self._kept = int(keep.sum())
         self._chunks = [kept]
 
+    def state_dict(self) -> dict:
+        """What the store holds (its chunks are never changed in place, so a shallow copy is a copy)."""
+        return {"stride": self.stride, "seen": self.seen, "chunks": list(self._chunks), "kept": self._kept,
+                "last": self._last}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.stride, self.seen, self._kept = int(state["stride"]), int(state["seen"]), int(state["kept"])
+        self._chunks, self._last = list(state["chunks"]), state["last"]
+
     def samples(self) -> Samples:
         """Every kept sample in time order, the latest included; {} before the first."""
         if self._last is None:

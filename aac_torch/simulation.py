@@ -15,11 +15,12 @@ from typing import Any, Callable, Iterator, Mapping, NamedTuple
 
 import numpy as np
 import torch
+from aac_torch.checkpoint import Checkpoint
 from aac_torch.closed_loop import ClosedLoop, State
 from aac_torch.divergence import Limits
 from aac_torch.errors import ConfigError
 from aac_torch.integration import ContinuedSolver, PerRunSolver, SegmentSolver, compiled, is_adaptive
-from aac_torch.learning.history_stack import HistoryStack
+from aac_torch.learning.history_stack import HistoryStack, StackRows
 from aac_torch.stepper import SolverStalled
 from aac_torch.sample_store import Samples, SampleStore
 
@@ -155,10 +156,16 @@ class _BatchRates:
         self.run.nfe = value
 
     def __call__(self, t: torch.Tensor, parts: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, ...]:
-        compiling = torch.compiler.is_compiling()  # a compiled graph counts and masks without Python branches
+        # the one place that knows of solver.compile: a compiled graph counts its evaluations elsewhere, masks the
+        # frozen runs without a branch on their values, and reads the stack with its flags at their general values
+        # (some run excited, not every one), so that one graph serves every state of the stack instead of three
+        compiling = torch.compiler.is_compiling()
         if not compiling:
             self.run.nfe += 1
-        rates = self.system.rates(t, State(*parts), self.run.stack)
+        stack = self.run.stack
+        if compiling:
+            stack = StackRows(stack.information, stack.correlation, stack.excited, False, True)
+        rates = self.system.rates(t, State(*parts), stack)
         active = self.run.active
         if not compiling and bool(active.all()):
             return rates
@@ -178,6 +185,7 @@ class SimulationResult:
     divergence: list[dict] = field(default_factory=list)  # per diverged run: run, time, quantities
     stack: HistoryStack | None = None  # the history stack at the end
     accepted_steps: list[int] | None = None  # per run, where each run has its own steps (the per-run solver)
+    checkpoint: Checkpoint | None = None  # where an interrupted run can go on from (when checkpoints were asked for)
 
 
 class _NothingLeft(Exception):
@@ -248,11 +256,13 @@ def _grid_between(a: float, b: float, step: float) -> np.ndarray:
     return times[(times > a) & (times <= b)]
 
 
-def _segments(t_end: float, dt_stack: float, dt_sample: float, offsets: np.ndarray) -> Iterator[_Segment]:
-    """The segments between the stack's recording times k dt_stack (and t_end), each made when the run reaches it,
-    so the time to the first step does not grow with the horizon."""
+def _segments(t_end: float, dt_stack: float, dt_sample: float, offsets: np.ndarray,
+              t_start: float = 0.0) -> Iterator[_Segment]:
+    """The segments between the stack's recording times k dt_stack (and t_end), from the one that starts at
+    ``t_start`` (a recording time) on, each made when the run reaches it, so the time to the first step does not
+    grow with the horizon."""
     recordings = int(math.floor(t_end / dt_stack + 1e-9))
-    for k in range(recordings + 1):
+    for k in range(int(round(t_start / dt_stack)), recordings + 1):
         a = 0.0 if k == 0 else round(k * dt_stack, _TIME_DECIMALS)
         recording = k < recordings
         b = round((k + 1) * dt_stack, _TIME_DECIMALS) if recording else t_end
@@ -349,6 +359,17 @@ class _SampleBuffer:
         if self.count >= self.size:
             self.flush()
 
+    def state_dict(self) -> dict:
+        """The instants waiting to be evaluated (a checkpoint's part)."""
+        return {"times": [torch.from_numpy(times.copy()) for times in self.times],
+                "states": [tuple(states) for states in self.states], "lambda_min": list(self.lambda_min)}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.times = [times.numpy() for times in state["times"]]
+        self.states = [State(*states) for states in state["states"]]
+        self.lambda_min = list(state["lambda_min"])
+        self.count = sum(times.size for times in self.times)
+
     def flush(self) -> None:
         if not self.count:
             return
@@ -400,15 +421,45 @@ class _Simulation:
     divergences, the time reached)."""
 
     def __init__(self, system: ClosedLoop, limits: Limits, solver: SolverSettings, run: RunState, state: State,
-                 buffer: _SampleBuffer, segment_end: Callable[..., _SegmentEnd], initial_error: torch.Tensor,
-                 progress: Any):
+                 buffer: _SampleBuffer, store: SampleStore, segment_end: Callable[..., _SegmentEnd],
+                 initial_error: torch.Tensor, progress: Any, divergence: list[dict], t_start: float = 0.0):
         self.system, self.limits, self.run, self.state, self.buffer = system, limits, run, state, buffer
-        self.segment_end, self.initial_error, self.progress = segment_end, initial_error, progress
-        self.integrator = solver.solver_for(system, run, 0.0, state)
+        self.store, self.segment_end, self.initial_error, self.progress = store, segment_end, initial_error, progress
+        self.integrator = solver.solver_for(system, run, t_start, state)
         self.per_run = isinstance(self.integrator, PerRunSolver)
-        self.divergence: list[dict] = []
-        self.status, self.message, self.t_reached = "ok", "", 0.0
+        self.divergence = divergence
+        self.status, self.message, self.t_reached = "ok", "", t_start
         self.took = False  # whether a stack changed at the end of the segment settled last
+        self.window = {"size": 1, "change_rate": 1.0, "numbers_per_segment": None}
+        self.wall_before = 0.0  # wall time of the run before a resumed one
+        self.on_checkpoint: Callable[[Checkpoint], None] | None = None
+        self.checkpoint_every: float | None = None
+        self.next_checkpoint = math.inf
+        self.last_checkpoint: Checkpoint | None = None  # the latest window start, while checkpoints are asked for
+        self.started = time.perf_counter()
+
+    def resume(self, checkpoint: Checkpoint) -> None:
+        """Go on from ``checkpoint``: the solver, the counters and the windows as they were (the rest, the state,
+        stack, samples and divergences, the caller gave)."""
+        self.integrator.restore(checkpoint.solver)
+        self.run.nfe = int(checkpoint.nfe)  # the solver's start evaluated the right-hand side: not this run's work
+        self.window = dict(checkpoint.window)
+        self.wall_before = float(checkpoint.wall_time_s)
+        torch.set_rng_state(checkpoint.rng)
+
+    def checkpoints(self, every: float | None, on_checkpoint: Callable[[Checkpoint], None]) -> None:
+        """Capture a checkpoint at each window's start; hand one to ``on_checkpoint`` every ``every`` simulated
+        seconds (None: never; the latest is kept for an interruption)."""
+        self.on_checkpoint, self.checkpoint_every = on_checkpoint, every
+        self.next_checkpoint = math.inf if every is None else self.t_reached + every
+
+    def capture(self, solver: dict) -> Checkpoint:
+        return Checkpoint(t=self.t_reached, state=tuple(self.state), stack=self.run.stack.state_dict(),
+                          active=self.run.active.clone(), nfe=self.run.nfe, solver=solver,
+                          divergence=[dict(event) for event in self.divergence], store=self.store.state_dict(),
+                          buffer=self.buffer.state_dict(), initial_error=self.initial_error,
+                          window=dict(self.window), wall_time_s=self.wall_before + time.perf_counter() - self.started,
+                          rng=torch.get_rng_state())
 
     def freeze(self, newly: torch.Tensor, when: Callable[[int], float], why: Callable[[int], list[str]]) -> bool:
         """Freeze the runs ``newly`` (B,) and record why; False when no run would be left (then none is frozen)."""
@@ -428,36 +479,47 @@ class _Simulation:
         ``_WINDOW_NUMBERS``. Windows serve batches, whose runs would otherwise wait at every segment's end for the
         slowest (a 256-run IBVS batch: half the wall time); a run alone and the shared-step solvers take one
         segment at a time."""
-        size, change_rate, numbers_per_segment = 1, 1.0, None
+        window_state = self.window
         while True:
-            batch = list(itertools.islice(segments, size))
+            batch = list(itertools.islice(segments, window_state["size"]))
             if not batch:
                 return
             window = _Window.of(batch)
-            light, ends, steps = self.integrate(window)
+            # the window's start: the per-run solver goes back there after a stall; a checkpoint saves it
+            snapshot = self.integrator.snapshot() if self.per_run or self.on_checkpoint is not None else None
+            if self.on_checkpoint is not None:
+                self.last_checkpoint = self.capture(snapshot)
+                if self.t_reached >= self.next_checkpoint - 1e-9:
+                    self.on_checkpoint(self.last_checkpoint)
+                    self.next_checkpoint += self.checkpoint_every * max(
+                        1, math.ceil((self.t_reached - self.next_checkpoint) / self.checkpoint_every + 1e-9))
+            light, ends, steps = self.integrate(window, snapshot=snapshot)
             changed = []
             for j in range(len(batch)):
                 if not self.settle(window, j, light, ends, steps):
                     return
                 changed.append(self.took)
-                change_rate = 0.9 * change_rate + 0.1 * self.took
+                window_state["change_rate"] = 0.9 * window_state["change_rate"] + 0.1 * self.took
             if not self.per_run or len(self.run.active) == 1:  # a run alone has no slower run to wait for
                 continue
-            if numbers_per_segment is None:  # light numbers of every time and a whole state per segment
-                numbers_per_segment = (sum(part.numel() for part in light if part is not None)
-                                       + sum(part.numel() for part in ends)) / len(batch)
-            cap = min(_WINDOW_SEGMENTS, int(_WINDOW_NUMBERS / numbers_per_segment), int(0.25 / change_rate))
-            size = 1 if any(changed) else max(1, min(2 * size, cap))
+            if window_state["numbers_per_segment"] is None:  # light numbers of every time, a whole state per segment
+                window_state["numbers_per_segment"] = (sum(part.numel() for part in light if part is not None)
+                                                       + sum(part.numel() for part in ends)) / len(batch)
+            cap = min(_WINDOW_SEGMENTS, int(_WINDOW_NUMBERS / window_state["numbers_per_segment"]),
+                      int(0.25 / window_state["change_rate"]))
+            window_state["size"] = 1 if any(changed) else max(1, min(2 * window_state["size"], cap))
 
-    def integrate(self, window: _Window, first: int = 0,
-                  runs: torch.Tensor | None = None) -> tuple[State, State, torch.Tensor | None]:
+    def integrate(self, window: _Window, first: int = 0, runs: torch.Tensor | None = None,
+                  snapshot: dict | None = None) -> tuple[State, State, torch.Tensor | None]:
         """The solution on the window's segments from ``first`` on (the runs ``runs``, all: None), from the time
         reached: (its states at every time (T, B, ...), Gamma left out by the per-run solver; the states at the
-        segments' ends (E, B, ...); the per-run solver's steps there (E, B, 3), else None). Runs the solver stalls on diverge there; the others are integrated again
-        from the same start, the per-run ones exactly as before."""
+        segments' ends (E, B, ...); the per-run solver's steps there (E, B, 3), else None). Runs the solver stalls
+        on diverge there; the others are integrated again from the same start (``snapshot``, the solver's state
+        there, where the caller took one), the per-run ones exactly as before."""
         times, ends = window.from_segment(first)
         while True:
-            snapshot = self.integrator.snapshot() if self.per_run else None
+            if snapshot is None and self.per_run:
+                snapshot = self.integrator.snapshot()
             try:
                 if self.per_run:
                     light, at_ends, steps = self.integrator.advance_through(times, ends, runs)
@@ -534,7 +596,9 @@ class _Simulation:
 
 def simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: float,
              solver: SolverSettings | None = None, callbacks: list[Callback] = (), progress: Any = None,
-             limits: Limits | None = None, max_samples: int | None = None) -> SimulationResult:
+             limits: Limits | None = None, max_samples: int | None = None, *, resume: Checkpoint | None = None,
+             on_checkpoint: Callable[[Checkpoint], None] | None = None,
+             checkpoint_every: float | None = None) -> SimulationResult:
     """Integrate the closed loop from x0 (B, n) over [0, t_final], sampling every ``dt_sample`` seconds.
 
     Args:
@@ -543,6 +607,10 @@ def simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: fl
         progress: a tqdm-like object with ``update(seconds)``, or None.
         limits: the bounds whose crossing (or a non-finite value) makes a run diverge, checked at every sample time.
         max_samples: the most samples kept for the result (see :class:`SampleStore`); None keeps every one.
+        resume: a :class:`~aac_torch.checkpoint.Checkpoint` of this system and x0 to go on from, instead of t = 0;
+            the result is that of the run never stopped (its samples from t = 0 included).
+        on_checkpoint: called with a checkpoint every ``checkpoint_every`` simulated seconds (None: never). With
+            it, an interrupted run's result carries the latest checkpoint (``SimulationResult.checkpoint``).
 
     The loop, segment by segment between the history stack's recording times: advance the solver to the segment's
     times, check them for divergence, freeze the runs that diverged (each run's own steps never saw them; the shared
@@ -558,6 +626,8 @@ def simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: fl
         raise ConfigError("t_final", "a positive horizon in seconds", t_final)
     if not 0 < dt_sample <= t_final:
         raise ConfigError("dt_sample", f"a sampling interval in (0, t_final = {t_final}]", dt_sample)
+    if checkpoint_every is not None and not checkpoint_every > 0:
+        raise ConfigError("checkpoint_every", "a positive interval in simulated seconds, or null", checkpoint_every)
     offsets = np.asarray(system.estimator.sample_offsets())
     t_end = round(float(t_final), _TIME_DECIMALS)
     store = SampleStore(max_samples)
@@ -579,19 +649,29 @@ def simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: fl
     buffer = _SampleBuffer(system, run, emit, evaluate=maybe_compiled(_buffered_samples(system)))
     started = time.perf_counter()
     try:
-        initial = sample(system, torch.zeros(1, dtype=x0.dtype, device=x0.device), stacked([state]),
-                         run.stack.lambda_min[:, None])
-        emit(initial)
-        initial_error = initial["xbar"][:, 0].norm(dim=-1)
-        bad, reasons = limits.check(initial, initial_error)
-        for index in torch.nonzero(bad[:, 0]).flatten().tolist():  # out of bounds from the start: frozen at t = 0
-            divergence.append({"run": index, "time": 0.0, "quantities": reasons[index]})
-        run.active &= ~bad[:, 0]
+        if resume is None:
+            initial = sample(system, torch.zeros(1, dtype=x0.dtype, device=x0.device), stacked([state]),
+                             run.stack.lambda_min[:, None])
+            emit(initial)
+            initial_error = initial["xbar"][:, 0].norm(dim=-1)
+            bad, reasons = limits.check(initial, initial_error)
+            for index in torch.nonzero(bad[:, 0]).flatten().tolist():  # out of bounds from the start: frozen at 0
+                divergence.append({"run": index, "time": 0.0, "quantities": reasons[index]})
+            run.active &= ~bad[:, 0]
+            t_start = 0.0
+        else:
+            state, initial_error, t_start = _resumed(resume, state, run, store, buffer, divergence)
         if not run.active.any():
             raise _NothingLeft
-        loop = _Simulation(system, limits, solver, run, state, buffer, segment_end, initial_error, progress)
-        loop.divergence = divergence
-        loop.run_through(_segments(t_end, system.estimator.dt_stack, dt_sample, offsets))
+        loop = _Simulation(system, limits, solver, run, state, buffer, store, segment_end, initial_error, progress,
+                           divergence, t_start)
+        if resume is not None:
+            loop.resume(resume)
+            if progress is not None:
+                progress.update(t_start)
+        if on_checkpoint is not None:
+            loop.checkpoints(checkpoint_every, on_checkpoint)
+        loop.run_through(_segments(t_end, system.estimator.dt_stack, dt_sample, offsets, t_start))
     except _NothingLeft:
         pass
     except KeyboardInterrupt:
@@ -609,7 +689,26 @@ def simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: fl
         message = message or "; ".join(f"run {e['run']} at t = {e['time']:.6g} s: {', '.join(e['quantities'])}"
                                        for e in divergence[:5]) + (" ..." if len(divergence) > 5 else "")
     steps = None if loop is None else getattr(loop.integrator, "accepted", None)
+    wall = time.perf_counter() - started + (0.0 if resume is None else float(resume.wall_time_s))
     return SimulationResult(samples=store.samples(), final_state=state, status=status, t_final=t_reached, nfe=run.nfe,
-                            wall_time_s=time.perf_counter() - started, message=message, run_status=run_status,
+                            wall_time_s=wall, message=message, run_status=run_status,
                             divergence=divergence, stack=run.stack,
-                            accepted_steps=None if steps is None else steps.tolist())
+                            accepted_steps=None if steps is None else steps.tolist(),
+                            checkpoint=loop.last_checkpoint if interrupted and loop is not None else None)
+
+
+def _resumed(checkpoint: Checkpoint, state: State, run: RunState, store: SampleStore, buffer: _SampleBuffer,
+             divergence: list[dict]) -> tuple[State, torch.Tensor, float]:
+    """Load a checkpoint's run state, samples and divergences into the new simulation's; (its ODE state, the
+    initial errors, its time). ``state`` is this experiment's initial state: the checkpoint must be of its shapes."""
+    saved = State(*checkpoint.state)
+    for name, part, mine in zip(State._fields, saved, state):
+        if part.shape != mine.shape:
+            raise ValueError(f"resume: the checkpoint's {name} is {tuple(part.shape)}, this experiment's "
+                             f"{tuple(mine.shape)} (another batch size, basis or plant)")
+    run.stack.load_state_dict(checkpoint.stack)
+    run.active.copy_(checkpoint.active)
+    store.load_state_dict(checkpoint.store)
+    buffer.load_state_dict(checkpoint.buffer)
+    divergence.extend(dict(event) for event in checkpoint.divergence)
+    return State(*(part.to(mine) for part, mine in zip(saved, state))), checkpoint.initial_error, float(checkpoint.t)

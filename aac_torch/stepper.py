@@ -337,18 +337,26 @@ class AdaptiveStepper:
         columns = covered.any(dim=0).nonzero().flatten()  # the times some of them reach
         first, last = int(columns[0]), int(columns[-1]) + 1
         sink = out if isinstance(out, _Outputs) else _Outputs(out)
-        dense = self._dense(runs, grid[first:last], sink.columns)  # (R, T', D')
+        # a small batch's whole states cost less than a second call for the ends' (a run alone: 4 % of its time)
+        whole_once = sink.columns is None or len(runs) * self.size <= 4096
+        dense = self._dense(runs, grid[first:last], None if whole_once else sink.columns)  # (R, T', D or D')
         pairs = covered[:, first:last].nonzero()
-        sink.out[first + pairs[:, 1], runs[pairs[:, 0]]] = dense[pairs[:, 0], pairs[:, 1]]
+        values = dense[pairs[:, 0], pairs[:, 1]]
+        if whole_once and sink.columns is not None:
+            values = values[:, sink.columns]
+        sink.out[first + pairs[:, 1], runs[pairs[:, 0]]] = values
         if len(sink.ends):
             at_end = covered[:, sink.ends]  # (R, E): the segment ends each run reached now, whole states there
             reached = at_end.any(dim=1)
             if bool(reached.any()):
                 which, ends = reached.nonzero().flatten(), at_end.any(dim=0).nonzero().flatten()
-                whole = self._dense(runs[which], grid[sink.ends[ends]])  # (R_e, E', D)
                 pairs = at_end[which][:, ends].nonzero()
                 rows, where = runs[which][pairs[:, 0]], ends[pairs[:, 1]]
-                sink.kept[where, rows] = whole[pairs[:, 0], pairs[:, 1]]
+                if whole_once:  # the ends are among the times just computed
+                    whole = dense[which[pairs[:, 0]], sink.ends[where] - first]
+                else:
+                    whole = self._dense(runs[which], grid[sink.ends[ends]])[pairs[:, 0], pairs[:, 1]]  # (P, D)
+                sink.kept[where, rows] = whole
                 sink.kept_steps[where, rows] = self._steps(rows).to(sink.kept_steps)
         done[runs] += counts
 

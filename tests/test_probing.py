@@ -145,3 +145,11 @@ def test_probe_is_sampled_as_applied_and_logged(tmp_path):
     assert {"control/probe/0", "control/probe/1"} <= set(events.Tags()["scalars"])
     logged = [event.value for event in events.Scalars("control/probe/1")]
     assert logged == pytest.approx(formula[:, 1].tolist(), abs=1e-6)  # TensorBoard stores float32
+
+
+def test_the_paper_probe_in_python_floats_is_its_tensor_formula():
+    probe = PaperProbe(amplitude=0.3, decay=0.2)
+    times = torch.linspace(0.0, 30.0, 301, dtype=torch.float64)
+    floats = torch.tensor([probe.value(float(t)) for t in times], dtype=torch.float64)
+    torch.testing.assert_close(floats, probe.signal(times), rtol=1e-13, atol=1e-16)
+    assert torch.equal(probe(times[7], 3, 2), torch.full((3, 2), probe.value(float(times[7])), dtype=torch.float64))

@@ -120,10 +120,7 @@ class ConcurrentLearningEstimator(nn.Module):
         # (u_hat^T kron Wc^T phi')^T has entry j*n + i equal to u_hat_j (phi'^T Wc)_i
         kron = (u_hat[:, :, None] * value_gradient[:, None, :]).reshape(b, 1, -1)
         rate = self.gamma_theta * (kron @ regressor)[:, 0]  # the gradient term gamma_th Y^T (u_hat^T kron Wc^T phi')^T
-        if torch.compiler.is_compiling():  # one graph for every state of the stack: no branch on its test
-            every, some = False, True
-        else:
-            every, some = stack.every_excited, stack.any_excited
+        every, some = stack.every_excited, stack.any_excited  # Python flags, set when the stack changes
         if some:  # the CL term k_cl gamma_th sum_j calY_j^T (xdot_j - calY_j th)
             concurrent = self.k_cl * self.gamma_theta * (
                 stack.correlation - (stack.information @ theta_hat[:, :, None])[..., 0])

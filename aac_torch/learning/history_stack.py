@@ -63,6 +63,22 @@ class HistoryStack:
         self.excited = self.lambda_min > self.threshold  # (B,): finite excitation (Assumption ass:FiniteExcitation)
         self.every_excited, self.any_excited = bool(self.excited.all()), bool(self.excited.any())
 
+    CARRIED = ("regressors", "targets", "times", "replacements")  # the rest follows from them
+
+    def state_dict(self) -> dict:
+        """Copies of the points and counters (a checkpoint's part); the sums are computed again on loading."""
+        return {"count": self.count, **{key: getattr(self, key).clone() for key in self.CARRIED}}
+
+    def load_state_dict(self, state: dict) -> None:
+        for key in self.CARRIED:
+            current = getattr(self, key)
+            if state[key].shape != current.shape:
+                raise ValueError(f"stack state: {key} of shape {tuple(state[key].shape)} for a stack's "
+                                 f"{tuple(current.shape)}")
+            setattr(self, key, state[key].to(current).clone())
+        self.count = int(state["count"])
+        self._refresh()
+
     def rows(self, runs: torch.Tensor) -> StackRows:
         """The sums of the runs ``runs`` (R,), for the law evaluated on those rows only."""
         excited = self.excited[runs]

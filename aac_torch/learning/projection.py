@@ -8,25 +8,24 @@ from __future__ import annotations
 
 import torch
 
+from aac_torch.eager import eager
+
 
 def project_ball(weights: torch.Tensor, rate: torch.Tensor, radius: float, tolerance: float = 0.1) -> torch.Tensor:
     """Projection onto the ball ||W|| <= radius, acting in the shell radius / sqrt(1 + tolerance) < ||W|| <= radius.
 
     With f(W) = ((1 + eps) ||W||^2 - radius^2) / (eps radius^2), an outward rate is scaled down by f along W/||W||,
     so at ||W|| = radius its outward component vanishes. weights, rate: (B, N).
-
-    Where every run is inside the inner radius (f <= 0, the usual case) the rate is returned as it is, after the one
-    norm (in eager mode; a compiled graph always takes the general route, with the same result).
     """
     squared_norm = (weights * weights).sum(dim=-1, keepdim=True)
-    shell = (1.0 + tolerance) * squared_norm - radius**2  # f > 0 exactly where shell > 0
-    if not torch.compiler.is_compiling() and not bool((shell > 0).any()):  # no branch on values in a compiled graph
+    f = ((1.0 + tolerance) * squared_norm - radius**2) / (tolerance * radius**2)
+    if eager() and not bool((f > 0).any()):  # every run well inside its ball, the usual case (aac_torch/eager.py)
         return rate
-    f = shell / (tolerance * radius**2)
     radial = (weights * rate).sum(dim=-1, keepdim=True)
-    active = (f > 0) & (radial > 0)
-    correction = weights * radial / squared_norm.clamp(min=torch.finfo(weights.dtype).tiny) * f
-    return torch.where(active, rate - correction, rate)
+    # the correction where f > 0 and the rate points outward (radial > 0), zero elsewhere: one route for every run,
+    # without a branch on values
+    scale = f.clamp(min=0.0) * radial.clamp(min=0.0) / squared_norm.clamp(min=torch.finfo(weights.dtype).tiny)
+    return rate - weights * scale
 
 
 def project_box(values: torch.Tensor, rate: torch.Tensor, lower: torch.Tensor, upper: torch.Tensor,

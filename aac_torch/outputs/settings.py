@@ -31,6 +31,10 @@ class OutputSettings:
     max_samples : int
         Samples kept for trajectory.npz, figures and metrics; a longer run keeps every 2nd, 4th, ... (memory stays
         flat: 1000 s at dt_sample 0.01 keeps every 16th); TensorBoard gets every one.
+    checkpoint_every : float | None
+        Write checkpoint.pt (everything the run needs to go on: ``aac-run resume=<run folder>``) every this many
+        simulated seconds while the run goes; null writes one only when the run is interrupted. A run that ends
+        removes it.
     """
 
     tensorboard: bool = True
@@ -39,6 +43,7 @@ class OutputSettings:
     tb_every: int = 1
     histogram_every: int = 100
     max_samples: int = 10001
+    checkpoint_every: float | None = None
 
     def __post_init__(self):
         for name in ("tensorboard", "figures"):
@@ -49,3 +54,7 @@ class OutputSettings:
         _positive_int("tb_every", self.tb_every)
         _positive_int("histogram_every", self.histogram_every)
         _positive_int("max_samples", self.max_samples, minimum=3)
+        every = self.checkpoint_every
+        if every is not None and (isinstance(every, bool) or not isinstance(every, (int, float))
+                                  or not 0 < every < float("inf")):
+            raise ConfigError("checkpoint_every", "a positive, finite number of simulated seconds, or null", every)

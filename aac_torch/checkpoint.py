@@ -1,0 +1,96 @@
+"""A simulation stopped between two windows of segments, with everything it needs to go on exactly.
+
+:func:`~aac_torch.simulation.simulate` captures one at the start of every window when asked to (``on_checkpoint``):
+it hands the due ones to ``on_checkpoint`` (``output.checkpoint_every``) and returns the last with an interrupted
+run. Going on from it (``simulate(..., resume=checkpoint)``) gives the run that was never stopped: every part of the
+loop that a step reads is in it.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import torch
+
+FORMAT = 1  # the layout of a checkpoint file; a file of another layout is refused
+
+
+@dataclass
+class Checkpoint:
+    """The state of a simulation at time ``t``, a window's start.
+
+    Attributes
+    ----------
+    t : float
+        The time reached: every run's state, stack and samples are those of t.
+    state : tuple of torch.Tensor
+        The ODE state's parts (x, Wc, Wa, Gamma, theta_hat, J, hidden), (B, ...) each.
+    stack : dict
+        :meth:`HistoryStack.state_dict`.
+    active : torch.Tensor
+        (B,) the runs still integrated.
+    nfe : int
+        Right-hand-side evaluations so far.
+    solver : dict
+        The solver's ``snapshot()``: each run's time, step, last step's rows and counts.
+    divergence : list of dict
+        The runs frozen so far, when and why.
+    store, buffer : dict
+        The samples kept so far and those not yet evaluated.
+    initial_error : torch.Tensor
+        (B,) ||xbar(0)||, for ``limits.error_ratio``.
+    window : dict
+        The window's size and the running rate of stack changes (they set where the next windows fall).
+    wall_time_s : float
+        Wall time spent so far.
+    rng : torch.Tensor
+        The global generator's state (nothing in the loop draws from it; a user's probe might).
+    """
+
+    t: float
+    state: tuple
+    stack: dict
+    active: torch.Tensor
+    nfe: int
+    solver: dict
+    divergence: list
+    store: dict
+    buffer: dict
+    initial_error: torch.Tensor
+    window: dict
+    wall_time_s: float
+    rng: torch.Tensor
+
+    def save(self, path: str | Path) -> None:
+        """Write it to ``path`` through a temporary file, so a stop while writing leaves the previous one whole."""
+        path = Path(path)
+        temporary = path.with_name(path.name + ".tmp")
+        try:
+            torch.save({"format": FORMAT, **{field.name: getattr(self, field.name) for field in fields(self)}},
+                       temporary)
+            os.replace(temporary, path)
+        finally:
+            temporary.unlink(missing_ok=True)
+
+    @classmethod
+    def load(cls, path: str | Path) -> Checkpoint:
+        """A checkpoint file written by :meth:`save`.
+
+        Raises
+        ------
+        FileNotFoundError, ValueError
+            Where ``path`` is missing or not a checkpoint of this layout.
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no checkpoint")
+        try:
+            data: dict[str, Any] = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as error:  # noqa: BLE001 - whatever torch.load raises on a file that is not one
+            raise ValueError(f"{path}: not a checkpoint ({type(error).__name__})") from None
+        if not isinstance(data, dict) or data.get("format") != FORMAT:
+            raise ValueError(f"{path}: not a checkpoint of format {FORMAT}")
+        return cls(**{field.name: data[field.name] for field in fields(cls)})

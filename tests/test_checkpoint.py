@@ -1,0 +1,126 @@
+"""Checkpoint and resume: a run stopped at any window's start goes on to the run that was never stopped, bit for
+bit, through every solver kind; from the library (aac.resume) and from the CLI (aac-run resume=<run folder>)."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import torch
+
+import aac_torch as aac
+from aac_torch.simulation import simulate
+
+
+class _StopAt:
+    """A progress bar that interrupts the run once it has simulated ``seconds``."""
+
+    def __init__(self, seconds):
+        self.seconds, self.n = seconds, 0.0
+
+    def update(self, seconds):
+        self.n += seconds
+        if self.n >= self.seconds - 1e-9:
+            raise KeyboardInterrupt
+
+
+def _same_run(resumed: aac.Result, uninterrupted: aac.Result) -> None:
+    differing = {key for key in uninterrupted.metrics if resumed.metrics[key] != uninterrupted.metrics[key]}
+    assert differing == {"wall_time_s"}, differing
+    assert resumed.trajectory.keys() == uninterrupted.trajectory.keys()
+    for key, values in uninterrupted.trajectory.items():
+        assert np.array_equal(resumed.trajectory[key], values, equal_nan=True), key
+
+
+def test_a_wmr_run_interrupted_at_7_s_and_resumed_is_the_run_never_interrupted(tmp_path):
+    """The issue's check, through the run folder: the interrupted run leaves checkpoint.pt, aac.resume goes on
+    from it in the same folder, and the metrics and the trajectory are exactly those of the run never stopped."""
+    overrides = ("output.figures=false", "output.tensorboard=false")
+    uninterrupted = aac.run(aac.build(aac.compose(*overrides)))
+    stopped = aac.run(aac.build(aac.compose(*overrides)), tmp_path, progress=_StopAt(7.0))
+    assert stopped.metrics["status"] == "interrupted" and stopped.metrics["t_final"] == pytest.approx(7.0)
+    assert (tmp_path / "checkpoint.pt").is_file()
+    resumed = aac.resume(tmp_path)
+    assert resumed.metrics["resumed_from_t"] <= 7.0
+    resumed.metrics.pop("resumed_from_t")
+    _same_run(resumed, uninterrupted)
+    assert json.loads((tmp_path / "metrics.json").read_text())["status"] == "ok"
+    assert not (tmp_path / "checkpoint.pt").exists()  # the run ended: nothing to go on with
+
+
+def _simulation(overrides, **kwargs):
+    experiment = aac.build(aac.compose(*overrides))
+    torch.set_default_dtype(experiment.dtype)
+    return simulate(experiment.system, experiment.x0, experiment.t_final, experiment.dt_sample, experiment.solver,
+                    limits=experiment.limits, **kwargs)
+
+
+@pytest.mark.parametrize("overrides", [
+    ("t_final=6", "batch=monte_carlo", "batch.size=16", "seed=5"),  # windows of segments, stacks that change
+    ("t_final=4", "batch.size=3", "solver.per_run=false"),  # the shared-step carried solver
+    ("t_final=3", "solver=rk4"),  # a fixed-step method, odeint per segment
+    ("t_final=4", "batch.size=6", "batch.spread=0.6", "seed=3"),  # members that diverge and are frozen
+], ids=["batch-windows", "shared-step", "rk4", "with-divergences"])
+def test_every_solver_kind_goes_on_exactly_from_a_checkpoint(tmp_path, overrides):
+    uninterrupted = _simulation(overrides)
+    stopped = _simulation(overrides, progress=_StopAt(2.0), on_checkpoint=lambda checkpoint: None)
+    assert stopped.status == "interrupted" and stopped.checkpoint is not None
+    stopped.checkpoint.save(tmp_path / "checkpoint.pt")  # through the file, as a resumed process reads it
+    resumed = _simulation(overrides, resume=aac.Checkpoint.load(tmp_path / "checkpoint.pt"))
+    assert (resumed.status, resumed.run_status, resumed.nfe, resumed.accepted_steps, resumed.divergence) == (
+        uninterrupted.status, uninterrupted.run_status, uninterrupted.nfe, uninterrupted.accepted_steps,
+        uninterrupted.divergence)
+    for key, values in uninterrupted.samples.items():
+        assert torch.equal(resumed.samples[key].nan_to_num(), values.nan_to_num()), key
+    for part, again in zip(uninterrupted.final_state, resumed.final_state):
+        assert torch.equal(part, again)
+
+
+def test_checkpoints_fall_every_checkpoint_every_seconds_and_a_resume_refuses_another_experiment(tmp_path):
+    taken = []
+    _simulation(("t_final=5",), on_checkpoint=taken.append, checkpoint_every=1.5)
+    assert [round(checkpoint.t, 6) for checkpoint in taken] == [1.5, 3.0, 4.5]
+    with pytest.raises(ValueError, match="resume: the checkpoint's x is"):
+        _simulation(("t_final=5", "batch.size=2"), resume=taken[0])
+    (tmp_path / "bad.pt").write_text("not a checkpoint")
+    with pytest.raises(ValueError, match="not a checkpoint"):
+        aac.Checkpoint.load(tmp_path / "bad.pt")
+    with pytest.raises(aac.ConfigError, match="output.checkpoint_every"):
+        aac.build(aac.compose("output.checkpoint_every=-1"))
+
+
+def _aac_run(cwd, *arguments):
+    return subprocess.run([sys.executable, "-m", "aac_torch", *arguments], cwd=cwd, capture_output=True, text=True,
+                          timeout=300)
+
+
+def test_aac_run_resume_names_what_is_wrong(tmp_path):
+    missing = _aac_run(tmp_path, "resume=nowhere")
+    assert missing.returncode == 2 and missing.stderr.count("\n") == 1
+    assert "resume: nowhere: not a run folder" in missing.stderr
+    extra = _aac_run(tmp_path, "resume=nowhere", "t_final=3")
+    assert extra.returncode == 2 and "no other argument" in extra.stderr
+
+
+@pytest.mark.slow
+def test_a_run_killed_outright_goes_on_from_its_last_checkpoint(tmp_path):
+    """SIGKILL leaves no metrics.json; output.checkpoint_every has written checkpoints as the run went, and
+    aac-run resume= ends with the metrics and trajectory of the run never stopped."""
+    overrides = ["t_final=60", "output.figures=false", "output.progress=false", "output.checkpoint_every=5"]
+    process = subprocess.Popen([sys.executable, "-m", "aac_torch", *overrides, "hydra.run.dir=killed"],
+                               cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    checkpoint = tmp_path / "killed" / "checkpoint.pt"
+    deadline = time.monotonic() + 120
+    while not checkpoint.exists() and process.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    process.send_signal(signal.SIGKILL)
+    process.wait(timeout=60)
+    assert checkpoint.exists() and not (tmp_path / "killed" / "metrics.json").exists()
+    resumed = _aac_run(tmp_path, "resume=killed")
+    assert resumed.returncode == 0, resumed.stderr
+    whole = _aac_run(tmp_path, *overrides, "hydra.run.dir=whole")
+    assert whole.returncode == 0, whole.stderr
+    _same_run(aac.load_run(tmp_path / "killed"), aac.load_run(tmp_path / "whole"))
