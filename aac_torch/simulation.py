@@ -384,6 +384,9 @@ class _SampleBuffer:
 # (64 MiB in float64) and this many segments: a 256-run IBVS batch's window then holds about a dozen segments.
 _WINDOW_NUMBERS = 2 ** 23
 _WINDOW_SEGMENTS = 64
+# An interrupted run goes on from a window start captured at most this long (wall time) before: capturing at every
+# segment cost a run alone 9 % of its time
+_CAPTURE_EVERY_S = 0.5
 
 
 @dataclass
@@ -435,7 +438,8 @@ class _Simulation:
         self.on_checkpoint: Callable[[Checkpoint], None] | None = None
         self.checkpoint_every: float | None = None
         self.next_checkpoint = math.inf
-        self.last_checkpoint: Checkpoint | None = None  # the latest window start, while checkpoints are asked for
+        self.last_checkpoint: Checkpoint | None = None  # a recent window start, while checkpoints are asked for
+        self.captured_at = -math.inf
         self.started = time.perf_counter()
 
     def resume(self, checkpoint: Checkpoint) -> None:
@@ -448,8 +452,8 @@ class _Simulation:
         torch.set_rng_state(checkpoint.rng)
 
     def checkpoints(self, every: float | None, on_checkpoint: Callable[[Checkpoint], None]) -> None:
-        """Capture a checkpoint at each window's start; hand one to ``on_checkpoint`` every ``every`` simulated
-        seconds (None: never; the latest is kept for an interruption)."""
+        """Capture a checkpoint at a window's start every ``_CAPTURE_EVERY_S`` of wall time, kept for an
+        interruption, and hand one to ``on_checkpoint`` every ``every`` simulated seconds (None: never)."""
         self.on_checkpoint, self.checkpoint_every = on_checkpoint, every
         self.next_checkpoint = math.inf if every is None else self.t_reached + every
 
@@ -488,8 +492,10 @@ class _Simulation:
             # the window's start: the per-run solver goes back there after a stall; a checkpoint saves it
             snapshot = self.integrator.snapshot() if self.per_run or self.on_checkpoint is not None else None
             if self.on_checkpoint is not None:
-                self.last_checkpoint = self.capture(snapshot)
-                if self.t_reached >= self.next_checkpoint - 1e-9:
+                due = self.t_reached >= self.next_checkpoint - 1e-9
+                if due or time.perf_counter() - self.captured_at >= _CAPTURE_EVERY_S:
+                    self.last_checkpoint, self.captured_at = self.capture(snapshot), time.perf_counter()
+                if due:
                     self.on_checkpoint(self.last_checkpoint)
                     self.next_checkpoint += self.checkpoint_every * max(
                         1, math.ceil((self.t_reached - self.next_checkpoint) / self.checkpoint_every + 1e-9))
