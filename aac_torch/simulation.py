@@ -19,9 +19,9 @@ from aac_torch.checkpoint import Checkpoint
 from aac_torch.closed_loop import ClosedLoop, State
 from aac_torch.divergence import Limits
 from aac_torch.errors import ConfigError
-from aac_torch.integration import ContinuedSolver, PerRunSolver, SegmentSolver, compiled, is_adaptive
+from aac_torch.integration import PerRunSolver, SegmentSolver, SharedStepSolver, is_adaptive
 from aac_torch.learning.history_stack import HistoryStack, StackRows
-from aac_torch.stepper import SolverStalled
+from aac_torch.stepper import SolverStalled, compiled
 from aac_torch.sample_store import Samples, SampleStore
 
 SOLVERS = ("dopri5", "dopri8", "bosh3", "fehlberg2", "adaptive_heun", "rk4", "midpoint", "euler", "explicit_adams",
@@ -92,11 +92,11 @@ class SolverSettings:
 
     @property
     def carried(self) -> bool:
-        """Whether one solver is carried across the segments (:class:`ContinuedSolver`)."""
+        """Whether one solver is carried across the segments (an adaptive method with ``continued``)."""
         return self.continued and is_adaptive(self.method)
 
     def solver_for(self, system: ClosedLoop, run: RunState, t0: float,
-                   state: State) -> PerRunSolver | ContinuedSolver | SegmentSolver:
+                   state: State) -> PerRunSolver | SharedStepSolver | SegmentSolver:
         """The integrator of ``system`` for ``run``: per-run steps for an adaptive method carried across segments
         (eager), the shared-step carried solver for ``compile``, ``odeint`` per segment otherwise."""
         options = dict(self.options or {})
@@ -104,8 +104,8 @@ class SolverSettings:
             return PerRunSolver(_RowRates(system, run), t0, tuple(state), self.method, self.rtol, self.atol, options,
                                 run.active, light=[name != "Gamma" for name in State._fields])
         if self.carried:
-            return ContinuedSolver(_BatchRates(system, run), t0, tuple(state), self.method, self.rtol, self.atol,
-                                   options, self.compile)
+            return SharedStepSolver(_BatchRates(system, run), t0, tuple(state), self.method, self.rtol, self.atol,
+                                    options, self.compile)
         return SegmentSolver(_BatchRates(system, run), t0, tuple(state), self.method, self.rtol, self.atol, options)
 
 

@@ -25,6 +25,16 @@ from torchdiffeq._impl.odeint import SOLVERS as _TORCHDIFFEQ_SOLVERS  # the meth
 
 RowFunction = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
 
+
+def compiled(function: Callable) -> Callable:
+    """``function`` compiled by TorchInductor into one C++ kernel sequence with a C++ wrapper, for fixed shapes.
+
+    A step of a single paper run is some 30 tiny tensor operations per stage, each costing more in eager dispatch
+    than in arithmetic; compiled, the whole step is one call (benchmarks/). The first call compiles (seconds; cached
+    on disk for later processes) and a new shape compiles again.
+    """
+    return torch.compile(function, fullgraph=True, dynamic=False, options={"cpp_wrapper": True})
+
 ADAPTIVE_METHODS = ("dopri5", "dopri8", "bosh3", "fehlberg2", "adaptive_heun")
 
 
@@ -109,6 +119,9 @@ class AdaptiveStepper:
         :meth:`advance_through`) before :class:`SolverStalled`.
     first_step, min_step, max_step, safety, ifactor, dfactor
         torchdiffeq's options of the same names and defaults.
+    compile : bool
+        Whether each step attempt of all the runs (its stages, error ratio) is one compiled graph (:func:`compiled`);
+        a compiled attempt's evaluations are counted in ``compiled_evaluations``, not by ``func``.
     """
 
     CARRIED = ("t0", "t1", "y1", "f1", "dt", "rows", "accepted", "rejected")  # the stepper's state
@@ -116,7 +129,7 @@ class AdaptiveStepper:
     def __init__(self, func: RowFunction, t0: float, y0: torch.Tensor, parts: Sequence[int], method: str = "dopri5",
                  rtol: float = 1e-7, atol: float = 1e-9, max_num_steps: int = 2 ** 31 - 1,
                  first_step: float | None = None, min_step: float = 0.0, max_step: float = math.inf,
-                 safety: float = 0.9, ifactor: float = 10.0, dfactor: float = 0.2):
+                 safety: float = 0.9, ifactor: float = 10.0, dfactor: float = 0.2, compile: bool = False):
         self.func, self.method = func, tableau(method)
         self.rtol, self.atol, self.max_num_steps = float(rtol), float(atol), int(max_num_steps)
         self.min_step, self.max_step = float(min_step), float(max_step)
@@ -140,6 +153,8 @@ class AdaptiveStepper:
         self.rejected = torch.zeros(self.batch, dtype=torch.long, device=device)
         self.dt = (torch.full_like(self.t1, float(first_step)) if first_step is not None
                    else self._initial_step(self.t1, self.y1, self.f1, every))
+        self.compiled_evaluations = 0
+        self._compiled_attempt = compiled(self._attempt_every) if compile else None
 
     # --- the method's pieces, on rows ---------------------------------------------------------------------------
     def _evaluate(self, t: torch.Tensor, y: torch.Tensor, runs: torch.Tensor) -> torch.Tensor:
@@ -191,6 +206,9 @@ class AdaptiveStepper:
         error = h * torch.tensordot(self._c_error, stages, dims=1)
         ratio = self.norm(error / (self.atol + self.rtol * torch.maximum(y0.abs(), y1.abs()))).to(dt.dtype)
         return t0, dt, t1, y1, stages[-1], k, ratio
+
+    def _attempt_every(self, rows: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        return self._attempt(rows, True)
 
     def _next_step(self, dt: torch.Tensor, ratio: torch.Tensor) -> torch.Tensor:
         """torchdiffeq's _optimal_step_size, per run."""
@@ -303,7 +321,11 @@ class AdaptiveStepper:
         """One step attempt of the runs ``rows`` (R,), each with its own step; returns the runs that accepted theirs
         (their state, time and dense output moved on). A step that no longer moves a run's time is a stall."""
         every = len(rows) == self.batch
-        t0, dt, t1, y1, f1, k, ratio = self._attempt(rows, every)
+        if every and self._compiled_attempt is not None:
+            t0, dt, t1, y1, f1, k, ratio = self._compiled_attempt(rows)
+            self.compiled_evaluations += len(self.method.alpha)
+        else:
+            t0, dt, t1, y1, f1, k, ratio = self._attempt(rows, every)
         underflow = t1 <= t0
         if bool(underflow.any()):
             raise SolverStalled(f"underflow in dt {float(dt[underflow].min()):.3g}", rows[underflow].tolist())

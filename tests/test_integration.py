@@ -8,7 +8,7 @@ import torch
 
 from aac_torch import compose
 from aac_torch.experiment import build
-from aac_torch.integration import ContinuedSolver, SegmentSolver
+from aac_torch.integration import SegmentSolver, SharedStepSolver
 from aac_torch.simulation import SolverSettings, simulate
 
 
@@ -34,7 +34,7 @@ def exact(k_segments, t_bounds, y0):
     return y
 
 
-@pytest.mark.parametrize("kind", [ContinuedSolver, SegmentSolver])
+@pytest.mark.parametrize("kind", [SharedStepSolver, SegmentSolver])
 def test_both_solvers_follow_a_switched_system(kind):
     func = Switched()
     y0 = (torch.tensor([1.0]), torch.tensor([2.0]))
@@ -49,26 +49,6 @@ def test_both_solvers_follow_a_switched_system(kind):
         state = tuple(part[-1] for part in states)
     assert torch.allclose(state[0], exact(ks, bounds, torch.tensor([1.0])), rtol=0, atol=1e-8)
     assert torch.allclose(state[1], 2.0 * torch.exp(torch.tensor(-0.5 * 3.1)), rtol=0, atol=1e-8)
-
-
-@pytest.mark.parametrize("method", ["dopri5", "bosh3"])
-def test_the_dense_output_is_torchdiffeqs_interpolant(method):
-    """The operator [u K] applied to the rows (y0, k) gives what torchdiffeq's _interp_fit/_interp_evaluate give."""
-    from torchdiffeq._impl.interp import _interp_evaluate, _interp_fit
-
-    solver = ContinuedSolver(Switched(), 0.0, (torch.tensor([1.0]), torch.tensor([2.0])), method, 1e-6, 1e-8, {})
-    solver.advance([0.3])
-    (t0, t1), rows = solver.span, solver.rows
-    y0, k, h = rows[0], rows[1:], torch.tensor(t1 - t0, dtype=torch.float64)
-    tableau = solver.solver.tableau
-    y1 = y0 + (tableau.c_sol * h) @ k
-    y_mid = y0 + (solver.solver.mid * h) @ k
-    coefficients = _interp_fit(y0, y1, y_mid, k[0], k[-1], h)
-    times = [t0 + f * (t1 - t0) for f in (0.0, 0.3, 0.77, 1.0)]
-    expected = torch.stack([_interp_evaluate(coefficients, torch.tensor(t0), torch.tensor(t1), torch.tensor(t))
-                            for t in times])
-    torch.testing.assert_close(solver._dense(times), expected, rtol=0, atol=1e-14)
-    torch.testing.assert_close(solver._dense([t1])[0], solver.y1, rtol=0, atol=1e-14)  # ends at the step's y1
 
 
 def compiled_and_eager(*overrides):
