@@ -4,7 +4,8 @@ Exit codes of a single run: 0 ok, 2 a config error (one line on stderr naming th
 A config that does not compose (an unknown key, a value of the wrong type for its schema in config_schema.py, a missing
 group option) is a config error too, and stops a sweep before its jobs run (Hydra's basic sweeper composes them all
 first); HYDRA_FULL_ERROR=1 shows Hydra's own report and traceback instead.
-In a sweep (-m) a failing job is reported, its metrics.json says why, and the sweep goes on. The app returns the
+In a sweep (-m) a failing job is reported, its metrics.json says why, and the sweep goes on; an interrupted one (Ctrl-C,
+SIGTERM) stops the sweep, exit 130. The app returns the
 objective of a sweeper (e.g. optuna): the ``objective`` node picks the metric and how the batch is reduced.
 """
 
@@ -127,6 +128,9 @@ def _app(cfg: DictConfig) -> float:
         return _penalty(cfg)
     if in_sweep:
         log.info(_summary(result.metrics, output_dir))
+        if result.metrics["status"] == "interrupted":  # Ctrl-C or SIGTERM stops the sweep, not only this job
+            log.error("interrupted: the sweep stops here; the jobs after this one do not start")
+            raise KeyboardInterrupt
     else:
         _finish(result.metrics, output_dir)
     return value

@@ -207,8 +207,16 @@ class AdaptiveStepper:
         ratio = self.norm(error / (self.atol + self.rtol * torch.maximum(y0.abs(), y1.abs()))).to(dt.dtype)
         return t0, dt, t1, y1, stages[-1], k, ratio
 
+    def _attempt_and_rule(self, rows: torch.Tensor, every: bool) -> tuple[torch.Tensor, ...]:
+        """:meth:`_attempt`, then the accept test and the next step: (t0, dt, t1, y1, f1, rows, accept (R,),
+        next dt (R,), flags (any step underflows, every one accepted)), in tensors only (one compiled graph)."""
+        t0, dt, t1, y1, f1, k, ratio = self._attempt(rows, every)
+        accept = ((ratio <= 1) & (dt <= self.max_step)) | (dt <= self.min_step)
+        flags = torch.stack([(t1 <= t0).any(), accept.all()])
+        return t0, dt, t1, y1, f1, k, accept, self._next_step(dt, ratio), flags
+
     def _attempt_every(self, rows: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        return self._attempt(rows, True)
+        return self._attempt_and_rule(rows, True)
 
     def _next_step(self, dt: torch.Tensor, ratio: torch.Tensor) -> torch.Tensor:
         """torchdiffeq's _optimal_step_size, per run."""
@@ -322,16 +330,15 @@ class AdaptiveStepper:
         (their state, time and dense output moved on). A step that no longer moves a run's time is a stall."""
         every = len(rows) == self.batch
         if every and self._compiled_attempt is not None:
-            t0, dt, t1, y1, f1, k, ratio = self._compiled_attempt(rows)
+            t0, dt, t1, y1, f1, k, accept, next_dt, flags = self._compiled_attempt(rows)
             self.compiled_evaluations += len(self.method.alpha)
         else:
-            t0, dt, t1, y1, f1, k, ratio = self._attempt(rows, every)
-        underflow = t1 <= t0
-        if bool(underflow.any()):
-            raise SolverStalled(f"underflow in dt {float(dt[underflow].min()):.3g}", rows[underflow].tolist())
-        accept = ((ratio <= 1) & (dt <= self.max_step)) | (dt <= self.min_step)
-        next_dt = self._next_step(dt, ratio)
-        if every and bool(accept.all()):  # the usual step of a calm batch: no indexing
+            t0, dt, t1, y1, f1, k, accept, next_dt, flags = self._attempt_and_rule(rows, every)
+        underflow, accepted_all = flags.tolist()  # the step's one synchronisation
+        if underflow:
+            stalled = t1 <= t0
+            raise SolverStalled(f"underflow in dt {float(dt[stalled].min()):.3g}", rows[stalled].tolist())
+        if every and accepted_all:  # the usual step of a calm batch: no indexing
             self.dt, self.t0, self.t1, self.y1, self.f1, self.rows = next_dt, self.t1, t1, y1, f1, k
             self.accepted += 1
             return rows

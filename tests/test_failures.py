@@ -163,3 +163,24 @@ def test_same_config_and_seed_give_identical_outputs(aac_run):
     assert arrays_a.files == arrays_b.files
     for key in arrays_a.files:
         np.testing.assert_array_equal(arrays_a[key], arrays_b[key], err_msg=key)
+
+
+@pytest.mark.slow
+def test_an_interrupt_stops_a_sweep_and_not_only_its_running_job(tmp_path):
+    process = subprocess.Popen([sys.executable, "-m", "aac_torch", "-m", "t_final=1000", "output.progress=true",
+                                "output.figures=false", "critic.gamma_c=5,10,20"], cwd=tmp_path,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    stderr = _Stderr(process)
+    deadline = time.monotonic() + 120
+    while stderr.simulated() < 0.5 and time.monotonic() < deadline:  # the first job is integrating
+        time.sleep(0.05)
+    assert stderr.simulated() >= 0.5, stderr.text
+    process.send_signal(signal.SIGINT)
+    process.wait(timeout=120)
+    stderr.thread.join(timeout=10)
+    assert process.returncode == 130, stderr.text
+    assert "Traceback" not in stderr.text, stderr.text
+    jobs = sorted(path.parent for path in tmp_path.glob("runs/multirun/*/*/metrics.json"))
+    assert len(jobs) == 1 and jobs[0].name.startswith("0_")  # the later jobs never started
+    assert json.loads((jobs[0] / "metrics.json").read_text())["status"] == "interrupted"
+    assert (jobs[0] / "checkpoint.pt").exists()  # and the job can go on: aac-run resume=<its folder>
