@@ -109,6 +109,7 @@ class SharedStepSolver:
         self.stepper = AdaptiveStepper(self._rates, t0, self._flat(y0)[None], self.sizes, method, rtol, atol,
                                        compile=compile, **options)
         self._counted = 0  # compiled evaluations already added to func.nfe
+        self._every = torch.zeros(1, dtype=torch.long, device=y0[0].device)  # the stepper's one run
 
     def _flat(self, parts: Sequence[torch.Tensor]) -> torch.Tensor:
         return torch.cat([part.reshape(-1) for part in parts])
@@ -132,13 +133,41 @@ class SharedStepSolver:
         self.stepper.restart(t, self._flat(y)[None])
 
     def advance(self, times: Sequence[float]) -> States:
-        """The states at increasing ``times`` after the current time, each part (T, ...)."""
+        """The states at increasing ``times`` after the current time, each part (T, ...).
+
+        The loop of :meth:`AdaptiveStepper.advance` for its one run, in Python floats: a compiled step is a fraction
+        of a millisecond, and the per-run loop's tensor bookkeeping doubled a compiled paper run's time."""
+        stepper, pending, out, attempts = self.stepper, list(times), [], 0
+        t0, t1 = float(stepper.t0[0]), float(stepper.t1[0])  # the last accepted step (t0 == t1: none yet)
         try:
-            return self._parts(self.stepper.advance(times)[:, 0])
+            while pending:
+                covered = 0
+                while covered < len(pending) and pending[covered] <= t1:
+                    covered += 1
+                if covered:
+                    out.append(self._dense(t0, t1, pending[:covered]))
+                    pending = pending[covered:]
+                if pending:
+                    if attempts >= stepper.max_num_steps:
+                        raise SolverStalled(f"max_num_steps exceeded ({stepper.max_num_steps})")
+                    if len(stepper.step(self._every)):
+                        t0, t1 = t1, float(stepper.t1[0])
+                    attempts += 1
         except SolverStalled as stall:  # the stepper's one run is the whole batch: not known per run
             raise SolverStalled(str(stall)) from None
         finally:
             self._count()
+        return self._parts(out[0] if len(out) == 1 else torch.cat(out))
+
+    def _dense(self, t0: float, t1: float, times: list[float]) -> torch.Tensor:
+        """(len(times), D) from the last accepted step on [t0, t1] (the stepper's interpolant operator)."""
+        stepper = self.stepper
+        if t1 == t0:  # just restarted: the only time covered is the current one
+            return stepper.y1[0].expand(len(times), -1)
+        powers = [[x ** k for k in range(5)] for x in ((t - t0) / (t1 - t0) for t in times)]  # a handful: Python
+        weights = torch.tensor(powers, dtype=stepper.y1.dtype, device=stepper.y1.device) @ stepper._interpolant
+        weights[:, 1:] *= t1 - t0  # h
+        return weights @ stepper.rows[:, 0]
 
     def snapshot(self) -> dict[str, torch.Tensor]:
         return self.stepper.snapshot()
