@@ -1,4 +1,4 @@
-"""A run folder of its own for every single run, even for two runs started within the same second."""
+"""A folder of its own for every run and every sweep, even for two started within the same second."""
 
 from __future__ import annotations
 
@@ -12,7 +12,9 @@ _claimed: dict[str, str] = {}
 
 def unique_run_dir(path: str) -> str:
     """``path``, or ``path_1``, ``path_2``, ... if taken: the folder is created here, atomically, so a concurrent run
-    cannot claim it too. Memoised per process, as Hydra resolves ``hydra.run.dir`` more than once."""
+    or sweep cannot claim it too. Memoised per process, as Hydra resolves ``hydra.run.dir`` more than once, and in
+    the config's resolver cache, which Hydra copies into every job's config: a launcher's worker process (joblib,
+    submitit) reads the sweep folder its parent claimed instead of claiming another."""
     if path not in _claimed:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         candidate, suffix = path, 0
@@ -29,4 +31,4 @@ def unique_run_dir(path: str) -> str:
 
 def register() -> None:
     if not OmegaConf.has_resolver("aac_unique_dir"):
-        OmegaConf.register_new_resolver("aac_unique_dir", unique_run_dir)
+        OmegaConf.register_new_resolver("aac_unique_dir", unique_run_dir, use_cache=True)

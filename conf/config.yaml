@@ -20,7 +20,7 @@ hydra:
   run:
     dir: ${aac_unique_dir:runs/${now:%Y-%m-%d}/${now:%H-%M-%S}}   # a second run in the same second gets _1
   sweep:
-    dir: runs/multirun/${now:%Y-%m-%d_%H-%M-%S}
+    dir: ${aac_unique_dir:runs/multirun/${now:%Y-%m-%d_%H-%M-%S}}   # a second sweep in the same second gets _1
     # the job number keeps folders distinct when two jobs draw the same values (a sampler may)
     subdir: ${hydra.job.num}_${hydra.job.override_dirname}
   job:

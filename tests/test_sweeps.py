@@ -254,3 +254,23 @@ def test_optuna_search_minimizes_the_objective_over_trials(tmp_path):
     assert results.best_value == pytest.approx(min(float(row["cost"]) for row in rows))
     assert set(results.best_params) == {"critic.gamma_c", "actor.gamma_a", "actor.gamma_a2", "estimator.k_cl",
                                         "estimator.gamma_theta"}
+
+
+@pytest.mark.slow
+def test_two_sweeps_started_in_the_same_second_get_folders_of_their_own(tmp_path):
+    """The sweep folder is claimed like a run folder (conf/config.yaml's hydra.sweep.dir): here both sweeps ask for
+    the same name at once, as two sweeps started in the same second do; the second one's jobs, run by joblib's
+    worker processes, still share its one folder."""
+    claimed = "hydra.sweep.dir=${aac_unique_dir:runs/multirun/same}"
+    common = [sys.executable, "-m", "aac_torch", "-m", "t_final=0.3", "output.figures=false", "critic.gamma_c=5,10",
+              claimed]
+    first = subprocess.Popen(common, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    second = subprocess.Popen([*common, "hydra/launcher=joblib"], cwd=tmp_path, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.PIPE, text=True)
+    for process in (first, second):
+        _, stderr = process.communicate(timeout=300)
+        assert process.returncode == 0, stderr
+    folders = {path.parent.parent.name for path in tmp_path.glob("runs/multirun/*/*/metrics.json")}
+    assert folders == {"same", "same_1"}
+    for folder in folders:
+        assert len(list((tmp_path / "runs" / "multirun" / folder).glob("*/metrics.json"))) == 2
