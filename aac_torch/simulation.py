@@ -389,6 +389,14 @@ _WINDOW_SEGMENTS = 64
 _CAPTURE_EVERY_S = 0.5
 
 
+def _window_cap(numbers_per_segment: float, change_rate: float) -> int:
+    """The most segments in a window: about one stack change in four windows at the running rate of changes per
+    segment, within the memory and segment caps; at least one. (A long calm run's rate decays towards 0: after
+    6750 segments 0.25 / rate overflowed to inf.)"""
+    by_changes = 0.25 / max(change_rate, 1e-6)
+    return max(1, min(_WINDOW_SEGMENTS, int(_WINDOW_NUMBERS / numbers_per_segment), int(by_changes)))
+
+
 @dataclass
 class _Window:
     """Consecutive segments that the per-run solver integrates in one call; their requests one after the other."""
@@ -511,9 +519,8 @@ class _Simulation:
             if window_state["numbers_per_segment"] is None:  # light numbers of every time, a whole state per segment
                 window_state["numbers_per_segment"] = (sum(part.numel() for part in light if part is not None)
                                                        + sum(part.numel() for part in ends)) / len(batch)
-            cap = min(_WINDOW_SEGMENTS, int(_WINDOW_NUMBERS / window_state["numbers_per_segment"]),
-                      int(0.25 / window_state["change_rate"]))
-            window_state["size"] = 1 if any(changed) else max(1, min(2 * window_state["size"], cap))
+            cap = _window_cap(window_state["numbers_per_segment"], window_state["change_rate"])
+            window_state["size"] = 1 if any(changed) else min(2 * window_state["size"], cap)
 
     def integrate(self, window: _Window, first: int = 0, runs: torch.Tensor | None = None,
                   snapshot: dict | None = None) -> tuple[State, State, torch.Tensor | None]:

@@ -145,3 +145,11 @@ def test_windows_of_segments_change_no_run(monkeypatch):
     assert int(windowed.stack.replacements.sum()) > 0  # stacks did change mid-run
     torch.testing.assert_close(_final(windowed), _final(one_at_a_time), rtol=1e-12, atol=1e-14)
     assert windowed.nfe < one_at_a_time.nfe
+
+
+def test_the_window_cap_stays_finite_however_calm_the_run():
+    from aac_torch.simulation import _WINDOW_SEGMENTS, _window_cap
+
+    assert _window_cap(1e3, 1.0) == 1  # a change at every segment: one at a time
+    assert _window_cap(1e3, 0.0) == _window_cap(1e3, 1e-320) == _WINDOW_SEGMENTS  # 6750 calm segments: 0.9^6750
+    assert _window_cap(1e9, 0.0) == 1  # a segment beyond the memory cap: still one
