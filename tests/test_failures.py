@@ -90,9 +90,15 @@ class _Stderr:
         return float(shown[-1]) if shown else 0.0
 
 
-def _aac_run(tmp_path, *overrides):
-    return subprocess.Popen([sys.executable, "-m", "aac_torch", *overrides], cwd=tmp_path, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)
+def _default_sigint():
+    """In the child: Ctrl-C as a terminal delivers it, even where the test runs in the background of a shell
+    (whose children inherit SIGINT ignored, so that the signal would never arrive)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def _aac_run(tmp_path, *arguments):
+    return subprocess.Popen([sys.executable, "-m", "aac_torch", *arguments], cwd=tmp_path, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True, preexec_fn=_default_sigint)
 
 
 @pytest.mark.slow
@@ -167,9 +173,8 @@ def test_same_config_and_seed_give_identical_outputs(aac_run):
 
 @pytest.mark.slow
 def test_an_interrupt_stops_a_sweep_and_not_only_its_running_job(tmp_path):
-    process = subprocess.Popen([sys.executable, "-m", "aac_torch", "-m", "t_final=1000", "output.progress=true",
-                                "output.figures=false", "critic.gamma_c=5,10,20"], cwd=tmp_path,
-                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    process = _aac_run(tmp_path, "-m", "t_final=1000", "output.progress=true", "output.figures=false",
+                       "critic.gamma_c=5,10,20")
     stderr = _Stderr(process)
     deadline = time.monotonic() + 120
     while stderr.simulated() < 0.5 and time.monotonic() < deadline:  # the first job is integrating
