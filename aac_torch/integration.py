@@ -236,10 +236,6 @@ class PerRunSolver:
         index = runs.nonzero().flatten()
         self.stepper.y1[index] = self._flat(y)[index]
 
-    def advance(self, times: Sequence[float]) -> States:
-        """The states at increasing ``times``, each part (T, B, ...); a frozen run holds its state."""
-        return self._parts(self.stepper.advance(times, self.active))
-
     def advance_through(self, times: Sequence[float], ends: Sequence[int],
                         runs: torch.Tensor | None = None) -> tuple[States, States, torch.Tensor]:
         """Through several segments: (the light parts at every time (T, B, ...), the others None; every part at
@@ -247,8 +243,8 @@ class PerRunSolver:
         (E, B, 3), for :meth:`restart`). Only the active runs of ``runs`` (a (B,) mask; None: all) step; the others'
         entries are their current states."""
         active = self.active if runs is None else self.active & runs
-        light, ends_out = self.stepper.advance_through(times, active, self._columns, ends)
-        return self._parts(light, light=True), self._parts(ends_out), self.stepper.last_outputs.kept_steps
+        light, ends_out, steps = self.stepper.advance_through(times, active, self._columns, ends)
+        return self._parts(light, light=True), self._parts(ends_out), steps
 
     def snapshot(self) -> dict[str, torch.Tensor]:
         """The stepper's state (:meth:`AdaptiveStepper.snapshot`)."""

@@ -261,9 +261,10 @@ class AdaptiveStepper:
 
     def advance_through(self, times: Sequence[float], active: torch.Tensor | None = None,
                         columns: torch.Tensor | None = None,
-                        ends: Sequence[int] = ()) -> tuple[torch.Tensor, torch.Tensor]:
+                        ends: Sequence[int] = ()) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """:meth:`advance` through several segments at once: (the states' ``columns`` (all: None) at every time,
-        (T, B, D'), the whole states at the time positions ``ends`` (E, B, D)).
+        (T, B, D'), the whole states at the time positions ``ends`` (E, B, D), and each run's proposed step and
+        counts there (E, B, 3), what :meth:`rewind` takes back).
 
         ``ends`` are the positions in ``times`` where a segment ends; a run's ``max_num_steps`` counts its step
         attempts within one segment (from one end to the next), whatever the number of segments asked for."""
@@ -279,7 +280,6 @@ class AdaptiveStepper:
             sink.out[:, held] = self.y1[held] if columns is None else self.y1[held][:, columns]
             sink.kept[:, held] = self.y1[held]
             sink.kept_steps[:, held] = self._steps(held).to(sink.kept_steps)
-        self.last_outputs = sink
         done = torch.zeros(self.batch, dtype=torch.long, device=grid.device)  # times output per run
         attempts = torch.zeros(self.batch, dtype=torch.long, device=grid.device)  # in the run's current segment
         segment = torch.zeros(self.batch, dtype=torch.long, device=grid.device)  # ends each run has passed
@@ -287,7 +287,7 @@ class AdaptiveStepper:
         while True:
             rows = (active & (done < count)).nonzero().flatten()
             if not len(rows):
-                return sink.out, sink.kept
+                return sink.out, sink.kept, sink.kept_steps
             if len(end_index):  # a run past a segment's end has that segment's budget afresh
                 passed = (done[rows, None] > end_index[None]).sum(dim=1)
                 attempts[rows] = torch.where(passed > segment[rows], 0, attempts[rows])
@@ -305,7 +305,7 @@ class AdaptiveStepper:
 
     def rewind(self, runs: torch.Tensor, steps: torch.Tensor) -> None:
         """Runs ``runs`` (R,) take back the proposed step and the counts ``steps`` (R, 3) they had at an earlier
-        time (the ``kept_steps`` of the last :meth:`advance_through` at one of its ends): before a restart there,
+        time (what :meth:`advance_through` gave at one of its ends): before a restart there,
         so that the steps they took beyond it neither change their next step nor count."""
         self.dt[runs] = steps[:, 0].to(self.dt)
         self.accepted[runs] = steps[:, 1].round().long()

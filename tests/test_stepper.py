@@ -189,7 +189,7 @@ def test_several_segments_in_one_call_take_the_steps_of_one_call_per_segment():
     expected = torch.cat([one_by_one.advance(times) for times in segments])
     through = AdaptiveStepper(decay_and_forcing(rates), 0.0, y0, [1, 1])
     times = [t for segment in segments for t in segment]
-    light, ends = through.advance_through(times, columns=torch.tensor([1]), ends=[1, 3, 4])
+    light, ends, _ = through.advance_through(times, columns=torch.tensor([1]), ends=[1, 3, 4])
     torch.testing.assert_close(light, expected[..., 1:], rtol=1e-13, atol=1e-15)
     torch.testing.assert_close(ends, expected[[1, 3, 4]], rtol=1e-13, atol=1e-15)
     assert torch.equal(through.accepted, one_by_one.accepted)
@@ -209,11 +209,9 @@ def test_a_restart_inside_a_call_rewinds_to_the_steps_at_that_end():
     stopped.restart(0.2, 1.5 * at_end)
     expected = stopped.advance([0.3, 0.4])
     ahead = AdaptiveStepper(decay_and_forcing(rates), 0.0, y0, [1, 1])
-    ahead.advance_through([0.1, 0.2, 0.3, 0.4], ends=[1, 3])
-    kept = ahead.last_outputs
-    runs = torch.arange(2)
-    ahead.rewind(runs, kept.kept_steps[0])
-    ahead.restart(0.2, 1.5 * kept.kept[0])
+    _, at_ends, steps = ahead.advance_through([0.1, 0.2, 0.3, 0.4], ends=[1, 3])
+    ahead.rewind(torch.arange(2), steps[0])
+    ahead.restart(0.2, 1.5 * at_ends[0])
     torch.testing.assert_close(ahead.advance([0.3, 0.4]), expected, rtol=1e-13, atol=1e-15)
     assert torch.equal(ahead.accepted, stopped.accepted) and torch.equal(ahead.rejected, stopped.rejected)
 
