@@ -18,6 +18,21 @@ import torch
 FORMAT = 1  # the layout of a checkpoint file; a file of another layout is refused
 
 
+def copies(owner: object, keys: tuple[str, ...]) -> dict[str, torch.Tensor]:
+    """Clones of ``owner``'s tensors ``keys``: a part of a checkpoint or a snapshot."""
+    return {key: getattr(owner, key).clone() for key in keys}
+
+
+def load_copies(owner: object, state: dict[str, torch.Tensor], keys: tuple[str, ...], what: str) -> None:
+    """Set ``owner``'s tensors ``keys`` to clones of those in ``state``, in their dtype and device. Raises
+    ValueError, naming ``what``, where a shape differs (a state of another batch or system)."""
+    for key in keys:
+        current = getattr(owner, key)
+        if state[key].shape != current.shape:
+            raise ValueError(f"{what}: {key} of shape {tuple(state[key].shape)} for {tuple(current.shape)}")
+        setattr(owner, key, state[key].to(current).clone())
+
+
 @dataclass
 class Checkpoint:
     """The state of a simulation at time ``t``, a window's start.

@@ -23,6 +23,8 @@ from typing import Callable, Sequence
 import torch
 from torchdiffeq._impl.odeint import SOLVERS as _TORCHDIFFEQ_SOLVERS  # the methods' constants only
 
+from aac_torch.checkpoint import copies, load_copies
+
 RowFunction = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
 
 
@@ -314,16 +316,11 @@ class AdaptiveStepper:
     def snapshot(self) -> dict[str, torch.Tensor]:
         """Copies of everything the stepper carries (times, states, slopes, steps, last steps' rows, counters):
         :meth:`restore` takes it back, and a checkpoint saves it."""
-        return {key: getattr(self, key).clone() for key in self.CARRIED}
+        return copies(self, self.CARRIED)
 
     def restore(self, snapshot: dict[str, torch.Tensor]) -> None:
         """Go back to a :meth:`snapshot`."""
-        for key in self.CARRIED:
-            current = getattr(self, key)
-            if snapshot[key].shape != current.shape:
-                raise ValueError(f"snapshot: {key} of shape {tuple(snapshot[key].shape)} for a stepper's "
-                                 f"{tuple(current.shape)}")
-            setattr(self, key, snapshot[key].to(current).clone())
+        load_copies(self, snapshot, self.CARRIED, "snapshot")
 
     def step(self, rows: torch.Tensor) -> torch.Tensor:
         """One step attempt of the runs ``rows`` (R,), each with its own step; returns the runs that accepted theirs

@@ -6,6 +6,8 @@ from typing import NamedTuple
 
 import torch
 
+from aac_torch.checkpoint import copies, load_copies
+
 
 class StackRows(NamedTuple):
     """What the CL law reads of a history stack, for some of its runs (the rows a solver step evaluates)."""
@@ -67,15 +69,10 @@ class HistoryStack:
 
     def state_dict(self) -> dict:
         """Copies of the points and counters (a checkpoint's part); the sums are computed again on loading."""
-        return {"count": self.count, **{key: getattr(self, key).clone() for key in self.CARRIED}}
+        return {"count": self.count, **copies(self, self.CARRIED)}
 
     def load_state_dict(self, state: dict) -> None:
-        for key in self.CARRIED:
-            current = getattr(self, key)
-            if state[key].shape != current.shape:
-                raise ValueError(f"stack state: {key} of shape {tuple(state[key].shape)} for a stack's "
-                                 f"{tuple(current.shape)}")
-            setattr(self, key, state[key].to(current).clone())
+        load_copies(self, state, self.CARRIED, "stack state")
         self.count = int(state["count"])
         self._refresh()
 
