@@ -344,39 +344,38 @@ class _SampleBuffer:
         self.system, self.run, self.emit = system, run, emit
         self.size = max(1, min(size, rows // run.active.numel()))
         self.evaluate = evaluate or _buffered_samples(system)
-        self.times: list[np.ndarray] = []
-        self.states: list[State] = []
-        self.lambda_min: list[torch.Tensor] = []
-        self.count = 0
+        # (times, states, the stack's lambda_min then) of each add, appended as one entry: a Ctrl-C between two
+        # lists' appends had left them of different lengths, and the last flush failed on them
+        self.pending: list[tuple[np.ndarray, State, torch.Tensor]] = []
+
+    @property
+    def count(self) -> int:
+        return sum(times.size for times, _, _ in self.pending)
 
     def add(self, times: np.ndarray, states: State) -> None:
         if not times.size:
             return
-        self.times.append(times)
-        self.states.append(states)
-        self.lambda_min.append(self.run.stack.lambda_min[:, None].expand(-1, times.size))  # the stack now
-        self.count += times.size
+        self.pending.append((times, states, self.run.stack.lambda_min[:, None].expand(-1, times.size)))
         if self.count >= self.size:
             self.flush()
 
     def state_dict(self) -> dict:
         """The instants waiting to be evaluated (a checkpoint's part)."""
-        return {"times": [torch.from_numpy(times.copy()) for times in self.times],
-                "states": [tuple(states) for states in self.states], "lambda_min": list(self.lambda_min)}
+        return {"pending": [(torch.from_numpy(times.copy()), tuple(states), lambda_min)
+                            for times, states, lambda_min in self.pending]}
 
     def load_state_dict(self, state: dict) -> None:
-        self.times = [times.numpy() for times in state["times"]]
-        self.states = [State(*states) for states in state["states"]]
-        self.lambda_min = list(state["lambda_min"])
-        self.count = sum(times.size for times in self.times)
+        self.pending = [(times.numpy(), State(*states), lambda_min) for times, states, lambda_min in state["pending"]]
 
     def flush(self) -> None:
-        if not self.count:
+        """Evaluate the waiting instants and emit them; interrupted while evaluating, they stay waiting."""
+        if not self.pending:
             return
-        x = self.states[0].x
-        times = torch.as_tensor(np.concatenate(self.times), dtype=x.dtype, device=x.device)
-        chunk = self.evaluate(times, self.states, self.lambda_min)
-        self.times, self.states, self.lambda_min, self.count = [], [], [], 0
+        times, states, lambda_min = zip(*self.pending)
+        x = states[0].x
+        chunk = self.evaluate(torch.as_tensor(np.concatenate(times), dtype=x.dtype, device=x.device), list(states),
+                              list(lambda_min))
+        self.pending = []
         self.emit(chunk)
 
 

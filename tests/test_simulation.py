@@ -153,3 +153,32 @@ def test_the_window_cap_stays_finite_however_calm_the_run():
     assert _window_cap(1e3, 1.0) == 1  # a change at every segment: one at a time
     assert _window_cap(1e3, 0.0) == _window_cap(1e3, 1e-320) == _WINDOW_SEGMENTS  # 6750 calm segments: 0.9^6750
     assert _window_cap(1e9, 0.0) == 1  # a segment beyond the memory cap: still one
+
+
+def test_a_sample_buffer_interrupted_while_evaluating_keeps_its_instants():
+    """Ctrl-C during an evaluation of the buffered samples: the instants stay waiting, and the run's last flush
+    (after the interrupt) evaluates them whole."""
+    from aac_torch.closed_loop import State
+    from aac_torch.simulation import RunState, _SampleBuffer
+
+    experiment = _experiment("t_final=1")
+    system = experiment.system
+    run = RunState.start(system, 1, experiment.x0.device)
+    state = system.initial_state(experiment.x0)
+    emitted, calls = [], []
+
+    def evaluate(times, states, lambda_min):
+        calls.append(len(times))
+        if len(calls) == 1:
+            raise KeyboardInterrupt
+        return {"t": times}
+
+    buffer = _SampleBuffer(system, run, emitted.append, size=4, evaluate=evaluate)
+    instants = State(*(part[None].expand(2, *part.shape) for part in state))
+    buffer.add(np.array([0.1, 0.2]), instants)
+    with pytest.raises(KeyboardInterrupt):
+        buffer.add(np.array([0.3, 0.4]), instants)  # the fourth instant: an evaluation, interrupted
+    assert buffer.count == 4
+    buffer.flush()
+    assert calls == [4, 4] and buffer.count == 0
+    assert emitted[0]["t"].tolist() == pytest.approx([0.1, 0.2, 0.3, 0.4])
