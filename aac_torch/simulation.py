@@ -174,7 +174,7 @@ class _BatchRates:
 
 @dataclass
 class SimulationResult:
-    samples: Samples
+    samples: Samples  # the sampled signals, "t" (T,) and (B, T, ...), with "valid" (B, T): see valid_mask
     final_state: State
     status: str  # "ok", "diverged" or "interrupted"
     t_final: float
@@ -186,6 +186,26 @@ class SimulationResult:
     stack: HistoryStack | None = None  # the history stack at the end
     accepted_steps: list[int] | None = None  # per run, where each run has its own steps (the per-run solver)
     checkpoint: Checkpoint | None = None  # where an interrupted run can go on from (when checkpoints were asked for)
+
+
+def frozen_at(event: Mapping[str, Any], dt_stack: float) -> float:
+    """The time a diverged run's state is held from, for one ``SimulationResult.divergence`` event: a run the solver
+    stalled on is held where the stall was met (its ``time``); one that crossed a limit at a checked time t, from the
+    start of the segment in which it did (the last recording time k dt_stack before t; 0 for a run out of bounds at
+    t = 0)."""
+    t = float(event["time"])
+    if t <= 0 or any(str(why).startswith("solver stalled") for why in event.get("quantities", ())):
+        return t
+    return round(max(math.ceil(t / dt_stack - 1e-9) - 1, 0) * dt_stack, _TIME_DECIMALS)
+
+
+def valid_mask(times: torch.Tensor, batch: int, divergence: list[dict], dt_stack: float) -> torch.Tensor:
+    """(B, T) bool: True at the samples at which a run was integrated, False at those after it was frozen
+    (:func:`frozen_at`), where its samples repeat its held state."""
+    valid = torch.ones(batch, times.numel(), dtype=torch.bool, device=times.device)
+    for event in divergence:
+        valid[event["run"]] &= times <= frozen_at(event, dt_stack) + 1e-9
+    return valid
 
 
 class _NothingLeft(Exception):
@@ -702,7 +722,10 @@ def simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: fl
                                        for e in divergence[:5]) + (" ..." if len(divergence) > 5 else "")
     steps = None if loop is None else getattr(loop.integrator, "accepted", None)
     wall = time.perf_counter() - started + (0.0 if resume is None else float(resume.wall_time_s))
-    return SimulationResult(samples=store.samples(), final_state=state, status=status, t_final=t_reached, nfe=run.nfe,
+    samples = store.samples()
+    if samples.get("x") is not None:  # which samples are the runs' own, and which a frozen run's held state
+        samples["valid"] = valid_mask(samples["t"], x0.shape[0], divergence, system.estimator.dt_stack)
+    return SimulationResult(samples=samples, final_state=state, status=status, t_final=t_reached, nfe=run.nfe,
                             wall_time_s=wall, message=message, run_status=run_status,
                             divergence=divergence, stack=run.stack,
                             accepted_steps=None if steps is None else steps.tolist(),

@@ -2,8 +2,9 @@
 
 The table (summary.csv, summary.md, also printed) has a row per job folder: its overrides, status, final_state_error,
 theta_error, cost and wall time (per-run figures as the median over the batch; error_ratio too when a job is IBVS;
-success_rate, from metrics.json's summary, when a job is a batch), and the message of a job that failed. A job without a readable metrics.json is a row all the same. The figure
-(xbar_norms.png) overlays the norm of xbar over time of run 0 of every job, coloured by one swept key.
+success_rate, from metrics.json's summary, when a job is a batch), and the message of a job that failed. A job without
+a readable metrics.json is a row all the same. The figure (xbar_norms.png) overlays the norm of xbar over time of run
+0 of every job, coloured by one swept key, up to where run 0 froze if it diverged.
 """
 
 from __future__ import annotations
@@ -225,7 +226,10 @@ def plot_xbar_norms(jobs: Sequence[Job], path: Path) -> int:
     for job in jobs:
         try:
             with np.load(job.folder / "trajectory.npz") as data:
-                lines.append((job, data["t"], np.linalg.norm(data["xbar"][0], axis=-1)))
+                norm = np.linalg.norm(data["xbar"][0], axis=-1)
+                if "valid" in data.files:  # a frozen run 0 stops where it froze
+                    norm = np.where(data["valid"][0], norm, np.nan)
+                lines.append((job, data["t"], norm))
         except (OSError, KeyError, ValueError, IndexError):
             continue  # missing or unreadable: the table says what happened to the job
     value_of = {job.name: job.values.get(key, "") if key else "" for job, _, _ in lines}

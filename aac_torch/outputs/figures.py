@@ -5,13 +5,15 @@ the truth, critic weights and actor weights. Image-based experiments (Figs. 1 an
 errors, the norms of the linear and angular velocities, value, theta_hat with the true inverse depths, critic and
 actor weights, and the feature trajectories in the image plane, in pixels. One PNG per panel and the paper's two
 three-panel figures. With B > 1 run 0 is drawn and the other runs faintly behind it; with more than FAINT_RUNS
-runs, the median over the batch and its 10-90 % band.
+runs, the median over the batch and its 10-90 % band. A run frozen when it diverged is drawn up to where it froze
+(:func:`masked`), not as a flat line to t_final.
 """
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Mapping
 
 import matplotlib
 
@@ -28,6 +30,22 @@ DPI = 200
 FAINT_RUNS = 20  # a batch of more runs is drawn as median and percentile band; the image plane shows its first ones
 
 
+def masked(samples: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The samples with NaN wherever ``valid`` (B, T) is False, so a frozen run's line stops where it froze; ``t``,
+    ``valid`` and samples without a mask are returned as they are."""
+    valid = samples.get("valid")
+    if valid is None or bool(valid.all()):
+        return dict(samples)
+    out = {}
+    for key, value in samples.items():
+        if key in ("t", "valid") or value.ndim < 2 or value.shape[:2] != valid.shape:
+            out[key] = value
+            continue
+        mask = valid.reshape(*valid.shape, *[1] * (value.ndim - 2))
+        out[key] = np.where(mask, value.astype(np.result_type(value.dtype, np.float32)), np.nan)
+    return out
+
+
 def _math(name: str) -> str:
     return f"${name}$"
 
@@ -41,7 +59,9 @@ def _lines(ax: plt.Axes, t: np.ndarray, values: np.ndarray, labels: list[str] | 
     for i in range(values.shape[2]):
         label = labels[i] if labels else None
         if many:
-            low, median, high = np.nanquantile(values[:, :, i], [0.1, 0.5, 0.9], axis=0)
+            with warnings.catch_warnings():  # a time at which every run has frozen has no quantiles: a gap
+                warnings.simplefilter("ignore", RuntimeWarning)
+                low, median, high = np.nanquantile(values[:, :, i], [0.1, 0.5, 0.9], axis=0)
             ax.fill_between(t, low, high, color=colors[i], alpha=0.25, linewidth=0)
             ax.plot(t, median, linestyle=linestyle, color=colors[i], label=label, linewidth=1.3)
             continue
@@ -134,13 +154,14 @@ FIGURES = {"fig_regulation": 0, "fig_learning": 3}  # the paper's two figures: p
 
 def write_figures(directory: Path, samples: dict[str, torch.Tensor], system: ClosedLoop,
                   camera: PinholeCamera | None = None) -> list[Path]:
-    """One PNG per panel and the paper's two three-panel figures. Returns the files written."""
+    """One PNG per panel and the paper's two three-panel figures, each run drawn where it was integrated
+    (``samples["valid"]``, see :func:`masked`). Returns the files written."""
     panels = dict(PANELS if camera is None else IMAGE_PANELS)
     order = list(panels)
     if camera is not None:
         panels["image_plane"] = lambda ax, s, system: image_plane(ax, s, system, camera)
     directory.mkdir(parents=True, exist_ok=True)
-    s = {key: value.detach().cpu().numpy() for key, value in samples.items()}
+    s = masked({key: value.detach().cpu().numpy() for key, value in samples.items()})
     written = []
     for name, draw in panels.items():
         fig, ax = plt.subplots(figsize=(5, 5) if name == "image_plane" else (4.5, 3.4), constrained_layout=True)

@@ -30,7 +30,8 @@ def write_metrics(path: Path, metrics: Mapping[str, Any]) -> None:
 
 
 def write_trajectory(path: Path, samples: Mapping[str, torch.Tensor]) -> None:
-    """Every sampled signal: ``t`` (T,) and the others batch first, (B, T, ...)."""
+    """Every sampled signal: ``t`` (T,) and the others batch first, (B, T, ...), among them the bool mask ``valid``
+    (B, T) of the samples at which each run was integrated (False after a diverged run froze)."""
     arrays = {key: value.detach().cpu().numpy() for key, value in samples.items()}
     temporary = path.with_name(path.name + ".tmp.npz")
     with open(temporary, "wb") as handle:
@@ -39,5 +40,7 @@ def write_trajectory(path: Path, samples: Mapping[str, torch.Tensor]) -> None:
 
 
 def read_trajectory(path: Path) -> dict[str, np.ndarray]:
+    """Every array of a trajectory.npz, ``valid`` (bool) included; a file written before there was a mask has no
+    ``valid`` (then nothing says which samples are a frozen run's held state)."""
     with np.load(path) as data:
         return {key: data[key] for key in data.files}
