@@ -56,6 +56,18 @@ def _summary(metrics: dict, output_dir: Path) -> str:
         errors = summary.get("final_state_error") or {}
         if errors.get("median") is not None:
             parts.append(f"final_state_error median {errors['median']:.4g}, p90 {errors['p90']:.4g}")
+    health = metrics.get("health")
+    if health:  # run 0's warnings, or how many runs of a batch have each code
+        codes = [[warning.split(":", 1)[0] for warning in warnings] for warnings in health]
+        if len(health) == 1 and codes[0]:
+            parts.append(f"health: {len(codes[0])} warning{'s' * (len(codes[0]) > 1)} ({', '.join(codes[0])})")
+        elif len(health) > 1 and any(codes):
+            counts: dict[str, int] = {}
+            for code in (code for run in codes for code in dict.fromkeys(run)):
+                counts[code] = counts.get(code, 0) + 1
+            parts.append(f"health: {sum(map(bool, codes))} of {len(codes)} runs warned ("
+                         + ", ".join(f"{code} {count}" for code, count in counts.items()) + ")")
+    parts += [f"note: {note.split(':', 1)[0]}" for note in metrics.get("health_notes") or []]
     if metrics.get("message"):
         parts.append(metrics["message"])
     return " | ".join(parts) + f"\noutputs: {output_dir}"

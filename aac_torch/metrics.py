@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import torch
 
 from aac_torch.bases.polynomial import PolynomialBasis
 from aac_torch.closed_loop import ClosedLoop
+from aac_torch.health import batch_notes, health_counts, run_health
 from aac_torch.monte_carlo import BatchSpec
 from aac_torch.outputs.tensorboard import STANDARD_KEYS
 from aac_torch.plants.camera import PinholeCamera
@@ -31,9 +33,9 @@ def image_metrics(samples: dict[str, torch.Tensor], camera: PinholeCamera, x_des
 
 
 def optimal_critic_weights(system: ClosedLoop) -> torch.Tensor | None:
-    """W* (N,), or (B, N) for per-run true parameters: the coefficients of the plant's optimal value xbar^T P xbar on a polynomial basis (P_ii on xi^2,
-    2 P_ij on xixj, 0 on any other term), where the cost is quadratic and the plant knows P; None otherwise, and
-    None where the basis lacks a monomial that V* needs."""
+    """W* (N,), or (B, N) for per-run true parameters: the coefficients of the plant's optimal value xbar^T P xbar
+    on a polynomial basis (P_ii on xi^2, 2 P_ij on xixj, 0 on any other term), where the cost is quadratic and the
+    plant knows P; None otherwise, and None where the basis lacks a monomial that V* needs."""
     basis, cost = system.basis, system.cost
     if not isinstance(basis, PolynomialBasis) or getattr(cost, "Q", None) is None:
         return None
@@ -66,30 +68,69 @@ def _quantiles(values: list[float | None]) -> dict[str, float | None]:
     return {"median": float(finite.quantile(0.5)), "p90": float(finite.quantile(0.9))}
 
 
+def fe_times(lambda_min: torch.Tensor, t: torch.Tensor, threshold: float, dt_stack: float) -> list[float | None]:
+    """Per run, when finite excitation first held: the stack's recording time k dt_stack at which lambda_min first
+    exceeded ``threshold``, or None.
+
+    The stack takes its point at the end of a segment (its recording time), after that segment's samples were taken:
+    the sample at a recording time holds the stack's lambda_min before it, so the first excited sample is the one
+    after the change, one sample late. The change lies between that sample and the one before it, on the recording
+    grid (at k >= 1): the first recording time at or after the sample before (exact where dt_sample <= dt_stack, the
+    earliest the samples allow otherwise)."""
+    excited = lambda_min > threshold  # (B, T)
+    first = torch.where(excited.any(dim=1), excited.float().argmax(dim=1), -1).tolist()
+    times = t.double().cpu().tolist()
+    out: list[float | None] = []
+    for index in first:
+        if index < 0:
+            out.append(None)
+        elif index == 0:  # excited from the start: only a threshold below an empty stack's 0 does that
+            out.append(times[0])
+        else:
+            k = max(math.ceil(times[index - 1] / dt_stack - 1e-9), 1)
+            out.append(round(k * dt_stack, 12))
+    return out
+
+
+def _divergence_times(divergence: list[dict]) -> dict[str, float | None]:
+    times = [float(event["time"]) for event in divergence]
+    if not times:
+        return {"median": None, "first": None}
+    return {"median": float(torch.tensor(times, dtype=torch.float64).quantile(0.5)), "first": min(times)}
+
+
 def batch_summary(metrics: dict[str, Any], batch: BatchSpec) -> dict[str, Any]:
-    """Over the runs of a batch: how many finished ok, the success rate (ok and ``batch.success.metric`` below its
-    tolerance), and the median and 90th percentile of final_state_error, theta_error and cost (runs still ok)."""
+    """Over the runs of a batch: how many finished ok, diverged (frozen where they did) and were interrupted, the
+    success rate (ok and ``batch.success.metric`` below its tolerance), the median and 90th percentile of
+    final_state_error, error_ratio, theta_error and cost over the runs that finished ok only (a frozen run's held
+    values are not its end), ``divergence_time`` (median and first time at which the diverged runs crossed a limit,
+    null without any) and ``health`` (:func:`aac_torch.health.health_counts`, where the metrics have it)."""
     status = metrics["run_status"]
     ok = [s == "ok" for s in status]
     judged = metrics.get(batch.success.metric, [None] * len(status))
     success = [good and value is not None and value < batch.success.tolerance for good, value in zip(ok, judged)]
     summary: dict[str, Any] = {"runs": len(status), "ok": sum(ok), "diverged": status.count("diverged"),
+                               "interrupted": status.count("interrupted"),
+                               "divergence_time": _divergence_times(metrics.get("divergence") or []),
                                "success_metric": batch.success.metric, "success_tolerance": batch.success.tolerance,
                                "successes": sum(success), "success_rate": sum(success) / len(status)}
     for key in ("final_state_error", "error_ratio", "theta_error", "cost"):
         if key in metrics:
             summary[key] = _quantiles([v for v, good in zip(metrics[key], ok) if good])
+    if "health" in metrics:
+        summary["health"] = health_counts(metrics["health"])
     return summary
 
 
 def run_metrics(result: SimulationResult, system: ClosedLoop, camera: PinholeCamera | None = None,
                 batch: BatchSpec | None = None) -> dict[str, Any]:
     """status, t_final, wall_time_s, nfe, and per run: final_state_error, error_ratio (norm of xbar at t_final over
-    its norm at 0), theta_hat, theta_true, theta_error, actor_critic_gap, cost, lambda_min, fe_time (the first sample
-    at which finite excitation held, or null), stack_replacements, optimal_critic_weights (W*) and critic_error
-    (see :func:`optimal_critic_weights`; both null where W* is unknown), accepted_steps (each run's accepted solver
-    steps, null where the runs share one step); with a camera also :func:`image_metrics`;
-    and the batch's ``summary`` (:func:`batch_summary`)."""
+    its norm at 0), theta_hat, theta_true, theta_error, actor_critic_gap, cost, lambda_min, fe_time (when finite
+    excitation first held, or null: :func:`fe_times`), stack_replacements, optimal_critic_weights (W*) and
+    critic_error (see :func:`optimal_critic_weights`; both null where W* is unknown), accepted_steps (each run's
+    accepted solver steps, null where the runs share one step), health (each run's learning-health warnings,
+    :func:`aac_torch.health.run_health`) and health_notes (on the whole batch: :func:`aac_torch.health.batch_notes`);
+    with a camera also :func:`image_metrics`; and the batch's ``summary`` (:func:`batch_summary`)."""
     metrics: dict[str, Any] = {"status": result.status, "message": result.message, "t_final": result.t_final,
                                "wall_time_s": result.wall_time_s, "nfe": result.nfe,
                                "run_status": result.run_status, "divergence": result.divergence}
@@ -98,8 +139,7 @@ def run_metrics(result: SimulationResult, system: ClosedLoop, camera: PinholeCam
         return metrics
     final = {key: value[:, -1] for key, value in samples.items() if key != "t"}
     metrics["t_final"] = float(samples["t"][-1])
-    excited = samples["lambda_min"] > system.estimator.fe_threshold  # (B, T)
-    first = torch.where(excited.any(dim=1), excited.float().argmax(dim=1), -1)
+    estimator = system.estimator
     metrics.update({
         "batch_size": int(final["x"].shape[0]),
         "final_state_error": _per_run(final["xbar"].norm(dim=-1)),
@@ -110,7 +150,7 @@ def run_metrics(result: SimulationResult, system: ClosedLoop, camera: PinholeCam
         "actor_critic_gap": _per_run((final["Wa"] - final["Wc"]).norm(dim=-1)),
         "cost": _per_run(final["J"]),
         "lambda_min": _per_run(final["lambda_min"]),
-        "fe_time": [float(samples["t"][i]) if i >= 0 else None for i in first.tolist()],
+        "fe_time": fe_times(samples["lambda_min"], samples["t"], estimator.fe_threshold, estimator.dt_stack),
         "stack_replacements": _per_run(result.stack.replacements),
         "accepted_steps": result.accepted_steps,
     })
@@ -122,5 +162,9 @@ def run_metrics(result: SimulationResult, system: ClosedLoop, camera: PinholeCam
         metrics[key] = _per_run(final[key])
     if camera is not None:
         metrics.update(image_metrics(samples, camera, system.x_desired))
+    metrics["health"] = run_health(samples, metrics["error_ratio"], estimator.fe_threshold,
+                                   getattr(estimator, "theta_min", None), getattr(estimator, "theta_max", None),
+                                   getattr(estimator, "projection_band", 0.01))
+    metrics["health_notes"] = batch_notes(batch)
     metrics["summary"] = batch_summary(metrics, batch or BatchSpec(size=int(final["x"].shape[0])))
     return metrics

@@ -2,7 +2,8 @@
 
 Steps are simulated time in milliseconds. Tags are namespaced (state/, control/, value/, critic/, actor/,
 estimator/, bellman/, cost/); with B > 1 run 0 is logged under the plain tag and the batch median under tag + "/median".
-At the end of a run its overrides and final metrics (metrics/<key>) go to the HParams tab.
+At the end of a run its overrides and final metrics (metrics/<key>) go to the HParams tab, and its learning-health
+warnings (aac_torch/health.py) to the text "health" and the scalar health/warnings (run 0's count).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ VECTOR_TAGS = {"x": "state/x", "u": "control/u", "probe": "control/probe", "Wc":
                "theta_hat": "estimator/theta_hat", "theta_true": "estimator/theta_true"}
 SCALAR_TAGS = {"value": "value/V", "lambda_min": "estimator/lambda_min", "bellman_error": "bellman/delta",
                "J": "cost/J"}
-STANDARD_KEYS = set(VECTOR_TAGS) | set(SCALAR_TAGS) | {"t", "xbar", "u_hat"}
+STANDARD_KEYS = set(VECTOR_TAGS) | set(SCALAR_TAGS) | {"t", "xbar", "u_hat", "valid"}
 
 
 class TensorBoardLogger:
@@ -81,6 +82,10 @@ class TensorBoardLogger:
                 if _final_number(number) is not None:
                     scalars["summary/" + "_".join(filter(None, (key, name)))] = _final_number(number)
         step = round(float(metrics.get("t_final") or 0) * 1000)
+        health = metrics.get("health")
+        if health is not None:
+            scalars["health/warnings"] = float(len(health[0])) if health else 0.0
+            self.writer.add_text("health", health_text(health, metrics.get("health_notes") or []), step)
         for summary in hparams(values, scalars):
             self.writer.file_writer.add_summary(summary, step)
         for tag, value in scalars.items():
@@ -90,6 +95,20 @@ class TensorBoardLogger:
     def close(self) -> None:
         self.writer.flush()
         self.writer.close()
+
+
+def health_text(health: list[list[str]], notes: list[str]) -> str:
+    """The health warnings as Markdown: the notes, then a line per run with warnings (the first HEALTH_RUNS)."""
+    lines = [f"- note: {note}" for note in notes]
+    flagged = [(run, warnings) for run, warnings in enumerate(health) if warnings]
+    for run, warnings in flagged[:HEALTH_RUNS]:
+        lines += [f"- run {run}: {warning}" for warning in warnings]
+    if len(flagged) > HEALTH_RUNS:
+        lines.append(f"- ... and {len(flagged) - HEALTH_RUNS} more runs with warnings")
+    return "\n".join(lines) if lines else f"no warnings ({len(health)} runs)"
+
+
+HEALTH_RUNS = 20  # the runs listed in the health text; metrics.json has every one
 
 
 def _final_number(value: Any) -> float | None:
