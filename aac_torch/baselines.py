@@ -54,6 +54,13 @@ class ClassicIBVS(Policy):
         self.depth = depth
         self.register_buffer("inverse_depth", value)
 
+    def check_plant(self, plant: DriftFreePlant) -> None:
+        """Raise a ConfigError unless ``plant`` is an image-based visual servo (it has the interaction matrix the
+        law inverts): the builder calls it before the first evaluation."""
+        if not hasattr(plant, "interaction"):
+            raise ConfigError("plant", "a policy for this plant: ClassicIBVS needs an image-based visual servo plant "
+                              "(plant=ibvs, e.g. experiment=ibvs_paper)", type(plant).__name__)
+
     def inverse_depths(self, x: torch.Tensor, hidden: torch.Tensor, plant: DriftFreePlant) -> torch.Tensor:
         """The inverse depth of each point the law uses: (B, N)."""
         if self.depth == "true":

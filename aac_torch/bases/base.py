@@ -7,6 +7,16 @@ from torch import nn
 
 from aac_torch.errors import ConfigError
 
+# the seeds torch.Generator.manual_seed takes (a larger one overflows its 64 bits)
+SEED_RANGE = (-2 ** 63, 2 ** 64 - 1)
+
+
+def check_seed(value: object, key: str = "seed") -> int:
+    """``value`` as a seed: an integer that torch's generators take; a ConfigError on ``key`` otherwise."""
+    if isinstance(value, bool) or not isinstance(value, int) or not SEED_RANGE[0] <= value <= SEED_RANGE[1]:
+        raise ConfigError(key, f"an integer from {SEED_RANGE[0]} to {SEED_RANGE[1]} (64 bits)", value)
+    return value
+
 
 class Basis(nn.Module):
     """Features phi(xbar) of the critic V_hat = Wc^T phi and of the actor.
@@ -33,6 +43,43 @@ class Basis(nn.Module):
 
     def extra_repr(self) -> str:
         return f"n_inputs={self.n_inputs}, n_features={self.n_features}"
+
+    def check_contract(self, n_inputs: int, xbar: torch.Tensor | None = None) -> None:
+        """Raise a ConfigError unless the basis takes ``n_inputs`` inputs and has a positive integer n_features,
+        and, given errors ``xbar`` (B, n), unless phi(xbar) is (B, N), its Jacobian (B, N, n) and both finite (also
+        through :meth:`features_and_jacobian`, which the laws call). Each error is on the name of the attribute or
+        method that breaks the contract."""
+        if getattr(self, "n_inputs", None) != n_inputs:
+            raise ConfigError("n_inputs", f"the plant's n = {n_inputs} (the builder passes it)",
+                              getattr(self, "n_inputs", None))
+        count = getattr(self, "n_features", None)
+        if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+            raise ConfigError("n_features", "a positive integer, the number of features N", count)
+        if xbar is None:
+            return
+        batch = xbar.shape[0]
+        with torch.no_grad():
+            for name, value in [("forward", lambda: self(xbar)), ("jacobian", lambda: self.jacobian(xbar)),
+                                ("features_and_jacobian", lambda: self.features_and_jacobian(xbar))]:
+                shapes = {"forward": [(batch, count)], "jacobian": [(batch, count, n_inputs)],
+                          "features_and_jacobian": [(batch, count), (batch, count, n_inputs)]}[name]
+                what = {"forward": "phi(xbar) of shape (B, N)", "jacobian": "phi'(xbar) of shape (B, N, n)",
+                        "features_and_jacobian": "(phi (B, N), phi' (B, N, n))"}[name]
+                expected = f"{what} = {shapes if len(shapes) > 1 else shapes[0]} for xbar {tuple(xbar.shape)}, finite"
+                try:
+                    got = value()
+                except Exception as error:  # noqa: BLE001 - a user's basis failing on its contract is a config problem
+                    lines = str(error).strip().splitlines()
+                    raise ConfigError(name, expected, type(error).__name__ + (f": {lines[0]}" if lines else "")) \
+                        from None
+                parts = list(got) if isinstance(got, tuple) else [got]
+                if not all(isinstance(part, torch.Tensor) for part in parts):
+                    raise ConfigError(name, expected, [type(part).__name__ for part in parts])
+                if [tuple(part.shape) for part in parts] != shapes:
+                    shown = [tuple(part.shape) for part in parts]
+                    raise ConfigError(name, expected, shown if len(shown) > 1 else shown[0])
+                if not all(torch.isfinite(part).all() for part in parts):
+                    raise ConfigError(name, expected, "non-finite values")
 
 
 class CentredBasis(Basis):

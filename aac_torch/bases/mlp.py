@@ -8,7 +8,7 @@ from typing import Callable, Sequence
 import torch
 from torch.nn import functional
 
-from aac_torch.bases.base import CentredBasis
+from aac_torch.bases.base import CentredBasis, check_seed
 from aac_torch.bases.rbf import per_dimension, positive_int
 from aac_torch.errors import ConfigError
 
@@ -78,8 +78,7 @@ class MLPBasis(CentredBasis):
             widths = [positive_int(w, "hidden") for w in hidden]
         except (TypeError, ConfigError):
             raise ConfigError("hidden", "a non-empty list of positive layer widths", list(hidden)) from None
-        if isinstance(seed, bool) or not isinstance(seed, int):
-            raise ConfigError("seed", "an integer", seed)
+        check_seed(seed)
         for key, value in [("weight_std", weight_std), ("bias_std", bias_std)]:
             number = isinstance(value, (int, float)) and not isinstance(value, bool)
             if not (number and math.isfinite(value) and value > 0):

@@ -7,7 +7,8 @@ from typing import Sequence
 
 import torch
 
-from aac_torch.bases.base import CentredBasis
+from aac_torch import memory
+from aac_torch.bases.base import CentredBasis, check_seed
 from aac_torch.errors import ConfigError
 
 LAYOUTS = ("random", "grid")
@@ -34,6 +35,16 @@ def positive_int(value: object, key: str) -> int:
     if not whole or value < 1:
         raise ConfigError(key, "a positive integer", value)
     return int(value)
+
+
+def _require_memory(centres: int, n: int, symmetric: bool, key: str, got: object) -> None:
+    """Refuse (on ``key``) a centre set whose making would not fit in memory, before any of it exists: the centres
+    and their mirrors (N x n each), the N x N distances that find the missing mirrors, and the calibration's
+    Hessians and pseudo-inverse (about 3 N n^2); N counts the mirrors."""
+    features = 2 * centres if symmetric else centres
+    numbers = 4 * features * n + (centres * centres if symmetric else 0) + 3 * features * n * n
+    memory.require(numbers * torch.finfo(torch.get_default_dtype()).bits // 8, key, got,
+                   what=f"a basis of {features} features")
 
 
 class RBFBasis(CentredBasis):
@@ -92,8 +103,7 @@ class RBFBasis(CentredBasis):
         for key, flag in [("symmetric", symmetric), ("calibrate", calibrate)]:
             if not isinstance(flag, bool):
                 raise ConfigError(key, "true or false", flag)
-        if isinstance(seed, bool) or not isinstance(seed, int):
-            raise ConfigError("seed", "an integer", seed)
+        check_seed(seed)
         low_t = per_dimension(low, n_inputs, "low")
         high_t = per_dimension(high, n_inputs, "high")
         if not (high_t > low_t).all():
@@ -107,11 +117,13 @@ class RBFBasis(CentredBasis):
                 raise ConfigError("counts", f"a positive integer or a list of {n_inputs}", counts) from None
             if len(counts) != n_inputs:
                 raise ConfigError("counts", f"a positive integer or a list of {n_inputs}", counts)
+            _require_memory(math.prod(counts), n_inputs, symmetric, "counts", counts)
             axes = [torch.linspace(lo, hi, c) if c > 1 else torch.tensor([(lo + hi) / 2])
                     for lo, hi, c in zip(low_t.tolist(), high_t.tolist(), counts)]
             centres = torch.cartesian_prod(*axes).reshape(-1, n_inputs)
         else:
             n_centres = positive_int(n_centres, "n_centres")
+            _require_memory(n_centres, n_inputs, symmetric, "n_centres", n_centres)
             generator = torch.Generator().manual_seed(seed)
             unit = torch.rand(n_centres, n_inputs, generator=generator, dtype=low_t.dtype)
             centres = low_t + (high_t - low_t) * unit

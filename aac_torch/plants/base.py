@@ -12,10 +12,12 @@ Every tensor carries a leading batch dimension B.
 from __future__ import annotations
 
 from contextlib import contextmanager
-from typing import Iterator, Sequence
+from typing import Callable, Iterator, Sequence
 
 import torch
 from torch import nn
+
+from aac_torch.errors import ConfigError
 
 
 class DriftFreePlant(nn.Module):
@@ -45,6 +47,46 @@ class DriftFreePlant(nn.Module):
     def __init__(self, n: int, m: int, p: int):
         super().__init__()
         self.n, self.m, self.p = n, m, p
+
+    # --- the contract, checked once when an experiment is built -----------------------------------------------
+    def check_sizes(self) -> None:
+        """Raise a ConfigError unless n, m, p are positive integers, hidden_dim a non-negative one and theta_true
+        is set, (p,) or (B, p) and finite: what the builder needs before it sizes the cost, the estimator and x0.
+        Each error is on the name of the attribute or method that breaks the contract."""
+        for name, what in [("n", "states"), ("m", "inputs"), ("p", "parameters")]:
+            value = getattr(self, name, None)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ConfigError(name, f"a positive integer, the number of {what} (set by __init__(n, m, p))",
+                                  value)
+        if isinstance(self.hidden_dim, bool) or not isinstance(self.hidden_dim, int) or self.hidden_dim < 0:
+            raise ConfigError("hidden_dim", "a non-negative integer", self.hidden_dim)
+        theta = getattr(self, "theta_true", None)
+        if not isinstance(theta, torch.Tensor):
+            raise ConfigError("theta_true", f"the true parameters, ({self.p},), set with set_theta_true(...)",
+                              None if theta is None else type(theta).__name__)
+        if theta.ndim not in (1, 2) or theta.shape[-1:] != (self.p,) or not torch.isfinite(theta).all():
+            raise ConfigError("theta_true", f"({self.p},) or (B, {self.p}) finite true parameters (p = {self.p})",
+                              tuple(theta.shape))
+
+    def check_contract(self, x0: torch.Tensor) -> None:
+        """:meth:`check_sizes`, then the parametrisation evaluated once at the initial states ``x0`` (B, n):
+        Y(x) (B, n*m, p), y0(x) (B, n*m), the hidden state (B, hidden_dim) and the true derivative (B, n), each of
+        that shape and finite; B > 1 rows catch a method that drops or fixes the batch dimension. Raises a
+        ConfigError on the name of the method that breaks it, with the shape it returned (or what it raised)."""
+        self.check_sizes()
+        batch, n, m, p = x0.shape[0], self.n, self.m, self.p
+        if self.theta_true.ndim == 2 and self.theta_true.shape[0] not in (1, batch):
+            return  # per-run parameters of another batch size: the batch's draw sets them for the runs
+        with torch.no_grad():
+            hidden = _evaluated(self.initial_hidden, (x0,), "initial_hidden", (batch, self.hidden_dim),
+                                "(B, hidden_dim)")
+            _evaluated(self.regressor, (x0,), "regressor", (batch, n * m, p), "Y(x) of shape (B, n*m, p)")
+            if self.has_offset:
+                _evaluated(self.regressor_offset, (x0,), "regressor_offset", (batch, n * m),
+                           "y0(x) of shape (B, n*m)")
+            u = x0.new_zeros(batch, m)
+            _evaluated(self.true_derivative, (x0.new_zeros(()), x0, u, hidden), "true_derivative", (batch, n),
+                       "the state derivative of shape (B, n)")
 
     def set_theta_true(self, theta: Sequence[float] | torch.Tensor) -> None:
         """The true parameters: (p,) for every run, or (B, p), one vector per run of a batch (Monte Carlo)."""
@@ -137,3 +179,26 @@ class DriftFreePlant(nn.Module):
         true theta, where a plant knows it (for validation: metrics.json's ``critic_error`` maps P onto a quadratic
         polynomial basis): (n, n), or (B, n, n) for per-run true parameters; None otherwise."""
         return None
+
+
+def _evaluated(method: Callable[..., torch.Tensor], args: tuple, name: str, shape: tuple[int, ...],
+               what: str) -> torch.Tensor:
+    """``method(*args)``, checked to be a finite tensor of ``shape``; a ConfigError on ``name`` otherwise."""
+    expected = f"{what} = {shape} at x0, finite"
+    try:
+        value = method(*args)
+    except Exception as error:  # noqa: BLE001 - a user's plant failing on its own contract is a config problem
+        raise ConfigError(name, expected, _failure(error)) from None
+    if not isinstance(value, torch.Tensor):
+        raise ConfigError(name, expected, type(value).__name__)
+    if tuple(value.shape) != shape:
+        raise ConfigError(name, expected, tuple(value.shape))
+    if value.is_floating_point() and not torch.isfinite(value).all():
+        raise ConfigError(name, expected, "non-finite values")
+    return value
+
+
+def _failure(error: BaseException) -> str:
+    """An exception as one line: its type and the first line of its message."""
+    lines = str(error).strip().splitlines()
+    return f"{type(error).__name__}: {lines[0]}" if lines else type(error).__name__
