@@ -6,25 +6,43 @@ keys are known here only: each module raises on its own argument names, and :fun
 
 from __future__ import annotations
 
+import inspect
 import math
+import re
 from dataclasses import dataclass, field, fields
-from typing import Any
+from typing import Any, Callable
 
 import torch
 from hydra.errors import InstantiationException
 from hydra.utils import get_object, instantiate
 from omegaconf import DictConfig, OmegaConf
 
+from aac_torch import memory
+from aac_torch.bases.base import Basis, check_seed
 from aac_torch.closed_loop import ClosedLoop
 from aac_torch.divergence import Limits
 from aac_torch.errors import ConfigError
 from aac_torch.monte_carlo import BatchSpec
+from aac_torch.objective import Objective
 from aac_torch.outputs.settings import OutputSettings
+from aac_torch.plants.base import DriftFreePlant
 from aac_torch.plants.camera import PinholeCamera
 from aac_torch.simulation import SolverSettings
 from aac_torch.torch_settings import default_dtype
 
 DTYPES = {"float64": torch.float64, "float32": torch.float32}
+
+# A run evaluates the laws at every sample time and TensorBoard logs each: past 1e8 of them (or of the history
+# stack's segments) a run takes days, and its sample grid alone would fill the memory
+MAX_SAMPLE_TIMES = 10 ** 8
+# the simulation rounds its times to 1e-12 s (simulation._TIME_DECIMALS): a finer sampling grid would blur
+MIN_DT_SAMPLE = 1e-9
+# The run's memory, estimated before its batch exists (memory.require refuses what cannot fit). The solver holds
+# about this many copies of the batch's state at once: the 13 stages of an 8th-order Dormand-Prince step (dopri5
+# has 7), the state, its error estimate and interpolation, the laws' temporaries and the window's kept ends
+SOLVER_STATE_COPIES = 24
+# the kept samples exist twice at the end of a run: the store's chunks and their concatenation for the outputs
+KEPT_SAMPLE_COPIES = 2
 
 
 @dataclass
@@ -66,12 +84,7 @@ class Experiment:
     config: DictConfig | None = None
 
     def __post_init__(self):
-        if isinstance(self.t_final, bool) or not isinstance(self.t_final, (int, float)) \
-                or not 0 < self.t_final < math.inf:
-            raise ConfigError("t_final", "a positive, finite horizon in seconds", self.t_final)
-        if isinstance(self.dt_sample, bool) or not isinstance(self.dt_sample, (int, float)) \
-                or not 0 < self.dt_sample <= self.t_final:
-            raise ConfigError("dt_sample", f"a sampling interval in (0, t_final = {self.t_final}]", self.dt_sample)
+        check_horizon(self.t_final, self.dt_sample, self.system.estimator.dt_stack)
 
     @property
     def state_numbers(self) -> int:
@@ -79,16 +92,68 @@ class Experiment:
         return self.x0.shape[0] * self.system.state_size
 
 
+def check_horizon(t_final: object, dt_sample: object, dt_stack: float | None = None) -> None:
+    """Raise a ConfigError on ``t_final`` or ``dt_sample`` (or ``estimator.dt_stack``) unless the horizon is
+    positive and finite and its grids of sample times (and of the history stack's segments) have between one and
+    :data:`MAX_SAMPLE_TIMES` points, no finer than :data:`MIN_DT_SAMPLE`: a grid of 10^13 times would allocate or
+    loop for ever."""
+    if isinstance(t_final, bool) or not isinstance(t_final, (int, float)) or not 0 < t_final < math.inf:
+        raise ConfigError("t_final", "a positive, finite horizon in seconds", t_final)
+    if isinstance(dt_sample, bool) or not isinstance(dt_sample, (int, float)) or not 0 < dt_sample <= t_final:
+        raise ConfigError("dt_sample", f"a sampling interval in (0, t_final = {t_final}]", dt_sample)
+    finest = max(MIN_DT_SAMPLE, t_final / MAX_SAMPLE_TIMES)
+    if dt_sample < finest:
+        raise ConfigError("dt_sample", f"a sampling interval of at least {finest:.3g} s (at most {MAX_SAMPLE_TIMES:.0e} "
+                          f"sample times in t_final = {t_final:g} s, none finer than {MIN_DT_SAMPLE:g} s)", dt_sample)
+    if dt_stack is not None and t_final / dt_stack > MAX_SAMPLE_TIMES:
+        raise ConfigError("estimator.dt_stack", f"a stack interval of at least {t_final / MAX_SAMPLE_TIMES:.3g} s "
+                          f"(at most {MAX_SAMPLE_TIMES:.0e} segments in t_final = {t_final:g} s)", dt_stack)
+
+
+def _first_line(error: BaseException) -> str:
+    """An exception as one line: its type and the first line of its message."""
+    lines = str(error).strip().splitlines()
+    return f"{type(error).__name__}: {lines[0]}" if lines else type(error).__name__
+
+
+def _innermost(error: BaseException) -> BaseException:
+    """The exception under hydra's chain of InstantiationExceptions (one per nested _target_)."""
+    while isinstance(error, InstantiationException) and error.__cause__ is not None:
+        error = error.__cause__
+    return error
+
+
+# the words of Python's TypeError for arguments that do not bind (a signature of **kwargs binds anything)
+_ARGUMENT_ERROR = re.compile(r"unexpected keyword argument|missing \d+ required|takes \d+ positional|"
+                             r"takes no arguments|multiple values for argument")
+
+
+def _binds(target: str, node: DictConfig, kwargs: dict) -> bool:
+    """Whether the node's keys and ``kwargs`` bind to the signature of ``target`` (else a TypeError raised while
+    calling it is about its arguments, not from inside it)."""
+    try:
+        function = get_object(target)
+        keys = {key for key in node if not str(key).startswith("_")} | set(kwargs)
+        inspect.signature(function).bind(**{key: None for key in keys})
+    except TypeError:
+        return False
+    except Exception:  # noqa: BLE001 - no signature to read (a builtin): keep the TypeError's own words
+        return False
+    return True
+
+
 def build_node(cfg: DictConfig, key: str, **kwargs: Any) -> Any:
     """hydra.utils.instantiate on the node at (dotted) ``key``, turning the failures a user can cause into a
-    ConfigError on that key."""
+    ConfigError on that key: a ``_target_`` that cannot be imported on ``key._target_`` (with the import's reason),
+    a module's own ConfigError on ``key.<argument>``, any other exception of the target's constructor on ``key``
+    with its type and first line."""
     node = OmegaConf.select(cfg, key)
     if node is None or "_target_" not in node:
         raise ConfigError(key, "a config node with a _target_", None if node is None else OmegaConf.to_container(node))
     try:
         return instantiate(node, **kwargs)
     except InstantiationException as error:
-        cause = error.__cause__
+        cause = _innermost(error)
         if isinstance(cause, ConfigError):
             # on the module's own argument, so on key.<argument>; but an argument injected here that the node does
             # not hold comes from elsewhere and keeps its name (the critic's basis is the node ``basis``; the cost's
@@ -96,9 +161,42 @@ def build_node(cfg: DictConfig, key: str, **kwargs: Any) -> Any:
             argument = cause.key.split(".", 1)[0]
             injected = argument in kwargs and argument not in node
             raise (cause if injected else cause.within(key)) from None
-        if isinstance(cause, TypeError):  # an unknown or missing argument of the target
+        message = str(error).strip()
+        if message.startswith("Error locating target") or message.startswith("Expected a callable target"):
+            if cause is error:
+                reason = "it is not callable"
+            else:  # hydra's ImportError: "Error loading 'x':", then the import's error and a hint, one a line
+                reason = " ".join(line.strip() for line in str(cause).strip().splitlines()[1:]) or _first_line(cause)
+            raise ConfigError(f"{key}._target_", f"an importable _target_, module.Name ({reason})",
+                              node._target_) from None
+        if cause is error:  # hydra's own complaint, no exception under it
+            raise ConfigError(key, "a node hydra can instantiate", message.splitlines()[0]) from None
+        arguments = isinstance(cause, TypeError) and (_ARGUMENT_ERROR.search(str(cause)) is not None
+                                                      or not _binds(node._target_, node, kwargs))
+        if arguments:  # an unknown or missing argument of the target
             raise ConfigError(key, f"arguments accepted by {node._target_}", str(cause).split(": ", 1)[-1]) from None
-        raise ConfigError(key, "an importable _target_ and valid arguments", str(error).splitlines()[0]) from None
+        raise ConfigError(key, f"arguments {node._target_} can be built with (its constructor raised)",
+                          _first_line(cause)) from None
+
+
+def _contract(key: str, node: DictConfig | None, check: Callable[[], None]) -> None:
+    """Run a built object's contract ``check``: its ConfigError, on the name of one of its attributes or methods,
+    goes on ``key.<name>`` where the node holds that name (a size given in the config), else on ``key._target_``
+    (the user's class breaks its contract), naming what broke."""
+    try:
+        check()
+    except ConfigError as error:
+        name = error.key.split(".", 1)[0]
+        if node is not None and name in node:
+            raise error.within(key) from None
+        raise ConfigError(f"{key}._target_", f"{name}: {error.expected}", error.got) from None
+
+
+def _instance_of(value: Any, cls: type, key: str, what: str) -> None:
+    if not isinstance(value, cls):
+        node_target = type(value).__module__ + "." + type(value).__qualname__
+        raise ConfigError(f"{key}._target_", f"{what} (a subclass of {cls.__module__}.{cls.__qualname__})",
+                          node_target)
 
 
 def _container(value: Any) -> Any:
@@ -141,14 +239,6 @@ def build_settings(cls: type, cfg: DictConfig, key: str) -> Any:
         raise ConfigError(key, f"keys among {known}", str(error).split(": ", 1)[-1]) from None
 
 
-def _integer(cfg: DictConfig, key: str, minimum: int | None = None) -> int:
-    value = OmegaConf.select(cfg, key)
-    if isinstance(value, bool) or not isinstance(value, int) or (minimum is not None and value < minimum):
-        expected = "an integer" + ("" if minimum is None else f" >= {minimum}")
-        raise ConfigError(key, expected, value)
-    return value
-
-
 def _vector(cfg: DictConfig, key: str, size: int) -> torch.Tensor:
     value = OmegaConf.select(cfg, key)
     try:
@@ -173,22 +263,97 @@ def _device(cfg: DictConfig) -> torch.device:
     return device
 
 
+def _checked_output(value: Any, shape: tuple[int, ...], key: str, what: str) -> None:
+    """A probe's or a policy's output at t = 0: a finite tensor of ``shape``, else a ConfigError on ``key``."""
+    expected = f"{what} of shape (B, m) = {shape} at t = 0, finite"
+    if not isinstance(value, torch.Tensor):
+        raise ConfigError(key, expected, type(value).__name__)
+    if tuple(value.shape) != shape:
+        raise ConfigError(key, expected, tuple(value.shape))
+    if not torch.isfinite(value).all():
+        raise ConfigError(key, expected, "non-finite values")
+
+
 def _check_in_the_loop(system: ClosedLoop, x0: torch.Tensor) -> None:
-    """The probe and the policy evaluated once at t = 0, so that what they can check only against the plant (its
-    inputs, its kind) fails here, on their config keys, and not in the first step of the run."""
-    t = x0.new_zeros(())
-    try:
-        system.probe(t, 1, system.plant.m)
-    except ConfigError as error:
-        raise error.within("probing") from None
-    if system.policy is None:
+    """The probe and the policy evaluated once at t = 0 on the initial states x0 (B, n), so that what they can check
+    only against the plant (its inputs, its kind) fails here, on their config keys, and not in the first step of the
+    run: each must give a finite (B, m)."""
+    t, batch, m = x0.new_zeros(()), x0.shape[0], system.plant.m
+    with torch.no_grad():
+        try:
+            probe = system.probe(t, batch, m)
+        except ConfigError as error:
+            raise error.within("probing") from None
+        except Exception as error:  # noqa: BLE001 - a user's probe failing on its contract is a config problem
+            raise ConfigError("probing", f"a probe forward(t, batch_size, m) -> (B, m) = {(batch, m)}",
+                              _first_line(error)) from None
+        _checked_output(probe, (batch, m), "probing", "a probing signal")
+        if system.policy is None:
+            return
+        check_plant = getattr(system.policy, "check_plant", None)
+        if check_plant is not None:  # a baseline for one kind of plant says which, before it is evaluated
+            try:
+                check_plant(system.plant)
+            except ConfigError as error:
+                raise ConfigError("controller.policy", error.expected, error.got) from None
+        try:
+            u = system.policy(t, x0, x0 - system.x_desired, system.plant.initial_hidden(x0), system.plant)
+        except ConfigError as error:
+            raise error.within("controller.policy") from None
+        except Exception as error:  # noqa: BLE001 - e.g. a baseline for another kind of plant, or a user's bug
+            raise ConfigError("controller.policy", "a policy forward(t, x, xbar, hidden, plant) -> (B, m) for "
+                              "this plant", _first_line(error)) from None
+        _checked_output(u, (batch, m), "controller.policy", "a control")
+
+
+def _run_memory(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: float,
+                output: OutputSettings) -> dict[str, tuple[float, object]]:
+    """One run's memory in bytes (a batch of B takes B times as much), in parts, each with the config key (and
+    its value) that sizes it most:
+
+    - ``basis``: the run's ODE state (``ClosedLoop.state_size`` numbers, N^2 of them Gamma's) times
+      :data:`SOLVER_STATE_COPIES`, its history stack, and the laws' per-row temporaries (phi' and phi' g);
+    - ``dt_sample``: one history-stack segment's sample instants, which the solver returns and the samples'
+      evaluation reads at once (a window keeps at least one segment whatever its cap);
+    - ``output.max_samples`` (or ``dt_sample`` when the run has fewer sample times): the kept samples,
+      :data:`KEPT_SAMPLE_COPIES` times (the store keeps at most ``max_samples``, decimating a longer run).
+
+    Nothing is allocated: the sizes come from the plant, the basis, the estimator and one evaluation of the plant's
+    own signals at x0 (1, n)."""
+    plant, n_features, estimator = system.plant, system.basis.n_features, system.estimator
+    bytes_per_number = torch.finfo(x0.dtype).bits // 8
+    state = system.state_size
+    stack = estimator.stack_size * (plant.n * plant.p + plant.n) + plant.p * plant.p
+    temporaries = 4 * n_features * (plant.n + plant.m)
+    with torch.no_grad():
+        extra = sum(value[0].numel() for value in plant.extra_signals(x0, plant.initial_hidden(x0)).values())
+    per_sample = 2 * plant.n + 3 * plant.m + 2 * n_features + 2 * plant.p + 4 + extra
+    sample_times = int(t_final / dt_sample) + 1
+    per_segment = int(min(estimator.dt_stack, t_final) / dt_sample) + 2 + len(estimator.sample_offsets())
+    kept = min(sample_times, output.max_samples)
+    kept_key, kept_got = ("output.max_samples", output.max_samples) if sample_times > output.max_samples \
+        else ("dt_sample", dt_sample)
+    parts = {"basis": ((state * SOLVER_STATE_COPIES + stack + temporaries) * bytes_per_number,
+                       f"{n_features} features"),
+             "dt_sample": (per_segment * (state + per_sample + temporaries) * bytes_per_number, dt_sample)}
+    kept_bytes = kept * per_sample * KEPT_SAMPLE_COPIES * bytes_per_number
+    parts[kept_key] = (parts.get(kept_key, (0, None))[0] + kept_bytes, kept_got)
+    return parts
+
+
+def _require_memory(parts: dict[str, tuple[float, object]], batch_size: int, device: torch.device) -> None:
+    """Refuse a run whose estimated memory (:func:`_run_memory`, per run) exceeds what the device has: on
+    ``batch.size`` where one run alone would fit, else on the key of one run's largest part."""
+    per_run = sum(size for size, _ in parts.values())
+    available = memory.available_bytes(device)
+    if available is None or batch_size * per_run <= available:
         return
-    try:
-        system.policy(t, x0, x0 - system.x_desired, system.plant.initial_hidden(x0), system.plant)
-    except ConfigError as error:
-        raise error.within("controller.policy") from None
-    except TypeError as error:  # e.g. a baseline for another kind of plant
-        raise ConfigError("controller.policy", "a policy for this plant", str(error)) from None
+    if batch_size > 1 and per_run <= available:
+        key, got = "batch.size", batch_size
+    else:
+        key = max(parts, key=lambda part: parts[part][0])
+        got = parts[key][1]
+    memory.require(batch_size * per_run, key, got, device=device)
 
 
 def build(cfg: DictConfig) -> Experiment:
@@ -206,11 +371,26 @@ def build(cfg: DictConfig) -> Experiment:
 
 
 def _build(cfg: DictConfig, dtype: torch.dtype) -> Experiment:
-    _integer(cfg, "seed")
+    check_seed(OmegaConf.select(cfg, "seed"))
     batch = build_settings(BatchSpec, cfg, "batch")
+    try:
+        check_seed(batch.seed)
+    except ConfigError as error:
+        raise error.within("batch") from None
     device = _device(cfg)
+    output = build_settings(OutputSettings, cfg, "output")
+    camera = build_node(cfg, "camera") if cfg.get("camera") is not None else None
     plant = build_node(cfg, "plant")
+    _instance_of(plant, DriftFreePlant, "plant", "a plant")
+    _contract("plant", cfg.plant, plant.check_sizes)
+    x0 = _state(cfg, "x0", plant.n, camera)
+    x_d = _state(cfg, "x_d", plant.n, camera)
+    # two rows: a method that drops or fixes the batch dimension shows
+    rows = x0.expand(2, plant.n)
+    _contract("plant", cfg.plant, lambda: plant.check_contract(rows))
     basis = build_node(cfg, "basis", n_inputs=plant.n)
+    _instance_of(basis, Basis, "basis", "a basis of features")
+    _contract("basis", cfg.basis, lambda: basis.check_contract(plant.n, rows - x_d))
     # Q(xbar) from a user's node: a class (e.g. an nn.Module) is built with its keys, a function is bound to them
     state_cost, built = OmegaConf.select(cfg, "cost.Q"), {}
     if OmegaConf.is_dict(state_cost) and "_target_" in state_cost:
@@ -225,18 +405,25 @@ def _build(cfg: DictConfig, dtype: torch.dtype) -> Experiment:
     estimator = build_node(cfg, "estimator", n_params=plant.p)
     probe = build_node(cfg, "probing")
     policy = build_node(cfg, "controller.policy") if cfg.controller.get("policy") is not None else None
-    camera = build_node(cfg, "camera") if cfg.get("camera") is not None else None
-    x0 = _state(cfg, "x0", plant.n, camera)
-    x_d = _state(cfg, "x_d", plant.n, camera)
     system = ClosedLoop(plant, basis, cost, critic, actor, estimator, probe, x_d, policy=policy)
-    _check_in_the_loop(system, x0[None])
+    _check_in_the_loop(system, rows)
+    t_final, dt_sample = cfg.t_final, cfg.dt_sample
+    check_horizon(t_final, dt_sample, estimator.dt_stack)
+    # before the batch's draws and states exist: a run that cannot fit is refused, not killed
+    _require_memory(_run_memory(system, x0[None], t_final, dt_sample, output), batch.size, device)
     try:  # the spread and the theta ranges meet the plant's sizes here
         batch_x0, batch_theta = batch.draw(x0, plant.theta_true)
     except ConfigError as error:
         raise error.within("batch") from None
     if batch_theta is not None:
         plant.set_theta_true(batch_theta)
-    return Experiment(system=system.to(device), x0=batch_x0.to(device), t_final=cfg.t_final,
-                      dt_sample=cfg.dt_sample, solver=build_settings(SolverSettings, cfg, "solver"),
-                      limits=build_settings(Limits, cfg, "limits"), batch=batch,
-                      output=build_settings(OutputSettings, cfg, "output"), camera=camera, dtype=dtype, config=cfg)
+    experiment = Experiment(system=system.to(device), x0=batch_x0.to(device), t_final=t_final, dt_sample=dt_sample,
+                            solver=build_settings(SolverSettings, cfg, "solver"),
+                            limits=build_settings(Limits, cfg, "limits"), batch=batch, output=output, camera=camera,
+                            dtype=dtype, config=cfg)
+    if OmegaConf.select(cfg, "objective") is not None:  # a misspelt metric fails now, not after the run
+        try:
+            build_settings(Objective, cfg, "objective").check_experiment(experiment)
+        except ConfigError as error:
+            raise (error if error.key.startswith("objective.") else error.within("objective")) from None
+    return experiment
