@@ -139,6 +139,8 @@ class SharedStepSolver:
         of a millisecond, and the per-run loop's tensor bookkeeping doubled a compiled paper run's time."""
         stepper, pending, out, attempts = self.stepper, list(times), [], 0
         t0, t1 = float(stepper.t0[0]), float(stepper.t1[0])  # the last accepted step (t0 == t1: none yet)
+        if pending:
+            stepper.span(t1, pending[-1])
         try:
             while pending:
                 covered = 0

@@ -155,6 +155,9 @@ class AdaptiveStepper:
         self.rejected = torch.zeros(self.batch, dtype=torch.long, device=device)
         self.dt = (torch.full_like(self.t1, float(first_step)) if first_step is not None
                    else self._initial_step(self.t1, self.y1, self.f1, every))
+        # the smallest step that still moves a time of the current call's magnitude (set by advance_through): a run
+        # whose rates are so large that its steps fall below it (a gain of 1e300) stalls, instead of stepping forever
+        self._floor = torch.zeros((), dtype=time, device=device)
         self.compiled_evaluations = 0
         self._compiled_attempt = compiled(self._attempt_every) if compile else None
 
@@ -214,8 +217,13 @@ class AdaptiveStepper:
         next dt (R,), flags (any step underflows, every one accepted)), in tensors only (one compiled graph)."""
         t0, dt, t1, y1, f1, k, ratio = self._attempt(rows, every)
         accept = ((ratio <= 1) & (dt <= self.max_step)) | (dt <= self.min_step)
-        flags = torch.stack([(t1 <= t0).any(), accept.all()])
+        flags = torch.stack([self._stalled(t0, dt, t1).any(), accept.all()])
         return t0, dt, t1, y1, f1, k, accept, self._next_step(dt, ratio), flags
+
+    def _stalled(self, t0: torch.Tensor, dt: torch.Tensor, t1: torch.Tensor) -> torch.Tensor:
+        """(R,) bool: the step no longer moves the time, is below the resolution of :meth:`span`, or is NaN (an error
+        ratio that overflowed: the step would shrink to NaN and be rejected forever)."""
+        return ~(t1 > t0) | ~(dt >= self._floor)
 
     def _attempt_every(self, rows: torch.Tensor) -> tuple[torch.Tensor, ...]:
         return self._attempt_and_rule(rows, True)
@@ -272,6 +280,7 @@ class AdaptiveStepper:
         attempts within one segment (from one end to the next), whatever the number of segments asked for."""
         grid = torch.tensor(list(times), dtype=self.t1.dtype, device=self.y1.device)
         count = len(grid)
+        self.span(times[0], times[-1])
         active = torch.ones(self.batch, dtype=torch.bool, device=grid.device) if active is None else active
         end_index = torch.tensor(list(ends), dtype=torch.long, device=grid.device)
         sink = _Outputs(self.y1.new_empty(count, self.batch, self.size if columns is None else len(columns)), columns,
@@ -301,6 +310,11 @@ class AdaptiveStepper:
             attempts[rows] += 1
             self.emit(sink, grid, taken, done)
 
+    def span(self, start: float, end: float) -> None:
+        """Steps are about to go from ``start`` to ``end``: a step below the time resolution there (machine epsilon
+        times the larger magnitude) is a stall, raised by :meth:`step`."""
+        self._floor.fill_(torch.finfo(self._floor.dtype).eps * max(abs(float(start)), abs(float(end))))
+
     def _steps(self, runs: torch.Tensor) -> torch.Tensor:
         """(R, 3): the proposed step and the accepted and rejected counts of ``runs``."""
         return torch.stack([self.dt[runs], self.accepted[runs].to(self.dt), self.rejected[runs].to(self.dt)], dim=1)
@@ -324,7 +338,8 @@ class AdaptiveStepper:
 
     def step(self, rows: torch.Tensor) -> torch.Tensor:
         """One step attempt of the runs ``rows`` (R,), each with its own step; returns the runs that accepted theirs
-        (their state, time and dense output moved on). A step that no longer moves a run's time is a stall."""
+        (their state, time and dense output moved on). A step that no longer moves a run's time, or one below the
+        resolution of the times being advanced through (:meth:`span`), is a stall."""
         every = len(rows) == self.batch
         if every and self._compiled_attempt is not None:
             t0, dt, t1, y1, f1, k, accept, next_dt, flags = self._compiled_attempt(rows)
@@ -333,8 +348,10 @@ class AdaptiveStepper:
             t0, dt, t1, y1, f1, k, accept, next_dt, flags = self._attempt_and_rule(rows, every)
         underflow, accepted_all = flags.tolist()  # the step's one synchronisation
         if underflow:
-            stalled = t1 <= t0
-            raise SolverStalled(f"underflow in dt {float(dt[stalled].min()):.3g}", rows[stalled].tolist())
+            stalled = self._stalled(t0, dt, t1)
+            smallest = float(dt[stalled].nan_to_num(nan=-math.inf).min())
+            reason = "a non-finite step (its error overflowed)" if smallest == -math.inf else f"underflow in dt {smallest:.3g}"
+            raise SolverStalled(reason, rows[stalled].tolist())
         if every and accepted_all:  # the usual step of a calm batch: no indexing
             self.dt, self.t0, self.t1, self.y1, self.f1, self.rows = next_dt, self.t1, t1, y1, f1, k
             self.accepted += 1

@@ -143,6 +143,26 @@ def test_too_many_steps_and_an_underflowing_step_are_stalls_on_their_runs():
     assert stall.value.runs == [0]
 
 
+def test_a_step_below_the_times_resolution_or_nan_is_a_stall_and_not_an_endless_loop():
+    """Rates of 1e300 (a gain of 1e300 in a law) overflow the error ratio: without the floor the step turned NaN
+    and was rejected until max_num_steps (2^31 by default), which never came in practice."""
+    def huge(t, y, runs):
+        return torch.full_like(y, 1e300) * (1 + y.abs())
+
+    stepper = AdaptiveStepper(huge, 0.0, torch.ones(2, 2, dtype=torch.float64), [1, 1])
+    with pytest.raises(SolverStalled, match="non-finite step|underflow") as stall:
+        stepper.advance([0.1])
+    assert sorted(stall.value.runs) == [0, 1]
+    assert stepper.accepted.max() < 10 and stepper.rejected.max() < 2000
+
+    def fast(t, y, runs):  # a step near 1e-17 s on a 0.1 s span: below its resolution (eps * 0.1 = 2.2e-17)
+        return torch.full_like(y, 1e10) * torch.cos(1e15 * t)[:, None]
+
+    stepper = AdaptiveStepper(fast, 0.0, torch.zeros(1, 2, dtype=torch.float64), [2])
+    with pytest.raises(SolverStalled):
+        stepper.advance([0.1])
+
+
 def test_a_restart_goes_on_from_the_given_state_with_the_step_it_had():
     rates = torch.tensor([1.0, 1.0], dtype=torch.float64)
     stepper = AdaptiveStepper(decay_and_forcing(rates), 0.0, torch.ones(2, 2, dtype=torch.float64), [1, 1])
