@@ -20,4 +20,6 @@ def broadcast_vector(value: float | Sequence[float], size: int, key: str, what: 
         vector = vector.expand(size).clone()
     if vector.shape != (size,):
         raise ConfigError(key, f"a number or a list of {size} {what}", value)
+    if not torch.isfinite(vector).all():
+        raise ConfigError(key, f"finite {what}", value)
     return vector

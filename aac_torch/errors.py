@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Mapping
 
 
@@ -23,12 +24,48 @@ class ConfigError(ValueError):
         return ConfigError(f"{prefix}.{self.key}", self.expected, self.got)
 
 
+def one_line(error: BaseException) -> str:
+    """``Type: first line of the message`` (the type alone for an empty message): the cause, on one line."""
+    text = str(error).strip()
+    return f"{type(error).__name__}: {text.splitlines()[0]}" if text else type(error).__name__
+
+
+def _number(value: object) -> float | None:
+    """``value`` as a float, or None where it is not a number (a bool, a string, a list)."""
+    if isinstance(value, bool):
+        return None
+    try:
+        return float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError, OverflowError):
+        return None
+
+
 def check_gains(positive: Mapping[str, float] | None = None,
                 non_negative: Mapping[str, float] | None = None) -> None:
-    """Raise a ConfigError on the argument name of the first gain that is not > 0 (or >= 0: a zero switches off)."""
+    """Raise a ConfigError on the argument name of the first gain that is not a finite number > 0 (or >= 0: a zero
+    switches the term off). An infinite gain is refused: the laws would turn it into NaN at the first step."""
     for name, value in (positive or {}).items():
-        if not value > 0:
-            raise ConfigError(name, "a positive number", value)
+        number = _number(value)
+        if number is None or not 0 < number < math.inf:
+            raise ConfigError(name, "a positive, finite number", value)
     for name, value in (non_negative or {}).items():
-        if not value >= 0:
-            raise ConfigError(name, "a non-negative number (zero switches the term off)", value)
+        number = _number(value)
+        if number is None or not 0 <= number < math.inf:
+            raise ConfigError(name, "a non-negative, finite number", value)
+
+
+def check_finite(**values: object) -> None:
+    """Raise a ConfigError on the first argument that is not a finite number."""
+    for name, value in values.items():
+        number = _number(value)
+        if number is None or not math.isfinite(number):
+            raise ConfigError(name, "a finite number", value)
+
+
+def check_count(name: str, value: object, minimum: int = 1, maximum: int = 2 ** 31 - 1) -> int:
+    """``value`` as an int, or a ConfigError on ``name`` unless it is an integer in [minimum, maximum] (a float with
+    an integral value is taken: a yaml ``1e3``)."""
+    number = _number(value)
+    if number is None or not number.is_integer() or not minimum <= number <= maximum:
+        raise ConfigError(name, f"an integer in [{minimum}, {maximum}]", value)
+    return int(number)

@@ -11,7 +11,7 @@ from typing import Mapping, Sequence
 
 import torch
 
-from aac_torch.errors import ConfigError
+from aac_torch.errors import ConfigError, check_count, check_gains
 
 DISTRIBUTIONS = ("box", "normal")
 SUCCESS_METRICS = ("final_state_error", "error_ratio", "theta_error", "cost")
@@ -37,8 +37,7 @@ class SuccessCriterion:
     def __post_init__(self):
         if self.metric not in SUCCESS_METRICS:
             raise ConfigError("metric", f"one of {list(SUCCESS_METRICS)}", self.metric)
-        if isinstance(self.tolerance, bool) or not isinstance(self.tolerance, (int, float)) or not self.tolerance > 0:
-            raise ConfigError("tolerance", "a positive number", self.tolerance)
+        check_gains(positive={"tolerance": self.tolerance})
 
 
 @dataclass
@@ -74,10 +73,9 @@ class BatchSpec:
     success: SuccessCriterion = field(default_factory=SuccessCriterion)
 
     def __post_init__(self):
-        if isinstance(self.size, bool) or not isinstance(self.size, int) or self.size < 1:
-            raise ConfigError("size", "an integer >= 1", self.size)
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int):
-            raise ConfigError("seed", "an integer", self.seed)
+        self.size = check_count("size", self.size)
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or not -2 ** 63 <= self.seed < 2 ** 64:
+            raise ConfigError("seed", "an integer in [-2^63, 2^64) (torch's generators take 64-bit seeds)", self.seed)
         if not isinstance(self.nominal_first, bool):
             raise ConfigError("nominal_first", "true or false", self.nominal_first)
         if self.x0 not in DISTRIBUTIONS:

@@ -9,7 +9,7 @@ import torch
 from torch import nn
 
 from aac_torch.eager import eager
-from aac_torch.errors import ConfigError
+from aac_torch.errors import ConfigError, check_finite, check_gains
 
 
 class Probe(nn.Module):
@@ -49,6 +49,8 @@ class PaperProbe(Probe):
 
     def __init__(self, amplitude: float = 0.01, decay: float = 1.0):
         super().__init__()
+        check_finite(amplitude=amplitude)
+        check_gains(non_negative={"decay": decay})  # a growing envelope would drive every run away
         self.amplitude, self.decay = float(amplitude), float(decay)
 
     def _formula(self, t, functions):
@@ -129,10 +131,9 @@ class SinesProbe(Probe):
                               {key: list(table.shape) for key, table in tables.items()}) from None
         for key, table in tables.items():
             self.register_buffer(key, table.expand(shape).clone())
-        if not float(decay) >= 0:
-            raise ConfigError("decay", "a non-negative rate (1/s)", decay)
-        if t_off is not None and not float(t_off) > 0:
-            raise ConfigError("t_off", "a positive time (s) or null", t_off)
+        check_gains(non_negative={"decay": decay})
+        if t_off is not None:
+            check_gains(positive={"t_off": t_off})
         self.decay = float(decay)
         self.t_off = None if t_off is None else float(t_off)
 

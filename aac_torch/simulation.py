@@ -18,7 +18,7 @@ import torch
 from aac_torch.checkpoint import Checkpoint
 from aac_torch.closed_loop import ClosedLoop, State
 from aac_torch.divergence import Limits
-from aac_torch.errors import ConfigError
+from aac_torch.errors import ConfigError, check_count, check_gains
 from aac_torch.integration import PerRunSolver, SegmentSolver, SharedStepSolver, is_adaptive
 from aac_torch.learning.history_stack import HistoryStack, StackRows
 from aac_torch.stepper import SolverStalled, compiled
@@ -30,6 +30,33 @@ FIXED_STEP_SOLVERS = ("rk4", "midpoint", "euler", "explicit_adams", "implicit_ad
 _TIME_DECIMALS = 12  # times closer than 1e-12 s are one time
 
 Callback = Callable[[Samples], None]
+
+
+_OPTION_RANGES = {"max_step": (lambda v: v > 0, "a positive step, or inf (no bound)"),
+                  "safety": (lambda v: 0 < v <= 1, "a factor in (0, 1]"),
+                  "dfactor": (lambda v: 0 < v <= 1, "a factor in (0, 1]"),
+                  "ifactor": (lambda v: 1 <= v < math.inf, "a finite factor >= 1")}
+
+
+def _check_options(options: dict[str, Any], method: str, carried: bool) -> None:
+    """The numeric options of the solvers, each on its own name; with a carried solver (the project's stepper) only
+    those it knows (the others are torchdiffeq's, for ``continued: false``)."""
+    if method in FIXED_STEP_SOLVERS:
+        check_gains(positive={"step_size": options.get("step_size")})
+    if "max_num_steps" in options:
+        check_count("max_num_steps", options["max_num_steps"])
+    if "first_step" in options:
+        check_gains(positive={"first_step": options["first_step"]})
+    if "min_step" in options:
+        check_gains(non_negative={"min_step": options["min_step"]})
+    for name, (valid, expected) in _OPTION_RANGES.items():
+        value = options.get(name, 1.0)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not valid(float(value)):
+            raise ConfigError(name, expected, value)
+    unknown = sorted(set(options) - set(PerRunSolver.OPTIONS)) if carried else []
+    if unknown:
+        raise ConfigError(unknown[0], f"an option of the project's solver, one of {list(PerRunSolver.OPTIONS)} "
+                          "(torchdiffeq's other options need solver.continued: false)", options[unknown[0]])
 
 
 @dataclass
@@ -74,12 +101,15 @@ class SolverSettings:
     def __post_init__(self):
         if self.method not in SOLVERS:
             raise ConfigError("method", f"one of {list(SOLVERS)}", self.method)
-        for key in ("rtol", "atol"):
-            if not getattr(self, key) > 0:
-                raise ConfigError(key, "a positive tolerance", getattr(self, key))
-        if self.method in FIXED_STEP_SOLVERS and not (self.options or {}).get("step_size", 0) > 0:
-            raise ConfigError("options.step_size", f"a positive step for the fixed-step solver {self.method}",
-                              (self.options or {}).get("step_size"))
+        check_gains(positive={"rtol": self.rtol, "atol": self.atol})
+        if not self.rtol < 1:
+            raise ConfigError("rtol", "a relative tolerance below 1", self.rtol)
+        if not isinstance(self.options or {}, Mapping):
+            raise ConfigError("options", "a mapping of the solver's options", self.options)
+        try:
+            _check_options(dict(self.options or {}), self.method, self.carried)
+        except ConfigError as error:
+            raise error.within("options") from None
         if not isinstance(self.continued, bool):
             raise ConfigError("continued", "true or false", self.continued)
         if not isinstance(self.per_run, bool):

@@ -25,6 +25,9 @@ def default_dtype(dtype: torch.dtype) -> Iterator[None]:
         torch.set_default_dtype(previous)
 
 
+MAX_THREADS = 1024  # more than any machine we run on; torch.set_num_threads(10**6) crashes the process at exit
+
+
 def set_threads(setting: int | str, state_numbers: int) -> None:
     """torch's intra-op threads for a run (the ``threads`` key): a number (0: torch's default), or ``auto``: one
     thread for a state of fewer than AUTO_THREADS_STATE numbers, where the ops are too small for threads to pay (the
@@ -35,6 +38,6 @@ def set_threads(setting: int | str, state_numbers: int) -> None:
     change it."""
     if setting == "auto":
         setting = 1 if state_numbers < AUTO_THREADS_STATE else 0
-    elif isinstance(setting, bool) or not isinstance(setting, int) or setting < 0:
-        raise ConfigError("threads", "auto or an integer >= 0", setting)
+    elif isinstance(setting, bool) or not isinstance(setting, int) or not 0 <= setting <= MAX_THREADS:
+        raise ConfigError("threads", f"auto or an integer in [0, {MAX_THREADS}]", setting)
     torch.set_num_threads(setting or DEFAULT_THREADS)

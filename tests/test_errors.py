@@ -31,9 +31,9 @@ def test_within_puts_the_key_inside_a_config_node():
 
 
 def test_check_gains_names_the_arguments():
-    with pytest.raises(ConfigError, match="^gamma_c: expected a positive number"):
+    with pytest.raises(ConfigError, match="^gamma_c: expected a positive, finite number"):
         check_gains(positive={"gamma_c": 0.0})
-    with pytest.raises(ConfigError, match="^c1: expected a non-negative number"):
+    with pytest.raises(ConfigError, match="^c1: expected a non-negative, finite number"):
         check_gains(positive={"gamma_c": 1.0}, non_negative={"c1": -1.0})
 
 

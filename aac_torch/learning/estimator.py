@@ -8,7 +8,7 @@ import torch
 from torch import nn
 
 from aac_torch.config_values import broadcast_vector
-from aac_torch.errors import ConfigError, check_gains
+from aac_torch.errors import ConfigError, check_count, check_gains
 from aac_torch.learning.derivatives import STENCILS
 from aac_torch.learning.history_stack import HistoryStack, StackRows
 from aac_torch.learning.projection import project_box
@@ -70,25 +70,26 @@ class ConcurrentLearningEstimator(nn.Module):
         check_gains(positive={"gamma_theta": gamma_theta, "dt_stack": dt_stack, "derivative_step": derivative_step,
                               "projection_band": projection_band},
                     non_negative={"k_cl": k_cl, "sigma2": sigma2, "fe_threshold": fe_threshold})
-        if int(stack_size) < 1:
-            raise ConfigError("stack_size", "a positive integer", stack_size)
         self.p = n_params
         self.gamma_theta, self.k_cl, self.sigma2 = float(gamma_theta), float(k_cl), float(sigma2)
-        self.stack_size, self.dt_stack = int(stack_size), float(dt_stack)
+        self.stack_size, self.dt_stack = check_count("stack_size", stack_size), float(dt_stack)
         self.derivative, self.derivative_step = derivative, float(derivative_step)
         self.stencil = STENCILS[derivative]
-        if self.stencil is not None and self.dt_stack <= (max(self.stencil.offsets) - min(self.stencil.offsets)) * self.derivative_step:
-            raise ConfigError("dt_stack", "a stack interval longer than the derivative stencil", dt_stack)
+        if self.stencil is not None:  # the stencil's points around a recording must fall between recordings
+            span = max(self.stencil.offsets) - min(self.stencil.offsets)
+            if self.dt_stack <= span * self.derivative_step:
+                raise ConfigError("derivative_step", f"a step whose {derivative} stencil ({span:g} steps) is shorter "
+                                  f"than dt_stack = {self.dt_stack:g}", derivative_step)
         self.fe_threshold = float(fe_threshold)
         self.projection_band = float(projection_band)
         lower = _per_parameter(theta_min, n_params, "theta_min")
         upper = _per_parameter(theta_max, n_params, "theta_max")
         start = _per_parameter(theta_hat0, n_params, "theta_hat0")
         if not (lower < upper).all():
-            raise ConfigError("theta_min", "bounds below theta_max", lower.tolist())
+            raise ConfigError("theta_min", f"bounds below theta_max = {upper.tolist()}", lower.tolist())
         if ((lower <= 0) & (upper >= 0)).any():  # proj keeps theta_hat away from zero, where g loses rank
-            raise ConfigError("theta_min", "a box that excludes zero in every component (with theta_max)",
-                              lower.tolist())
+            raise ConfigError("theta_min", f"a box that excludes zero in every component with theta_max = "
+                              f"{upper.tolist()}", lower.tolist())
         if not ((lower <= start) & (start <= upper)).all():
             raise ConfigError("theta_hat0", f"values inside [{lower.tolist()}, {upper.tolist()}]",
                               start.tolist())

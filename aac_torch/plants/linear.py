@@ -7,7 +7,7 @@ from typing import Sequence
 
 import torch
 
-from aac_torch.errors import ConfigError
+from aac_torch.errors import ConfigError, check_gains
 from aac_torch.plants.base import DriftFreePlant
 
 
@@ -44,8 +44,7 @@ class LinearDriftFree(DriftFreePlant):
             raise ConfigError("B0", "an n x m matrix (a nested list)", B0) from None
         if b0.ndim != 2 or 0 in b0.shape or not torch.isfinite(b0).all():
             raise ConfigError("B0", "an n x m matrix of finite numbers (a nested list)", B0)
-        if not float(theta) > 0:
-            raise ConfigError("theta", "a positive gain", theta)
+        check_gains(positive={"theta": theta})
         n, m = b0.shape
         super().__init__(n=n, m=m, p=1)
         self.state_names = tuple(f"x_{i + 1}" for i in range(n))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import torch
 
+from aac_torch.errors import check_finite
 from aac_torch.plants.base import DriftFreePlant
 
 
@@ -28,6 +29,7 @@ class WheeledMobileRobot(DriftFreePlant):
     param_names = ("a", "b")
 
     def __init__(self, a: float = 1.5, b: float = 1.0):
+        check_finite(a=a, b=b)
         super().__init__(n=3, m=2, p=2)
         self.set_theta_true([a, b])
 
