@@ -11,6 +11,7 @@ objective of a sweeper (e.g. optuna): the ``objective`` node picks the metric an
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -21,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import hydra
+import yaml
 from hydra.core.hydra_config import HydraConfig
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.errors import CompactHydraException
@@ -29,13 +31,15 @@ from omegaconf import DictConfig
 
 import aac_torch as aac
 from aac_torch.composition import CONFIG_MODULE, composition_error
+from aac_torch.errors import one_line
 from aac_torch.experiment import build_settings
 from aac_torch.launch import interrupt_on_sigterm
 from aac_torch.outputs.records import write_metrics
 from aac_torch.torch_settings import set_threads
 
 log = logging.getLogger("aac_torch")
-EXIT_CODES = {"ok": 0, "diverged": 3, "interrupted": 130}
+EXIT_CODES = {"ok": 0, "error": 1, "config error": 2, "diverged": 3, "interrupted": 130}  # docs/cli.md's table
+LOG_FILE = "cli.log"  # Hydra's job log (hydra.job.name is this module's), where an unexpected error's traceback goes
 _JOBS_STARTED: list[bool] = []  # a ValueError before the first job is Hydra's, composing the overrides
 
 
@@ -79,20 +83,45 @@ def _overrides(task_overrides) -> dict[str, Any]:
     return {override.get_key_element(): override.value() for override in parsed}
 
 
-def _record_failure(output_dir: Path, message: str, trace: str | None = None, status: str = "error") -> None:
+def _record_failure(output_dir: Path, message: str, status: str = "error") -> None:
     """A job that raised (or was interrupted before its run): its metrics.json (kept, if it had written one) gets
-    the status and the message, so the sweep's summary shows the job and why; an unexpected error leaves its
-    traceback in error.txt."""
-    output_dir.mkdir(parents=True, exist_ok=True)
-    if trace is not None:
-        (output_dir / "error.txt").write_text(trace)
+    the status and the message, so that it tells what finished. Best effort: a folder that cannot be written (the
+    cause, maybe) leaves the message on stderr alone."""
     path = output_dir / "metrics.json"
     try:
         metrics = json.loads(path.read_text())
     except (OSError, ValueError):
         metrics = {}
     metrics.update(status=status, message=message)
-    write_metrics(path, metrics)
+    with contextlib.suppress(OSError):
+        output_dir.mkdir(parents=True, exist_ok=True)
+        write_metrics(path, metrics)
+
+
+def _log_traceback(output_dir: Path) -> Path:
+    """The exception being handled, with its traceback, into the job's log file only (Hydra's ``cli.log`` in the
+    run folder; the console gets one line); where Hydra's job logging is off, into ``cli.log`` by hand."""
+    record = log.makeRecord(log.name, logging.ERROR, __file__, 0, "unexpected error", None, sys.exc_info())
+    files = [handler for handler in logging.getLogger().handlers if isinstance(handler, logging.FileHandler)]
+    for handler in files:
+        handler.handle(record)
+    if files:
+        return Path(files[0].baseFilename)
+    path = output_dir / LOG_FILE
+    with contextlib.suppress(OSError), open(path, "a") as handle:
+        handle.write(traceback.format_exc())
+    return path
+
+
+def _failed(cfg: DictConfig, output_dir: Path, in_sweep: bool, message: str, code: int) -> float:
+    """The one place a job's failure goes: metrics.json says why; a single run prints one line and exits with
+    ``code``; a sweep's job logs it and returns the objective's penalty, and the sweep goes on."""
+    _record_failure(output_dir, message)
+    if not in_sweep:
+        print(f"aac-run: {message}", file=sys.stderr)
+        sys.exit(code)
+    log.error("job failed: %s", message)
+    return _penalty(cfg)
 
 
 def _penalty(cfg: DictConfig) -> float:
@@ -122,22 +151,14 @@ def _app(cfg: DictConfig) -> float:
             raise error.within("objective") from None
     except KeyboardInterrupt:  # before the integration started or while the outputs were written: recorded, then out
         if not (output_dir / "metrics.json").exists():
-            _record_failure(output_dir, "interrupted before the integration started", status="interrupted")
+            _record_failure(output_dir, "interrupted before metrics.json was written", status="interrupted")
         raise
     except aac.ConfigError as error:
-        if not in_sweep:
-            print(f"aac-run: config error: {error}", file=sys.stderr)
-            sys.exit(2)
-        log.error("config error: %s", error)
-        _record_failure(output_dir, f"config error: {error}")
-        return _penalty(cfg)
-    except Exception as error:  # noqa: BLE001 - a bug in one job of a sweep must not stop the others
-        if not in_sweep:
-            raise
-        message = f"{type(error).__name__}: {error}".strip().splitlines()[0]
-        log.error("job failed: %s (traceback in %s)", message, output_dir / "error.txt")
-        _record_failure(output_dir, message, traceback.format_exc())
-        return _penalty(cfg)
+        return _failed(cfg, output_dir, in_sweep, f"config error: {error}", EXIT_CODES["config error"])
+    except Exception as error:  # noqa: BLE001 - a bug: one line here, the traceback in the job's log
+        where = _log_traceback(output_dir)
+        return _failed(cfg, output_dir, in_sweep, f"error: {one_line(error)} (traceback in {where})",
+                       EXIT_CODES["error"])
     if in_sweep:
         log.info(_summary(result.metrics, output_dir))
         if result.metrics["status"] == "interrupted":  # Ctrl-C or SIGTERM stops the sweep, not only this job
@@ -208,20 +229,22 @@ def _resume(arguments: list[str]) -> None:
     folders = [argument.partition("=")[2] for argument in arguments if argument.startswith("resume=")]
     others = [argument for argument in arguments if not argument.startswith("resume=")]
     if len(folders) != 1 or others or not folders[0]:
-        print("aac-run: config error: resume: one run folder, and no other argument (a run goes on as it was "
-              f"configured); got {' '.join(arguments)}", file=sys.stderr)
-        sys.exit(2)
+        _exit_config_error("resume: one run folder, and no other argument (a run goes on as it was configured); "
+                           f"got {' '.join(arguments)}")
     folder = Path(folders[0])
     try:
         experiment, checkpoint, hparams = aac.resumable(folder)
     except (FileNotFoundError, ValueError) as error:
-        print(f"aac-run: config error: resume: {error}", file=sys.stderr)
-        sys.exit(2)
+        _exit_config_error(f"resume: {error}")
     except aac.ConfigError as error:
-        print(f"aac-run: config error: resume: {folder / '.hydra' / 'config.yaml'}: {error}", file=sys.stderr)
-        sys.exit(2)
+        _exit_config_error(f"resume: {folder / '.hydra' / 'config.yaml'}: {error}")
     set_threads(experiment.config.threads, experiment.state_numbers)
-    _finish(aac.run(experiment, folder, hparams=hparams, resume=checkpoint).metrics, folder)
+    try:
+        result = aac.run(experiment, folder, hparams=hparams, resume=checkpoint)
+    except Exception as error:  # noqa: BLE001 - as in a run: one line, the traceback in the folder's cli.log
+        _failed(experiment.config, folder, False, f"error: {one_line(error)} (traceback in {_log_traceback(folder)})",
+                EXIT_CODES["error"])
+    _finish(result.metrics, folder)
 
 
 def main() -> None:
@@ -241,15 +264,26 @@ def main() -> None:
     try:
         _app()
     except CompactHydraException as error:
-        print(f"aac-run: config error: {composition_error(error)}", file=sys.stderr)
-        sys.exit(2)
+        _exit_config_error(composition_error(error))
+    except yaml.YAMLError as error:  # a malformed yaml file of --config-dir
+        _exit_config_error(f"a yaml file: {' '.join(str(error).split())}")
     except ValueError as error:  # e.g. experiment=null, where ~experiment removes a group
         if _JOBS_STARTED:
             raise
-        print(f"aac-run: config error: overrides: {str(error).splitlines()[0]}", file=sys.stderr)
-        sys.exit(2)
+        _exit_config_error(f"overrides: {str(error).splitlines()[0]}")
+    except OSError as error:  # before the first job: Hydra could not make the run (or sweep) folder
+        if _JOBS_STARTED:
+            raise
+        key = "hydra.sweep.dir" if {"-m", "--multirun"} & set(arguments) else "hydra.run.dir"
+        _exit_config_error(f"{key}: expected a folder that can be made and written, got {error.filename!r} "
+                           f"({error.strerror or one_line(error)})")
     finally:
         del os.environ["HYDRA_FULL_ERROR"]
+
+
+def _exit_config_error(message: str) -> None:
+    print(f"aac-run: config error: {message}", file=sys.stderr)
+    sys.exit(EXIT_CODES["config error"])
 
 
 if __name__ == "__main__":

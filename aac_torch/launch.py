@@ -6,20 +6,9 @@ run has started, the app records it in the run's metrics.json (status "interrupt
 from __future__ import annotations
 
 import os
-import signal
 import sys
-import threading
 
-
-def _interrupt(signum, frame):
-    raise KeyboardInterrupt
-
-
-def interrupt_on_sigterm() -> None:
-    """SIGTERM (a scheduler's kill, a timeout) ends a run like Ctrl-C: cleanly, with its partial outputs. Only in the
-    main thread (a launcher may run jobs in threads; signals reach the main one)."""
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, _interrupt)
+from aac_torch.interrupts import interrupt_on_sigterm
 
 
 def _exit_interrupted() -> None:

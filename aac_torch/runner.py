@@ -6,6 +6,7 @@ A run folder is the contract of docs/cli.md: ``metrics.json``, ``trajectory.npz`
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 from dataclasses import dataclass
@@ -17,6 +18,8 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from aac_torch.checkpoint import Checkpoint
+from aac_torch.errors import one_line
+from aac_torch.interrupts import held_interrupts
 from aac_torch.experiment import Experiment, build
 from aac_torch.metrics import run_metrics
 from aac_torch.outputs.records import read_trajectory, write_metrics, write_trajectory
@@ -140,35 +143,47 @@ def _run(experiment: Experiment, output_dir: Path | None, progress: Any, hparams
     if output_dir is not None:  # checkpoints go to the run folder
         checkpoints = dict(on_checkpoint=lambda checkpoint: checkpoint.save(output_dir / CHECKPOINT),
                            checkpoint_every=settings.checkpoint_every)
+    metrics: dict[str, Any] | None = None
     try:
-        result = simulate(experiment.system, experiment.x0, experiment.t_final, experiment.dt_sample,
-                          experiment.solver, callbacks=callbacks, progress=bar, limits=experiment.limits,
-                          max_samples=settings.max_samples, resume=resume, **checkpoints)
-        if output_dir is not None:
-            if result.checkpoint is not None:
-                result.checkpoint.save(output_dir / CHECKPOINT)
-            elif result.status != "interrupted":  # nothing to go on with
-                (output_dir / CHECKPOINT).unlink(missing_ok=True)
-        metrics = run_metrics(result, experiment.system, experiment.camera, experiment.batch)
-        if resume is not None:
-            metrics["resumed_from_t"] = float(resume.t)
-        if output_dir is not None:
-            write_metrics(output_dir / "metrics.json", metrics)
-        if tensorboard is not None:
-            tensorboard.add_hparams(hparams, metrics)
-    finally:
-        if bar is not progress:
-            bar.close()
-        if tensorboard is not None:
-            tensorboard.close()
-    trajectory = {key: value.detach().cpu().numpy() for key, value in result.samples.items()}
-    if output_dir is not None:
         try:
+            result = simulate(experiment.system, experiment.x0, experiment.t_final, experiment.dt_sample,
+                              experiment.solver, callbacks=callbacks, progress=bar, limits=experiment.limits,
+                              max_samples=settings.max_samples, resume=resume, **checkpoints)
+            trajectory = {key: value.detach().cpu().numpy() for key, value in result.samples.items()}
+            if output_dir is not None:
+                if result.checkpoint is not None:
+                    result.checkpoint.save(output_dir / CHECKPOINT)
+                elif result.status != "interrupted":  # nothing to go on with
+                    (output_dir / CHECKPOINT).unlink(missing_ok=True)
+            metrics = run_metrics(result, experiment.system, experiment.camera, experiment.batch)
+            if resume is not None:
+                metrics["resumed_from_t"] = float(resume.t)
+            if output_dir is not None:
+                write_metrics(output_dir / "metrics.json", metrics)
+            if tensorboard is not None:
+                tensorboard.add_hparams(hparams, metrics)
+        finally:
+            if bar is not progress:
+                bar.close()
+            if tensorboard is not None:
+                tensorboard.close()
+        if output_dir is not None:
             _write_outputs(experiment, result, output_dir)
-        except KeyboardInterrupt:  # what was written stays; metrics.json says the outputs are incomplete
+    except KeyboardInterrupt:  # once metrics.json exists: what was written stays, and metrics.json says so
+        if output_dir is None or metrics is None:
+            raise
+        with held_interrupts():  # a second Ctrl-C waits until the record is written
             metrics.update(status="interrupted", message="interrupted while the outputs were written, after the "
                                                          f"integration reached t = {metrics['t_final']:.6g} s")
             write_metrics(output_dir / "metrics.json", metrics)
+    except Exception as error:  # a full disk, a figure that fails: metrics.json must not say ok
+        if output_dir is None or metrics is None:
+            raise
+        metrics.update(status="error", message=f"writing the outputs failed, after the integration reached t = "
+                                               f"{metrics['t_final']:.6g} s: {one_line(error)}")
+        with contextlib.suppress(OSError):  # the disk may refuse this too; the error goes up either way
+            write_metrics(output_dir / "metrics.json", metrics)
+        raise
     return Result(metrics=metrics, trajectory=trajectory, config=experiment.config, output_dir=output_dir,
                   simulation=result)
 

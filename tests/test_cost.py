@@ -109,7 +109,7 @@ def test_user_module_by_target(user_module):
 @pytest.mark.parametrize("node", ["{_target_:usercost.nowhere}", "{_target_:usercost.wrong_shape}",
                                   "{_target_:usercost.Weighted,height:2}", "{_target_:usercost.quartic,scale:-1}"])
 def test_bad_user_state_cost_is_a_config_error_on_cost_Q(user_module, node):
-    with pytest.raises(ConfigError, match="^cost.Q: expected"):
+    with pytest.raises(ConfigError, match=r"^cost\.Q(\._target_)?: expected"):
         build(composed(f"cost.Q={node}"))
 
 

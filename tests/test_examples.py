@@ -48,4 +48,4 @@ def test_own_plant_needs_its_folder_on_the_path(tmp_path):
                              capture_output=True, text=True, timeout=300)
     assert process.returncode == 2
     lines = [line for line in process.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1 and "plant: expected an importable _target_" in lines[0], process.stderr
+    assert len(lines) == 1 and "plant._target_: expected an importable _target_" in lines[0], process.stderr

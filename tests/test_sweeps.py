@@ -25,10 +25,15 @@ from aac_torch.plants import WheeledMobileRobot
 
 
 class Broken(WheeledMobileRobot):
-    """A plant with a bug that shows only once the simulation asks for its regressor."""
+    """A plant with a bug that shows only once the simulation is under way (its contract, checked at build, holds)."""
+
+    calls = 0
 
     def regressor(self, x):
-        raise RuntimeError("boom in the regressor")
+        Broken.calls += 1
+        if Broken.calls > 50:
+            raise RuntimeError("boom in the regressor")
+        return super().regressor(x)
 '''
 
 
@@ -237,8 +242,8 @@ def test_submitit_sweep_records_a_job_that_raised_and_completes_the_other(tmp_pa
                        "hydra/launcher=submitit_local")
     rows = _summary([sys.executable, "-m", "aac_torch.summarize"], folder)
     assert [row["status"] for row in rows] == ["error", "ok"]
-    assert rows[0]["message"] == "RuntimeError: boom in the regressor"
-    assert "Traceback" in (folder / rows[0]["job"] / "error.txt").read_text()
+    assert rows[0]["message"].startswith("error: RuntimeError: boom in the regressor (traceback in ")
+    assert "Traceback" in (folder / rows[0]["job"] / "cli.log").read_text()
     assert (folder / ".submitit").is_dir()  # the launcher's own files stay in the sweep
     assert (folder / rows[1]["job"] / "trajectory.npz").exists()
 

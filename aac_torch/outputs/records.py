@@ -6,10 +6,12 @@ import json
 import math
 import os
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 import torch
+
+from aac_torch.interrupts import held_interrupts
 
 
 def _jsonable(value: Any) -> Any:
@@ -23,20 +25,34 @@ def _jsonable(value: Any) -> Any:
     return value
 
 
+def _replace(temporary: Path, path: Path, write: Callable[[Path], None]) -> None:
+    """``write`` the temporary file, then rename it over ``path``; a write that fails (a full disk, a Ctrl-C) leaves
+    no temporary file behind."""
+    try:
+        write(temporary)
+        os.replace(temporary, path)
+    except BaseException:
+        temporary.unlink(missing_ok=True)
+        raise
+
+
 def write_metrics(path: Path, metrics: Mapping[str, Any]) -> None:
-    temporary = path.with_name(path.name + ".tmp")
-    temporary.write_text(json.dumps(_jsonable(metrics), indent=2, allow_nan=False) + "\n")
-    os.replace(temporary, path)
+    """metrics.json, whole: Ctrl-C and SIGTERM wait for it (a small file), then interrupt."""
+    text = json.dumps(_jsonable(metrics), indent=2, allow_nan=False) + "\n"
+    with held_interrupts():
+        _replace(path.with_name(path.name + ".tmp"), path, lambda temporary: temporary.write_text(text))
 
 
 def write_trajectory(path: Path, samples: Mapping[str, torch.Tensor]) -> None:
     """Every sampled signal: ``t`` (T,) and the others batch first, (B, T, ...), among them the bool mask ``valid``
     (B, T) of the samples at which each run was integrated (False after a diverged run froze)."""
     arrays = {key: value.detach().cpu().numpy() for key, value in samples.items()}
-    temporary = path.with_name(path.name + ".tmp.npz")
-    with open(temporary, "wb") as handle:
-        np.savez_compressed(handle, **arrays)
-    os.replace(temporary, path)
+
+    def write(temporary: Path) -> None:
+        with open(temporary, "wb") as handle:
+            np.savez_compressed(handle, **arrays)
+
+    _replace(path.with_name(path.name + ".tmp.npz"), path, write)
 
 
 def read_trajectory(path: Path) -> dict[str, np.ndarray]:

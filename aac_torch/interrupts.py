@@ -1,0 +1,46 @@
+"""Ctrl-C and SIGTERM as one event, a KeyboardInterrupt, and the short writes that must not be cut in two.
+
+Standard library only: the ``aac-run`` launcher installs its handler before the heavy imports."""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import threading
+from typing import Iterator
+
+_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def interrupt_on_sigterm() -> None:
+    """SIGTERM (a scheduler's kill, a timeout) ends a run like Ctrl-C: cleanly, with its partial outputs. Only in the
+    main thread (a launcher may run jobs in threads; signals reach the main one)."""
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _interrupt)
+
+
+@contextlib.contextmanager
+def held_interrupts() -> Iterator[None]:
+    """Ctrl-C and SIGTERM wait until the block has run (a metrics.json that records an interruption is written
+    whole, even under a second Ctrl-C), then interrupt as usual: a KeyboardInterrupt once the block is done. Outside
+    the main thread, where signals cannot be handled, the block runs as it is."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    received: list[int] = []
+    # a signal ignored (a shell's background job) stays ignored; one handled outside Python (None) is left alone
+    previous = {number: signal.getsignal(number) for number in _SIGNALS}
+    held = {number: handler for number, handler in previous.items() if handler not in (signal.SIG_IGN, None)}
+    for number in held:
+        signal.signal(number, lambda signum, frame: received.append(signum))
+    try:
+        yield
+    finally:
+        for number, handler in held.items():
+            signal.signal(number, handler)
+    if received:
+        raise KeyboardInterrupt
