@@ -287,7 +287,7 @@ SLOW_RECORD = _launcher('''
     def slow_record(path, metrics):
         if metrics["status"] == "interrupted":
             print("RECORDING THE INTERRUPT", file=sys.stderr, flush=True)
-            time.sleep(30)
+            time.sleep(3)  # the second Ctrl-C comes in here, and waits
         write_metrics(path, metrics)
 
     figures.write_figures = slow_figures
@@ -343,9 +343,6 @@ def test_an_interrupt_while_the_figures_are_written_is_recorded(tmp_path, signal
     assert np.load(tmp_path / "run" / "trajectory.npz")["t"][-1] == pytest.approx(0.5)
 
 
-@pytest.mark.xfail(strict=True, reason="runner._run: a KeyboardInterrupt in its except-KeyboardInterrupt handler, "
-                   "before write_metrics holds the interrupts, escapes; cli._app records an interrupt only where "
-                   "metrics.json is absent, and it holds status ok already")
 def test_a_second_ctrl_c_while_the_first_is_recorded_still_says_interrupted(tmp_path):
     process = _launch(tmp_path, SLOW_RECORD, "output.tensorboard=false")
     stderr = _Stderr(process)
@@ -356,9 +353,6 @@ def test_a_second_ctrl_c_while_the_first_is_recorded_still_says_interrupted(tmp_
     _assert_interrupted_after_the_integration(process, stderr, tmp_path / "run")
 
 
-@pytest.mark.xfail(strict=True, reason="runner._run writes metrics.json (status ok) before it closes the TensorBoard "
-                   "writer and before the try that records an interrupt of the outputs; a SIGTERM in between exits "
-                   "130 with metrics.json saying ok")
 def test_sigterm_while_tensorboard_closes_says_interrupted(tmp_path):
     process = _launch(tmp_path, SLOW_TENSORBOARD_CLOSE, "output.tensorboard=true", "output.figures=false")
     stderr = _Stderr(process)
