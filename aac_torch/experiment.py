@@ -27,7 +27,7 @@ from aac_torch.objective import Objective
 from aac_torch.outputs.settings import OutputSettings
 from aac_torch.plants.base import DriftFreePlant
 from aac_torch.plants.camera import PinholeCamera
-from aac_torch.simulation import SolverSettings
+from aac_torch.simulation import FIXED_STEP_SOLVERS, SolverSettings
 from aac_torch.torch_settings import default_dtype
 
 DTYPES = {"float64": torch.float64, "float32": torch.float32}
@@ -85,6 +85,10 @@ class Experiment:
 
     def __post_init__(self):
         check_horizon(self.t_final, self.dt_sample, self.system.estimator.dt_stack)
+        step = (self.solver.options or {}).get("step_size")
+        if self.solver.method in FIXED_STEP_SOLVERS and not self.t_final / MAX_SAMPLE_TIMES <= step <= self.t_final:
+            raise ConfigError("solver.options.step_size", f"a step in [t_final / {MAX_SAMPLE_TIMES:.0e}, t_final] = "
+                              f"[{self.t_final / MAX_SAMPLE_TIMES:.3g}, {self.t_final:g}] s", step)
 
     @property
     def state_numbers(self) -> int:

@@ -19,6 +19,8 @@ def _silu_derivative(a: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
 
 
 # activation -> (sigma, d sigma / d a written with a and h = sigma(a), reusing h where that is cheaper)
+MAX_SPREAD = 1e6  # weights (or biases) drawn wider saturate tanh and sigmoid at every state the run visits
+
 ACTIVATIONS: dict[str, tuple[Callable, Callable]] = {
     "tanh": (torch.tanh, lambda a, h: 1 - h * h),
     "sigmoid": (torch.sigmoid, lambda a, h: h * (1 - h)),
@@ -81,8 +83,9 @@ class MLPBasis(CentredBasis):
         check_seed(seed)
         for key, value in [("weight_std", weight_std), ("bias_std", bias_std)]:
             number = isinstance(value, (int, float)) and not isinstance(value, bool)
-            if not (number and math.isfinite(value) and value > 0):
-                raise ConfigError(key, "a positive number", value)
+            if not (number and 0 < value <= MAX_SPREAD):
+                raise ConfigError(key, f"a positive spread up to {MAX_SPREAD:g} (beyond it every unit saturates)",
+                                  value)
         if not isinstance(calibrate, bool):
             raise ConfigError("calibrate", "true or false", calibrate)
         self.activation = activation

@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import itertools
+import math
 import re
 from typing import Sequence
 
 import torch
 
 from aac_torch.bases.base import Basis
-from aac_torch.errors import ConfigError
+from aac_torch import memory
+from aac_torch.errors import ConfigError, check_count
 
 _FACTOR = re.compile(r"x(\d+)(?:\^(\d+))?")
 
@@ -30,6 +32,23 @@ def parse_term(term: str, n_inputs: int) -> list[int]:
     if position != len(text) or position == 0:
         raise ConfigError("terms", "monomials such as 'x1^2' or 'x1x2'", term)
     return exponents
+
+
+MAX_DEGREE = 64  # far beyond any basis a critic learns; a huge degree would enumerate monomials without end
+
+
+def _listed(value: object, key: str = "terms") -> list:
+    if isinstance(value, (str, bytes)) or not isinstance(value, Sequence):
+        raise ConfigError(key, "a list", value)
+    return list(value)
+
+
+def _exponents(term: object, n_inputs: int) -> list[int]:
+    """One term given as a row of exponents, checked: n_inputs non-negative integers."""
+    expected = f"monomials such as 'x1^2', or rows of {n_inputs} non-negative integer exponents"
+    if isinstance(term, (str, bytes)) or not isinstance(term, Sequence) or len(term) != n_inputs:
+        raise ConfigError("terms", expected, term)
+    return [check_count("terms", e, minimum=0, maximum=MAX_DEGREE) for e in term]
 
 
 def monomial_exponents(n_inputs: int, degrees: Sequence[int]) -> list[list[int]]:
@@ -77,13 +96,14 @@ class PolynomialBasis(Basis):
                  terms: Sequence[str | Sequence[int]] | None = None):
         super().__init__()
         if terms:
-            rows = [parse_term(t, n_inputs) if isinstance(t, str) else [int(e) for e in t] for t in terms]
-            if any(len(r) != n_inputs or min(r) < 0 for r in rows):
-                raise ConfigError("terms", f"{n_inputs} non-negative exponents per term", list(terms))
+            rows = [parse_term(t, n_inputs) if isinstance(t, str) else _exponents(t, n_inputs) for t in _listed(terms)]
         elif degrees:
-            if any(int(d) < 1 for d in degrees):
-                raise ConfigError("degrees", "positive total degrees", list(degrees))
-            rows = monomial_exponents(n_inputs, [int(d) for d in degrees])
+            degrees = [check_count("degrees", d, maximum=MAX_DEGREE) for d in _listed(degrees, "degrees")]
+            # the features' count before they are made: C(n + d - 1, d) monomials of total degree d
+            count = sum(math.comb(n_inputs + d - 1, d) for d in set(degrees))
+            memory.require(count * count * torch.finfo(torch.get_default_dtype()).bits / 8, "degrees", degrees,
+                           "a basis whose critic (an N x N Gamma per run) fits in memory")
+            rows = monomial_exponents(n_inputs, degrees)
         else:
             raise ConfigError("degrees", "a list of total degrees or terms", degrees)
         self.n_inputs = n_inputs

@@ -10,7 +10,7 @@ from torch import nn
 from aac_torch.bases.base import Basis
 from aac_torch.errors import check_gains
 from aac_torch.learning.critic import broadcast_weights
-from aac_torch.learning.projection import project_ball
+from aac_torch.learning.projection import check_radius, project_ball
 
 
 class Actor(nn.Module):
@@ -38,8 +38,8 @@ class Actor(nn.Module):
         self.basis = basis
         self.gamma_a, self.gamma_a2 = float(gamma_a), float(gamma_a2)
         self.weight_bound = float(weight_bound)
-        check_gains(positive={"gamma_a2": self.gamma_a2, "weight_bound": self.weight_bound},
-                    non_negative={"gamma_a": self.gamma_a})
+        check_gains(positive={"gamma_a2": self.gamma_a2}, non_negative={"gamma_a": self.gamma_a})
+        check_radius("weight_bound", self.weight_bound)
         self.register_buffer("R_inv", torch.linalg.inv(R))
         self.register_buffer("initial_weights", broadcast_weights(initial_weights, basis.n_features, "initial_weights"))
 

@@ -10,7 +10,7 @@ from torch import nn
 from aac_torch.bases.base import Basis
 from aac_torch.config_values import broadcast_vector
 from aac_torch.errors import ConfigError, check_gains
-from aac_torch.learning.projection import project_ball
+from aac_torch.learning.projection import check_radius, project_ball
 
 
 def broadcast_weights(value: float | Sequence[float], size: int, key: str) -> torch.Tensor:
@@ -64,8 +64,9 @@ class Critic(nn.Module):
         self.gamma_c, self.c1, self.c2 = float(gamma_c), float(c1), float(c2)
         self.gamma = self.gamma_c if gamma is None else float(gamma)
         self.weight_bound = float(weight_bound)
-        check_gains(positive={"gamma_c": self.gamma_c, "c2": self.c2, "gamma": self.gamma,
-                              "weight_bound": self.weight_bound}, non_negative={"c1": self.c1})
+        check_gains(positive={"gamma_c": self.gamma_c, "c2": self.c2, "gamma": self.gamma},
+                    non_negative={"c1": self.c1})
+        check_radius("weight_bound", self.weight_bound)
         check_vanishes_at_goal(basis)
         self.register_buffer("initial_weights", broadcast_weights(initial_weights, basis.n_features, "initial_weights"))
 

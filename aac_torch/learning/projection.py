@@ -9,6 +9,16 @@ from __future__ import annotations
 import torch
 
 from aac_torch.eager import eager
+from aac_torch.errors import ConfigError, check_gains
+
+MAX_RADIUS = 1e150  # the projection squares the radius: beyond this its square overflows a float64
+
+
+def check_radius(name: str, radius: float) -> None:
+    """Raise a ConfigError on ``name`` unless ``radius`` is a positive radius that :func:`project_ball` can square."""
+    check_gains(positive={name: radius})
+    if not float(radius) <= MAX_RADIUS:
+        raise ConfigError(name, f"a positive radius up to {MAX_RADIUS:g} (the projection squares it)", radius)
 
 
 def project_ball(weights: torch.Tensor, rate: torch.Tensor, radius: float, tolerance: float = 0.1) -> torch.Tensor:

@@ -18,9 +18,17 @@ import torch
 from aac_torch.errors import ConfigError
 
 
+# A focal length in pixels is a few hundred to a few thousand; outside these bounds the image features (pixels over
+# the focal length) or their squares leave a float's range, and the plant's first evaluation is non-finite.
+FOCAL_LENGTH_RANGE = (1e-3, 1e9)
+
+
 def _pair(value: float | Sequence[float], key: str, positive: bool) -> tuple[float, float]:
+    scalar = isinstance(value, (int, float)) and not isinstance(value, bool)
     try:
-        values = [float(value)] * 2 if isinstance(value, (int, float)) else [float(v) for v in value]
+        if not scalar and any(isinstance(v, bool) for v in value):  # type: ignore[union-attr]
+            raise TypeError
+        values = [float(value)] * 2 if scalar else [float(v) for v in value]  # type: ignore[union-attr]
     except (TypeError, ValueError):
         raise ConfigError(key, "a number or a pair of numbers", value) from None
     if len(values) != 2 or not all(math.isfinite(v) for v in values):
@@ -49,6 +57,9 @@ class PinholeCamera:
     def __init__(self, focal_length: float | Sequence[float] = 800.0,
                  principal_point: Sequence[float] = (500.0, 500.0), image_size: Sequence[float] = (1000.0, 1000.0)):
         self.focal_length = _pair(focal_length, "focal_length", positive=True)
+        low, high = FOCAL_LENGTH_RANGE
+        if not all(low <= f <= high for f in self.focal_length):
+            raise ConfigError("focal_length", f"focal lengths in [{low:g}, {high:g}] pixels", focal_length)
         self.principal_point = _pair(principal_point, "principal_point", positive=False)
         self.image_size = _pair(image_size, "image_size", positive=True)
 

@@ -16,13 +16,14 @@ moves in the camera frame as Pdot = v + w x P.
 
 from __future__ import annotations
 
-import math
 from typing import Sequence
 
 import torch
 
-from aac_torch.errors import ConfigError
+from aac_torch.errors import ConfigError, check_count
 from aac_torch.plants.base import DriftFreePlant
+
+MAX_POINTS = 10_000  # image points; the state has two numbers per point and the regressor a column per point
 
 DEPTH_MODELS = ("constant", "rigid")
 
@@ -58,10 +59,7 @@ class ImageBasedVisualServo(DriftFreePlant):
 
     def __init__(self, n_points: int = 4, inverse_depth: float | Sequence[float] = 0.5,
                  depth_model: str = "constant", per_point_depth: bool = False):
-        if (isinstance(n_points, bool) or not isinstance(n_points, (int, float)) or not math.isfinite(n_points)
-                or n_points != int(n_points) or n_points < 1):
-            raise ConfigError("n_points", "a positive integer", n_points)
-        n_points = int(n_points)
+        n_points = check_count("n_points", n_points, maximum=MAX_POINTS)
         if depth_model not in DEPTH_MODELS:
             raise ConfigError("depth_model", f"one of {list(DEPTH_MODELS)}", depth_model)
         if not isinstance(per_point_depth, bool):
