@@ -162,7 +162,8 @@ def _app(cfg: DictConfig) -> float:
     if in_sweep:
         log.info(_summary(result.metrics, output_dir))
         if result.metrics["status"] == "interrupted":  # Ctrl-C or SIGTERM stops the sweep, not only this job
-            log.error("interrupted: the sweep stops here; the jobs after this one do not start")
+            log.error("interrupted: the sweep stops at job %s; the jobs after it are not run",
+                      hydra_config.job.get("num", "?"))
             raise KeyboardInterrupt
     else:
         _finish(result.metrics, output_dir)
@@ -260,6 +261,9 @@ def main() -> None:
     if os.environ.get("HYDRA_FULL_ERROR") == "1":  # the debug switch: Hydra's own report and traceback
         _app()
         return
+    # -m anywhere: Hydra's argparse takes overrides after it only (`aac-run t_final=1 -m seed=0,1` was a usage error)
+    flags = [argument for argument in arguments if argument in ("-m", "--multirun")]
+    sys.argv = [sys.argv[0], *flags, *(argument for argument in arguments if argument not in flags)]
     os.environ["HYDRA_FULL_ERROR"] = "1"  # Hydra then raises, instead of printing its report and exiting with 1
     try:
         _app()
