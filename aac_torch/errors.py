@@ -69,3 +69,14 @@ def check_count(name: str, value: object, minimum: int = 1, maximum: int = 2 ** 
     if number is None or not number.is_integer() or not minimum <= number <= maximum:
         raise ConfigError(name, f"an integer in [{minimum}, {maximum}]", value)
     return int(number)
+
+
+SEED_RANGE = (-2 ** 63, 2 ** 64 - 1)
+
+
+def check_seed(value: object, key: str = "seed") -> int:
+    """``value`` as a seed: an integer that torch's generators take (``manual_seed``'s range); a ConfigError on
+    ``key`` otherwise."""
+    if isinstance(value, bool) or not isinstance(value, int) or not SEED_RANGE[0] <= value <= SEED_RANGE[1]:
+        raise ConfigError(key, f"an integer from {SEED_RANGE[0]} to {SEED_RANGE[1]} (64 bits)", value)
+    return value

@@ -18,10 +18,10 @@ from hydra.utils import get_object, instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from aac_torch import memory
-from aac_torch.bases.base import Basis, check_seed
+from aac_torch.bases.base import Basis
 from aac_torch.closed_loop import ClosedLoop
 from aac_torch.divergence import Limits
-from aac_torch.errors import ConfigError
+from aac_torch.errors import ConfigError, check_seed
 from aac_torch.monte_carlo import BatchSpec
 from aac_torch.objective import Objective
 from aac_torch.outputs.settings import OutputSettings
@@ -377,10 +377,6 @@ def build(cfg: DictConfig) -> Experiment:
 def _build(cfg: DictConfig, dtype: torch.dtype) -> Experiment:
     check_seed(OmegaConf.select(cfg, "seed"))
     batch = build_settings(BatchSpec, cfg, "batch")
-    try:
-        check_seed(batch.seed)
-    except ConfigError as error:
-        raise error.within("batch") from None
     device = _device(cfg)
     output = build_settings(OutputSettings, cfg, "output")
     camera = build_node(cfg, "camera") if cfg.get("camera") is not None else None

@@ -11,7 +11,7 @@ from typing import Mapping, Sequence
 
 import torch
 
-from aac_torch.errors import ConfigError, check_count, check_gains
+from aac_torch.errors import ConfigError, check_count, check_gains, check_seed
 
 DISTRIBUTIONS = ("box", "normal")
 SUCCESS_METRICS = ("final_state_error", "error_ratio", "theta_error", "cost")
@@ -73,9 +73,8 @@ class BatchSpec:
     success: SuccessCriterion = field(default_factory=SuccessCriterion)
 
     def __post_init__(self):
-        self.size = check_count("size", self.size)
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or not -2 ** 63 <= self.seed < 2 ** 64:
-            raise ConfigError("seed", "an integer in [-2^63, 2^64) (torch's generators take 64-bit seeds)", self.seed)
+        self.size = check_count("size", self.size, maximum=2 ** 63 - 1)  # the memory estimate bounds it (build)
+        check_seed(self.seed)
         if not isinstance(self.nominal_first, bool):
             raise ConfigError("nominal_first", "true or false", self.nominal_first)
         if self.x0 not in DISTRIBUTIONS:

@@ -8,16 +8,6 @@ from torch import nn
 from aac_torch.errors import ConfigError
 
 # the seeds torch.Generator.manual_seed takes (a larger one overflows its 64 bits)
-SEED_RANGE = (-2 ** 63, 2 ** 64 - 1)
-
-
-def check_seed(value: object, key: str = "seed") -> int:
-    """``value`` as a seed: an integer that torch's generators take; a ConfigError on ``key`` otherwise."""
-    if isinstance(value, bool) or not isinstance(value, int) or not SEED_RANGE[0] <= value <= SEED_RANGE[1]:
-        raise ConfigError(key, f"an integer from {SEED_RANGE[0]} to {SEED_RANGE[1]} (64 bits)", value)
-    return value
-
-
 class Basis(nn.Module):
     """Features phi(xbar) of the critic V_hat = Wc^T phi and of the actor.
 

@@ -8,9 +8,10 @@ from typing import Callable, Sequence
 import torch
 from torch.nn import functional
 
-from aac_torch.bases.base import CentredBasis, check_seed
-from aac_torch.bases.rbf import per_dimension, positive_int
-from aac_torch.errors import ConfigError
+from aac_torch import memory
+from aac_torch.bases.base import CentredBasis
+from aac_torch.bases.rbf import per_dimension
+from aac_torch.errors import ConfigError, check_count, check_seed
 
 
 def _silu_derivative(a: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
@@ -77,9 +78,13 @@ class MLPBasis(CentredBasis):
         if isinstance(hidden, (str, int, float)) or not hidden:
             raise ConfigError("hidden", "a non-empty list of layer widths", hidden)
         try:
-            widths = [positive_int(w, "hidden") for w in hidden]
+            widths = [check_count("hidden", w) for w in hidden]
         except (TypeError, ConfigError):
             raise ConfigError("hidden", "a non-empty list of positive layer widths", list(hidden)) from None
+        # the layers' weights, and the critic's N x N Gamma per run (N: the last width), before any of it is drawn
+        numbers = sum(w * f for w, f in zip(widths, [n_inputs, *widths[:-1]])) + widths[-1] ** 2
+        memory.require(numbers * torch.finfo(torch.get_default_dtype()).bits / 8, "hidden", list(hidden),
+                       "a network (with the critic's N x N Gamma per run)")
         check_seed(seed)
         for key, value in [("weight_std", weight_std), ("bias_std", bias_std)]:
             number = isinstance(value, (int, float)) and not isinstance(value, bool)

@@ -102,7 +102,7 @@ class PolynomialBasis(Basis):
             # the features' count before they are made: C(n + d - 1, d) monomials of total degree d
             count = sum(math.comb(n_inputs + d - 1, d) for d in set(degrees))
             memory.require(count * count * torch.finfo(torch.get_default_dtype()).bits / 8, "degrees", degrees,
-                           "a basis whose critic (an N x N Gamma per run) fits in memory")
+                           "a basis (with the critic's N x N Gamma per run)")
             rows = monomial_exponents(n_inputs, degrees)
         else:
             raise ConfigError("degrees", "a list of total degrees or terms", degrees)

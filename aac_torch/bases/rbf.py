@@ -8,33 +8,32 @@ from typing import Sequence
 import torch
 
 from aac_torch import memory
-from aac_torch.bases.base import CentredBasis, check_seed
-from aac_torch.errors import ConfigError
+from aac_torch.bases.base import CentredBasis
+from aac_torch.errors import ConfigError, check_count, check_seed
 
 LAYOUTS = ("random", "grid")
 
 
+MAGNITUDE = 1e100  # scales, widths and corners beyond it (or, for scales and widths, below its inverse) leave a
+# float's range once squared and inverted: the features' Jacobians turn NaN and the basis cannot be calibrated
+
+
 def per_dimension(value: float | Sequence[float], size: int, key: str, positive: bool = False) -> torch.Tensor:
-    """A number for every dimension or a list of ``size`` numbers, as a (size,) tensor; finite (and > 0). ``key`` is
-    the argument's name, for the error."""
+    """A number for every dimension or a list of ``size`` numbers, as a (size,) tensor; of magnitude at most
+    :data:`MAGNITUDE` (and, with ``positive``, at least its inverse). ``key`` is the argument's name, for the
+    error."""
     try:
         tensor = torch.as_tensor(value, dtype=torch.get_default_dtype())
     except (TypeError, ValueError, RuntimeError):
         tensor = torch.empty(0)
     if tensor.ndim == 0:
         tensor = tensor.expand(size).clone()
-    what = "positive numbers" if positive else "finite numbers"
-    if tensor.shape != (size,) or not torch.isfinite(tensor).all() or (positive and not (tensor > 0).all()):
+    what = f"positive numbers in [{1 / MAGNITUDE:g}, {MAGNITUDE:g}]" if positive else \
+        f"numbers of magnitude at most {MAGNITUDE:g}"
+    low = 1 / MAGNITUDE if positive else -MAGNITUDE
+    if tensor.shape != (size,) or not ((low <= tensor) & (tensor <= MAGNITUDE)).all():
         raise ConfigError(key, f"a number or a list of {size} ({what})", value)
     return tensor
-
-
-def positive_int(value: object, key: str) -> int:
-    whole = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) \
-        and value == int(value)
-    if not whole or value < 1:
-        raise ConfigError(key, "a positive integer", value)
-    return int(value)
 
 
 def _require_memory(centres: int, n: int, symmetric: bool, key: str, got: object) -> None:
@@ -112,7 +111,7 @@ class RBFBasis(CentredBasis):
             if isinstance(counts, (int, float)):
                 counts = [counts] * n_inputs
             try:
-                counts = [positive_int(c, "counts") for c in counts]
+                counts = [check_count("counts", c) for c in counts]
             except (TypeError, ConfigError):
                 raise ConfigError("counts", f"a positive integer or a list of {n_inputs}", counts) from None
             if len(counts) != n_inputs:
@@ -122,7 +121,7 @@ class RBFBasis(CentredBasis):
                     for lo, hi, c in zip(low_t.tolist(), high_t.tolist(), counts)]
             centres = torch.cartesian_prod(*axes).reshape(-1, n_inputs)
         else:
-            n_centres = positive_int(n_centres, "n_centres")
+            n_centres = check_count("n_centres", n_centres)
             _require_memory(n_centres, n_inputs, symmetric, "n_centres", n_centres)
             generator = torch.Generator().manual_seed(seed)
             unit = torch.rand(n_centres, n_inputs, generator=generator, dtype=low_t.dtype)

@@ -4,12 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from aac_torch.errors import ConfigError
-
-
-def _positive_int(name: str, value: object, minimum: int = 1) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-        raise ConfigError(name, f"an integer >= {minimum}", value)
+from aac_torch.errors import ConfigError, check_count
 
 
 @dataclass(frozen=True)
@@ -51,9 +46,9 @@ class OutputSettings:
                 raise ConfigError(name, "true or false", getattr(self, name))
         if not (isinstance(self.progress, bool) or self.progress == "auto"):
             raise ConfigError("progress", "true, false or auto", self.progress)
-        _positive_int("tb_every", self.tb_every)
-        _positive_int("histogram_every", self.histogram_every)
-        _positive_int("max_samples", self.max_samples, minimum=3)
+        check_count("tb_every", self.tb_every)
+        check_count("histogram_every", self.histogram_every)
+        check_count("max_samples", self.max_samples, minimum=3)
         every = self.checkpoint_every
         if every is not None and (isinstance(every, bool) or not isinstance(every, (int, float))
                                   or not 0 < every < float("inf")):
