@@ -33,31 +33,34 @@ class SampleStore:
         self._last: Samples | None = None  # the latest sample, kept whatever the stride
 
     def append(self, chunk: Samples) -> None:
+        """Keep ``chunk``'s samples (every ``stride``-th, by running index). The new state is computed first and set
+        in one statement, so that a Ctrl-C inside leaves the store as it was or with the chunk, never half of it."""
         count = chunk["t"].numel()
         if not count:
             return
         index = torch.arange(self.seen, self.seen + count)
-        self.seen += count
-        self._last = _take(chunk, torch.tensor([count - 1])) | {"index": index[-1:]}
+        last = _take(chunk, torch.tensor([count - 1])) | {"index": index[-1:]}
+        chunks, kept = self._chunks, self._kept
         if self.stride == 1:  # every sample kept: no copy
-            self._chunks.append(chunk | {"index": index})
-            self._kept += count
+            chunks, kept = chunks + [chunk | {"index": index}], kept + count
         else:
             keep = index % self.stride == 0
             if keep.any():
-                self._chunks.append(_take(chunk, keep) | {"index": index[keep]})
-                self._kept += int(keep.sum())
-        if self.max_samples is not None and self._kept > self.max_samples - 1:  # room for the last sample
-            self._decimate()
+                chunks, kept = chunks + [_take(chunk, keep) | {"index": index[keep]}], kept + int(keep.sum())
+        stride = self.stride
+        if self.max_samples is not None and kept > self.max_samples - 1:  # room for the last sample
+            chunks, kept, stride = self._decimated(chunks, kept, stride)
+        self._chunks, self._kept, self.stride, self.seen, self._last = chunks, kept, stride, self.seen + count, last
 
-    def _decimate(self) -> None:
-        kept = _cat(self._chunks)
-        while self._kept > self.max_samples - 1:
-            self.stride *= 2
-            keep = kept["index"] % self.stride == 0
-            kept = _take(kept, keep)
-            self._kept = int(keep.sum())
-        self._chunks = [kept]
+    def _decimated(self, chunks: list[Samples], kept: int, stride: int) -> tuple[list[Samples], int, int]:
+        """The chunks as one, the stride doubled until at most max_samples - 1 are kept."""
+        merged = _cat(chunks)
+        while kept > self.max_samples - 1:
+            stride *= 2
+            keep = merged["index"] % stride == 0
+            merged = _take(merged, keep)
+            kept = int(keep.sum())
+        return [merged], kept, stride
 
     def state_dict(self) -> dict:
         """What the store holds (its chunks are never changed in place, so a shallow copy is a copy)."""
