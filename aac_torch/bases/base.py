@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Sequence
+
 import torch
 from torch import nn
 
@@ -30,6 +32,17 @@ class Basis(nn.Module):
 
     def feature_names(self) -> list[str]:
         return [f"phi{k}" for k in range(self.n_features)]
+
+    def feature_labels(self, variables: Sequence[str] | None = None) -> list[str]:
+        """The features as mathtext (without the $) for figure legends: ``\\phi_{k}`` (1-based) unless a subclass
+        names its terms.
+
+        Parameters
+        ----------
+        variables : sequence of str, optional
+            Mathtext names of the n inputs xbar_i (e.g. the plant's barred state names); default ``\\bar{x}_{i}``.
+        """
+        return [rf"\phi_{{{k + 1}}}" for k in range(self.n_features)]
 
     def extra_repr(self) -> str:
         return f"n_inputs={self.n_inputs}, n_features={self.n_features}"

@@ -128,6 +128,16 @@ class PolynomialBasis(Basis):
     def feature_names(self) -> list[str]:
         return [_format_term(row) for row in self.exponents.long().tolist()]
 
+    def feature_labels(self, variables: Sequence[str] | None = None) -> list[str]:
+        """The monomials as mathtext (without the $), e.g. ``\\bar{x}_{1}^{2}\\bar{x}_{2}`` or, given the plant's
+        names as ``variables``, ``\\bar{X}^{2}\\bar{Y}``."""
+        names = list(variables) if variables is not None else [rf"\bar{{x}}_{{{i + 1}}}" for i in range(self.n_inputs)]
+        labels = []
+        for row in self.exponents.long().tolist():
+            factors = [names[i] + (f"^{{{e}}}" if e > 1 else "") for i, e in enumerate(row) if e]
+            labels.append("".join(factors) or "1")
+        return labels
+
     def _powers(self, xbar: torch.Tensor) -> torch.Tensor:
         return xbar[:, None, :] ** self.exponents  # (B, N, n); 0 ** 0 = 1
 

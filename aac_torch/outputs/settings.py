@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from aac_torch.errors import ConfigError, check_count
+from aac_torch.outputs.style import FORMATS
 
 
 @dataclass(frozen=True)
@@ -16,7 +17,13 @@ class OutputSettings:
     tensorboard : bool
         Write TensorBoard events (tb/) while the run goes.
     figures : bool
-        Draw figures/*.png at the end of a run.
+        Draw figures (figures/*.png, or the ``figure_format``) at the end of a run.
+    figure_format : str
+        The figures' file format: png (at 200 dpi), pdf or svg (vector graphics for a paper).
+    figures_window : float | None
+        Seconds shown by the figures' transient column (beside the full horizon): null picks them, 1.5 times the
+        time after which the error norm stays below 5 % of its start, and draws no transient column where that is
+        more than half the horizon; a window of at least t_final draws none.
     progress : bool | str
         A progress bar over simulated time: true, false or auto (only on a terminal).
     tb_every : int
@@ -34,6 +41,8 @@ class OutputSettings:
 
     tensorboard: bool = True
     figures: bool = True
+    figure_format: str = "png"
+    figures_window: float | None = None
     progress: bool | str = "auto"
     tb_every: int = 1
     histogram_every: int = 100
@@ -44,6 +53,12 @@ class OutputSettings:
         for name in ("tensorboard", "figures"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(name, "true or false", getattr(self, name))
+        if self.figure_format not in FORMATS:
+            raise ConfigError("figure_format", f"one of {', '.join(FORMATS)}", self.figure_format)
+        window = self.figures_window
+        if window is not None and (isinstance(window, bool) or not isinstance(window, (int, float))
+                                   or not 0 < window < float("inf")):
+            raise ConfigError("figures_window", "a positive, finite number of seconds, or null (automatic)", window)
         if not (isinstance(self.progress, bool) or self.progress == "auto"):
             raise ConfigError("progress", "true, false or auto", self.progress)
         check_count("tb_every", self.tb_every)

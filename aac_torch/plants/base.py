@@ -38,9 +38,14 @@ class DriftFreePlant(nn.Module):
     n: int
     m: int
     p: int
+    # Names (mathtext without the $, e.g. r"\psi" or "x_1") and units (e.g. "m", "rad/s"; None or "" for none) of
+    # the states, inputs and parameters, for figure labels and logs. Empty: x_i, u_i, theta_i, drawn without units.
     state_names: Sequence[str] = ()
     input_names: Sequence[str] = ()
     param_names: Sequence[str] = ()
+    state_units: Sequence[str | None] = ()
+    input_units: Sequence[str | None] = ()
+    param_units: Sequence[str | None] = ()
 
     theta_true: torch.Tensor
 

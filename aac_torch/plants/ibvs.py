@@ -56,6 +56,7 @@ class ImageBasedVisualServo(DriftFreePlant):
     """
 
     input_names = ("v_x", "v_y", "v_z", "w_x", "w_y", "w_z")
+    input_units = ("m/s",) * 3 + ("rad/s",) * 3
 
     def __init__(self, n_points: int = 4, inverse_depth: float | Sequence[float] = 0.5,
                  depth_model: str = "constant", per_point_depth: bool = False):
@@ -87,8 +88,10 @@ class ImageBasedVisualServo(DriftFreePlant):
         self.register_buffer("initial_inverse_depth", depths)
         # the nominal theta: the model's constant (constant), or the truth at t = 0 (rigid)
         self.set_theta_true(depths if per_point_depth else depths.mean().reshape(1))
-        self.state_names = tuple(f"x{k}_{i + 1}" for i in range(n_points) for k in (1, 2))
-        self.param_names = tuple(f"theta_{i + 1}" for i in range(n_points)) if per_point_depth else (r"\theta",)
+        # x_{1,i}, x_{2,i}: point i's normalized image coordinates (no unit)
+        self.state_names = tuple(f"x_{{{k},{i + 1}}}" for i in range(n_points) for k in (1, 2))
+        self.param_names = tuple(rf"\theta_{{{i + 1}}}" for i in range(n_points)) if per_point_depth else (r"\theta",)
+        self.param_units = ("1/m",) * self.p  # inverse depths
 
     # --- the paper's model ---------------------------------------------------------------------------------------
     def _points(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -27,6 +27,8 @@ class WheeledMobileRobot(DriftFreePlant):
     state_names = ("X", "Y", r"\psi")
     input_names = ("v", r"\omega")
     param_names = ("a", "b")
+    state_units = ("m", "m", "rad")
+    input_units = ("m/s", "rad/s")
 
     def __init__(self, a: float = 1.5, b: float = 1.0):
         check_finite(a=a, b=b)

@@ -1,0 +1,53 @@
+"""The one place that sets how figures look: sizes for a two-column paper, fonts, line widths and resolutions.
+
+A panel is drawn at :data:`COLUMN_WIDTH` (one column of a two-column paper, e.g. IEEEtran's 3.5 in) and the paper's
+combined figures at :data:`PAGE_WIDTH` (both columns), so the fonts in :data:`RC` print at their nominal size
+without scaling. :mod:`aac_torch.outputs.figures` draws inside ``matplotlib.rc_context(RC)``. This module imports
+nothing from matplotlib: the settings are plain values.
+"""
+
+from __future__ import annotations
+
+COLUMN_WIDTH = 3.5  # inches: one column of a two-column paper
+PAGE_WIDTH = 7.16  # inches: both columns (a figure*)
+ROW_HEIGHT = 1.55  # inches per row of axes (one physical quantity)
+IMAGE_PLANE_SIZE = (3.5, 3.3)  # inches: the feature trajectories in pixels, square image
+
+DPI = 200  # PNG resolution of a run's figures; pdf and svg are vector graphics
+FORMATS = ("png", "pdf", "svg")
+
+LINE_WIDTH = 1.0  # the drawn run, a median
+FAINT_WIDTH = 0.5  # the other runs of a small batch, and the terms beyond the top-k weights
+FAINT_ALPHA = 0.2
+BAND_ALPHA = 0.2  # the 10-90 % band: translucent, so the band of one signal does not hide another's median
+OTHER_COLOR = "0.65"  # the weights not named in the legend
+
+FAINT_RUNS = 20  # a batch of more runs is drawn as median and 10-90 % band; the image plane shows its first ones
+TOP_WEIGHTS = 6  # weight panels name the k weights largest in magnitude at the end; the rest are grey, unnamed
+SETTLED_FRACTION = 0.05  # the automatic transient window ends when |xbar| stays below this fraction of |xbar(0)|
+WINDOW_MARGIN = 1.5  # ... times this margin, so the panel shows the error settle, not only reach the threshold
+TRANSIENT_MAX_FRACTION = 0.5  # no transient panel when the automatic window would be longer than this of the horizon
+
+RC = {
+    "font.size": 8,
+    "axes.titlesize": 8,
+    "axes.labelsize": 8,
+    "xtick.labelsize": 7,
+    "ytick.labelsize": 7,
+    "legend.fontsize": 7,
+    "legend.title_fontsize": 7,
+    "legend.frameon": False,
+    "lines.linewidth": LINE_WIDTH,
+    "axes.linewidth": 0.6,
+    "xtick.major.width": 0.6,
+    "ytick.major.width": 0.6,
+    "axes.grid": True,
+    "grid.alpha": 0.3,
+    "grid.linewidth": 0.5,
+    "mathtext.fontset": "cm",  # Computer Modern, as in the paper's text
+    "font.family": "serif",
+    "pdf.fonttype": 42,  # TrueType in PDFs: journals reject Type 3 fonts
+    "svg.fonttype": "none",
+    "savefig.bbox": "tight",  # nothing clipped at the edge, whatever the labels' lengths
+    "savefig.pad_inches": 0.02,
+}
