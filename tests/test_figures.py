@@ -1,0 +1,141 @@
+"""The figures read as a paper's: units from the plant, one axis per unit, the transient window, W*, term names,
+the file format."""
+
+from __future__ import annotations
+
+import matplotlib
+import numpy as np
+import pytest
+
+import aac_torch as aac
+from aac_torch.errors import ConfigError
+from aac_torch.metrics import optimal_critic_weights
+from aac_torch.outputs import figures
+from aac_torch.outputs.settings import OutputSettings
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+QUIET = ("output.tensorboard=false", "output.figures=false", "output.progress=false")
+
+
+def _run(*overrides: str):
+    experiment = aac.build(aac.compose(*overrides, *QUIET))
+    return experiment, aac.run(experiment).simulation.samples
+
+
+@pytest.fixture(scope="module")
+def wmr():
+    return _run("t_final=2")
+
+
+@pytest.fixture(scope="module")
+def linear():
+    return _run("experiment=linear_optimal", "t_final=2")
+
+
+def _figures(experiment, samples, **settings):
+    built = figures.build_figures(samples, experiment.system, experiment.camera, settings=OutputSettings(**settings))
+    for fig in built.values():
+        plt.close(fig)  # closed figures keep their artists to inspect
+    return built
+
+
+def _ylabels(fig) -> list[str]:
+    return [ax.get_ylabel() for ax in fig.get_axes() if ax.get_ylabel()]
+
+
+def _legend_texts(fig) -> list[str]:
+    return [text.get_text() for ax in fig.get_axes() if ax.get_legend() for text in ax.get_legend().get_texts()]
+
+
+def test_wmr_draws_metres_and_radians_on_axes_of_their_own(wmr):
+    drawn = _figures(*wmr)
+    assert _ylabels(drawn["regulation_errors"]) == [r"$\bar{X}$, $\bar{Y}$ (m)", r"$\bar{\psi}$ (rad)"]
+    assert _ylabels(drawn["control"]) == ["$v$ (m/s)", r"$\omega$ (rad/s)"]
+    assert r"\bar{x_" not in " ".join(_ylabels(drawn["regulation_errors"]))  # the bar over the symbol only
+
+
+def test_a_plant_with_its_own_names_and_units_gets_them_on_the_axes(linear):
+    experiment, samples = linear
+    plant = experiment.system.plant
+    keys = ("state_names", "state_units", "input_names", "input_units")
+    saved = {key: getattr(plant, key) for key in keys}
+    # what a user plant declares; None: drawn without a unit
+    plant.state_names, plant.state_units, plant.input_names, plant.input_units = \
+        ("q", "p"), ("m", "N s"), ("F", "tau"), ("N", None)
+    try:
+        drawn = _figures(experiment, samples)
+    finally:
+        for key, value in saved.items():
+            setattr(plant, key, value)
+    assert _ylabels(drawn["regulation_errors"]) == [r"$\bar{q}$ (m)", r"$\bar{p}$ (N s)"]
+    assert _ylabels(drawn["control"]) == ["$F$ (N)", "$tau$"]
+
+
+def test_the_names_without_units_default_to_one_axis(linear):
+    drawn = _figures(*linear)
+    assert _ylabels(drawn["regulation_errors"]) == [r"$\bar{x}_{1}$, $\bar{x}_{2}$"]
+
+
+def test_linear_optimal_draws_the_optimal_weights(linear):
+    experiment, samples = linear
+    w_star = optimal_critic_weights(experiment.system).numpy()
+    fig = _figures(experiment, samples)["critic_weights"]
+    assert "$W^*$ (optimal)" in _legend_texts(fig)
+    levels = {round(float(line.get_ydata()[0]), 12) for ax in fig.get_axes() for line in ax.get_lines()
+              if line.get_linestyle() == "--"}
+    assert {round(float(w), 12) for w in w_star} <= levels
+
+
+def test_weight_legends_name_the_basis_terms(wmr, linear):
+    assert {r"$\bar{X}^{2}$", r"$\bar{X}\bar{\psi}$"} <= set(_legend_texts(_figures(*wmr)["critic_weights"]))
+    assert {r"$\bar{x}_{1}^{2}$", r"$\bar{x}_{1}\bar{x}_{2}$"} <= set(_legend_texts(_figures(*linear)["actor_weights"]))
+
+
+def test_many_weights_name_the_largest_and_grey_the_rest():
+    assert figures.top_terms(np.array([0.1, -5.0, 2.0, np.nan, 3.0]), count=2) == [1, 4]
+    assert figures.top_terms(np.array([0.1, 1.0]), count=1, w_star=np.array([4.0, 0.0])) == [0]
+
+
+def test_the_window_key_sets_the_transient_column(wmr):
+    drawn = _figures(*wmr, figures_window=0.5)
+    axes = drawn["value"].get_axes()
+    assert len(axes) == 2 and axes[1].get_xlim() == (0.0, 0.5) and axes[1].get_title() == "first 0.5 s"
+    assert len(_figures(*wmr, figures_window=5.0)["value"].get_axes()) == 1  # covers the horizon: no column
+
+
+def test_the_automatic_window_is_where_the_error_settles():
+    t = np.linspace(0.0, 20.0, 2001)
+    samples = {"t": t, "xbar": np.exp(-3.0 * t)[None, :, None] * np.ones((2, 1, 3))}
+    # |xbar| / |xbar(0)| = exp(-3t) reaches 5 % at t = ln(20) / 3 = 1.0 s; 1.5 times that, rounded up: 2 s
+    assert figures.transient_window(samples) == 2.0
+    assert figures.transient_window(samples, 3.0) == 3.0
+    slow = {"t": t, "xbar": np.exp(-0.1 * t)[None, :, None] * np.ones((1, 1, 2))}
+    assert figures.transient_window(slow) is None  # never settles within the horizon: the full horizon shows it
+
+
+def test_mathtext_puts_accents_over_the_symbol():
+    assert figures._decorated("bar", "x_1") == r"\bar{x}_{1}"
+    assert figures._decorated("bar", "x_{1,2}") == r"\bar{x}_{1,2}"
+    assert figures._decorated("hat", r"\theta") == r"\hat{\theta}"
+
+
+def test_a_batch_draws_the_estimation_error():
+    experiment, samples = _run("t_final=1", "batch.size=3")
+    fig = _figures(experiment, samples)["parameters"]
+    assert fig.get_suptitle() == "Parameter estimation error"
+    assert r"$\hat{a} - a$" in _legend_texts(fig)
+
+
+def test_figure_format_pdf_writes_pdfs(wmr, tmp_path):
+    experiment, samples = wmr
+    written = figures.write_figures(tmp_path, samples, experiment.system, settings=OutputSettings(figure_format="pdf"))
+    assert written and all(path.suffix == ".pdf" and path.read_bytes().startswith(b"%PDF") for path in written)
+    assert {path.stem for path in written} >= {"regulation_errors", "fig_regulation", "fig_learning"}
+
+
+def test_a_bad_figure_format_names_its_key():
+    with pytest.raises(ConfigError, match="output.figure_format") as raised:
+        aac.build(aac.compose("output.figure_format=gif"))
+    assert "png, pdf, svg" in str(raised.value)
