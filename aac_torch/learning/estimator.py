@@ -78,8 +78,8 @@ class ConcurrentLearningEstimator(nn.Module):
         if self.stencil is not None:  # the stencil's points around a recording must fall between recordings
             span = max(self.stencil.offsets) - min(self.stencil.offsets)
             if self.dt_stack <= span * self.derivative_step:
-                raise ConfigError("derivative_step", f"a step whose {derivative} stencil ({span:g} steps) is shorter "
-                                  f"than dt_stack = {self.dt_stack:g}", derivative_step)
+                raise ConfigError("dt_stack", f"an interval longer than the {derivative} stencil's span, {span:g} x "
+                                  f"derivative_step = {span * self.derivative_step:g} s", dt_stack)
         self.fe_threshold = float(fe_threshold)
         self.projection_band = float(projection_band)
         lower = _per_parameter(theta_min, n_params, "theta_min")
