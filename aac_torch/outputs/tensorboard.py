@@ -1,19 +1,27 @@
 """Live TensorBoard logging of a run: a callback that writes the samples as they arrive (about every 100).
 
 Steps are simulated time in milliseconds. Tags are namespaced (state/, control/, value/, critic/, actor/,
-estimator/, bellman/, cost/); with B > 1 run 0 is logged under the plain tag and the batch median under tag + "/median".
-At the end of a run its overrides and final metrics (metrics/<key>) go to the HParams tab, and its learning-health
-warnings (aac_torch/health.py) to the text "health" and the scalar health/warnings (run 0's count).
+estimator/, bellman/, cost/); a vector's components are named after the plant's states, inputs and parameters
+(``state/x/psi``, ``control/u/omega``, ``estimator/theta_error/a``: :func:`tag_names`), by index where it names none;
+with B > 1 run 0 is logged under the plain tag and the batch median under tag + "/median". At the end of a run every
+setting of its composed config (flattened keys: :func:`config_hparams`), its config group choices and its status go to
+the HParams tab with its final metrics (metrics/<key>), its learning-health warnings (aac_torch/health.py) to the text
+"health" and the scalar health/warnings (run 0's count), and its figures, once written, to the Images tab
+(:meth:`TensorBoardLogger.add_figures`).
 """
 
 from __future__ import annotations
 
+import json
 import math
+import re
 import statistics
+import struct
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import torch
+from omegaconf import DictConfig, OmegaConf
 from tensorboard.compat.proto.summary_pb2 import Summary
 from torch.utils.tensorboard import SummaryWriter
 from torch.utils.tensorboard.summary import hparams
@@ -24,28 +32,64 @@ VECTOR_TAGS = {"x": "state/x", "u": "control/u", "probe": "control/probe", "Wc":
 SCALAR_TAGS = {"value": "value/V", "lambda_min": "estimator/lambda_min", "bellman_error": "bellman/delta",
                "J": "cost/J"}
 STANDARD_KEYS = set(VECTOR_TAGS) | set(SCALAR_TAGS) | {"t", "xbar", "u_hat", "valid"}
+# sample key -> the plant attribute naming its components
+NAMED_BY = {"x": "state_names", "u": "input_names", "probe": "input_names", "theta_hat": "param_names",
+            "theta_true": "param_names", "theta_error": "param_names"}
+LIST_LEAVES = 16   # a list of at most this many numbers becomes one hparam per entry (x0.0, ...), a longer one a text
+TEXT_LENGTH = 200  # characters of a list or a long string kept as an hparam's text
+PNG_COLOURS = {0: 1, 2: 3, 3: 3, 4: 2, 6: 4}  # PNG colour type -> channels, for the image summary's colorspace
 
 
 class TensorBoardLogger:
-    def __init__(self, log_dir: Path, every: int = 1, histogram_every: int = 100):
+    """A run's TensorBoard events in ``log_dir``: call it with each chunk of samples (a simulation callback).
+
+    Parameters
+    ----------
+    log_dir : Path
+        The event folder (``<run folder>/tb``).
+    every : int, optional
+        Log every ``every``-th sample (``output.tb_every``).
+    histogram_every : int, optional
+        Histograms of the weights every ``histogram_every``-th sample (``output.histogram_every``).
+    plant : DriftFreePlant, optional
+        Names the tags' components by its ``state_names``, ``input_names`` and ``param_names``; without it (or where
+        a list is empty or of the wrong length) they go by index.
+    """
+
+    def __init__(self, log_dir: Path, every: int = 1, histogram_every: int = 100, plant: Any = None):
+        self.log_dir = Path(log_dir)
         self.writer = SummaryWriter(log_dir=str(log_dir))
         self.every = max(1, every)
         self.histogram_every = max(1, histogram_every)
         self.count = 0
+        self.step = 0  # of the last event written: the figures go there
+        self.names = {key: tuple(getattr(plant, attribute, None) or ()) for key, attribute in NAMED_BY.items()}
+        self.config: dict[str, Any] = {}
+        self.closed = False
 
-    def add_config(self, yaml_text: str) -> None:
+    def add_config(self, config: str | Mapping | DictConfig) -> None:
+        """The composed config (its YAML text, or the config itself) as the text "config", kept for the HParams."""
+        if isinstance(config, str):
+            yaml_text, container = config, OmegaConf.to_container(OmegaConf.create(config), resolve=False)
+        else:
+            node = config if isinstance(config, DictConfig) else OmegaConf.create(dict(config))
+            yaml_text, container = OmegaConf.to_yaml(node, resolve=True), OmegaConf.to_container(node, resolve=True)
+        self.config = config_hparams(container)
         self.writer.add_text("config", "```yaml\n" + yaml_text + "\n```", 0)
 
-    @staticmethod
-    def _columns(samples: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    def _columns(self, samples: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """tag -> (B, S) values, one column per scalar tag."""
         columns = {"state/xbar_norm": samples["xbar"].norm(dim=-1)}
-        columns.update({tag: samples[key] for key, tag in SCALAR_TAGS.items()})
-        vectors = {key: (tag, samples[key]) for key, tag in VECTOR_TAGS.items()}
+        columns.update({tag: samples[key] for key, tag in SCALAR_TAGS.items() if key in samples})
+        vectors = {key: (tag, samples[key]) for key, tag in VECTOR_TAGS.items() if key in samples}
+        if "theta_hat" in samples and samples.get("theta_true") is not None \
+                and samples["theta_hat"].shape == samples["theta_true"].shape:
+            vectors["theta_error"] = ("estimator/theta_error", samples["theta_hat"] - samples["theta_true"])
         vectors.update({key: (f"plant/{key}", samples[key]) for key in samples if key not in STANDARD_KEYS})
-        for tag, values in vectors.values():
+        for key, (tag, values) in vectors.items():
             values = values.reshape(*values.shape[:2], -1)
-            columns.update({f"{tag}/{i}": values[..., i] for i in range(values.shape[2])})
+            names = tag_names(self.names.get(key, ()), values.shape[2])
+            columns.update({f"{tag}/{name}": values[..., i] for i, name in enumerate(names)})
         return columns
 
     def __call__(self, samples: dict[str, torch.Tensor]) -> None:
@@ -58,7 +102,7 @@ class TensorBoardLogger:
             index, self.count = self.count, self.count + 1
             if index % self.every:
                 continue
-            step = round(t * 1000)
+            step = self.step = round(t * 1000)
             # one event per step carrying every scalar: far cheaper than one add_scalar call per tag
             values = [Summary.Value(tag=tag, simple_value=series[k]) for tag, series in (runs | medians).items()]
             self.writer.file_writer.add_summary(Summary(value=values), step)
@@ -67,13 +111,27 @@ class TensorBoardLogger:
                 self.writer.add_histogram("actor/Wa", samples["Wa"][0, k].detach().cpu(), step)
         self.writer.flush()
 
+    def hparam_values(self, overrides: Mapping[str, Any]) -> dict[str, bool | int | float | str]:
+        """The HParams of the run: every setting of the config given to :meth:`add_config` (flattened keys), the
+        config group choices Hydra made (``basis``, ``plant``, ``experiment``: :func:`group_choices`), and the
+        overrides that neither holds (a library caller's own keys); the config's typed value wins over an
+        override's text. Lists of overrides the config flattens already are left out."""
+        values: dict[str, Any] = {}
+        for key, value in overrides.items():
+            key = str(key).lstrip("+~")
+            if isinstance(value, (list, tuple, dict)) and any(name.startswith(key + ".") for name in self.config):
+                continue  # x0=[1,2,3]: the config has x0.0, x0.1, x0.2
+            values[key] = value if isinstance(value, (bool, int, float, str)) else _text(value)
+        values.update(self.config)
+        values.update(group_choices(self.log_dir.parent))
+        return values
+
     def add_hparams(self, overrides: Mapping[str, Any], metrics: Mapping[str, Any]) -> None:
-        """The run's overrides (and its status) as hyperparameters, and its final numeric metrics as metrics/<key>
-        (the batch median of a per-run list) and summary/<key> (the batch summary: success_rate,
-        final_state_error_median, ...), in this run's own event folder: TensorBoard opened at a sweep's folder
-        then compares its jobs. (SummaryWriter.add_hparams would write them to a sub-run of their own.)"""
-        values = {key: value if isinstance(value, (bool, int, float, str)) else str(value)
-                  for key, value in overrides.items()}
+        """The run's settings (:meth:`hparam_values`) and its status as hyperparameters, and its final numeric
+        metrics as metrics/<key> (the batch median of a per-run list) and summary/<key> (the batch summary:
+        success_rate, final_state_error_median, ...), in this run's own event folder: TensorBoard opened at a folder
+        of runs then compares them. (SummaryWriter.add_hparams would write them to a sub-run of their own.)"""
+        values = self.hparam_values(overrides)
         values["status"] = str(metrics.get("status"))
         scalars = {f"metrics/{key}": value for key, value in
                    ((key, _final_number(value)) for key, value in metrics.items()) if value is not None}
@@ -81,7 +139,7 @@ class TensorBoardLogger:
             for name, number in (value.items() if isinstance(value, dict) else [("", value)]):
                 if _final_number(number) is not None:
                     scalars["summary/" + "_".join(filter(None, (key, name)))] = _final_number(number)
-        step = round(float(metrics.get("t_final") or 0) * 1000)
+        step = self.step = round(float(metrics.get("t_final") or 0) * 1000)
         health = metrics.get("health")
         if health is not None:
             scalars["health/warnings"] = float(len(health[0])) if health else 0.0
@@ -92,9 +150,115 @@ class TensorBoardLogger:
             self.writer.add_scalar(tag, value, step)
         self.writer.flush()
 
+    def add_figures(self, folder: Path, step: int | None = None) -> int:
+        """Every ``*.png`` in ``folder`` (the run's figures/) as the image ``figures/<name>`` at ``step`` (by default
+        the last step logged: t_final in ms), also after :meth:`close` (into a new event file of the same folder).
+        A missing folder logs nothing. Returns the number of images logged."""
+        paths = sorted(Path(folder).glob("*.png")) if Path(folder).is_dir() else []
+        images = [(path.stem, image) for path in paths if (image := _png_image(path.read_bytes())) is not None]
+        if not images:
+            return 0
+        writer = SummaryWriter(log_dir=str(self.log_dir)) if self.closed else self.writer
+        values = [Summary.Value(tag=f"figures/{name}", image=image) for name, image in images]
+        writer.file_writer.add_summary(Summary(value=values), self.step if step is None else step)
+        writer.flush()
+        if writer is not self.writer:
+            writer.close()
+        return len(images)
+
     def close(self) -> None:
         self.writer.flush()
         self.writer.close()
+        self.closed = True
+
+
+def tag_names(names: Sequence[str], count: int) -> list[str]:
+    """Tag-safe names of ``count`` components from a plant's mathtext names: ``\\psi`` -> ``psi``, ``x_1`` stays,
+    ``\\bar{x}_1`` -> ``barx_1``; a name repeated gets its index appended. The indices ``0..count-1`` where
+    ``names`` is not ``count`` long or a name has no letter or digit left."""
+    plain = [re.sub(r"_+", "_", re.sub(r"[^A-Za-z0-9_.\-]", "_", re.sub(r"[\\{}$\s]", "", str(name)))).strip("_")
+             for name in names]
+    if len(plain) != count or not all(plain):
+        return [str(i) for i in range(count)]
+    return [f"{name}_{i}" if plain.count(name) > 1 else name for i, name in enumerate(plain)]
+
+
+def config_hparams(config: Any, prefix: str = "") -> dict[str, bool | int | float | str]:
+    """Every setting of a config container as key -> value, keys flattened with dots (``critic.gamma_c``,
+    ``plant._target_``): numbers, bools and strings as they are, a list of at most LIST_LEAVES numbers as one key per
+    entry (``x0.0``, ``theta_range.1.0``), any other list as its compact JSON text; nulls are left out (no column
+    value rather than a text among numbers)."""
+    if isinstance(config, Mapping):
+        flat: dict[str, Any] = {}
+        for key, value in config.items():
+            flat.update(config_hparams(value, f"{prefix}.{key}" if prefix else str(key)))
+        return flat
+    if isinstance(config, (list, tuple)):
+        leaves = _leaves(config)
+        if leaves is not None and len(leaves) <= LIST_LEAVES:
+            return {f"{prefix}.{index}": value for index, value in leaves}
+        return {prefix: _text(config)}
+    if config is None:
+        return {}
+    if isinstance(config, (bool, int, float)):
+        return {prefix: config}
+    return {prefix: str(config)[:TEXT_LENGTH]}
+
+
+def _leaves(items: Sequence, prefix: str = "") -> list[tuple[str, float]] | None:
+    """(index path, number) of every entry of a (nested) list of numbers; None where one is not a number."""
+    leaves: list[tuple[str, float]] = []
+    for i, item in enumerate(items):
+        index = f"{prefix}.{i}" if prefix else str(i)
+        if isinstance(item, (list, tuple)):
+            inner = _leaves(item, index)
+            if inner is None:
+                return None
+            leaves += inner
+        elif isinstance(item, (int, float)) and not isinstance(item, bool):
+            leaves.append((index, item))
+        else:
+            return None
+    return leaves
+
+
+def _text(value: Any) -> str:
+    try:
+        text = json.dumps(value, separators=(", ", ": "), default=str)
+    except (TypeError, ValueError):
+        text = str(value)
+    return text if len(text) <= TEXT_LENGTH else text[:TEXT_LENGTH - 3] + "..."
+
+
+def group_choices(run_folder: Path) -> dict[str, str]:
+    """The config group options picked for the run (``basis``: ``rbf``, ``experiment``: ``wmr_paper``; Hydra's own
+    groups and unset ones left out): Hydra's, while a job of ``aac-run`` runs, else those recorded in the run
+    folder's ``.hydra/hydra.yaml`` (a resumed run), else none (a library run)."""
+    choices: Any = None
+    try:
+        from hydra.core.hydra_config import HydraConfig  # noqa: PLC0415 - Hydra only where aac-run uses it
+
+        if HydraConfig.initialized():
+            choices = OmegaConf.to_container(HydraConfig.get().runtime.choices)
+    except (ImportError, ValueError):
+        choices = None
+    recorded = run_folder / ".hydra" / "hydra.yaml"
+    if choices is None and recorded.is_file():
+        try:
+            choices = OmegaConf.to_container(OmegaConf.load(recorded).hydra.runtime.choices)
+        except Exception:  # noqa: BLE001 - a damaged record: the HParams go without the choices
+            choices = None
+    return {str(key): str(value) for key, value in (choices or {}).items()
+            if value is not None and not str(key).startswith(("hydra/", "schema/"))}
+
+
+def _png_image(data: bytes) -> Summary.Image | None:
+    """The PNG as an image summary, its width, height and channels from its IHDR chunk; None if it is not a PNG."""
+    if len(data) < 26 or data[:8] != b"\x89PNG\r\n\x1a\n" or data[12:16] != b"IHDR":
+        return None
+    width, height = struct.unpack(">II", data[16:24])
+    return Summary.Image(height=height, width=width, colorspace=PNG_COLOURS.get(data[25], 4),
+                         encoded_image_string=data)
 
 
 def health_text(health: list[list[str]], notes: list[str]) -> str:
