@@ -1,10 +1,17 @@
-"""``aac-summarize <sweep dir>`` (``python -m aac_torch.summarize``): every job of a sweep in one table and one figure.
+"""``aac-summarize FOLDER [FOLDER ...]`` (``python -m aac_torch.summarize``): the jobs of sweeps, run folders and
+folders of runs in one table, aggregated over seeds, and figures.
 
-The table (summary.csv, summary.md, also printed) has a row per job folder: its overrides, status, final_state_error,
-theta_error, cost and wall time (per-run figures as the median over the batch; error_ratio too when a job is IBVS;
-success_rate, from metrics.json's summary, when a job is a batch), and the message of a job that failed. A job without
-a readable metrics.json is a row all the same. The figure (xbar_norms.png) overlays the norm of xbar over time of run
-0 of every job, coloured by one swept key, up to where run 0 froze if it diverged.
+The job table (summary.csv, summary.md, printed without ``--group-by``) has a row per job folder: its overrides,
+status, final_state_error, theta_error, cost and wall time (per-run figures as the median over the batch; error_ratio
+too when a job is IBVS; success_rate, from metrics.json's summary, when a job is a batch), and the message of a job
+that failed. A job without a readable metrics.json is a row all the same. The figure (xbar_norms.png) overlays the
+norm of xbar over time of run 0 of every job, coloured by one swept key, up to where run 0 froze if it diverged.
+
+The aggregate table (aggregate.csv or ``--csv PATH``, aggregate.md beside it, always printed) has a row per value of
+the ``--group-by`` keys (by default the swept keys but the seeds) and, per metric, the number of runs, their mean,
+standard deviation, median and the 95 % t-interval of the mean, over every run that ended ok of every job in the group
+(a batch of B runs gives B values). Its figure (``<metric>_by_<key>.png`` beside the CSV, ``--plot METRIC:KEY``) draws
+the mean of one metric against one key with that interval as error bars.
 """
 
 from __future__ import annotations
@@ -35,10 +42,21 @@ METRICS = ["final_state_error", "theta_error", "cost", "wall_time_s"]
 IBVS_METRICS = ["error_ratio"]
 LEGEND_ENTRIES = 10  # more swept values than this get a colour bar
 FILES = {"csv": "summary.csv", "markdown": "summary.md", "figure": "xbar_norms.png"}
+AGGREGATE = "aggregate.csv"                    # in the first folder, unless --csv says where
+SEED_KEYS = ("seed", "batch.seed")             # what the default grouping aggregates over
+STATISTICS = ("n", "mean", "std", "median", "ci_low", "ci_high")
+# Student's t quantile at 0.975 for 1..30 degrees of freedom (scipy.stats.t.ppf); beyond, the Cornish-Fisher series
+T_975 = (12.706205, 4.302653, 3.182446, 2.776445, 2.570582, 2.446912, 2.364624, 2.306004, 2.262157, 2.228139,
+         2.200985, 2.178813, 2.160369, 2.144787, 2.131450, 2.119905, 2.109816, 2.100922, 2.093024, 2.085963,
+         2.079614, 2.073873, 2.068658, 2.063899, 2.059539, 2.055529, 2.051831, 2.048407, 2.045230, 2.042272)
 
 
 class NotASweep(ValueError):
-    """The folder given is not a sweep's folder."""
+    """The folder given holds no job: not a sweep, a run or a folder of runs."""
+
+
+class UnknownName(ValueError):
+    """A metric or a key given on the command line that no job has."""
 
 
 @dataclass
@@ -49,6 +67,7 @@ class Job:
     metrics: dict[str, Any] = field(default_factory=dict)
     status: str = "missing"
     message: str = ""
+    records: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)  # .hydra/*.yaml, once read
 
     @property
     def values(self) -> dict[str, str]:
@@ -59,6 +78,60 @@ class Job:
     @property
     def is_ibvs(self) -> bool:
         return "final_pixel_error" in self.metrics   # only image-based runs have a camera
+
+    def _recorded(self, name: str) -> Any:
+        """The job's .hydra/<name>, loaded once; None where it is missing or unreadable."""
+        if name not in self.records:
+            try:
+                self.records[name] = OmegaConf.load(self.folder / ".hydra" / name)
+            except Exception:  # noqa: BLE001 - missing or damaged: the key is looked up elsewhere
+                self.records[name] = None
+        return self.records[name]
+
+    def value(self, key: str) -> str | None:
+        """The job's value of ``key`` as text: its override, else the config group option Hydra picked
+        (``basis``: ``rbf``), else the setting in its composed config (``critic.gamma_c``); None where it has none.
+        Numbers read the same however they were written (``5`` and ``5.0`` are ``5``)."""
+        if key in self.values:
+            return _same_number(self.values[key])
+        hydra = self._recorded("hydra.yaml")
+        choice = OmegaConf.select(hydra, f"hydra.runtime.choices.{key}", default=None) if hydra is not None else None
+        if choice is not None:
+            return str(choice)
+        config = self._recorded("config.yaml")
+        setting = OmegaConf.select(config, key, default=None, throw_on_resolution_failure=False) \
+            if config is not None else None
+        if setting is None or OmegaConf.is_config(setting):
+            return None
+        return _same_number(str(setting))
+
+    def run_values(self, metric: str) -> list[float]:
+        """The finite values of ``metric`` of the job's runs that ended ok (one for a per-job number such as
+        wall_time_s or success_rate, kept when some run ended ok)."""
+        value = (self.metrics.get("summary") or {}).get(metric) if metric == "success_rate" \
+            else self.metrics.get(metric)
+        status = self.metrics.get("run_status")
+        values = value if isinstance(value, list) else [value]
+        if isinstance(status, list) and len(status) == len(values) and isinstance(value, list):
+            values = [item for item, run in zip(values, status) if run == "ok"]
+        elif self.status != "ok" and not (isinstance(status, list) and "ok" in status):
+            values = []
+        return [float(item) for item in values if _is_number(item) and math.isfinite(item)]
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _same_number(text: str) -> str:
+    """``text``, with a number written once way: 5, 5.0 and 5e0 are ``5``, 0.10 is ``0.1``."""
+    try:
+        number = float(text)
+    except (TypeError, ValueError):
+        return text
+    if not math.isfinite(number) or text.strip().lower() in ("nan", "inf", "-inf", "+inf", "infinity"):
+        return text
+    return str(int(number)) if number.is_integer() and abs(number) < 1e16 else repr(number)
 
 
 def _natural(text: str) -> list:
@@ -108,16 +181,37 @@ def _job_folders(sweep: Path) -> list[Path]:
 
 
 def find_jobs(sweep: Path) -> list[Job]:
-    """Every job of a sweep, in job order. Raises NotASweep for a folder that is not one: a sweep holds Hydra's
-    multirun.yaml (the basic sweeper's) or job folders (every sweeper's)."""
+    """Every job of a folder, in job order: a sweep's (it holds Hydra's multirun.yaml or job folders), a single
+    run's (it holds .hydra/overrides.yaml: one job, named after the folder), or any folder with run folders under
+    it (``runs/`` or ``runs/<date>``: aac-run's single runs; sweeps inside it are not entered). Raises NotASweep for
+    a folder that is none of these."""
     if not sweep.is_dir():
         raise NotASweep(f"{sweep}: no such folder")
-    if (sweep / ".hydra").is_dir():
-        raise NotASweep(f"{sweep}: one run's folder (it holds .hydra/), not a sweep: give the folder above it")
-    if not (sweep / "multirun.yaml").exists() and not any(_is_job(child) for child in sweep.iterdir()):
-        raise NotASweep(f"{sweep}: not a sweep folder (expected Hydra's multirun.yaml or job folders with "
-                        ".hydra/overrides.yaml in it)")
-    return [_read_job(folder, sweep) for folder in _job_folders(sweep)]
+    if _is_job(sweep):
+        return [_read_job(sweep, sweep.parent)]
+    folders = _job_folders(sweep)
+    if not (sweep / "multirun.yaml").exists() and not folders:
+        raise NotASweep(f"{sweep}: not a sweep folder (expected Hydra's multirun.yaml, job folders with "
+                        ".hydra/overrides.yaml, or run folders under it)")
+    return [_read_job(folder, sweep) for folder in folders]
+
+
+def collect(folders: Sequence[Path]) -> list[Job]:
+    """The jobs of every folder (:func:`find_jobs`), in the order given; with more than one folder each job's name
+    starts with its folder's (``A/0_seed=0``; the folder's path where two share a name). A folder given twice
+    counts once."""
+    folders = list(dict.fromkeys(Path(folder) for folder in folders))
+    found = [(folder, find_jobs(folder)) for folder in folders]
+    if len(found) == 1:
+        return found[0][1]
+    names = [folder.name or str(folder) for folder in folders]
+    labels = [name if names.count(name) == 1 else str(folder) for name, folder in zip(names, folders)]
+    jobs = []
+    for label, (folder, folder_jobs) in zip(labels, found):
+        for job in folder_jobs:
+            job.name = job.name if _is_job(folder) else f"{label}/{job.name}"
+            jobs.append(job)
+    return jobs
 
 
 def swept_keys(jobs: Sequence[Job]) -> list[str]:
@@ -169,31 +263,33 @@ def to_csv(columns: Sequence[str], rows: Sequence[dict]) -> str:
     return buffer.getvalue()
 
 
-def to_markdown(sweep: Path, jobs: Sequence[Job], columns: Sequence[str], rows: Sequence[dict]) -> str:
+def to_markdown(sweep: Path | str, jobs: Sequence[Job], columns: Sequence[str], rows: Sequence[dict]) -> str:
     """The table without the overrides column: the swept keys have columns, the overrides common to every job are
     listed above it."""
     keys = set(swept_keys(jobs))
     common = [override for override in (jobs[0].overrides if jobs else []) if override.split("=", 1)[0].lstrip("+~")
               not in keys]
     shown = [column for column in columns if column != "overrides"]
-
-    def cell(value: Any, swept: bool) -> str:
-        if value is None:
-            return ""
-        text = f"{value:.4g}" if isinstance(value, float) else str(value)
-        if swept and len(text) > 8:  # a sampler's full-precision gain: four digits read better (the CSV keeps all)
-            try:
-                text = f"{float(text):.4g}"
-            except ValueError:
-                pass
-        return text.replace("|", "\\|").replace("\n", " ")
-
     counts = ", ".join(f"{count} {status}" for status, count in Counter(job.status for job in jobs).items())
     lines = [f"# Sweep {sweep}", "", f"{len(jobs)} jobs" + (f": {counts}" if jobs else ""),
              f"common overrides: {' '.join(common) if common else '(none)'}", "",
              "| " + " | ".join(shown) + " |", "|" + "|".join("---" for _ in shown) + "|"]
-    lines += ["| " + " | ".join(cell(row.get(column), column in keys) for column in shown) + " |" for row in rows]
+    lines += ["| " + " | ".join(_cell(row.get(column), column in keys) for column in shown) + " |" for row in rows]
     return "\n".join(lines) + "\n"
+
+
+def _cell(value: Any, swept: bool = False) -> str:
+    """A Markdown table cell: floats to 4 digits, a swept value of more than 8 characters too (a sampler's
+    full-precision gain: the CSV keeps all)."""
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return ""
+    text = f"{value:.4g}" if isinstance(value, float) else str(value)
+    if swept and len(text) > 8:
+        try:
+            text = f"{float(text):.4g}"
+        except ValueError:
+            pass
+    return text.replace("|", "\\|").replace("\n", " ")
 
 
 def _colours(values: Sequence[str]) -> tuple[dict[str, Any], Any]:
@@ -259,32 +355,257 @@ def plot_xbar_norms(jobs: Sequence[Job], path: Path) -> int:
     return len(lines)
 
 
-def summarize(sweep: Path) -> dict[str, Any]:
-    """Write the table and the figure into the sweep's folder; returns the jobs, the Markdown text and the paths."""
-    jobs = find_jobs(sweep)
+def t_quantile(df: int) -> float:
+    """Student's t quantile at 0.975 with ``df`` degrees of freedom: tabulated up to 30, then the Cornish-Fisher
+    series in 1/df (within 1e-6 of scipy.stats.t.ppf there)."""
+    if df < 1:
+        return math.nan
+    if df <= len(T_975):
+        return T_975[df - 1]
+    z = 1.959963984540054
+    return (z + (z ** 3 + z) / (4 * df) + (5 * z ** 5 + 16 * z ** 3 + 3 * z) / (96 * df ** 2)
+            + (3 * z ** 7 + 19 * z ** 5 + 17 * z ** 3 - 15 * z) / (384 * df ** 3))
+
+
+def describe(values: Sequence[float]) -> dict[str, float]:
+    """n, mean, sample standard deviation, median and the 95 % t-interval of the mean (mean +- t * std / sqrt(n),
+    which assumes roughly normal values or enough of them); NaN where n is too small (std and interval need 2)."""
+    n = len(values)
+    mean = statistics.fmean(values) if n else math.nan
+    std = statistics.stdev(values) if n > 1 else math.nan
+    half = t_quantile(n - 1) * std / math.sqrt(n) if n > 1 else math.nan
+    return {"n": n, "mean": mean, "std": std, "median": statistics.median(values) if n else math.nan,
+            "ci_low": mean - half, "ci_high": mean + half}
+
+
+def known_metrics(jobs: Sequence[Job]) -> list[str]:
+    """The metrics :func:`aggregate` can take: the default ones, success_rate, and every number or list of numbers
+    in some job's metrics.json."""
+    found = METRICS + IBVS_METRICS + ["success_rate"]
+    for job in jobs:
+        for key, value in job.metrics.items():
+            values = value if isinstance(value, list) else [value]
+            if key not in found and values and all(_is_number(item) or item is None for item in values) \
+                    and any(_is_number(item) for item in values):
+                found.append(key)
+    return found
+
+
+def check_names(jobs: Sequence[Job], metrics: Sequence[str], keys: Sequence[str]) -> None:
+    """Raise UnknownName for a metric no job can have or a key (override, group or config setting) no job has."""
+    known = known_metrics(jobs)
+    for metric in metrics:
+        if metric not in known:
+            raise UnknownName(f"--metrics: unknown metric {metric!r} (known: {', '.join(known)})")
+    readable = [job for job in jobs if job.overrides or job.metrics]
+    for key in keys:
+        if readable and all(job.value(key) is None for job in readable):
+            raise UnknownName(f"--group-by: unknown key {key!r}: no job has it as an override, a config group or "
+                              "a setting (e.g. basis, seed, critic.gamma_c)")
+
+
+def default_group_by(jobs: Sequence[Job]) -> list[str]:
+    """The swept keys but the seeds: what varies between jobs on purpose, aggregating over the rest."""
+    return [key for key in swept_keys(jobs) if key not in SEED_KEYS]
+
+
+def _order(text: str | None) -> tuple:
+    """Sort key of a group value: numbers by value, before names in natural order; missing last."""
+    if text is None:
+        return (2, [])
+    try:
+        return (0, float(text))
+    except ValueError:
+        return (1, _natural(text))
+
+
+def groups(jobs: Sequence[Job], keys: Sequence[str]) -> dict[tuple, list[Job]]:
+    """(value of each key) -> its jobs, ordered by the values (numbers by value)."""
+    found: dict[tuple, list[Job]] = {}
+    for job in jobs:
+        found.setdefault(tuple(job.value(key) for key in keys), []).append(job)
+    return dict(sorted(found.items(), key=lambda item: [_order(value) for value in item[0]]))
+
+
+def aggregate(jobs: Sequence[Job], keys: Sequence[str], metrics: Sequence[str]) -> tuple[list[str], list[dict]]:
+    """(columns, rows): a row per value of ``keys`` with its job count, the count of its jobs that did not end ok,
+    and per metric ``<metric>_<statistic>`` for each of :data:`STATISTICS` (:func:`describe`) over the runs that
+    ended ok of its jobs."""
+    columns = [*keys, "jobs", "not_ok", *(f"{metric}_{name}" for metric in metrics for name in STATISTICS)]
+    rows = []
+    for values, members in groups(jobs, keys).items():
+        row: dict[str, Any] = dict(zip(keys, values))
+        row.update(jobs=len(members), not_ok=sum(job.status != "ok" for job in members))
+        for metric in metrics:
+            stats = describe([value for job in members for value in job.run_values(metric)])
+            row.update({f"{metric}_{name}": value for name, value in stats.items()})
+        rows.append(row)
+    return columns, rows
+
+
+def aggregate_markdown(title: str, keys: Sequence[str], metrics: Sequence[str], rows: Sequence[dict]) -> str:
+    """The aggregate table in Markdown: the group's jobs, those not ok and its runs (the most values of a metric),
+    then per metric its mean, std, median and 95 % interval as [low, high] (the mean says ``(n=k)`` where that
+    metric has fewer values than the group has runs)."""
+    header = [*keys, "jobs", "not ok", "runs"]
+    for metric in metrics:
+        header += [f"{metric} mean", "std", "median", "95 % CI"]
+    lines = [f"# {title}", "",
+             f"grouped by {', '.join(keys) if keys else '(nothing: every job in one group)'}; over the runs that "
+             "ended ok: mean, sample std, median and the 95 % t-interval of the mean", "",
+             "| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    for row in rows:
+        runs = max((row[f"{metric}_n"] for metric in metrics), default=0)
+        cells = [_cell(row.get(key), True) if row.get(key) is not None else "(none)" for key in keys]
+        cells += [str(row["jobs"]), str(row["not_ok"]), str(runs)]
+        for metric in metrics:
+            n, low, high = row[f"{metric}_n"], row[f"{metric}_ci_low"], row[f"{metric}_ci_high"]
+            mean = _cell(row[f"{metric}_mean"]) + (f" (n={n})" if n != runs else "")
+            interval = f"[{low:.4g}, {high:.4g}]" if math.isfinite(low) else ""
+            cells += [mean, _cell(row[f"{metric}_std"]), _cell(row[f"{metric}_median"]), interval]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_metric(jobs: Sequence[Job], metric: str, key: str, others: Sequence[str], path: Path) -> int:
+    """The mean of ``metric`` against the value of ``key``, with the 95 % t-interval of the mean as error bars,
+    one line per value of the ``others`` keys; a numeric key on a numeric axis (log when it spans two decades of
+    positive values), names as categories. Returns the points drawn."""
+    others = [other for other in others if other != key]
+    by_value = groups(jobs, [key, *others])
+    xs = list(dict.fromkeys(values[0] for values in by_value))
+    try:
+        position = {x: float(x) for x in xs}
+        numeric = True
+    except (TypeError, ValueError):
+        position, numeric = {x: float(i) for i, x in enumerate(xs)}, False
+    figure, axes = plt.subplots(figsize=(6.4, 4.2))
+    series: dict[tuple, list] = {}
+    for values, members in by_value.items():
+        stats = describe([value for job in members for value in job.run_values(metric)])
+        if stats["n"]:
+            series.setdefault(values[1:], []).append((position[values[0]], stats))
+    shift = 0.0 if numeric or len(series) < 2 else 0.08  # categories: the lines side by side, not on each other
+    points = 0
+    for i, (label, items) in enumerate(series.items()):
+        x = np.array([item[0] for item in items]) + shift * (i - (len(series) - 1) / 2)
+        mean = np.array([item[1]["mean"] for item in items])
+        low = np.array([item[1]["ci_low"] for item in items])
+        high = np.array([item[1]["ci_high"] for item in items])
+        error = np.nan_to_num(np.vstack([mean - low, high - mean]))  # n = 1: no bar
+        name = ", ".join(f"{other}={value}" for other, value in zip(others, label)) or None
+        # categories have no order to draw a line along
+        axes.errorbar(x, mean, yerr=error, marker="o", capsize=3, lw=1.2, ls="-" if numeric else "none", label=name)
+        points += len(items)
+    if numeric:
+        positive = [value for value in position.values() if value > 0]
+        if len(positive) == len(position) and positive and max(positive) / min(positive) >= 100:
+            axes.set_xscale("log")
+    else:
+        axes.set_xticks(list(position.values()), [str(x) for x in xs])
+        axes.set_xlim(-0.5, len(xs) - 0.5)
+    runs = "seeds and runs" if any(key in SEED_KEYS for key in swept_keys(jobs)) else "runs"
+    axes.set(xlabel=key, ylabel=metric, title=f"{metric}: mean and 95 % t-interval over {runs}")
+    axes.grid(True, alpha=0.3)
+    if any(label for label in series):
+        axes.legend(fontsize="small")
+    figure.tight_layout()
+    figure.savefig(path, dpi=150)
+    plt.close(figure)
+    return points
+
+
+def _plot_path(csv_path: Path, metric: str, key: str) -> Path:
+    return csv_path.with_name(re.sub(r"[^A-Za-z0-9_.=-]", "_", f"{metric}_by_{key}") + ".png")
+
+
+def summarize(folders: Path | Sequence[Path], group_by: Sequence[str] | None = None,
+              metrics: Sequence[str] | None = None, csv_path: Path | None = None,
+              plot: tuple[str, str] | None = None) -> dict[str, Any]:
+    """Write the job table and its figure into the first folder, and the aggregate table (``csv_path``, by default
+    aggregate.csv in the first folder; aggregate.md beside it) and the figure of ``plot`` = (metric, key) beside
+    it (by default the first metric against the first grouping key, none without one); returns the jobs, the
+    tables' Markdown and the paths written.
+
+    Raises
+    ------
+    NotASweep
+        Where a folder holds no job.
+    UnknownName
+        Where a metric or a key (of ``group_by`` or ``plot``) is one no job has.
+    """
+    folders = [Path(folders)] if isinstance(folders, (str, Path)) else [Path(folder) for folder in folders]
+    jobs = collect(folders)
+    keys = list(default_group_by(jobs) if group_by is None else group_by)
+    chosen = list(metrics or METRICS + (IBVS_METRICS if any(job.is_ibvs for job in jobs) else []))
+    plot = plot or ((chosen[0], keys[0]) if keys else None)
+    check_names(jobs, [*chosen, *([plot[0]] if plot else [])], [*keys, *([plot[1]] if plot else [])])
+    title = ", ".join(str(folder) for folder in folders)
     columns, rows = table(jobs)
-    markdown = to_markdown(sweep, jobs, columns, rows)
-    paths = {name: sweep / file for name, file in FILES.items()}
+    markdown = to_markdown(title, jobs, columns, rows)
+    first = folders[0]
+    paths = {name: first / file for name, file in FILES.items()}
     paths["csv"].write_text(to_csv(columns, rows))
     paths["markdown"].write_text(markdown)
     plot_xbar_norms(jobs, paths["figure"])
-    return {"jobs": jobs, "columns": columns, "rows": rows, "markdown": markdown, "paths": paths}
+    aggregate_columns, aggregate_rows = aggregate(jobs, keys, chosen)
+    aggregated = aggregate_markdown(f"Aggregate of {title}", keys, chosen, aggregate_rows)
+    paths["aggregate"] = Path(csv_path) if csv_path is not None else first / AGGREGATE
+    paths["aggregate"].parent.mkdir(parents=True, exist_ok=True)
+    paths["aggregate"].write_text(to_csv(aggregate_columns, aggregate_rows))
+    paths["aggregate_markdown"] = paths["aggregate"].with_suffix(".md")
+    paths["aggregate_markdown"].write_text(aggregated)
+    if plot is not None:
+        paths["plot"] = _plot_path(paths["aggregate"], *plot)
+        plot_metric(jobs, plot[0], plot[1], keys, paths["plot"])
+    return {"jobs": jobs, "columns": columns, "rows": rows, "markdown": markdown, "aggregate_columns":
+            aggregate_columns, "aggregate_rows": aggregate_rows, "aggregate_markdown": aggregated, "paths": paths}
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors on one line (no usage text), exit code 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        print(f"{self.prog}: {message} (see {self.prog} --help)", file=sys.stderr)
+        sys.exit(2)
+
+
+def _names(text: str) -> list[str]:
+    return [name.strip() for name in text.split(",") if name.strip()]
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="aac-summarize", description="One table and one figure of every job of a "
-                                     "sweep (aac-run -m ...), written into the sweep's folder.")
-    parser.add_argument("sweep", type=Path, help="a sweep's folder, e.g. runs/multirun/2026-01-01_12-00-00")
+    parser = _Parser(prog="aac-summarize", description="Tables and figures of the jobs of sweeps (aac-run -m ...), "
+                     "run folders and folders of runs: one row per job, and their metrics aggregated over seeds.")
+    parser.add_argument("folders", type=Path, nargs="+", metavar="FOLDER",
+                        help="a sweep's folder (runs/multirun/<date_time>), a run's, or a folder of runs (runs/)")
+    parser.add_argument("--group-by", type=_names, metavar="KEYS", help="comma-separated override, config group "
+                        "or config keys to group by (default: the swept keys but seed and batch.seed); the rest "
+                        "are aggregated over")
+    parser.add_argument("--metrics", type=_names, metavar="METRICS", help="comma-separated metrics of metrics.json "
+                        f"(default: {','.join(METRICS)}, and error_ratio for IBVS)")
+    parser.add_argument("--csv", type=Path, metavar="PATH", help=f"the aggregate CSV (default: {AGGREGATE} in the "
+                        "first folder); aggregate.md and the figure go beside it")
+    parser.add_argument("--plot", metavar="METRIC:KEY", help="the figure: the mean of METRIC against KEY with 95 %% "
+                        "intervals (default: the first metric against the first grouping key)")
     args = parser.parse_args(argv)
+    plot = None
+    if args.plot is not None:
+        metric, _, key = args.plot.partition(":")
+        if not metric or not key:
+            parser.error(f"--plot: expected METRIC:KEY, e.g. cost:critic.gamma_c, got {args.plot!r}")
+        plot = (metric, key)
     try:
-        result = summarize(args.sweep)
-    except NotASweep as error:
+        result = summarize(args.folders, args.group_by, args.metrics, args.csv, plot)
+    except (NotASweep, UnknownName) as error:
         print(f"aac-summarize: {error}", file=sys.stderr)
         return 2
     except OSError as error:  # e.g. a sweep folder we may read but not write
-        print(f"aac-summarize: {error.filename or args.sweep}: {error.strerror or error}", file=sys.stderr)
+        print(f"aac-summarize: {error.filename or args.folders[0]}: {error.strerror or error}", file=sys.stderr)
         return 1
-    print(result["markdown"])
+    if args.group_by is None:
+        print(result["markdown"])
+    print(result["aggregate_markdown"])
     print("wrote " + ", ".join(str(path) for path in result["paths"].values()))
     return 0
 
