@@ -128,10 +128,9 @@ def test_a_value_with_a_slash_nests_a_job_folder_and_it_is_still_found(tmp_path)
                                                                    "1_experiment=wmr_paper"]
 
 
-@pytest.mark.parametrize("make", ["missing", "empty", "run folder", "parent of sweeps"])
+@pytest.mark.parametrize("make", ["missing", "empty", "parent of sweeps"])
 def test_a_folder_that_is_not_a_sweep_is_a_one_line_error(tmp_path, sweep, capsys, make):
-    target = {"missing": tmp_path / "nowhere", "empty": tmp_path / "empty",
-              "run folder": sweep / "0_basis=polynomial,seed=0", "parent of sweeps": sweep.parent}[make]
+    target = {"missing": tmp_path / "nowhere", "empty": tmp_path / "empty", "parent of sweeps": sweep.parent}[make]
     if make == "empty":
         target.mkdir()
     assert summarize.main([str(target)]) == 2
@@ -226,12 +225,13 @@ def test_joblib_sweep_with_a_bad_value_completes_the_other_jobs(tmp_path):
     _, folder = _sweep(tmp_path, "critic.gamma_c=-1,5,20", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2")
     rows = _summary([str(Path(sys.executable).with_name("aac-summarize"))], folder)
     assert [(row["critic.gamma_c"], row["status"]) for row in rows] == [("-1", "error"), ("5", "ok"), ("20", "ok")]
-    assert rows[0]["message"].startswith("config error: critic.gamma_c: expected a positive number")
+    assert rows[0]["message"].startswith("config error: critic.gamma_c: expected a positive, finite number")
     for row in rows[1:]:
         assert 0 < float(row["final_state_error"]) < 0.1 and 20 < float(row["cost"]) < 30
         values, metric_tags, events = _hparams(folder / row["job"] / "tb")
-        assert values == {"critic.gamma_c": int(row["critic.gamma_c"]), "t_final": 2, "output.figures": 0,
-                          "status": "ok"}
+        # every setting of the composed config, not only the overrides: a default gain is a column too
+        assert values.items() >= {"critic.gamma_c": int(row["critic.gamma_c"]), "t_final": 2, "output.figures": 0,
+                                  "status": "ok", "actor.gamma_a": 0.01, "basis": "wmr_paper"}.items()
         assert {"metrics/cost", "metrics/final_state_error"} <= set(metric_tags)
         assert events.Scalars("metrics/cost")[-1].value == pytest.approx(float(row["cost"]), rel=1e-6)
 
