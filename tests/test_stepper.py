@@ -155,12 +155,13 @@ def test_a_step_below_the_times_resolution_or_nan_is_a_stall_and_not_an_endless_
     assert sorted(stall.value.runs) == [0, 1]
     assert stepper.accepted.max() < 10 and stepper.rejected.max() < 2000
 
-    def fast(t, y, runs):  # a step near 1e-17 s on a 0.1 s span: below its resolution (eps * 0.1 = 2.2e-17)
-        return torch.full_like(y, 1e10) * torch.cos(1e15 * t)[:, None]
+    def stiff(t, y, runs):  # stable only for steps below about 3e-30 s: far below a 0.1 s span's 2.2e-17 s
+        return -1e30 * y
 
-    stepper = AdaptiveStepper(fast, 0.0, torch.zeros(1, 2, dtype=torch.float64), [2])
-    with pytest.raises(SolverStalled):
+    stepper = AdaptiveStepper(stiff, 0.0, torch.ones(1, 2, dtype=torch.float64), [2])
+    with pytest.raises(SolverStalled, match="underflow in dt"):
         stepper.advance([0.1])
+    assert stepper.accepted.max() < 10 and stepper.rejected.max() < 1000
 
 
 def test_a_restart_goes_on_from_the_given_state_with_the_step_it_had():
