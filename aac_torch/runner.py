@@ -135,7 +135,7 @@ def _run(experiment: Experiment, output_dir: Path | None, progress: Any, hparams
             from aac_torch.outputs.tensorboard import TensorBoardLogger  # noqa: PLC0415 - TensorBoard imports slowly
 
             tensorboard = TensorBoardLogger(output_dir / "tb", every=settings.tb_every,
-                                            histogram_every=settings.histogram_every)
+                                            histogram_every=settings.histogram_every, plant=experiment.system.plant)
             if experiment.config is not None:
                 tensorboard.add_config(OmegaConf.to_yaml(experiment.config, resolve=True))
             callbacks.append(tensorboard)
@@ -169,6 +169,8 @@ def _run(experiment: Experiment, output_dir: Path | None, progress: Any, hparams
                 tensorboard.close()
         if output_dir is not None:
             _write_outputs(experiment, result, output_dir)
+            if tensorboard is not None:  # the figures as images, in an event file of their own
+                tensorboard.add_figures(output_dir / "figures")
     except KeyboardInterrupt:  # once metrics.json exists: what was written stays, and metrics.json says so
         if output_dir is None or metrics is None:
             raise
@@ -198,7 +200,8 @@ def _write_outputs(experiment: Experiment, result: SimulationResult, output_dir:
         if experiment.output.figures:
             from aac_torch.outputs.figures import write_figures  # noqa: PLC0415 - matplotlib imports slowly
 
-            write_figures(output_dir / "figures", result.samples, experiment.system, experiment.camera)
+            write_figures(output_dir / "figures", result.samples, experiment.system, experiment.camera,
+                          settings=experiment.output)
 
 
 def load_run(path: str | Path) -> Result:

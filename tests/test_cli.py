@@ -30,9 +30,9 @@ def test_short_run_writes_every_output(aac_run):
     events = EventAccumulator(str(folder / "tb"), size_guidance={"scalars": 0, "histograms": 0}).Reload()
     tags = set(events.Tags()["scalars"])
     expected = {"state/xbar_norm", "value/V", "estimator/lambda_min", "bellman/delta", "cost/J",
-                *[f"state/x/{i}" for i in range(3)], *[f"control/u/{i}" for i in range(2)],
+                *[f"state/x/{name}" for name in ("X", "Y", "psi")], *[f"control/u/{name}" for name in ("v", "omega")],
                 *[f"critic/Wc/{k}" for k in range(6)], *[f"actor/Wa/{k}" for k in range(6)],
-                *[f"estimator/theta_hat/{i}" for i in range(2)], *[f"estimator/theta_true/{i}" for i in range(2)]}
+                *[f"estimator/{kind}/{name}" for kind in ("theta_hat", "theta_true", "theta_error") for name in "ab"]}
     assert expected <= tags
     assert {"critic/Wc", "actor/Wa"} <= set(events.Tags()["histograms"])
     norms = events.Scalars("state/xbar_norm")
