@@ -313,6 +313,14 @@ def _colours(values: Sequence[str]) -> tuple[dict[str, Any], Any]:
         matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap)
 
 
+def _short(value: str) -> str:
+    """A swept value for a legend: a number in at most 4 significant digits (0.30000000000000004 -> 0.3)."""
+    try:
+        return f"{float(value):.4g}"
+    except ValueError:
+        return value
+
+
 def plot_xbar_norms(jobs: Sequence[Job], path: Path) -> int:
     """One line per job with a trajectory.npz: the norm of xbar of run 0 over time, coloured by :func:`colour_key`
     (jobs that share its value, e.g. seeds, share a colour), dashed when the job is not ok. Returns the lines drawn."""
@@ -337,7 +345,9 @@ def plot_xbar_norms(jobs: Sequence[Job], path: Path) -> int:
     if key is not None:
         others = [other for other in keys if other != key]
         named = ", ".join(others) if len(", ".join(others)) <= 40 else f"the other {len(others)} swept keys"
-        title += f"\ncoloured by {key}" + (f"; jobs that differ only in {named} share a colour" if others else "")
+        shared = len(set(value_of.values())) < len(value_of)  # the note only where two jobs do share a colour
+        title += f"\ncoloured by {key}" + (f"; jobs that differ only in {named} share a colour"
+                                           if others and shared else "")
     if any(job.status != "ok" for job, _, _ in lines):
         title += "; dashed: not ok"
     axes.set(xlabel="t (s)", ylabel=r"$\|\bar{x}\|$", title=title)
@@ -348,7 +358,7 @@ def plot_xbar_norms(jobs: Sequence[Job], path: Path) -> int:
             axis_format(matplotlib.ticker.FormatStrFormatter("%.3g"))
     elif key is not None and lines:
         handles = [matplotlib.lines.Line2D([], [], color=colour, lw=1.2) for colour in colours.values()]
-        axes.legend(handles, [f"{key}={value}" for value in colours], fontsize="small")
+        axes.legend(handles, [f"{key}={_short(value)}" for value in colours], fontsize="small")
     figure.tight_layout()
     figure.savefig(path, dpi=150)
     plt.close(figure)
