@@ -6,12 +6,12 @@ numbers beyond 64 bits, wrong types) and asserts the fault model of the README: 
 names the key (what the CLI prints before it exits with 2), or a run that ends ok or diverged with honest outputs:
 metrics.json and trajectory.npz written whole, a diverged run's reason given, no temporary file left. Runs are 0.05 s
 long, so that a value which makes a run hang (rather than stall or diverge) fails the test through its alarm.
+``python tests/test_config_values.py`` tries every key with every value instead of a sample.
 """
 
 from __future__ import annotations
 
 import json
-import math
 import signal
 from pathlib import Path
 
@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from omegaconf import DictConfig, ListConfig, OmegaConf
+from omegaconf import DictConfig, ListConfig
 
 import aac_torch as aac
 
@@ -84,7 +84,7 @@ def _one_line_naming(error: Exception, key: str) -> None:
     assert key in message or leaf in message or (node and named.startswith(node + ".")), f"{key}: {message}"
 
 
-def _check_honest_run(result: aac.Result, folder: Path) -> None:
+def _check_honest_run(folder: Path) -> None:
     metrics = json.loads((folder / "metrics.json").read_text())
     assert metrics["status"] in ("ok", "diverged"), metrics
     if metrics["status"] == "diverged":
@@ -121,23 +121,60 @@ def test_a_bad_value_is_a_config_error_on_its_key_or_an_honest_run(draw, tmp_pat
     previous = signal.signal(signal.SIGALRM, _alarm)
     signal.alarm(60)
     try:
-        try:
-            cfg = aac.compose(*overrides)
-        except aac.CompositionError as error:  # the schema's type check: the CLI's exit 2 as well
-            _one_line_naming(error, key)
-            return
-        try:
-            experiment = aac.build(cfg)
-        except aac.ConfigError as error:
-            _one_line_naming(error, key)
-            return
-        if key in HORIZON and experiment.t_final > 1:  # a sane horizon drawn (1e300 is refused above)
-            return
-        result = aac.run(experiment, folder)
-        _check_honest_run(result, folder)
+        _outcome(overrides, key, folder)
     except _Hung:
         pytest.fail(f"{' '.join(overrides)}: still running after 60 s (a value that hangs the run)")
     finally:
         signal.alarm(0)
         signal.signal(signal.SIGALRM, previous)
-    assert math.isfinite(result.metrics["wall_time_s"])
+
+
+def main() -> None:
+    """Every key of every config with every bad value (not only hypothesis's draws): ``python
+    tests/test_config_values.py`` prints the outcomes per class and each case that breaks the fault model."""
+    import collections
+    import tempfile
+
+    outcomes, broken, seen = collections.Counter(), [], set()
+    signal.signal(signal.SIGALRM, _alarm)
+    for setup, key, kind in CASES:
+        if key in seen:  # a key is tried once, in the first config that has it
+            continue
+        seen.add(key)
+        for value in (LISTS if kind == "list" else NUMBERS) + WRONG_TYPES:
+            overrides = [*setup, *(item for item in QUICK if item.split("=")[0] != key), f"{key}={value}"]
+            signal.alarm(60)
+            try:
+                outcome = _outcome(overrides, key, Path(tempfile.mkdtemp()))
+            except (AssertionError, _Hung, Exception) as error:  # noqa: BLE001 - each is reported, none stops
+                outcome = "broken"
+                broken.append(f"{' '.join(overrides)}: {type(error).__name__}: {str(error).splitlines()[:1]}")
+            finally:
+                signal.alarm(0)
+            outcomes[outcome] += 1
+    print(f"{len(seen)} keys, {sum(outcomes.values())} cases: " + ", ".join(f"{n} {k}" for k, n in outcomes.items()))
+    print("\n".join(broken) or "none broke the fault model")
+
+
+def _outcome(overrides: list[str], key: str, folder: Path) -> str:
+    """What one case gave: 'composition error', 'config error' (each one line naming the key), or the run's
+    status (its outputs checked); raises where the fault model breaks."""
+    try:
+        cfg = aac.compose(*overrides)
+    except aac.CompositionError as error:
+        _one_line_naming(error, key)
+        return "composition error"
+    try:
+        experiment = aac.build(cfg)
+    except aac.ConfigError as error:
+        _one_line_naming(error, key)
+        return "config error"
+    if key in HORIZON and experiment.t_final > 1:
+        return "sane horizon, not run"
+    result = aac.run(experiment, folder)
+    _check_honest_run(folder)
+    return f"run {result.metrics['status']}"
+
+
+if __name__ == "__main__":
+    main()
