@@ -32,23 +32,14 @@ BAD_INPUTS = [
     (["experiment=ibvs_paper", "x0_pixels=[[50,50],[100,50],[100,100],[50,1200]]"], "x0_pixels", "inside"),
     (["experiment=ibvs_paper", "plant.inverse_depth=-0.5"], "plant.inverse_depth", "positive"),
     (["experiment=ibvs_paper", "plant.depth_model=elastic"], "plant.depth_model", "one of"),
-    # values that were never checked (they crashed, or ran and "diverged")
+    # values that were never checked (they crashed, or ran and "diverged"); the rest of that class goes through the
+    # library in tests/test_config_values.py, every key
     (["critic.gamma_c=inf"], "critic.gamma_c", "finite"),
-    (["critic.c2=inf"], "critic.c2", "finite"),
     (["t_final=inf"], "t_final", "finite"),
-    (["dt_sample=1e-12"], "dt_sample", "at least"),
     (["seed=100000000000000000000000"], "seed", "64"),
     (["threads=100000"], "threads", "[0, 1024]"),
     (["plant.a=nan"], "plant.a", "finite"),
-    (["probing.amplitude=nan"], "probing.amplitude", "finite"),
-    (["probing.decay=inf"], "probing.decay", "finite"),
-    (["estimator.theta_max=inf"], "estimator.theta_max", "finite"),
-    (["critic.initial_weights=nan"], "critic.initial_weights", "finite"),
-    (["estimator.derivative_step=inf"], "estimator.derivative_step", "finite"),
-    (["critic.weight_bound=1e300"], "critic.weight_bound", "radius"),
-    (["solver.options.max_num_steps=1e300"], "solver.options.max_num_steps", "integer"),
     (["batch.size=1000000000"], "batch.size", "fits in memory"),
-    (["basis=rbf", "basis.layout=grid", "basis.counts=1000"], "basis.counts", "fits in memory"),
     (["experiment=wmr_paper", "controller=classic_ibvs"], "controller.policy", "image-based"),
 ]
 
