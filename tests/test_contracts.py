@@ -2,12 +2,10 @@
 not a traceback in the first step), messages that keep their cause, and runs refused before they exhaust memory."""
 
 import os
-import sys
 import textwrap
 import time
 
 import pytest
-import torch
 
 import aac_torch as aac
 from aac_torch import memory
@@ -264,8 +262,8 @@ def user_cli(aac_run, user_module, monkeypatch):
     (["plant._target_=usercontract.Boom"], "plant", "RuntimeError: boom"),
     (["batch.size=1000000000"], "batch.size", "fits in memory"),
     (["controller=classic_ibvs"], "controller.policy", "image-based visual servo"),
+    (["basis._target_=aac_torch.bases.Nope"], "basis._target_", "importable"),
 ])
 def test_through_the_cli_one_line_and_exit_2(user_cli, overrides, key, expected):
     line = user_cli(*overrides, timeout=120).config_error_line()
     assert line.startswith(f"aac-run: config error: {key}: expected") and expected in line, line
-    assert sys.executable  # the fixture runs python -m aac_torch

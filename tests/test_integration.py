@@ -9,7 +9,7 @@ import torch
 from aac_torch import compose
 from aac_torch.experiment import build
 from aac_torch.integration import SegmentSolver, SharedStepSolver
-from aac_torch.simulation import SolverSettings, simulate
+from aac_torch.simulation import simulate
 
 
 class Switched(torch.nn.Module):

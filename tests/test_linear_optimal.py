@@ -7,7 +7,6 @@ import pytest
 import scipy.linalg
 import torch
 
-from aac_torch.bases import PolynomialBasis
 from aac_torch import compose
 from aac_torch.errors import ConfigError
 from aac_torch.experiment import build

@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 import scipy.linalg
 import torch
-from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from aac_torch import compose
 from aac_torch.errors import ConfigError
