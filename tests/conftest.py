@@ -1,7 +1,10 @@
 import json
+import logging
+import os
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 import torch
@@ -48,3 +51,35 @@ def aac_run(tmp_path):
         return CliRun(process, tmp_path)
 
     return run
+
+
+@pytest.fixture
+def aac_cli(tmp_path, monkeypatch, capsys):
+    """The CLI's own code in this process (``aac_torch.cli.main`` with sys.argv), for the many cases that end before
+    a run: a config error costs no interpreter start and imports (about 3 s each). Returns a CliRun; the root
+    logger, which Hydra configures for each job, is put back after."""
+    from aac_torch import cli  # noqa: PLC0415 - the CLI's imports, once
+
+    root = logging.getLogger()
+    handlers, level = root.handlers[:], root.level
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("HYDRA_FULL_ERROR", raising=False)
+
+    def run(*overrides: str) -> CliRun:
+        monkeypatch.setattr(sys, "argv", ["aac-run", *overrides])
+        try:
+            cli.main()
+            code = 0
+        except SystemExit as exit_:
+            code = exit_.code if isinstance(exit_.code, int) else 1
+        finally:
+            for handler in root.handlers[:]:
+                if handler not in handlers:
+                    root.removeHandler(handler)
+                    handler.close()
+            root.setLevel(level)
+        captured = capsys.readouterr()
+        return CliRun(SimpleNamespace(returncode=code, stdout=captured.out, stderr=captured.err), tmp_path)
+
+    yield run
+    os.environ.pop("HYDRA_FULL_ERROR", None)

@@ -44,7 +44,13 @@ BAD_INPUTS = [
 ]
 
 
+THROUGH_A_PROCESS = {"cost.R", "critic.gamma_c", "t_final", "batch.size", "controller.policy"}  # the others in-process
+
+
 @pytest.mark.parametrize("overrides, key, expected", BAD_INPUTS, ids=[case[1] + ":" + case[0][-1] for case in BAD_INPUTS])
-def test_bad_input_is_one_line_naming_the_key(aac_run, overrides, key, expected):
-    line = aac_run(*overrides).config_error_line()
+def test_bad_input_is_one_line_naming_the_key(request, overrides, key, expected):
+    """Through ``python -m aac_torch`` for a few keys, and for the rest through the CLI's code in this process (the
+    same lines and exit code, without an interpreter's start for each)."""
+    run = request.getfixturevalue("aac_run" if key in THROUGH_A_PROCESS else "aac_cli")
+    line = run(*overrides).config_error_line()
     assert f"{key}: expected" in line and expected in line, line

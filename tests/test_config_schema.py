@@ -76,8 +76,8 @@ BAD_INPUTS = [
 
 
 @pytest.mark.parametrize("overrides, key, expected", BAD_INPUTS, ids=[case[0][-1] for case in BAD_INPUTS])
-def test_composition_error_is_one_line_naming_the_key(aac_run, overrides, key, expected):
-    line = aac_run(*overrides).config_error_line()
+def test_composition_error_is_one_line_naming_the_key(aac_cli, overrides, key, expected):
+    line = aac_cli(*overrides).config_error_line()  # the CLI's code in this process: tests/test_cli.py starts one
     assert line.startswith(f"aac-run: config error: {key}: ") and expected in line, line
 
 

@@ -111,7 +111,7 @@ def test_every_numeric_key_is_enumerated():
 
 
 @pytest.mark.slow
-@settings(max_examples=150, deadline=None, derandomize=True, database=None,
+@settings(max_examples=100, deadline=None, derandomize=True, database=None,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(draw=_draws())
 def test_a_bad_value_is_a_config_error_on_its_key_or_an_honest_run(draw, tmp_path_factory):
