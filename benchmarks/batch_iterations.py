@@ -47,23 +47,27 @@ def attempts_per_segment(overrides: list[str]) -> tuple[np.ndarray, np.ndarray]:
     return np.stack(deltas), np.array([status == "diverged" for status in result.metrics["run_status"]])
 
 
-def lagged(attempts: np.ndarray, lag: int) -> int:
-    """Iterations of an asynchronous schedule: every run steps while it is fewer than ``lag`` segments ahead of the
-    slowest, and moves to its next segment when its attempts there are done."""
+def lagged(attempts: np.ndarray, lag: int) -> tuple[int, int]:
+    """(iterations, iterations at which some run ends a segment) of an asynchronous schedule: every run steps while
+    it is fewer than ``lag`` segments ahead of the slowest, and moves to its next segment when its attempts there are
+    done."""
     segments, runs = attempts.shape
-    segment, left, iterations = np.zeros(runs, int), attempts[0].copy(), 0
+    segment, left, iterations, ends = np.zeros(runs, int), attempts[0].copy(), 0, 0
     while (segment < segments).any():
         stepping = (segment < segments) & (segment < segment.min() + lag) & (left > 0)
         iterations += bool(stepping.any())
         left[stepping] -= 1
+        ended = False
         while True:
             done = (segment < segments) & (left <= 0) & (segment < segment.min() + lag)
             if not done.any():
                 break
+            ended = True
             segment[done] += 1
             ahead = done & (segment < segments)
             left[ahead] = attempts[segment[ahead], np.nonzero(ahead)[0]]
-    return iterations
+        ends += ended
+    return iterations, ends
 
 
 def main(argv: list[str]) -> None:
@@ -71,15 +75,16 @@ def main(argv: list[str]) -> None:
     attempts, diverged = attempts_per_segment(overrides)
     print(f"aac-run {' '.join(overrides)}: {attempts.shape[0]} solver calls, {attempts.shape[1]} runs, "
           f"{int(diverged.sum())} diverged | torch {torch.__version__}")
-    print("| schedule | step iterations |")
-    print("|---|---|")
-    print(f"| measured: the slowest run of each segment | {int(attempts.max(axis=1).sum())} |")
+    print("| schedule | step iterations | of which some run ends a segment |")
+    print("|---|---|---|")
+    print(f"| measured: the slowest run of each segment | {int(attempts.max(axis=1).sum())} | |")
     if diverged.any() and not diverged.all():
-        print(f"| the same without the diverged runs | {int(attempts[:, ~diverged].max(axis=1).sum())} |")
-    print(f"| the median run alone | {int(np.median(attempts.sum(axis=0)))} |")
-    print(f"| fully asynchronous: the run with the most attempts | {int(attempts.sum(axis=0).max())} |")
+        print(f"| the same without the diverged runs | {int(attempts[:, ~diverged].max(axis=1).sum())} | |")
+    print(f"| the median run alone | {int(np.median(attempts.sum(axis=0)))} | |")
+    print(f"| fully asynchronous: the run with the most attempts | {int(attempts.sum(axis=0).max())} | |")
     for lag in (4, 16, 64):
-        print(f"| asynchronous, runs at most {lag} segments apart | {lagged(attempts, lag)} |")
+        iterations, ends = lagged(attempts, lag)
+        print(f"| asynchronous, runs at most {lag} segments apart | {iterations} | {ends} |")
 
 
 if __name__ == "__main__":
