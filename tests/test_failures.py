@@ -1,15 +1,14 @@
 """Divergence, interruption and repeatability through the real CLI: partial outputs are kept and complete."""
 
 import json
-import re
 import signal
 import subprocess
 import sys
-import threading
 import time
 
 import numpy as np
 import pytest
+from processes import ChildStderr, default_sigint
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 RUNAWAY = ["estimator.k_cl=0", "critic.initial_weights=-5", "actor.initial_weights=-10"]  # V_hat negative definite
@@ -72,40 +71,16 @@ def test_the_batch_survivor_matches_its_run_alone(aac_run):
     assert np.abs(x_batch - x_alone).max() < 1e-5
 
 
-class _Stderr:
-    """A child's stderr read as it comes, on a thread (tqdm writes its bar with carriage returns, not lines)."""
-
-    def __init__(self, process):
-        self.text = ""
-        self.thread = threading.Thread(target=self._read, args=(process.stderr,), daemon=True)
-        self.thread.start()
-
-    def _read(self, stream):
-        for chunk in iter(lambda: stream.read(1), ""):
-            self.text += chunk
-
-    def simulated(self) -> float:
-        """The simulated seconds the progress bar last showed (0 before the integration)."""
-        shown = re.findall(r"(\d+\.\d\d)/\d+\.\d\d s", self.text)
-        return float(shown[-1]) if shown else 0.0
-
-
-def _default_sigint():
-    """In the child: Ctrl-C as a terminal delivers it, even where the test runs in the background of a shell
-    (whose children inherit SIGINT ignored, so that the signal would never arrive)."""
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-
 def _aac_run(tmp_path, *arguments):
     return subprocess.Popen([sys.executable, "-m", "aac_torch", *arguments], cwd=tmp_path, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True, preexec_fn=_default_sigint)
+                            stderr=subprocess.PIPE, text=True, preexec_fn=default_sigint)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("interrupt", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_an_interrupt_during_the_integration_keeps_the_partial_outputs(tmp_path, interrupt):
     process = _aac_run(tmp_path, "t_final=1000", "output.figures=true", "output.progress=true")
-    stderr = _Stderr(process)
+    stderr = ChildStderr(process)
     deadline = time.monotonic() + 120
     while stderr.simulated() < 0.5 and time.monotonic() < deadline:  # the bar has moved: integrating
         time.sleep(0.05)
@@ -130,7 +105,7 @@ def test_an_interrupt_before_the_integration_ends_cleanly(tmp_path, interrupt, d
     """At any moment of the start (imports, composition, build, set-up): exit 130, one line, no traceback, and a run
     folder, where there is one already, whose metrics.json says interrupted."""
     process = _aac_run(tmp_path, "t_final=1000", "output.progress=true")
-    stderr = _Stderr(process)
+    stderr = ChildStderr(process)
     time.sleep(delay)
     process.send_signal(interrupt)
     process.wait(timeout=120)
@@ -175,7 +150,7 @@ def test_same_config_and_seed_give_identical_outputs(aac_run):
 def test_an_interrupt_stops_a_sweep_and_not_only_its_running_job(tmp_path):
     process = _aac_run(tmp_path, "-m", "t_final=1000", "output.progress=true", "output.figures=false",
                        "critic.gamma_c=5,10,20")
-    stderr = _Stderr(process)
+    stderr = ChildStderr(process)
     deadline = time.monotonic() + 120
     while stderr.simulated() < 0.5 and time.monotonic() < deadline:  # the first job is integrating
         time.sleep(0.05)

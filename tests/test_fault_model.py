@@ -11,12 +11,12 @@ import signal
 import subprocess
 import sys
 import textwrap
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from processes import ChildStderr, default_sigint
 
 FAST = ["t_final=1", "output.figures=false", "output.tensorboard=false"]
 
@@ -37,12 +37,6 @@ class BrokenWMR(WheeledMobileRobot):
 '''
 
 
-def _default_sigint():
-    """In the child: Ctrl-C as a terminal delivers it, even where the test runs in the background of a shell
-    (whose children inherit SIGINT ignored). As in test_failures.py."""
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-
 def _environment(*paths: Path) -> dict:
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([*map(str, paths), *filter(None, [env.get("PYTHONPATH")])])
@@ -52,7 +46,7 @@ def _environment(*paths: Path) -> dict:
 
 def _cli(cwd: Path, *arguments: str, env: dict | None = None, timeout: float = 300) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "aac_torch", *arguments], cwd=cwd, capture_output=True, text=True,
-                          timeout=timeout, env=env or _environment(), preexec_fn=_default_sigint)
+                          timeout=timeout, env=env or _environment(), preexec_fn=default_sigint)
 
 
 def _one_line(process: subprocess.CompletedProcess, code: int) -> str:
@@ -295,29 +289,10 @@ SLOW_RECORD = _launcher('''
     ''')
 
 
-class _Stderr:
-    """A child's stderr read as it comes, on a thread. As in test_failures.py."""
-
-    def __init__(self, process):
-        self.text = ""
-        self.thread = threading.Thread(target=self._read, args=(process.stderr,), daemon=True)
-        self.thread.start()
-
-    def _read(self, stream):
-        for chunk in iter(lambda: stream.read(1), ""):
-            self.text += chunk
-
-    def wait_for(self, marker: str, timeout: float = 120) -> None:
-        deadline = time.monotonic() + timeout
-        while marker not in self.text and time.monotonic() < deadline:
-            time.sleep(0.01)
-        assert marker in self.text, self.text
-
-
 def _launch(tmp_path, script, *overrides):
     arguments = ["t_final=0.5", *overrides, f"hydra.run.dir={tmp_path / 'run'}"]
     return subprocess.Popen([sys.executable, "-c", script, *arguments], cwd=tmp_path, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True, preexec_fn=_default_sigint, env=_environment())
+                            stderr=subprocess.PIPE, text=True, preexec_fn=default_sigint, env=_environment())
 
 
 def _assert_interrupted_after_the_integration(process, stderr, run_dir):
@@ -334,7 +309,7 @@ def _assert_interrupted_after_the_integration(process, stderr, run_dir):
 @pytest.mark.parametrize("signals", [[signal.SIGTERM], [signal.SIGINT, signal.SIGINT]], ids=["SIGTERM", "SIGINTx2"])
 def test_an_interrupt_while_the_figures_are_written_is_recorded(tmp_path, signals):
     process = _launch(tmp_path, SLOW_FIGURES, "output.tensorboard=false")
-    stderr = _Stderr(process)
+    stderr = ChildStderr(process)
     stderr.wait_for("WRITING FIGURES")
     for number in signals:
         process.send_signal(number)
@@ -345,7 +320,7 @@ def test_an_interrupt_while_the_figures_are_written_is_recorded(tmp_path, signal
 
 def test_a_second_ctrl_c_while_the_first_is_recorded_still_says_interrupted(tmp_path):
     process = _launch(tmp_path, SLOW_RECORD, "output.tensorboard=false")
-    stderr = _Stderr(process)
+    stderr = ChildStderr(process)
     stderr.wait_for("WRITING FIGURES")
     process.send_signal(signal.SIGINT)
     stderr.wait_for("RECORDING THE INTERRUPT")
@@ -355,7 +330,7 @@ def test_a_second_ctrl_c_while_the_first_is_recorded_still_says_interrupted(tmp_
 
 def test_sigterm_while_tensorboard_closes_says_interrupted(tmp_path):
     process = _launch(tmp_path, SLOW_TENSORBOARD_CLOSE, "output.tensorboard=true", "output.figures=false")
-    stderr = _Stderr(process)
+    stderr = ChildStderr(process)
     stderr.wait_for("CLOSING TENSORBOARD")
     process.send_signal(signal.SIGTERM)
     _assert_interrupted_after_the_integration(process, stderr, tmp_path / "run")
@@ -369,8 +344,8 @@ def test_sigterm_stops_a_sweep_and_the_later_jobs_never_start(tmp_path):
     process = subprocess.Popen([sys.executable, "-m", "aac_torch", "-m", "seed=0,1,2", "t_final=1000",
                                 "output.figures=false", "output.tensorboard=false", "output.progress=true",
                                 f"hydra.sweep.dir={sweep_dir}"], cwd=tmp_path, stdout=subprocess.DEVNULL,
-                               stderr=subprocess.PIPE, text=True, preexec_fn=_default_sigint, env=_environment())
-    stderr = _Stderr(process)
+                               stderr=subprocess.PIPE, text=True, preexec_fn=default_sigint, env=_environment())
+    stderr = ChildStderr(process)
     deadline = time.monotonic() + 120
     shown = 0.0
     while shown < 0.5 and time.monotonic() < deadline:  # the first job's progress bar has moved: integrating
