@@ -18,6 +18,7 @@ from aac_torch.learning.estimator import ConcurrentLearningEstimator
 from aac_torch.learning.extrapolation import BellmanExtrapolation, PointSignals
 from aac_torch.learning.history_stack import HistoryStack, StackRows
 from aac_torch.learning.projection import project_ball
+from aac_torch.per_run import PerRunSettings
 from aac_torch.perturbations import Actuator, Disturbance, Signal
 from aac_torch.plants.base import DriftFreePlant
 from aac_torch.probing import Probe
@@ -138,9 +139,13 @@ class ClosedLoop(nn.Module):
     @contextmanager
     def for_runs(self, runs: torch.Tensor) -> Iterator[ClosedLoop]:
         """Inside the block the loop is that of the runs ``runs`` (R,) of its batch: the plant's per-run true
-        parameters and the per-run signals (noise realisations) are theirs, for a solver that steps only those rows."""
+        parameters, the per-run signals (noise realisations) and the laws' per-run settings are theirs, for a solver
+        that steps only those rows."""
         with ExitStack() as stack:
             stack.enter_context(self.plant.for_runs(runs))
+            for module in (self.critic, self.actor, self.estimator, self.probe):
+                if isinstance(module, PerRunSettings):  # gains and bounds of a sweep batched into one run
+                    stack.enter_context(module.for_runs(runs))
             for signal in (self.measurement, None if self.disturbance is None else self.disturbance.signal):
                 if signal is not None:
                     stack.enter_context(signal.for_runs(runs))

@@ -10,6 +10,7 @@ from torch import nn
 
 from aac_torch.eager import eager
 from aac_torch.errors import ConfigError, check_finite, check_gains
+from aac_torch.per_run import PerRunSettings
 
 
 class Probe(nn.Module):
@@ -31,13 +32,14 @@ class NoProbe(Probe):
         return t.new_zeros(batch_size, m)
 
 
-class PaperProbe(Probe):
+class PaperProbe(PerRunSettings, Probe):
     """The paper's signal, the same on every input channel:
 
         amplitude e^(-decay t) (sin^2(pi t / 5) cos(pi t / 2) + sin^2(2 pi t / 3) cos(0.1 t)
                                 + sin^2(-1.2 e^(-0.01 t)) cos(0.5 t) + sin^5(e^(-0.1 t)))
 
-    with amplitude 0.01 and decay 1 in the paper.
+    with amplitude 0.01 and decay 1 in the paper. Both may hold one value per run
+    (:class:`~aac_torch.per_run.PerRunSettings`).
 
     Parameters
     ----------
@@ -47,21 +49,26 @@ class PaperProbe(Probe):
         The exponential decay rate of the signal's envelope e^(-decay t), in 1/s.
     """
 
+    per_run_settings = ("amplitude", "decay")
+
     def __init__(self, amplitude: float = 0.01, decay: float = 1.0):
         super().__init__()
         check_finite(amplitude=amplitude)
         check_gains(non_negative={"decay": decay})  # a growing envelope would drive every run away
         self.amplitude, self.decay = float(amplitude), float(decay)
 
-    def _formula(self, t, functions):
-        """The signal, with ``functions`` math (t a float) or torch (t a tensor): one formula for both."""
+    def _formula(self, t, functions, amplitude=None, decay=None):
+        """The signal, with ``functions`` math (t a float) or torch (t a tensor): one formula for both; the
+        probe's own amplitude and decay unless given (per-run ones, laid out like t)."""
+        amplitude = self.amplitude if amplitude is None else amplitude
+        decay = self.decay if decay is None else decay
         sin, cos, exp = functions.sin, functions.cos, functions.exp
         shape = (sin(math.pi * t / 5) ** 2 * cos(math.pi * t / 2) + sin(2 * math.pi * t / 3) ** 2 * cos(0.1 * t)
                  + sin(-1.2 * exp(-0.01 * t)) ** 2 * cos(0.5 * t) + sin(exp(-0.1 * t)) ** 5)
-        return self.amplitude * exp(-self.decay * t) * shape
+        return amplitude * exp(-decay * t) * shape
 
     def signal(self, t: torch.Tensor) -> torch.Tensor:
-        """The signal at every entry of t (any shape)."""
+        """The signal at every entry of t (any shape), with shared settings."""
         return self._formula(t, torch)
 
     def value(self, t: float) -> float:
@@ -70,6 +77,10 @@ class PaperProbe(Probe):
         return self._formula(t, math)
 
     def forward(self, t: torch.Tensor, batch_size: int, m: int) -> torch.Tensor:
+        if self.per_run_values:  # each row at its run's amplitude and decay
+            times = t.expand(batch_size) if t.ndim == 0 else t
+            rows = self._formula(times, torch, self.per_row("amplitude", times), self.per_row("decay", times))
+            return rows[:, None].expand(batch_size, m)
         if t.ndim == 0:
             if eager():
                 return t.new_full((batch_size, m), self.value(float(t)))

@@ -11,10 +11,13 @@ from aac_torch.bases.base import Basis
 from aac_torch.errors import check_gains
 from aac_torch.learning.critic import broadcast_weights
 from aac_torch.learning.projection import check_radius, project_ball
+from aac_torch.per_run import PerRunSettings
 
 
-class Actor(nn.Module):
+class Actor(PerRunSettings, nn.Module):
     """Control and the actor law, on the critic's basis.
+
+    Its gains, bound and initial weights may hold one value per run (:class:`~aac_torch.per_run.PerRunSettings`).
 
     Parameters
     ----------
@@ -31,6 +34,8 @@ class Actor(nn.Module):
     weight_bound : float
         Radius of the projection ball on Wa.
     """
+
+    per_run_settings = ("gamma_a", "gamma_a2", "initial_weights", "weight_bound")
 
     def __init__(self, basis: Basis, R: torch.Tensor, gamma_a: float = 0.01, gamma_a2: float = 1.0,
                  initial_weights: float | Sequence[float] = 0.0, weight_bound: float = 1e4):
@@ -58,9 +63,9 @@ class Actor(nn.Module):
         # g_phi (Wa - Wc) without forming the (N, N) matrix g_phi
         pulled = (gap[:, None, :] @ phi_gain)[:, 0] @ self.R_inv.T  # R^-1 (phi' g)^T (Wa - Wc): (B, m)
         g_phi_gap = (phi_gain @ pulled[:, :, None])[..., 0]
-        scale = self.gamma_a * delta / torch.sqrt(1.0 + (w * w).sum(dim=-1))
-        rate = -scale[:, None] * g_phi_gap - self.gamma_a2 * gap
-        return project_ball(weights, rate, self.weight_bound)
+        scale = self.per_row("gamma_a", delta) * delta / torch.sqrt(1.0 + (w * w).sum(dim=-1))
+        rate = -scale[:, None] * g_phi_gap - self.per_row("gamma_a2", gap) * gap
+        return project_ball(weights, rate, self.per_row("weight_bound", weights))
 
     def extra_repr(self) -> str:
         return f"gamma_a={self.gamma_a}, gamma_a2={self.gamma_a2}, bound={self.weight_bound}"

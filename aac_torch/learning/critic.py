@@ -11,6 +11,7 @@ from aac_torch.bases.base import Basis
 from aac_torch.config_values import broadcast_vector
 from aac_torch.errors import ConfigError, check_gains
 from aac_torch.learning.projection import check_radius, project_ball
+from aac_torch.per_run import PerRunSettings
 
 
 def broadcast_weights(value: float | Sequence[float], size: int, key: str) -> torch.Tensor:
@@ -33,8 +34,10 @@ def check_vanishes_at_goal(basis: Basis, tolerance: float = 1e-10) -> None:
                           f"max |phi(0)|, |phi'(0)| = {worst:.3g}")
 
 
-class Critic(nn.Module):
+class Critic(PerRunSettings, nn.Module):
     """Value estimate, Bellman error and the critic laws.
+
+    Its gains, bound and initial values may hold one value per run (:class:`~aac_torch.per_run.PerRunSettings`).
 
     Parameters
     ----------
@@ -56,6 +59,8 @@ class Critic(nn.Module):
         Radius of the projection ball on Wc.
     """
 
+    per_run_settings = ("gamma_c", "c1", "c2", "gamma", "initial_weights", "weight_bound")
+
     def __init__(self, basis: Basis, gamma_c: float = 1.0, c1: float = 1.0, c2: float = 100.0,
                  gamma: float | None = None, initial_weights: float | Sequence[float] = 0.0,
                  weight_bound: float = 1e4):
@@ -73,7 +78,8 @@ class Critic(nn.Module):
     def initial_state(self, batch_size: int) -> tuple[torch.Tensor, torch.Tensor]:
         """(Wc(0), Gamma(0) = c2 I), each with a leading batch dimension."""
         n = self.basis.n_features
-        gamma0 = self.c2 * torch.eye(n, dtype=self.initial_weights.dtype, device=self.initial_weights.device)
+        eye = torch.eye(n, dtype=self.initial_weights.dtype, device=self.initial_weights.device)
+        gamma0 = self.per_row("c2", eye.expand(batch_size, n, n)) * eye
         return self.initial_weights.expand(batch_size, n).clone(), gamma0.expand(batch_size, n, n).clone()
 
     @staticmethod
@@ -91,10 +97,11 @@ class Critic(nn.Module):
         """Wc_dot = proj(-gamma_c Gamma w delta / (1 + c1 w^T Gamma w))      (eq:wCHatUpdate)
         Gamma_dot = -gamma Gamma w w^T Gamma / (1 + c1 w^T Gamma w)           (eq:GammaUpdate)"""
         gamma_w = (gamma_matrix @ w[:, :, None])[..., 0]  # Gamma w
-        normaliser = 1.0 + self.c1 * (w * gamma_w).sum(dim=-1)
-        weights_rate = -self.gamma_c * gamma_w * (delta / normaliser)[:, None]
-        gamma_rate = -self.gamma * gamma_w[:, :, None] * gamma_w[:, None, :] / normaliser[:, None, None]
-        return project_ball(weights, weights_rate, self.weight_bound), gamma_rate
+        normaliser = 1.0 + self.per_row("c1", delta) * (w * gamma_w).sum(dim=-1)
+        weights_rate = -self.per_row("gamma_c", gamma_w) * gamma_w * (delta / normaliser)[:, None]
+        gamma_rate = -self.per_row("gamma", gamma_matrix) * gamma_w[:, :, None] * gamma_w[:, None, :] \
+            / normaliser[:, None, None]
+        return project_ball(weights, weights_rate, self.per_row("weight_bound", weights)), gamma_rate
 
     def extra_repr(self) -> str:
         return f"gamma_c={self.gamma_c}, c1={self.c1}, c2={self.c2}, gamma={self.gamma}, bound={self.weight_bound}"

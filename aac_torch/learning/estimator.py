@@ -12,20 +12,23 @@ from aac_torch.errors import ConfigError, check_count, check_gains
 from aac_torch.learning.derivatives import STENCILS
 from aac_torch.learning.history_stack import HistoryStack, StackRows
 from aac_torch.learning.projection import project_box
+from aac_torch.per_run import PerRunSettings
 
 
 def _per_parameter(value: float | Sequence[float], p: int, key: str) -> torch.Tensor:
     return broadcast_vector(value, p, key, f"values (the plant has {p} parameters)")
 
 
-class ConcurrentLearningEstimator(nn.Module):
+class ConcurrentLearningEstimator(PerRunSettings, nn.Module):
     """theta_hat and its update law (eq:thetaHatDot, with eq:ParameterUpdateSigmaMod before finite excitation).
 
         th_dot = proj( gamma_th Y^T (u_hat^T kron Wc^T phi')^T + k_cl gamma_th sum_j calY_j^T (xdot_j - calY_j th) )
                                                         once lambda_min(sum_j calY_j^T calY_j) > fe_threshold,
         th_dot = proj( gamma_th Y^T (u_hat^T kron Wc^T phi')^T - sigma2 th )     before,
 
-    where proj keeps theta_hat in the box [theta_min, theta_max], which the plant needs away from zero.
+    where proj keeps theta_hat in the box [theta_min, theta_max], which the plant needs away from zero. Its gains,
+    box, threshold and theta_hat(0) may hold one value per run (:class:`~aac_torch.per_run.PerRunSettings`); the
+    stack's size and the instants of its recordings and samples are one for the batch.
 
     Parameters
     ----------
@@ -59,6 +62,9 @@ class ConcurrentLearningEstimator(nn.Module):
     fe_threshold : float
         Finite excitation holds once lambda_min(sum calY^T calY) exceeds this.
     """
+
+    per_run_settings = ("gamma_theta", "k_cl", "sigma2", "theta_hat0", "theta_min", "theta_max", "projection_band",
+                        "fe_threshold")
 
     def __init__(self, n_params: int, gamma_theta: float = 0.01, k_cl: float = 50.0, sigma2: float = 0.01,
                  theta_hat0: float | Sequence[float] = 1.0, theta_min: float | Sequence[float] = 0.1,
@@ -121,18 +127,21 @@ class ConcurrentLearningEstimator(nn.Module):
         b, n = value_gradient.shape
         # (u_hat^T kron Wc^T phi')^T has entry j*n + i equal to u_hat_j (phi'^T Wc)_i
         kron = (u_hat[:, :, None] * value_gradient[:, None, :]).reshape(b, 1, -1)
-        rate = self.gamma_theta * (kron @ regressor)[:, 0]  # the gradient term gamma_th Y^T (u_hat^T kron Wc^T phi')^T
+        gamma_theta = self.per_row("gamma_theta", theta_hat)
+        rate = gamma_theta * (kron @ regressor)[:, 0]  # the gradient term gamma_th Y^T (u_hat^T kron Wc^T phi')^T
         every, some = stack.every_excited, stack.any_excited  # Python flags, set when the stack changes
         if some:  # the CL term k_cl gamma_th sum_j calY_j^T (xdot_j - calY_j th)
-            concurrent = self.k_cl * self.gamma_theta * (
+            concurrent = self.per_row("k_cl", theta_hat) * gamma_theta * (
                 stack.correlation - (stack.information @ theta_hat[:, :, None])[..., 0])
+        sigma2 = self.per_row("sigma2", theta_hat)
         if every:
             rate = rate + concurrent
         elif not some:
-            rate = rate - self.sigma2 * theta_hat  # sigma modification (eq:ParameterUpdateSigmaMod)
+            rate = rate - sigma2 * theta_hat  # sigma modification (eq:ParameterUpdateSigmaMod)
         else:
-            rate = rate + torch.where(stack.excited[:, None], concurrent, -self.sigma2 * theta_hat)
-        return project_box(theta_hat, rate, self.theta_min, self.theta_max, self.projection_band)
+            rate = rate + torch.where(stack.excited[:, None], concurrent, -sigma2 * theta_hat)
+        return project_box(theta_hat, rate, self.per_row("theta_min", theta_hat), self.per_row("theta_max", theta_hat),
+                           self.per_row("projection_band", theta_hat))
 
     def extra_repr(self) -> str:
         return (f"gamma_theta={self.gamma_theta}, k_cl={self.k_cl}, sigma2={self.sigma2}, M={self.stack_size}, "
