@@ -67,7 +67,8 @@ CHECKPOINT = "checkpoint.pt"  # in the run folder, while the run can go on
 
 
 def run(experiment: Experiment, output_dir: str | Path | None = None, *, progress: Any = None,
-        hparams: Mapping[str, Any] | None = None, resume: Checkpoint | None = None) -> Result:
+        hparams: Mapping[str, Any] | None = None, resume: Checkpoint | None = None,
+        simulated: SimulationResult | None = None) -> Result:
     """Simulate ``experiment`` and return its :class:`Result`; with ``output_dir``, also write the run folder.
 
     Parameters
@@ -84,13 +85,18 @@ def run(experiment: Experiment, output_dir: str | Path | None = None, *, progres
         Key -> value pairs shown beside the final metrics in TensorBoard's HParams tab (the CLI gives its overrides).
     resume : Checkpoint, optional
         Go on from this checkpoint of the same experiment (see :func:`resume`) instead of starting at t = 0.
+    simulated : SimulationResult, optional
+        The experiment's integration, done already (its run in a batch of several experiments:
+        :func:`aac_torch.batched.run_together`): only the metrics and the outputs are made, and TensorBoard gets the
+        samples at once.
 
     With ``output_dir``, an interrupted run leaves ``checkpoint.pt`` there (and ``output.checkpoint_every`` writes
     one as the run goes); a run that ends removes it. Torch's thread count, default dtype and global random state
     are as they were when it returns.
     """
     with default_dtype(experiment.dtype), torch.random.fork_rng(devices=[]):
-        return _run(experiment, None if output_dir is None else Path(output_dir), progress, hparams or {}, resume)
+        return _run(experiment, None if output_dir is None else Path(output_dir), progress, hparams or {}, resume,
+                    simulated)
 
 
 def resumable(path: str | Path) -> tuple[Experiment, Checkpoint, dict[str, Any]]:
@@ -127,7 +133,7 @@ def resume(path: str | Path, *, progress: Any = None) -> Result:
 
 
 def _run(experiment: Experiment, output_dir: Path | None, progress: Any, hparams: Mapping[str, Any],
-         resume: Checkpoint | None) -> Result:
+         resume: Checkpoint | None, simulated: SimulationResult | None = None) -> Result:
     settings = experiment.output
     bar = progress if hasattr(progress, "update") else _progress_bar(
         settings.progress if progress is None else progress, experiment.t_final)
@@ -149,9 +155,14 @@ def _run(experiment: Experiment, output_dir: Path | None, progress: Any, hparams
     metrics: dict[str, Any] | None = None
     try:
         try:
-            result = simulate(experiment.system, experiment.x0, experiment.t_final, experiment.dt_sample,
-                              experiment.solver, callbacks=callbacks, progress=bar, limits=experiment.limits,
-                              max_samples=settings.max_samples, resume=resume, **checkpoints)
+            if simulated is None:
+                result = simulate(experiment.system, experiment.x0, experiment.t_final, experiment.dt_sample,
+                                  experiment.solver, callbacks=callbacks, progress=bar, limits=experiment.limits,
+                                  max_samples=settings.max_samples, resume=resume, **checkpoints)
+            else:
+                result = simulated
+                for callback in callbacks:
+                    callback(result.samples)
             trajectory = {key: value.detach().cpu().numpy() for key, value in result.samples.items()}
             if output_dir is not None:
                 if result.checkpoint is not None:

@@ -76,6 +76,14 @@ class HistoryStack:
         self.count = int(state["count"])
         self._refresh()
 
+    def select(self, runs: torch.Tensor) -> HistoryStack:
+        """A copy of the stack of the runs ``runs`` (R,) alone, as a batch of R runs."""
+        threshold = self.threshold[runs] if isinstance(self.threshold, torch.Tensor) else self.threshold
+        batch, size, n, p = self.regressors.shape
+        stack = HistoryStack(size, len(runs), n, p, self.regressors.dtype, self.regressors.device, threshold)
+        stack.load_state_dict({"count": self.count, **{name: getattr(self, name)[runs] for name in self.CARRIED}})
+        return stack
+
     def rows(self, runs: torch.Tensor) -> StackRows:
         """The sums of the runs ``runs`` (R,), for the law evaluated on those rows only."""
         excited = self.excited[runs]

@@ -1,0 +1,279 @@
+"""Experiments that differ only in numbers, integrated as one batch: the core of a vectorised sweep.
+
+Two experiments can share one integration where every object they are built of is the same but for values that a
+batch holds per run: the initial state, the plant's true parameters, the laws' per-run settings
+(:class:`~aac_torch.per_run.PerRunSettings`: gains, bounds, initial weights, theta_hat(0)) and the noise
+realisations of the perturbations. :func:`structure` is what must be equal, read off the built objects, so that a
+user's plant or basis is judged like the packaged ones and a key the config does not use (a seed that no random part
+reads) splits nothing. :func:`merge` makes the batch, :func:`split` gives each experiment its own run back, and
+:func:`run_together` runs several experiments as :func:`aac_torch.run` runs one.
+
+Each run of a merged batch is the run of its experiment alone, to rounding: with per-run step sizes
+(``solver.per_run``, the default) or a fixed-step method, a run's steps are its own. An experiment runs alone where a
+shared step would couple the runs (``solver.per_run: false``, ``solver.compile``), where it is a batch or a grid
+itself, or where it writes checkpoints (a checkpoint is of one integration): :func:`alone_because` says why.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import functools
+import hashlib
+import types
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+from aac_torch.experiment import Experiment
+from aac_torch.per_run import PerRunSettings
+from aac_torch.perturbations import Signal
+from aac_torch.plants.base import DriftFreePlant
+from aac_torch.simulation import FIXED_STEP_SOLVERS, SimulationResult, State
+
+_MODULE_INTERNALS = frozenset(vars(nn.Module())) | {"_per_run_values"}
+# the Experiment's fields that only the writing of a run's own outputs reads: each experiment of a batch keeps its own
+_OWN_FIELDS = {"system", "x0", "config", "batch", "output", "evaluate", "optimal", "camera"}
+_DEPTH = 6  # how deep plain objects held by a module are compared, before they count as distinct
+
+
+def _canonical(value: Any, depth: int = 0) -> Any:
+    """A hashable stand-in for ``value`` that is equal for equal settings built twice: numbers, strings, tensors by
+    dtype, shape and contents, containers and dataclasses by their items, functions by name, other objects by type
+    and attributes; anything else by identity (which only splits a batch, never joins what differs)."""
+    if value is None or isinstance(value, (bool, int, float, complex, str, bytes)):
+        return value
+    if isinstance(value, (torch.dtype, torch.device)):
+        return str(value)
+    if isinstance(value, torch.Tensor):
+        array = value.detach().cpu().contiguous().numpy()
+        return "tensor", str(value.dtype), tuple(value.shape), hashlib.sha1(array.tobytes()).hexdigest()
+    if isinstance(value, np.ndarray):
+        return "array", str(value.dtype), value.shape, hashlib.sha1(np.ascontiguousarray(value).tobytes()).hexdigest()
+    if isinstance(value, (list, tuple)):
+        return tuple(_canonical(item, depth + 1) for item in value)
+    if isinstance(value, dict):
+        return tuple(sorted((str(key), _canonical(item, depth + 1)) for key, item in value.items()))
+    if isinstance(value, (set, frozenset)):
+        return tuple(sorted(str(_canonical(item, depth + 1)) for item in value))
+    if isinstance(value, type):
+        return "type", value.__module__, value.__qualname__
+    if isinstance(value, (types.FunctionType, types.BuiltinFunctionType, types.MethodType)):
+        return "function", getattr(value, "__module__", None), getattr(value, "__qualname__", repr(value))
+    if isinstance(value, functools.partial):
+        return "partial", _canonical(value.func, depth + 1), _canonical(value.args, depth + 1), \
+            _canonical(value.keywords, depth + 1)
+    if depth < _DEPTH and dataclasses.is_dataclass(value):
+        return ("dataclass", type(value).__qualname__,
+                tuple((item.name, _canonical(getattr(value, item.name), depth + 1))
+                      for item in dataclasses.fields(value)))
+    if depth < _DEPTH and isinstance(value, nn.Module):
+        return "module", type(value).__qualname__, _module_structure(value, depth + 1)
+    if depth < _DEPTH and hasattr(value, "__dict__"):
+        return "object", type(value).__module__, type(value).__qualname__, _canonical(vars(value), depth + 1)
+    return "id", id(value)
+
+
+def _per_run_names(module: nn.Module) -> set[str]:
+    """The attributes of ``module`` that a batch holds per run (their values may differ, not their shapes)."""
+    names = set(getattr(module, "per_run_settings", ()))
+    if isinstance(module, Signal):
+        names |= set(module.per_run)
+    if isinstance(module, DriftFreePlant):
+        names.add("theta_true")
+    return names
+
+
+def _shape(value: Any) -> Any:
+    """What a per-run value must share across a batch: a tensor's dtype and shape, a number's kind."""
+    if isinstance(value, torch.Tensor):
+        return "tensor", str(value.dtype), tuple(value.shape)
+    return "number" if isinstance(value, (int, float)) and not isinstance(value, bool) else _canonical(value)
+
+
+def _module_structure(module: nn.Module, depth: int = 0) -> tuple:
+    """One module's own settings (not its children's), per-run ones by shape only."""
+    per_run = _per_run_names(module)
+    items = []
+    attributes = {**{k: v for k, v in vars(module).items() if k not in _MODULE_INTERNALS},
+                  **module._buffers, **module._parameters}
+    for name, value in sorted(attributes.items()):
+        items.append((name, _shape(value) if name in per_run else _canonical(value, depth + 1)))
+    return type(module).__module__, type(module).__qualname__, tuple(items)
+
+
+def structure(experiment: Experiment) -> tuple:
+    """What experiments must share to be integrated as one batch: every module of the closed loop with its settings
+    (per-run ones by shape), the horizon, sampling, solver, limits, dtype and the samples kept. Equal structures
+    batch; :func:`differences` names where two differ."""
+    modules = tuple((name, _module_structure(module)) for name, module in experiment.system.named_modules())
+    others = tuple((item.name, _canonical(getattr(experiment, item.name)))
+                   for item in dataclasses.fields(experiment) if item.name not in _OWN_FIELDS)
+    return modules, others, ("x0", tuple(experiment.x0.shape[1:])), \
+        ("output.max_samples", experiment.output.max_samples)
+
+
+def differences(first: tuple, second: tuple) -> list[str]:
+    """Where two :func:`structure` values differ, in words: each module (``system.<path>``, ``system`` for the loop
+    itself) and setting, or field of the experiment, that is not the same."""
+    modules_a, others_a, *rest_a = first
+    modules_b, others_b, *rest_b = second
+    names_a, names_b = [name for name, _ in modules_a], [name for name, _ in modules_b]
+    if names_a != names_b:
+        return ["the modules of the closed loop (" + ", ".join(
+            f"system.{name}" for name in sorted(set(names_a) ^ set(names_b))) + ")"]
+    found = []
+    for (name, (_, type_a, items_a)), (_, (_, type_b, items_b)) in zip(modules_a, modules_b):
+        where = f"system.{name}" if name else "system"
+        if type_a != type_b:
+            found.append(f"{where} ({type_a} against {type_b})")
+            continue
+        keys_a, keys_b = dict(items_a), dict(items_b)
+        found += [f"{where}.{key}" for key in sorted(set(keys_a) | set(keys_b)) if keys_a.get(key) != keys_b.get(key)]
+    found += [name for (name, value_a), (_, value_b) in zip(others_a + tuple(rest_a), others_b + tuple(rest_b))
+              if value_a != value_b]
+    return found
+
+
+def alone_because(experiment: Experiment) -> str | None:
+    """Why ``experiment`` cannot share an integration with others (None: it can)."""
+    solver = experiment.solver
+    if experiment.x0.shape[0] != 1:
+        return f"it is a batch of {experiment.x0.shape[0]} runs itself (batch.size)"
+    if experiment.grid is not None:
+        return "it is a grid itself (batch.grid)"
+    if experiment.output.checkpoint_every is not None:
+        return "it writes checkpoints (output.checkpoint_every), which are of one integration"
+    if solver.method not in FIXED_STEP_SOLVERS and not (solver.carried and solver.per_run and not solver.compile):
+        return ("its runs would share one step size (solver.per_run: false, solver.continued: false or "
+                "solver.compile: true), so the others' steps would change its run")
+    return None
+
+
+@dataclass
+class Group:
+    """Experiments (by their index in the list given to :func:`groups`) that share one integration, or one that
+    runs alone and why (``alone``); ``apart`` says what kept this group from the one before it."""
+
+    members: list[int]
+    alone: str | None = None
+    apart: str | None = None  # where it differs from the group it is closest to
+
+
+def groups(experiments: Sequence[Experiment]) -> list[Group]:
+    """The experiments in groups that can each be one batch, in the order of their first member; an experiment that
+    :func:`alone_because` keeps apart is a group of its own."""
+    found: list[Group] = []
+    keys: dict[tuple, Group] = {}
+    for index, experiment in enumerate(experiments):
+        reason = alone_because(experiment)
+        if reason is not None:
+            found.append(Group([index], alone=reason))
+            continue
+        key = structure(experiment)
+        if key in keys:
+            keys[key].members.append(index)
+            continue
+        apart = None
+        if keys:  # against the group it is closest to: what kept them apart
+            closest = min((differences(known, key) for known in keys), key=len)
+            apart = ", ".join(closest[:3]) + (f" and {len(closest) - 3} more" if len(closest) > 3 else "")
+        keys[key] = group = Group([index], apart=apart)
+        found.append(group)
+    return found
+
+
+def _equal(values: list[Any]) -> bool:
+    first = values[0]
+    if isinstance(first, torch.Tensor):
+        return all(torch.equal(first, value) for value in values[1:])
+    return all(value == first for value in values[1:])
+
+
+def _stacked(values: list[Any], like: torch.Tensor) -> torch.Tensor:
+    """One value per run: numbers as (B,), tensors stacked (B, ...), on the device and in the dtype of ``like``."""
+    if not isinstance(values[0], torch.Tensor):
+        return torch.tensor([float(value) for value in values], dtype=like.dtype, device=like.device)
+    return torch.stack(values)
+
+
+def merge(experiments: Sequence[Experiment]) -> Experiment:
+    """One experiment whose run b is ``experiments[b]``'s single run: the first one's objects, with every per-run
+    value that differs between them set per run. The experiments must have equal :func:`structure` and be single
+    runs (:func:`alone_because` None); they are left unchanged."""
+    base = experiments[0]
+    merged = copy.deepcopy(base)
+    merged.config = base.config
+    merged.x0 = torch.cat([experiment.x0 for experiment in experiments])
+    own = [dict(experiment.system.named_modules()) for experiment in experiments]
+    for name, module in merged.system.named_modules():
+        for setting in sorted(_per_run_names(module)):
+            values = [getattr(modules[name], setting) for modules in own]
+            if isinstance(module, Signal):  # per-run buffers of each experiment's single run: always its own draw
+                module._buffers[setting] = torch.cat(values)
+            elif isinstance(module, DriftFreePlant) and setting == "theta_true":
+                if not _equal(values):
+                    module.set_theta_true(torch.cat([value.reshape(1, -1) for value in values]))
+            elif not _equal(values):
+                module.set_per_run(setting, _stacked(values, merged.x0))
+    merged.batch = dataclasses.replace(base.batch, size=len(experiments))
+    return merged
+
+
+def split(result: SimulationResult, run: int) -> SimulationResult:
+    """The result of run ``run`` of a batch, as the batch of that one run: its samples, final state, status,
+    divergence, stack and steps. The counts and the wall time stay the batch's (``nfe``, ``wall_time_s``)."""
+    one = slice(run, run + 1)
+    samples = {key: value if key == "t" else value[one] for key, value in result.samples.items()}
+    status = result.run_status[run] if result.run_status else result.status
+    divergence = [dict(event, run=0) for event in result.divergence if event["run"] == run]
+    message = ""
+    if status == "interrupted":
+        message = result.message
+    elif divergence:
+        message = "; ".join(f"run 0 at t = {event['time']:.6g} s: {', '.join(event['quantities'])}"
+                            for event in divergence)
+    return dataclasses.replace(
+        result, samples=samples, final_state=State(*(part[one] for part in result.final_state)), status=status,
+        message=message, run_status=[status], divergence=divergence,
+        stack=None if result.stack is None else result.stack.select(torch.tensor([run])),
+        accepted_steps=None if result.accepted_steps is None else [result.accepted_steps[run]], checkpoint=None)
+
+
+def simulate_together(experiments: Sequence[Experiment], progress: Any = None) -> list[SimulationResult]:
+    """Integrate experiments of equal :func:`structure` as one batch (:func:`merge`) and return each one's result
+    (:func:`split`)."""
+    from aac_torch.simulation import simulate  # noqa: PLC0415 - simulation is imported already; keeps the names
+    from aac_torch.torch_settings import default_dtype  # noqa: PLC0415
+
+    merged = merge(experiments)
+    with default_dtype(merged.dtype), torch.random.fork_rng(devices=[]):
+        result = simulate(merged.system, merged.x0, merged.t_final, merged.dt_sample, merged.solver,
+                          progress=progress, limits=merged.limits, max_samples=merged.output.max_samples)
+    return [split(result, run) for run in range(len(experiments))]
+
+
+def run_together(experiments: Sequence[Experiment], output_dirs: Iterable[str | Path | None] | None = None,
+                 hparams: Sequence[dict] | None = None) -> list[Any]:
+    """Run each experiment as :func:`aac_torch.run` would, integrating those that can share an integration as one
+    batch (:func:`groups`); with ``output_dirs``, each writes its own folder. A run that diverged in a batch is
+    run again alone, so that its result is what it gives alone (a single run stops where it diverges; a batch holds
+    its state and goes on). Returns the :class:`aac_torch.Result` of each, in order."""
+    from aac_torch.runner import run  # noqa: PLC0415 - the runner imports this module's neighbours
+
+    experiments = list(experiments)
+    folders = list(output_dirs) if output_dirs is not None else [None] * len(experiments)
+    hparams = list(hparams) if hparams is not None else [{}] * len(experiments)
+    results: list[Any] = [None] * len(experiments)
+    for group in groups(experiments):
+        members = group.members
+        simulated = simulate_together([experiments[i] for i in members]) if len(members) > 1 else [None]
+        for index, result in zip(members, simulated):
+            alone = result is None or result.status == "diverged"
+            results[index] = run(experiments[index], folders[index], hparams=hparams[index],
+                                 simulated=None if alone else result)
+    return results

@@ -1,0 +1,120 @@
+"""Experiments that differ only in numbers as one batched integration (aac_torch/per_run.py, aac_torch/batched.py):
+each run of the batch is the run of its experiment alone."""
+
+import math
+
+import pytest
+import torch
+
+import aac_torch as aac
+from aac_torch import batched
+from aac_torch.per_run import PerRunSettings
+
+HORIZON = "t_final=1"
+# counts and times that are the batch's, not a run's own
+BATCH_OWN = {"wall_time_s", "nfe"}
+
+
+def worst_difference(first, second, path="metrics"):
+    """The largest absolute difference between two metrics trees over their numbers (equal elsewhere), skipping
+    the batch's own counts; an AssertionError names the first key whose structure or text differs."""
+    if isinstance(first, dict):
+        assert set(first) == set(second), path
+        return max([worst_difference(first[k], second[k], f"{path}.{k}") for k in first if k not in BATCH_OWN],
+                   default=0.0)
+    if isinstance(first, list):
+        assert len(first) == len(second), path
+        return max([worst_difference(a, b, path) for a, b in zip(first, second)], default=0.0)
+    if isinstance(first, float) and isinstance(second, float):
+        if math.isnan(first) and math.isnan(second):
+            return 0.0
+        return abs(first - second)
+    assert first == second, (path, first, second)
+    return 0.0
+
+
+def built(*overrides):
+    return aac.build(aac.compose(HORIZON, "output.figures=false", *overrides))
+
+
+# one sweep per kind of per-run value: the laws' gains, bounds and initial values, the probe, the plant's true
+# parameters, the initial state; and an unused seed
+SWEEPS = {
+    "critic and actor gains": [["critic.gamma_c=5", "actor.gamma_a2=20"], ["critic.gamma_c=20", "actor.gamma_a=0.1"]],
+    "critic bound and Gamma(0)": [["critic.c2=50", "critic.c1=2"], ["critic.c2=200", "critic.weight_bound=1.5"]],
+    "estimator": [["estimator.k_cl=10", "estimator.theta_hat0=[2,2]"],
+                  ["estimator.gamma_theta=0.1", "estimator.sigma2=0.5", "estimator.theta_max=[5,5]"]],
+    "probe": [["probing.amplitude=0.1"], ["probing.amplitude=0.02", "probing.decay=0.2"]],
+    "plant and start": [["plant.a=1.2", "x0=[1.5,1.0,0.5]"], ["plant.b=0.7", "critic.initial_weights=0.5"]],
+}
+
+
+@pytest.mark.parametrize("sweep", list(SWEEPS), ids=list(SWEEPS))
+def test_each_run_of_a_batch_is_its_experiment_alone(sweep):
+    jobs = [[], *SWEEPS[sweep]]
+    experiments = [built(*job) for job in jobs]
+    (group,) = batched.groups(experiments)
+    assert group.members == [0, 1, 2] and group.alone is None
+    together = batched.run_together(experiments)
+    alone = [aac.run(built(*job)) for job in jobs]
+    assert [result.metrics["status"] for result in together] == ["ok"] * 3
+    for one, other in zip(together, alone):
+        assert worst_difference(one.metrics, other.metrics) <= 1e-9
+        for key, values in other.trajectory.items():
+            assert torch.allclose(torch.as_tensor(one.trajectory[key]), torch.as_tensor(values), rtol=0, atol=1e-9), key
+    # the runs differ: the per-run values took effect
+    assert len({round(result.metrics["cost"][0], 9) for result in together}) == 3
+
+
+def test_what_splits_a_sweep_and_why():
+    experiments = [built(), built("seed=3"), built("basis=rbf"), built("solver.per_run=false"),
+                   built("batch.size=2"), built("estimator.stack_size=10"), built("critic.gamma_c=2")]
+    found = {tuple(group.members): group for group in batched.groups(experiments)}
+    assert set(found) == {(0, 1, 6), (2,), (3,), (4,), (5,)}  # a seed that nothing random reads splits nothing
+    assert found[(2,)].apart.startswith("system.basis (PolynomialBasis against RBFBasis)")
+    assert "solver.per_run" in found[(3,)].alone and "batch.size" in found[(4,)].alone
+    assert found[(5,)].apart.startswith("system.estimator.stack_size")
+
+
+def test_a_run_that_diverges_in_a_batch_is_run_alone():
+    runaway = ["estimator.k_cl=0", "critic.initial_weights=-5", "actor.initial_weights=-10"]  # away at t = 1.26 s
+    jobs = [["t_final=2"], ["t_final=2", *runaway]]
+    experiments = [built(*job) for job in jobs]
+    assert len(batched.groups(experiments)) == 1
+    together = batched.run_together(experiments)
+    alone = [aac.run(built(*job)) for job in jobs]
+    assert [result.metrics["status"] for result in together] == ["ok", "diverged"]
+    for one, other in zip(together, alone):
+        assert worst_difference(one.metrics, other.metrics) <= 1e-9
+
+
+class Gains(PerRunSettings, torch.nn.Module):
+    per_run_settings = ("gain", "bounds")
+
+    def __init__(self):
+        super().__init__()
+        self.gain = 2.0
+        self.register_buffer("bounds", torch.tensor([1.0, 2.0]))
+
+
+def test_per_run_settings_lay_out_for_the_rows_being_evaluated():
+    module = Gains()
+    rows = torch.zeros(6, 2)
+    assert module.per_row("gain", rows) == 2.0  # shared: the float itself, the single run's arithmetic unchanged
+    module.set_per_run("gain", torch.tensor([1.0, 3.0]))
+    module.set_per_run("bounds", torch.tensor([[1.0, 2.0], [3.0, 4.0]]))
+    # six rows of two runs: run-major, three instants each
+    assert module.per_row("gain", rows).flatten().tolist() == [1.0, 1.0, 1.0, 3.0, 3.0, 3.0]
+    assert module.per_row("bounds", rows)[:, 1].tolist() == [2.0, 2.0, 2.0, 4.0, 4.0, 4.0]
+    with module.for_runs(torch.tensor([1])):
+        assert module.per_row("gain", torch.zeros(1, 2)).flatten().tolist() == [3.0]
+        assert module.bounds.tolist() == [[3.0, 4.0]]
+    assert module.gain.tolist() == [1.0, 3.0] and module.bounds.shape == (2, 2)
+
+
+def test_per_run_settings_refuse_what_they_do_not_hold():
+    module = Gains()
+    with pytest.raises(ValueError, match="not a per-run setting"):
+        module.set_per_run("other", torch.ones(2))
+    with pytest.raises(ValueError, match=r"shape \(B, \*\(2,\)\)"):
+        module.set_per_run("bounds", torch.ones(2))
