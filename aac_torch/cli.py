@@ -30,7 +30,7 @@ from hydra.types import RunMode
 from omegaconf import DictConfig
 
 import aac_torch as aac
-from aac_torch.composition import CONFIG_MODULE, composition_error
+from aac_torch.composition import CONFIG_MODULE, composition_error, expose_launcher
 from aac_torch.errors import one_line
 from aac_torch.experiment import build_settings
 from aac_torch.launch import interrupt_on_sigterm
@@ -131,6 +131,13 @@ def _penalty(cfg: DictConfig) -> float:
         return float("nan")
 
 
+def _handed_over(hydra_config: Any) -> tuple[Any, Any] | None:
+    """The job's experiment and its run of a batch, where ``hydra/launcher=batched`` integrated it with others
+    (aac_torch/sweep_launch.py, imported only by that launcher); None otherwise."""
+    launcher = sys.modules.get("aac_torch.sweep_launch")
+    return None if launcher is None else launcher.take(hydra_config.job.get("num"))
+
+
 @hydra.main(version_base=None, config_path=f"pkg://{CONFIG_MODULE}", config_name="config")
 def _app(cfg: DictConfig) -> float:
     """Run one experiment. Returns the objective (by default the median cost J over the batch) for a sweeper; a job
@@ -142,9 +149,9 @@ def _app(cfg: DictConfig) -> float:
     interrupt_on_sigterm()  # a job of a launcher's own process, too
     try:
         objective = build_settings(aac.Objective, cfg, "objective")  # a bad node fails before the run, not after
-        experiment = aac.build(cfg)
+        experiment, simulated = _handed_over(hydra_config) or (aac.build(cfg), None)
         set_threads(cfg.threads, experiment.state_numbers)  # a process setting: the CLI's, not the library's
-        result = aac.run(experiment, output_dir, hparams=_overrides(hydra_config.overrides.task))
+        result = aac.run(experiment, output_dir, hparams=_overrides(hydra_config.overrides.task), simulated=simulated)
         try:
             value = objective.value(result.metrics)
         except aac.ConfigError as error:
@@ -255,6 +262,7 @@ def _resume(arguments: list[str]) -> None:
 def main() -> None:
     """``aac-run``: the Hydra app, with a config that does not compose reported like any config error; or, with
     ``resume=<run folder>``, an interrupted run taken up again."""
+    expose_launcher()
     arguments = sys.argv[1:]
     if "--help" in arguments or "-h" in arguments:
         print(help_text(arguments))

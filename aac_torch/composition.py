@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import re
 from pathlib import Path
 from typing import Iterable
@@ -41,6 +42,20 @@ def composition_error(error: CompactHydraException) -> CompositionError:
     return CompositionError("config", " ".join(line.strip() for line in str(error).splitlines() if line.strip()))
 
 
+def expose_launcher() -> None:
+    """Make Hydra's plugin scan find ``hydra/launcher=batched`` (hydra_plugins/aac_batched_launcher) in an editable
+    install too, before Hydra starts: setuptools' editable finder imports the plugin but lists nothing under the
+    namespace package hydra_plugins, which is what the scan walks (a wheel puts the plugin in
+    site-packages/hydra_plugins, on the path already)."""
+    import hydra_plugins  # noqa: PLC0415 - the namespace package of Hydra's plugins
+
+    spec = importlib.util.find_spec("hydra_plugins.aac_batched_launcher")
+    if spec is not None and spec.origin is not None:
+        folder = str(Path(spec.origin).parent.parent)
+        if folder not in list(hydra_plugins.__path__):
+            hydra_plugins.__path__.append(folder)
+
+
 def compose(*overrides: str, config_dirs: Iterable[str | Path] = ()) -> DictConfig:
     """The config of ``aac-run <overrides>``: conf/config.yaml with its groups and the overrides applied.
 
@@ -56,6 +71,7 @@ def compose(*overrides: str, config_dirs: Iterable[str | Path] = ()) -> DictConf
     CompositionError
         A ConfigError, on a config that does not compose: an unknown key, a value of the wrong type, a missing option.
     """
+    expose_launcher()
     search = [f"file://{Path(folder).resolve()}" for folder in config_dirs]
     arguments = list(overrides) + ([f"hydra.searchpath=[{','.join(search)}]"] if search else [])
     try:

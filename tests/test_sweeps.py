@@ -279,3 +279,48 @@ def test_two_sweeps_started_in_the_same_second_get_folders_of_their_own(tmp_path
     assert folders == {"same", "same_1"}
     for folder in folders:
         assert len(list((tmp_path / "runs" / "multirun" / folder).glob("*/metrics.json"))) == 2
+
+
+def _files(folder: Path) -> set[str]:
+    """A sweep's files, relative, with the names that hold a time or a host (TensorBoard's events) cut to their
+    kind."""
+    return {str(path.relative_to(folder)).split("events.out")[0] for path in folder.rglob("*") if path.is_file()}
+
+
+def test_batched_launcher_writes_the_basic_launcher_s_job_folders(tmp_path):
+    """A gain sweep with one job that fails to build and one that diverges: the batched launcher integrates the
+    others as one batch and writes the same folders, with the same metrics, as Hydra's basic launcher."""
+    # with k_cl = 0 and Wc(0) = 0, Wa(0) = -10 runs away within 1.5 s, Wa(0) = 0 does not
+    common = ["critic.gamma_c=-1,5", "actor.gamma_a2=5,20", "actor.initial_weights=0,-10", "estimator.k_cl=0",
+              "critic.initial_weights=0", "output.tensorboard=true"]
+    for name in ("basic", "batched"):
+        (tmp_path / name).mkdir()
+    _, basic_folder = _sweep(tmp_path / "basic", *common, t_final=1.5)
+    batched, batched_folder = _sweep(tmp_path / "batched", *common, "hydra/launcher=batched", t_final=1.5)
+    assert "one batched integration of" in batched.stderr + batched.stdout
+    assert _files(basic_folder) == _files(batched_folder)
+    jobs = sorted(path.name for path in basic_folder.iterdir() if path.is_dir())
+    assert len(jobs) == 8
+    statuses = set()
+    for job in jobs:
+        first = json.loads((basic_folder / job / "metrics.json").read_text())
+        second = json.loads((batched_folder / job / "metrics.json").read_text())
+        statuses.add(first["status"])
+        assert first["status"] == second["status"], job
+        assert (basic_folder / job / ".hydra" / "config.yaml").read_text() == \
+            (batched_folder / job / ".hydra" / "config.yaml").read_text()
+        assert first.keys() == second.keys(), job
+        for key in first.keys() - {"wall_time_s", "nfe"}:  # the batch's own counts
+            if _numeric(first[key]):
+                np.testing.assert_allclose(np.asarray(second[key], dtype=float), np.asarray(first[key], dtype=float),
+                                           rtol=0, atol=1e-6, err_msg=f"{job}: {key}")
+            else:
+                assert first[key] == second[key], (job, key)
+    assert statuses == {"ok", "diverged", "error"}
+
+
+def _numeric(value) -> bool:
+    """A number or a (nested) list of numbers, possibly null."""
+    if isinstance(value, list):
+        return bool(value) and all(_numeric(item) or item is None for item in value)
+    return isinstance(value, (int, float)) and not isinstance(value, bool)

@@ -1,0 +1,131 @@
+"""The work of ``hydra/launcher=batched`` (hydra_plugins/aac_batched_launcher): a sweep's jobs, grouped by
+:func:`aac_torch.batched.groups`, each group one batched integration, then every job written by Hydra's ``run_job``
+and the CLI's own task function, as the basic launcher writes them.
+
+For each job, in order: its config is composed and its experiment built (a job that fails to build runs alone and
+reports its error as it would under the basic launcher). Each group of two or more jobs is integrated at once
+(in parts of ``hydra.launcher.max_runs``); then each of its jobs goes through ``run_job`` with its experiment and its
+run of the batch handed over (:func:`take`), so the task function makes only the metrics and the outputs. A job whose
+run diverged in the batch is run again alone (a single run stops where it diverges). Ctrl-C or SIGTERM during a
+group's integration leaves every job of the group written with its partial outputs and status ``interrupted``, and
+no later group starts.
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+from hydra.core.hydra_config import HydraConfig
+from hydra.core.utils import JobReturn, configure_log, filter_overrides, run_job, setup_globals
+from omegaconf import DictConfig, open_dict, read_write
+
+from aac_torch import batched
+from aac_torch.experiment import Experiment, build
+from aac_torch.simulation import SimulationResult
+
+log = logging.getLogger(__name__)
+
+# job number -> (its experiment, its run of a batch): what the launcher hands to the task function of that job
+_HANDED: dict[int, tuple[Experiment, SimulationResult | None]] = {}
+
+
+def take(job_number: Any) -> tuple[Experiment, SimulationResult | None] | None:
+    """The experiment and the simulated run that the batched launcher has for job ``job_number`` (once), or None
+    (another launcher, or a job that runs alone)."""
+    return _HANDED.pop(job_number, None) if isinstance(job_number, int) else None
+
+
+def _task_config(sweep_config: DictConfig) -> DictConfig:
+    """The job's config as its task function sees it: without the ``hydra`` node (as Hydra's run_job makes it)."""
+    task = copy.deepcopy(sweep_config)
+    with read_write(task), open_dict(task):
+        del task["hydra"]
+    return task
+
+
+def _built(sweep_config: DictConfig) -> Experiment | None:
+    """The job's experiment, or None where it does not build (its job, run alone, reports why)."""
+    HydraConfig.instance().set_config(sweep_config)  # interpolations of ${hydra:...} resolve as in its job
+    try:
+        return build(_task_config(sweep_config))
+    except Exception:  # noqa: BLE001 - the job's own run gives the error its one line and its exit status
+        return None
+
+
+def _label(numbers: Sequence[int]) -> str:
+    return ", ".join(f"#{number}" for number in numbers)
+
+
+def _plan(found: list[batched.Group], numbers: list[int], overrides: list[list[str]]) -> None:
+    """What will be integrated together, and why the others run apart, in the sweep's log."""
+    for group in found:
+        jobs = [numbers[member] for member in group.members]
+        if group.alone is not None:
+            log.info("\t%s runs alone: %s", _label(jobs), group.alone)
+        elif len(jobs) > 1:
+            log.info("\t%s: one batched integration of %d runs", _label(jobs), len(jobs))
+        if group.apart is not None:
+            log.info("\t%s apart from the group before: it differs in %s (%s), which is not a per-run value",
+                     _label(jobs), group.apart, " ".join(filter_overrides(overrides[group.members[0]])))
+
+
+def launch(launcher: Any, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
+    """Hydra's Launcher.launch for ``hydra/launcher=batched``; the returns are in the order of ``job_overrides``."""
+    setup_globals()
+    config, context = launcher.config, launcher.hydra_context
+    configure_log(config.hydra.hydra_logging, config.hydra.verbose)
+    Path(str(config.hydra.sweep.dir)).mkdir(parents=True, exist_ok=True)
+    log.info("Launching %d jobs locally, batched", len(job_overrides))
+    numbers = [initial_job_idx + index for index in range(len(job_overrides))]
+    overrides = [list(item) for item in job_overrides]
+    sweep_configs = []
+    for number, items in zip(numbers, overrides):
+        log.info("\t#%d : %s", number, " ".join(filter_overrides(items)))
+        sweep_config = context.config_loader.load_sweep_config(config, items)
+        with open_dict(sweep_config):
+            sweep_config.hydra.job.id = number
+            sweep_config.hydra.job.num = number
+        sweep_configs.append(sweep_config)
+    experiments = [_built(sweep_config) for sweep_config in sweep_configs]
+    buildable = [index for index, experiment in enumerate(experiments) if experiment is not None]
+    found = [batched.Group([buildable[member] for member in group.members], group.alone, group.apart)
+             for group in batched.groups([experiments[index] for index in buildable])]
+    found += [batched.Group([index], alone="it does not build") for index, experiment in enumerate(experiments)
+              if experiment is None]
+    _plan(found, numbers, overrides)
+    returns: list[JobReturn | None] = [None] * len(job_overrides)
+
+    def write(index: int, simulated: SimulationResult | None) -> None:
+        if experiments[index] is not None:
+            _HANDED[numbers[index]] = (experiments[index], simulated)
+        try:
+            returns[index] = run_job(hydra_context=context, task_function=launcher.task_function,
+                                     config=sweep_configs[index], job_dir_key="hydra.sweep.dir",
+                                     job_subdir_key="hydra.sweep.subdir")
+        finally:
+            _HANDED.pop(numbers[index], None)
+            configure_log(config.hydra.hydra_logging, config.hydra.verbose)
+
+    for group in sorted(found, key=lambda item: item.members[0]):
+        for start in range(0, len(group.members), max(1, int(launcher.max_runs))):
+            members = group.members[start:start + max(1, int(launcher.max_runs))]
+            if len(members) == 1:
+                write(members[0], None)
+                continue
+            started = time.perf_counter()
+            results = batched.simulate_together([experiments[index] for index in members])
+            log.info("%s integrated as one batch in %.3g s", _label([numbers[index] for index in members]),
+                     time.perf_counter() - started)
+            interrupted = None
+            for index, result in zip(members, results):
+                try:
+                    write(index, None if result.status == "diverged" else result)
+                except KeyboardInterrupt as error:  # the batch was interrupted: every job of it is written first
+                    interrupted = error
+            if interrupted is not None:
+                raise interrupted
+    return returns

@@ -1,0 +1,50 @@
+"""``hydra/launcher=batched``: the launcher's config and its Hydra plugin class; the work is in
+:mod:`aac_torch.sweep_launch`, imported when a sweep launches (Hydra imports this module on every start)."""
+
+# no `from __future__ import annotations`: Hydra executes this module before it is in sys.modules, where
+# dataclasses cannot resolve string annotations
+from dataclasses import dataclass
+from typing import Optional, Sequence
+
+from hydra.core.config_store import ConfigStore
+from hydra.core.utils import JobReturn
+from hydra.plugins.launcher import Launcher
+from hydra.types import HydraContext, TaskFunction
+from omegaconf import DictConfig
+
+
+@dataclass
+class BatchedLauncherConf:
+    """The settings of ``hydra/launcher=batched`` (``hydra.launcher.<key>``)."""
+
+    _target_: str = "hydra_plugins.aac_batched_launcher.batched_launcher.BatchedLauncher"
+    # the most jobs one integration holds; a larger group is integrated in parts of this many
+    max_runs: int = 256
+
+
+ConfigStore.instance().store(group="hydra/launcher", name="batched", node=BatchedLauncherConf,
+                             provider="aac_torch")
+
+
+class BatchedLauncher(Launcher):
+    """Runs a sweep's jobs in this process, those that differ only in per-run values as one batched integration,
+    and writes every job's folder as Hydra's basic launcher would."""
+
+    def __init__(self, max_runs: int = 256) -> None:
+        super().__init__()
+        self.max_runs = max_runs
+        self.config: Optional[DictConfig] = None
+        self.task_function: Optional[TaskFunction] = None
+        self.hydra_context: Optional[HydraContext] = None
+
+    def setup(self, *, hydra_context: HydraContext, task_function: TaskFunction, config: DictConfig) -> None:
+        self.config, self.hydra_context, self.task_function = config, hydra_context, task_function
+
+    def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
+        from aac_torch.sweep_launch import launch  # noqa: PLC0415 - torch and the framework, only for a sweep
+
+        return launch(self, job_overrides, initial_job_idx)
+
+    def __repr__(self) -> str:
+        return f"BatchedLauncher(max_runs={self.max_runs})"
+
