@@ -26,6 +26,7 @@ from omegaconf import DictConfig, open_dict, read_write
 from aac_torch import batched
 from aac_torch.experiment import Experiment, build
 from aac_torch.simulation import SimulationResult
+from aac_torch.torch_settings import set_threads
 
 log = logging.getLogger(__name__)
 
@@ -117,7 +118,9 @@ def launch(launcher: Any, job_overrides: Sequence[Sequence[str]], initial_job_id
                 write(members[0], None)
                 continue
             started = time.perf_counter()
-            results = batched.simulate_together([experiments[index] for index in members])
+            together = [experiments[index] for index in members]
+            set_threads(together[0].config.threads, sum(experiment.state_numbers for experiment in together))
+            results = batched.simulate_together(together)
             log.info("%s integrated as one batch in %.3g s", _label([numbers[index] for index in members]),
                      time.perf_counter() - started)
             interrupted = None

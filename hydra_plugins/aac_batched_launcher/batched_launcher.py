@@ -4,7 +4,7 @@
 # no `from __future__ import annotations`: Hydra executes this module before it is in sys.modules, where
 # dataclasses cannot resolve string annotations
 from dataclasses import dataclass
-from typing import Optional, Sequence
+from typing import List, Optional, Sequence
 
 from hydra.core.config_store import ConfigStore
 from hydra.core.utils import JobReturn
@@ -39,6 +39,7 @@ class BatchedLauncher(Launcher):
 
     def setup(self, *, hydra_context: HydraContext, task_function: TaskFunction, config: DictConfig) -> None:
         self.config, self.hydra_context, self.task_function = config, hydra_context, task_function
+        _compose_once(hydra_context)
 
     def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
         from aac_torch.sweep_launch import launch  # noqa: PLC0415 - torch and the framework, only for a sweep
@@ -48,3 +49,24 @@ class BatchedLauncher(Launcher):
     def __repr__(self) -> str:
         return f"BatchedLauncher(max_runs={self.max_runs})"
 
+
+def _compose_once(hydra_context: HydraContext) -> None:
+    """Serve the launcher's composition of a job from the sweeper's: Hydra's sweepers compose every job of a batch
+    to validate it (Sweeper.validate_batch_is_legal) and the launcher composes it again, about 0.12 s a job. The
+    first composition of a job's overrides is kept and handed to the second request for them, then forgotten."""
+    loader = hydra_context.config_loader
+    compose = loader.load_sweep_config
+    if getattr(compose, "composes_once", False):
+        return
+    kept: dict = {}
+
+    def load_sweep_config(master_config: DictConfig, sweep_overrides: List[str]) -> DictConfig:
+        key = (id(master_config), tuple(sweep_overrides))
+        if key in kept:
+            return kept.pop(key)
+        composed = compose(master_config, sweep_overrides)
+        kept[key] = composed
+        return composed
+
+    load_sweep_config.composes_once = True  # type: ignore[attr-defined]
+    loader.load_sweep_config = load_sweep_config  # type: ignore[method-assign]
