@@ -102,7 +102,7 @@ def _module_structure(module: nn.Module, depth: int = 0) -> tuple:
     attributes = {**{k: v for k, v in vars(module).items() if k not in _MODULE_INTERNALS},
                   **module._buffers, **module._parameters}
     for name, value in sorted(attributes.items()):
-        items.append((name, _shape(value) if name in per_run else _canonical(value, depth + 1)))
+        items.append((name, ("per-run", _shape(value)) if name in per_run else _canonical(value, depth + 1)))
     return type(module).__module__, type(module).__qualname__, tuple(items)
 
 
@@ -117,26 +117,58 @@ def structure(experiment: Experiment) -> tuple:
         ("output.max_samples", experiment.output.max_samples)
 
 
-def differences(first: tuple, second: tuple) -> list[str]:
-    """Where two :func:`structure` values differ, in words: each module (``system.<path>``, ``system`` for the loop
-    itself) and setting, or field of the experiment, that is not the same."""
+# why a setting keeps experiments that differ in it apart, by its name (the others: "not a per-run value")
+_MATRICES = "the cost's matrices are the batch's, R^-1 in the actor's control too"
+ONE_FOR_THE_BATCH = {
+    "stack_size": "the history stack's size is the batch's",
+    "dt_stack": "the stack's recording instants are the batch's",
+    "derivative": "the stack's sample instants are the batch's",
+    "derivative_step": "the stack's sample instants are the batch's",
+    "t_final": "the horizon is the batch's",
+    "dt_sample": "the sample grid is the batch's",
+    "solver": "one solver and one tolerance for the batch",
+    "limits": "the divergence limits are checked for the batch at once",
+    "dtype": "one dtype for the batch",
+    "x_desired": "the goal x_d is the batch's",
+    "Q": _MATRICES, "R": _MATRICES, "R_inv": _MATRICES,
+    "output.max_samples": "the samples kept are the batch's",
+}
+
+
+def differences(first: tuple, second: tuple) -> list[tuple[str, str]]:
+    """Where two :func:`structure` values differ, and why that keeps them apart: (place, reason) for each module
+    (``system.<path>``, ``system`` for the loop itself) and setting, or field of the experiment, that differs."""
     modules_a, others_a, *rest_a = first
     modules_b, others_b, *rest_b = second
     names_a, names_b = [name for name, _ in modules_a], [name for name, _ in modules_b]
     if names_a != names_b:
-        return ["the modules of the closed loop (" + ", ".join(
-            f"system.{name}" for name in sorted(set(names_a) ^ set(names_b))) + ")"]
+        return [(", ".join(f"system.{name}" for name in sorted(set(names_a) ^ set(names_b))),
+                 "modules that the other has not")]
     found = []
     for (name, (_, type_a, items_a)), (_, (_, type_b, items_b)) in zip(modules_a, modules_b):
         where = f"system.{name}" if name else "system"
         if type_a != type_b:
-            found.append(f"{where} ({type_a} against {type_b})")
+            found.append((where, f"{type_a} against {type_b}"))
             continue
         keys_a, keys_b = dict(items_a), dict(items_b)
-        found += [f"{where}.{key}" for key in sorted(set(keys_a) | set(keys_b)) if keys_a.get(key) != keys_b.get(key)]
-    found += [name for (name, value_a), (_, value_b) in zip(others_a + tuple(rest_a), others_b + tuple(rest_b))
+        for key in sorted(set(keys_a) | set(keys_b)):
+            if keys_a.get(key) != keys_b.get(key):
+                per_run = isinstance(keys_a.get(key), tuple) and keys_a[key][:1] == ("per-run",)
+                found.append((f"{where}.{key}", "a per-run value of another shape" if per_run
+                              else ONE_FOR_THE_BATCH.get(key, "not a per-run value")))
+    found += [(name, ONE_FOR_THE_BATCH.get(name, "not a per-run value"))
+              for (name, value_a), (_, value_b) in zip(others_a + tuple(rest_a), others_b + tuple(rest_b))
               if value_a != value_b]
     return found
+
+
+def _described(found: list[tuple[str, str]], most: int = 3) -> str:
+    """The first few places of :func:`differences`, each reason said once."""
+    reasons: dict[str, list[str]] = {}
+    for place, reason in found[:most]:
+        reasons.setdefault(reason, []).append(place)
+    text = "; ".join(f"{', '.join(places)} ({reason})" for reason, places in reasons.items())
+    return text + (f"; and {len(found) - most} more" if len(found) > most else "")
 
 
 def alone_because(experiment: Experiment) -> str | None:
@@ -180,8 +212,7 @@ def groups(experiments: Sequence[Experiment]) -> list[Group]:
             continue
         apart = None
         if keys:  # against the group it is closest to: what kept them apart
-            closest = min((differences(known, key) for known in keys), key=len)
-            apart = ", ".join(closest[:3]) + (f" and {len(closest) - 3} more" if len(closest) > 3 else "")
+            apart = _described(min((differences(known, key) for known in keys), key=len))
         keys[key] = group = Group([index], apart=apart)
         found.append(group)
     return found

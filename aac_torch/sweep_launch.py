@@ -70,8 +70,8 @@ def _plan(found: list[batched.Group], numbers: list[int], overrides: list[list[s
         elif len(jobs) > 1:
             log.info("\t%s: one batched integration of %d runs", _label(jobs), len(jobs))
         if group.apart is not None:
-            log.info("\t%s apart from the group before: it differs in %s (%s), which is not a per-run value",
-                     _label(jobs), group.apart, " ".join(filter_overrides(overrides[group.members[0]])))
+            log.info("\t%s (%s) apart from the group closest to it: it differs in %s", _label(jobs),
+                     " ".join(filter_overrides(overrides[group.members[0]])), group.apart)
 
 
 def launch(launcher: Any, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:

@@ -73,7 +73,7 @@ def test_what_splits_a_sweep_and_why():
     assert set(found) == {(0, 1, 6), (2,), (3,), (4,), (5,)}  # a seed that nothing random reads splits nothing
     assert found[(2,)].apart.startswith("system.basis (PolynomialBasis against RBFBasis)")
     assert "solver.per_run" in found[(3,)].alone and "batch.size" in found[(4,)].alone
-    assert found[(5,)].apart.startswith("system.estimator.stack_size")
+    assert found[(5,)].apart == "system.estimator.stack_size (the history stack's size is the batch's)"
 
 
 def test_a_run_that_diverges_in_a_batch_is_run_alone():
