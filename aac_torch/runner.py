@@ -55,7 +55,8 @@ class Result:
     simulation: SimulationResult | None = None
 
 
-def _progress_bar(setting: Any, t_final: float) -> Any:
+def progress_bar(setting: Any, t_final: float) -> Any:
+    """A tqdm bar over simulated time, shown as ``output.progress`` says (auto: only on a terminal)."""
     from tqdm import tqdm  # noqa: PLC0415 - only a run that shows one pays for the import
 
     show = sys.stderr.isatty() if setting == "auto" else bool(setting)
@@ -135,7 +136,7 @@ def resume(path: str | Path, *, progress: Any = None) -> Result:
 def _run(experiment: Experiment, output_dir: Path | None, progress: Any, hparams: Mapping[str, Any],
          resume: Checkpoint | None, simulated: SimulationResult | None = None) -> Result:
     settings = experiment.output
-    bar = progress if hasattr(progress, "update") else _progress_bar(
+    bar = progress if hasattr(progress, "update") else progress_bar(
         settings.progress if progress is None else progress, experiment.t_final)
     callbacks, tensorboard = [], None
     if output_dir is not None:

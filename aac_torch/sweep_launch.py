@@ -25,6 +25,7 @@ from omegaconf import DictConfig, open_dict, read_write
 
 from aac_torch import batched
 from aac_torch.experiment import Experiment, build
+from aac_torch.runner import progress_bar
 from aac_torch.simulation import SimulationResult
 from aac_torch.torch_settings import set_threads
 
@@ -120,7 +121,11 @@ def launch(launcher: Any, job_overrides: Sequence[Sequence[str]], initial_job_id
             started = time.perf_counter()
             together = [experiments[index] for index in members]
             set_threads(together[0].config.threads, sum(experiment.state_numbers for experiment in together))
-            results = batched.simulate_together(together)
+            bar = progress_bar(together[0].output.progress, together[0].t_final)
+            try:
+                results = batched.simulate_together(together, progress=bar)
+            finally:
+                bar.close()
             log.info("%s integrated as one batch in %.3g s", _label([numbers[index] for index in members]),
                      time.perf_counter() - started)
             interrupted = None

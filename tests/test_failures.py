@@ -164,3 +164,26 @@ def test_an_interrupt_stops_a_sweep_and_not_only_its_running_job(tmp_path):
     assert len(jobs) == 1 and jobs[0].name.startswith("0_")  # the later jobs never started
     assert json.loads((jobs[0] / "metrics.json").read_text())["status"] == "interrupted"
     assert (jobs[0] / "checkpoint.pt").exists()  # and the job can go on: aac-run resume=<its folder>
+
+
+def test_an_interrupt_of_a_batched_sweep_writes_every_job_of_the_running_group(tmp_path):
+    """hydra/launcher=batched: Ctrl-C while a group of jobs is integrated as one batch leaves each of them
+    interrupted with its partial outputs; the next group never starts."""
+    process = _aac_run(tmp_path, "-m", "hydra/launcher=batched", "t_final=1000", "output.progress=true",
+                       "output.figures=false", "basis=polynomial,rbf", "critic.gamma_c=5,10")
+    stderr = ChildStderr(process)
+    deadline = time.monotonic() + 120
+    while stderr.simulated() < 0.5 and time.monotonic() < deadline:  # the first group is integrating
+        time.sleep(0.05)
+    assert stderr.simulated() >= 0.5, stderr.text
+    process.send_signal(signal.SIGINT)
+    process.wait(timeout=120)
+    stderr.thread.join(timeout=10)
+    assert process.returncode == 130, stderr.text
+    assert "Traceback" not in stderr.text, stderr.text
+    jobs = sorted(path.parent for path in tmp_path.glob("runs/multirun/*/*/metrics.json"))
+    assert [job.name.split("_")[0] for job in jobs] == ["0", "1"]  # the polynomial group; the rbf one never started
+    for job in jobs:
+        metrics = json.loads((job / "metrics.json").read_text())
+        assert metrics["status"] == "interrupted" and 0.5 <= metrics["t_final"] < 1000
+        assert np.load(job / "trajectory.npz")["t"][-1] == pytest.approx(metrics["t_final"])
