@@ -217,7 +217,7 @@ def help_text(arguments: list[str]) -> str:
              "",
              "Config groups (group=option):"]
     lines += [f"  {group:<{width}}  {', '.join(options)}" for group, options in groups.items()]
-    lines += ["", "Launchers and sweepers: hydra/launcher=joblib | submitit_local | submitit_slurm, "
+    lines += ["", "Launchers and sweepers: hydra/launcher=batched | joblib | submitit_local | submitit_slurm, "
               "hydra/sweeper=optuna (with aac_torch[sweeps])",
               "Every key and its default: docs/configuration.md. The composed config: aac-run --cfg job [overrides]",
               "Your own options: aac-run --config-dir DIR (DIR/<group>/<name>.yaml). Hydra's flags: aac-run "

@@ -37,21 +37,23 @@ def built(*overrides):
     return aac.build(aac.compose(HORIZON, "output.figures=false", *overrides))
 
 
-# one sweep per kind of per-run value: the laws' gains, bounds and initial values, the probe, the plant's true
-# parameters, the initial state; and an unused seed
+# one sweep per kind of per-run value, three jobs each: the laws' gains, bounds and initial values, the probe, the
+# plant's true parameters, the initial state, the noise level and realisation (a seed each); and an unused seed
 SWEEPS = {
-    "critic and actor gains": [["critic.gamma_c=5", "actor.gamma_a2=20"], ["critic.gamma_c=20", "actor.gamma_a=0.1"]],
-    "critic bound and Gamma(0)": [["critic.c2=50", "critic.c1=2"], ["critic.c2=200", "critic.weight_bound=1.5"]],
-    "estimator": [["estimator.k_cl=10", "estimator.theta_hat0=[2,2]"],
+    "critic and actor gains": [[], ["critic.gamma_c=5", "actor.gamma_a2=20"], ["critic.gamma_c=20", "seed=4"]],
+    "critic bound and Gamma(0)": [[], ["critic.c2=50", "critic.c1=2"], ["critic.c2=200", "critic.weight_bound=1.5"]],
+    "estimator": [[], ["estimator.k_cl=10", "estimator.theta_hat0=[2,2]"],
                   ["estimator.gamma_theta=0.1", "estimator.sigma2=0.5", "estimator.theta_max=[5,5]"]],
-    "probe": [["probing.amplitude=0.1"], ["probing.amplitude=0.02", "probing.decay=0.2"]],
-    "plant and start": [["plant.a=1.2", "x0=[1.5,1.0,0.5]"], ["plant.b=0.7", "critic.initial_weights=0.5"]],
+    "probe": [[], ["probing.amplitude=0.1"], ["probing.amplitude=0.02", "probing.decay=0.2"]],
+    "plant and start": [[], ["plant.a=1.2", "x0=[1.5,1.0,0.5]"], ["plant.b=0.7", "critic.initial_weights=0.5"]],
+    "noise": [["measurement=noise", "disturbance=noise"], ["measurement=noise", "disturbance=noise", "seed=2"],
+              ["measurement=noise", "measurement.std=0.05", "disturbance=noise", "disturbance.signal.std=0.1"]],
 }
 
 
 @pytest.mark.parametrize("sweep", list(SWEEPS), ids=list(SWEEPS))
 def test_each_run_of_a_batch_is_its_experiment_alone(sweep):
-    jobs = [[], *SWEEPS[sweep]]
+    jobs = SWEEPS[sweep]
     experiments = [built(*job) for job in jobs]
     (group,) = batched.groups(experiments)
     assert group.members == [0, 1, 2] and group.alone is None
