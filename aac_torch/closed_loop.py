@@ -143,7 +143,7 @@ class ClosedLoop(nn.Module):
         that steps only those rows."""
         with ExitStack() as stack:
             stack.enter_context(self.plant.for_runs(runs))
-            for module in (self.critic, self.actor, self.estimator, self.probe):
+            for module in (self.critic, self.actor, self.estimator, self.probe, self.extrapolation):
                 if isinstance(module, PerRunSettings):  # gains and bounds of a sweep batched into one run
                     stack.enter_context(module.for_runs(runs))
             for signal in (self.measurement, None if self.disturbance is None else self.disturbance.signal):
@@ -271,8 +271,8 @@ class ClosedLoop(nn.Module):
         else:
             wc_rate, gamma_rate, wa_rate = self.extrapolation.rates(state.Wc, state.Wa, state.Gamma, s.w, s.delta,
                                                                     self.point_signals(state._replace(x=s.measured)))
-            wc_rate = project_ball(state.Wc, wc_rate, self.critic.weight_bound)
-            wa_rate = project_ball(state.Wa, wa_rate, self.actor.weight_bound)
+            wc_rate = project_ball(state.Wc, wc_rate, self.critic.per_row("weight_bound", state.Wc))
+            wa_rate = project_ball(state.Wa, wa_rate, self.actor.per_row("weight_bound", state.Wa))
         theta_rate = self.estimator.rate(state.theta_hat, s.regressor, s.u_hat, s.value_gradient, stack)
         return s.xdot, wc_rate, wa_rate, gamma_rate, theta_rate, cost_rate, hidden_rate
 

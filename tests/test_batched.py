@@ -46,6 +46,8 @@ SWEEPS = {
                   ["estimator.gamma_theta=0.1", "estimator.sigma2=0.5", "estimator.theta_max=[5,5]"]],
     "probe": [[], ["probing.amplitude=0.1"], ["probing.amplitude=0.02", "probing.decay=0.2"]],
     "plant and start": [[], ["plant.a=1.2", "x0=[1.5,1.0,0.5]"], ["plant.b=0.7", "critic.initial_weights=0.5"]],
+    "extrapolation": [["learning=extrapolated"], ["learning=extrapolated", "learning.eta_c2=5", "learning.nu=2"],
+                      ["learning=extrapolated", "learning.eta_a1=5", "learning.beta=0.5", "learning.eta_c1=0.5"]],
     "noise": [["measurement=noise", "disturbance=noise"], ["measurement=noise", "disturbance=noise", "seed=2"],
               ["measurement=noise", "measurement.std=0.05", "disturbance=noise", "disturbance.signal.std=0.1"]],
 }

@@ -37,6 +37,7 @@ from torch import nn
 
 from aac_torch.config_values import broadcast_vector
 from aac_torch.errors import ConfigError, check_count, check_gains, check_seed
+from aac_torch.per_run import PerRunSettings
 from aac_torch.plants.base import evaluated
 
 # A grid of more points than this costs more per evaluation than the rest of the laws by far (the IBVS state has 8
@@ -185,7 +186,7 @@ class PointSignals(NamedTuple):
     delta: torch.Tensor  # (R, K): the Bellman error at x_k
 
 
-class BellmanExtrapolation(nn.Module):
+class BellmanExtrapolation(PerRunSettings, nn.Module):
     """The critic, Gamma and actor laws of Bellman-error extrapolation (Kamalapurkar, Walters & Dixon 2016; see the
     module's docstring for the laws and where they depart from the paper).
 
@@ -207,7 +208,11 @@ class BellmanExtrapolation(nn.Module):
         Forgetting rate of Gamma (0: none).
     gamma_bound : float
         The bound Gamma_bar on tr(Gamma), which the forgetting term fades out at; above the critic's c2 * N features.
+
+    The gains may hold one value per run (:class:`~aac_torch.per_run.PerRunSettings`).
     """
+
+    per_run_settings = ("eta_c1", "eta_c2", "eta_a1", "eta_a2", "nu", "beta", "gamma_bound")
 
     def __init__(self, points: ExtrapolationPoints, eta_c1: float = 1.0, eta_c2: float = 10.0, eta_a1: float = 10.0,
                  eta_a2: float = 0.01, nu: float = 1.0, beta: float = 0.1, gamma_bound: float = 1e4):
@@ -235,7 +240,8 @@ class BellmanExtrapolation(nn.Module):
 
     def normaliser(self, gamma_matrix: torch.Tensor, omega: torch.Tensor) -> torch.Tensor:
         """rho = 1 + nu omega^T Gamma omega: (R,) for omega (R, N), or (R, K) for omega (R, K, N)."""
-        return 1.0 + self.nu * torch.einsum("r...i,rij,r...j->r...", omega, gamma_matrix, omega)
+        quadratic = torch.einsum("r...i,rij,r...j->r...", omega, gamma_matrix, omega)
+        return 1.0 + self.per_row("nu", quadratic) * quadratic
 
     @staticmethod
     def excitation(points: PointSignals) -> torch.Tensor:
@@ -255,20 +261,22 @@ class BellmanExtrapolation(nn.Module):
         rho = self.normaliser(gamma_matrix, omega)  # (R,)
         rho_k = self.normaliser(gamma_matrix, points.omega)  # (R, K)
         # what the critic descends: the trajectory's and the points' normalised Bellman errors
-        descent = self.eta_c1 * omega * (delta / rho)[:, None] \
-            + (self.eta_c2 / count) * (points.omega * (points.delta / rho_k)[..., None]).sum(dim=1)
+        eta_c1, eta_c2 = self.per_row("eta_c1", omega), self.per_row("eta_c2", omega)
+        descent = eta_c1 * omega * (delta / rho)[:, None] \
+            + (eta_c2 / count) * (points.omega * (points.delta / rho_k)[..., None]).sum(dim=1)
         wc_rate = -(gamma_matrix @ descent[:, :, None])[..., 0]
         gamma_omega = (gamma_matrix @ omega[:, :, None])[..., 0]
         trace = torch.diagonal(gamma_matrix, dim1=-2, dim2=-1).sum(dim=-1)
-        fade = (1.0 - trace / self.gamma_bound).clamp(min=0.0)
-        gamma_rate = self.beta * fade[:, None, None] * gamma_matrix \
-            - self.eta_c1 * gamma_omega[:, :, None] * gamma_omega[:, None, :] / (rho ** 2)[:, None, None]
+        fade = (1.0 - trace / self.per_row("gamma_bound", trace)).clamp(min=0.0)
+        gamma_rate = self.per_row("beta", gamma_matrix) * fade[:, None, None] * gamma_matrix \
+            - self.per_row("eta_c1", gamma_matrix) * gamma_omega[:, :, None] * gamma_omega[:, None, :] \
+            / (rho ** 2)[:, None, None]
         # (eta G_phi^T Wa omega^T / (4 rho)) Wc with G_phi^T Wa = -2 omega: -eta omega (omega^T Wc) / (2 rho)
         along = (omega * critic_weights).sum(dim=-1) / rho
         along_k = (points.omega * critic_weights[:, None, :]).sum(dim=-1) / rho_k
-        pushed = self.eta_c1 * omega * along[:, None] \
-            + (self.eta_c2 / count) * (points.omega * along_k[..., None]).sum(dim=1)
-        wa_rate = -self.eta_a1 * (actor_weights - critic_weights) - self.eta_a2 * actor_weights - 0.5 * pushed
+        pushed = eta_c1 * omega * along[:, None] + (eta_c2 / count) * (points.omega * along_k[..., None]).sum(dim=1)
+        wa_rate = -self.per_row("eta_a1", actor_weights) * (actor_weights - critic_weights) \
+            - self.per_row("eta_a2", actor_weights) * actor_weights - 0.5 * pushed
         return wc_rate, gamma_rate, wa_rate
 
     def extra_repr(self) -> str:
