@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from hydra.core.hydra_config import HydraConfig
+from hydra.core.singleton import Singleton
 from hydra.core.utils import JobReturn, configure_log, filter_overrides, run_job, setup_globals
 from omegaconf import DictConfig, open_dict, read_write
 
@@ -76,12 +77,15 @@ def _plan(found: list[batched.Group], numbers: list[int], overrides: list[list[s
 
 
 def launch(launcher: Any, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
-    """Hydra's Launcher.launch for ``hydra/launcher=batched``; the returns are in the order of ``job_overrides``."""
+    """Hydra's Launcher.launch for ``hydra/launcher=batched``; the returns are in the order of ``job_overrides``.
+    With ``hydra.launcher.executor`` each group (or part of one) is a submitit job, on SLURM or local processes."""
     setup_globals()
     config, context = launcher.config, launcher.hydra_context
     configure_log(config.hydra.hydra_logging, config.hydra.verbose)
-    Path(str(config.hydra.sweep.dir)).mkdir(parents=True, exist_ok=True)
-    log.info("Launching %d jobs locally, batched", len(job_overrides))
+    sweep_dir = Path(str(config.hydra.sweep.dir))
+    sweep_dir.mkdir(parents=True, exist_ok=True)
+    where = "locally" if launcher.executor is None else f"as submitit '{launcher.executor}' jobs"
+    log.info("Launching %d jobs %s, batched", len(job_overrides), where)
     numbers = [initial_job_idx + index for index in range(len(job_overrides))]
     overrides = [list(item) for item in job_overrides]
     sweep_configs = []
@@ -99,41 +103,78 @@ def launch(launcher: Any, job_overrides: Sequence[Sequence[str]], initial_job_id
     found += [batched.Group([index], alone="it does not build") for index, experiment in enumerate(experiments)
               if experiment is None]
     _plan(found, numbers, overrides)
+    size = max(1, int(launcher.max_runs))
+    units = [group.members[start:start + size] for group in sorted(found, key=lambda item: item.members[0])
+             for start in range(0, len(group.members), size)]
     returns: list[JobReturn | None] = [None] * len(job_overrides)
+    if launcher.executor is None:
+        for unit in units:
+            done = _run_unit(context, launcher.task_function, [sweep_configs[i] for i in unit],
+                             [experiments[i] for i in unit])
+            for index, value in zip(unit, done):
+                returns[index] = value
+        return returns
+    for unit, done in zip(units, _submitted(launcher, sweep_dir, units, sweep_configs)):
+        for index, value in zip(unit, done):
+            returns[index] = value
+    return returns
 
-    def write(index: int, simulated: SimulationResult | None) -> None:
+
+def _run_unit(context: Any, task_function: Any, sweep_configs: list[DictConfig],
+              experiments: list[Experiment | None]) -> list[JobReturn]:
+    """Jobs of one group (or one job alone): their batched integration, then each job through ``run_job``."""
+    numbers = [int(sweep_config.hydra.job.num) for sweep_config in sweep_configs]
+
+    def write(index: int, simulated: SimulationResult | None) -> JobReturn:
         if experiments[index] is not None:
             _HANDED[numbers[index]] = (experiments[index], simulated)
         try:
-            returns[index] = run_job(hydra_context=context, task_function=launcher.task_function,
-                                     config=sweep_configs[index], job_dir_key="hydra.sweep.dir",
-                                     job_subdir_key="hydra.sweep.subdir")
+            return run_job(hydra_context=context, task_function=task_function, config=sweep_configs[index],
+                           job_dir_key="hydra.sweep.dir", job_subdir_key="hydra.sweep.subdir")
         finally:
             _HANDED.pop(numbers[index], None)
-            configure_log(config.hydra.hydra_logging, config.hydra.verbose)
+            configure_log(sweep_configs[index].hydra.hydra_logging, sweep_configs[index].hydra.verbose)
 
-    for group in sorted(found, key=lambda item: item.members[0]):
-        for start in range(0, len(group.members), max(1, int(launcher.max_runs))):
-            members = group.members[start:start + max(1, int(launcher.max_runs))]
-            if len(members) == 1:
-                write(members[0], None)
-                continue
-            started = time.perf_counter()
-            together = [experiments[index] for index in members]
-            set_threads(together[0].config.threads, sum(experiment.state_numbers for experiment in together))
-            bar = progress_bar(together[0].output.progress, together[0].t_final)
-            try:
-                results = batched.simulate_together(together, progress=bar)
-            finally:
-                bar.close()
-            log.info("%s integrated as one batch in %.3g s", _label([numbers[index] for index in members]),
-                     time.perf_counter() - started)
-            interrupted = None
-            for index, result in zip(members, results):
-                try:
-                    write(index, None if result.status == "diverged" else result)
-                except KeyboardInterrupt as error:  # the batch was interrupted: every job of it is written first
-                    interrupted = error
-            if interrupted is not None:
-                raise interrupted
-    return returns
+    if len(sweep_configs) == 1:
+        return [write(0, None)]
+    started = time.perf_counter()
+    set_threads(experiments[0].config.threads, sum(experiment.state_numbers for experiment in experiments))
+    bar = progress_bar(experiments[0].output.progress, experiments[0].t_final)
+    try:
+        results = batched.simulate_together(experiments, progress=bar)
+    finally:
+        bar.close()
+    log.info("%s integrated as one batch in %.3g s", _label(numbers), time.perf_counter() - started)
+    done, interrupted = [], None
+    for index, result in enumerate(results):
+        try:
+            done.append(write(index, None if result.status == "diverged" else result))
+        except KeyboardInterrupt as error:  # the batch was interrupted: every job of it is written first
+            interrupted = error
+    if interrupted is not None:
+        raise interrupted
+    return done
+
+
+def _remote_unit(context: Any, task_function: Any, sweep_configs: list[DictConfig],
+                 singleton_state: dict) -> list[JobReturn]:
+    """A unit as a submitit job: Hydra's state as in the sweep's process, the experiments built again there."""
+    Singleton.set_state(singleton_state)
+    setup_globals()
+    return _run_unit(context, task_function, sweep_configs, [_built(sweep_config) for sweep_config in sweep_configs])
+
+
+def _submitted(launcher: Any, sweep_dir: Path, units: list[list[int]],
+               sweep_configs: list[DictConfig]) -> list[list[JobReturn]]:
+    """Each unit as one job of a submitit executor (``hydra.launcher.executor``: slurm or local), with
+    ``hydra.launcher.submitit`` as its parameters; their returns once all have ended."""
+    import submitit  # noqa: PLC0415 - aac_torch[sweeps]; only a sweep sent out needs it
+
+    executor = submitit.AutoExecutor(folder=str(sweep_dir / ".submitit" / "%j"), cluster=launcher.executor)
+    executor.update_parameters(**dict(launcher.submitit or {}))
+    state = Singleton.get_state()
+    jobs = executor.map_array(_remote_unit, [launcher.hydra_context] * len(units),
+                              [launcher.task_function] * len(units),
+                              [[sweep_configs[i] for i in unit] for unit in units], [state] * len(units))
+    log.info("submitted %d submitit jobs, one per group: %s", len(jobs), ", ".join(job.job_id for job in jobs))
+    return [job.results()[0] for job in jobs]

@@ -324,3 +324,15 @@ def _numeric(value) -> bool:
     if isinstance(value, list):
         return bool(value) and all(_numeric(item) or item is None for item in value)
     return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+@pytest.mark.slow
+def test_batched_groups_go_out_as_submitit_jobs(tmp_path):
+    """hydra.launcher.executor=local: each group is one submitit job (a process here, a SLURM job with slurm)."""
+    process, folder = _sweep(tmp_path, "hydra/launcher=batched", "hydra.launcher.executor=local",
+                             "+hydra.launcher.submitit.timeout_min=10", "critic.gamma_c=5,10", "basis=polynomial,rbf",
+                             t_final=0.5)
+    assert "submitted 2 submitit jobs, one per group" in process.stderr + process.stdout
+    assert len([path for path in (folder / ".submitit").iterdir() if path.name != "%j"]) == 2
+    rows = _summary([sys.executable, "-m", "aac_torch.summarize"], folder)
+    assert [row["status"] for row in rows] == ["ok"] * 4

@@ -3,8 +3,8 @@
 
 # no `from __future__ import annotations`: Hydra executes this module before it is in sys.modules, where
 # dataclasses cannot resolve string annotations
-from dataclasses import dataclass
-from typing import List, Optional, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Dict, List, Optional, Sequence
 
 from hydra.core.config_store import ConfigStore
 from hydra.core.utils import JobReturn
@@ -20,6 +20,10 @@ class BatchedLauncherConf:
     _target_: str = "hydra_plugins.aac_batched_launcher.batched_launcher.BatchedLauncher"
     # the most jobs one integration holds; a larger group is integrated in parts of this many
     max_runs: int = 256
+    # null: every group in this process; slurm or local: each group one submitit job (aac_torch[sweeps])
+    executor: Optional[str] = None
+    # the submitit executor's parameters, e.g. timeout_min, mem_gb, cpus_per_task, slurm_partition
+    submitit: Dict[str, Any] = field(default_factory=dict)
 
 
 ConfigStore.instance().store(group="hydra/launcher", name="batched", node=BatchedLauncherConf,
@@ -30,9 +34,13 @@ class BatchedLauncher(Launcher):
     """Runs a sweep's jobs in this process, those that differ only in per-run values as one batched integration,
     and writes every job's folder as Hydra's basic launcher would."""
 
-    def __init__(self, max_runs: int = 256) -> None:
+    def __init__(self, max_runs: int = 256, executor: Optional[str] = None,
+                 submitit: Optional[Dict[str, Any]] = None) -> None:
         super().__init__()
-        self.max_runs = max_runs
+        if executor not in (None, "slurm", "local"):
+            raise ValueError(f"hydra.launcher.executor: expected null, slurm or local, got {executor!r}")
+        self.max_runs, self.executor = max_runs, executor
+        self.submitit = {key: value for key, value in (submitit or {}).items()}
         self.config: Optional[DictConfig] = None
         self.task_function: Optional[TaskFunction] = None
         self.hydra_context: Optional[HydraContext] = None
@@ -47,7 +55,7 @@ class BatchedLauncher(Launcher):
         return launch(self, job_overrides, initial_job_idx)
 
     def __repr__(self) -> str:
-        return f"BatchedLauncher(max_runs={self.max_runs})"
+        return f"BatchedLauncher(max_runs={self.max_runs}, executor={self.executor})"
 
 
 def _compose_once(hydra_context: HydraContext) -> None:
