@@ -30,7 +30,6 @@ import torch
 from torch import nn
 
 from aac_torch.experiment import Experiment
-from aac_torch.per_run import PerRunSettings
 from aac_torch.perturbations import Signal
 from aac_torch.plants.base import DriftFreePlant
 from aac_torch.simulation import FIXED_STEP_SOLVERS, SimulationResult, State

@@ -147,12 +147,12 @@ def test_same_config_and_seed_give_identical_outputs(aac_run):
 
 
 @pytest.mark.slow
-def test_an_interrupt_stops_a_sweep_and_not_only_its_running_job(tmp_path):
-    process = _aac_run(tmp_path, "-m", "t_final=1000", "output.progress=true", "output.figures=false",
-                       "critic.gamma_c=5,10,20")
+def _interrupted_sweep(tmp_path, *overrides) -> None:
+    """A 1000 s sweep, Ctrl-C once the first job (or group) is integrating: exit 130 and no traceback."""
+    process = _aac_run(tmp_path, "-m", "t_final=1000", "output.progress=true", "output.figures=false", *overrides)
     stderr = ChildStderr(process)
     deadline = time.monotonic() + 120
-    while stderr.simulated() < 0.5 and time.monotonic() < deadline:  # the first job is integrating
+    while stderr.simulated() < 0.5 and time.monotonic() < deadline:  # the bar has moved: integrating
         time.sleep(0.05)
     assert stderr.simulated() >= 0.5, stderr.text
     process.send_signal(signal.SIGINT)
@@ -160,6 +160,10 @@ def test_an_interrupt_stops_a_sweep_and_not_only_its_running_job(tmp_path):
     stderr.thread.join(timeout=10)
     assert process.returncode == 130, stderr.text
     assert "Traceback" not in stderr.text, stderr.text
+
+
+def test_an_interrupt_stops_a_sweep_and_not_only_its_running_job(tmp_path):
+    _interrupted_sweep(tmp_path, "critic.gamma_c=5,10,20")
     jobs = sorted(path.parent for path in tmp_path.glob("runs/multirun/*/*/metrics.json"))
     assert len(jobs) == 1 and jobs[0].name.startswith("0_")  # the later jobs never started
     assert json.loads((jobs[0] / "metrics.json").read_text())["status"] == "interrupted"
@@ -169,18 +173,7 @@ def test_an_interrupt_stops_a_sweep_and_not_only_its_running_job(tmp_path):
 def test_an_interrupt_of_a_batched_sweep_writes_every_job_of_the_running_group(tmp_path):
     """hydra/launcher=batched: Ctrl-C while a group of jobs is integrated as one batch leaves each of them
     interrupted with its partial outputs; the next group never starts."""
-    process = _aac_run(tmp_path, "-m", "hydra/launcher=batched", "t_final=1000", "output.progress=true",
-                       "output.figures=false", "basis=polynomial,rbf", "critic.gamma_c=5,10")
-    stderr = ChildStderr(process)
-    deadline = time.monotonic() + 120
-    while stderr.simulated() < 0.5 and time.monotonic() < deadline:  # the first group is integrating
-        time.sleep(0.05)
-    assert stderr.simulated() >= 0.5, stderr.text
-    process.send_signal(signal.SIGINT)
-    process.wait(timeout=120)
-    stderr.thread.join(timeout=10)
-    assert process.returncode == 130, stderr.text
-    assert "Traceback" not in stderr.text, stderr.text
+    _interrupted_sweep(tmp_path, "hydra/launcher=batched", "basis=polynomial,rbf", "critic.gamma_c=5,10")
     jobs = sorted(path.parent for path in tmp_path.glob("runs/multirun/*/*/metrics.json"))
     assert [job.name.split("_")[0] for job in jobs] == ["0", "1"]  # the polynomial group; the rbf one never started
     for job in jobs:
