@@ -307,8 +307,10 @@ def test_batched_launcher_writes_the_basic_launcher_s_job_folders(tmp_path):
         second = json.loads((batched_folder / job / "metrics.json").read_text())
         statuses.add(first["status"])
         assert first["status"] == second["status"], job
-        assert (basic_folder / job / ".hydra" / "config.yaml").read_text() == \
-            (batched_folder / job / ".hydra" / "config.yaml").read_text()
+        for name in ("config.yaml", "overrides.yaml"):
+            assert (basic_folder / job / ".hydra" / name).read_text() == \
+                (batched_folder / job / ".hydra" / name).read_text(), (job, name)
+        assert _hydra_node(basic_folder / job) == _hydra_node(batched_folder / job), job
         assert first.keys() == second.keys(), job
         for key in first.keys() - {"wall_time_s", "nfe"}:  # the batch's own counts
             if _numeric(first[key]):
@@ -317,6 +319,17 @@ def test_batched_launcher_writes_the_basic_launcher_s_job_folders(tmp_path):
             else:
                 assert first[key] == second[key], (job, key)
     assert statuses == {"ok", "diverged", "error"}
+
+
+def _hydra_node(job: Path) -> dict:
+    """The job's recorded Hydra config but for what names its launcher or its folders (the two sweeps run in
+    folders of their own)."""
+    node = OmegaConf.to_container(OmegaConf.load(job / ".hydra" / "hydra.yaml"))["hydra"]
+    runtime = node["runtime"]
+    for part, key in [(node, "launcher"), (node["sweep"], "dir"), (runtime, "output_dir"), (runtime, "cwd"),
+                      (node["overrides"], "hydra"), (runtime["choices"], "hydra/launcher")]:
+        del part[key]
+    return node
 
 
 def _numeric(value) -> bool:

@@ -3,14 +3,15 @@
 
 # no `from __future__ import annotations`: Hydra executes this module before it is in sys.modules, where
 # dataclasses cannot resolve string annotations
+import copy
 from dataclasses import dataclass, field
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from hydra.core.config_store import ConfigStore
 from hydra.core.utils import JobReturn
 from hydra.plugins.launcher import Launcher
 from hydra.types import HydraContext, TaskFunction
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 
 @dataclass
@@ -59,22 +60,79 @@ class BatchedLauncher(Launcher):
 
 
 def _compose_once(hydra_context: HydraContext) -> None:
-    """Serve the launcher's composition of a job from the sweeper's: Hydra's sweepers compose every job of a batch
-    to validate it (Sweeper.validate_batch_is_legal) and the launcher composes it again, about 0.12 s a job. The
-    first composition of a job's overrides is kept and handed to the second request for them, then forgotten."""
+    """Compose a sweep's jobs once each, and most of them from a neighbour's composition.
+
+    Hydra's sweepers compose every job of a batch to validate it (Sweeper.validate_batch_is_legal) and the launcher
+    composes it again, about 0.15 s a job, nearly all of it the defaults list and the merge of the config files. So
+    the first composition of a job is kept for the second request of its overrides; and a job whose overrides differ
+    from an earlier job's only in the values of the same plain keys (``critic.gamma_c=5`` where that one had
+    ``critic.gamma_c=10``; no group, no ``hydra.*`` key, no ``+`` or ``~``) is that job's config with its values
+    set as Hydra sets them, its ``hydra.overrides.task`` and ``hydra.job.override_dirname`` made as Hydra makes them.
+    Anything else is composed by Hydra."""
     loader = hydra_context.config_loader
     compose = loader.load_sweep_config
     if getattr(compose, "composes_once", False):
         return
-    kept: dict = {}
+    kept: Dict[Any, DictConfig] = {}
+    neighbours: Dict[Any, DictConfig] = {}
 
     def load_sweep_config(master_config: DictConfig, sweep_overrides: List[str]) -> DictConfig:
         key = (id(master_config), tuple(sweep_overrides))
         if key in kept:
             return kept.pop(key)
-        composed = compose(master_config, sweep_overrides)
+        values = _values(master_config, sweep_overrides)
+        like = None if values is None else (id(master_config), values[0], tuple(o.key_or_group for o in values[1]))
+        composed = None
+        if like in neighbours:
+            composed = _from_neighbour(neighbours[like], master_config, sweep_overrides, values[1])
+        if composed is None:
+            composed = compose(master_config, sweep_overrides)
+            if like is not None:
+                neighbours.setdefault(like, composed)
         kept[key] = composed
         return composed
 
     load_sweep_config.composes_once = True  # type: ignore[attr-defined]
     loader.load_sweep_config = load_sweep_config  # type: ignore[method-assign]
+
+
+def _values(master_config: DictConfig, sweep_overrides: List[str]) -> Optional[Tuple[Tuple[str, ...], list]]:
+    """(the overrides that are not plain values, the plain value overrides) of a job, or None where they do not
+    parse. A plain value override changes an existing key of the config, not a group (``hydra.runtime.choices``)."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser  # noqa: PLC0415
+    from hydra.core.override_parser.types import OverrideType  # noqa: PLC0415
+
+    try:
+        parsed = OverridesParser.create().parse_overrides(list(sweep_overrides))
+    except Exception:  # noqa: BLE001 - Hydra's own composition reports it
+        return None
+    choices = set(master_config.hydra.runtime.get("choices", {}) or {})
+    fixed, values = [], []
+    for override in parsed:
+        key = override.key_or_group
+        plain = (override.type == OverrideType.CHANGE and override.package is None and not override.is_sweep_override()
+                 and not override.is_hydra_override() and "/" not in key and key not in choices)
+        (values if plain else fixed).append(override if plain else override.input_line)
+    return tuple(fixed), values
+
+
+def _from_neighbour(neighbour: DictConfig, master_config: DictConfig, sweep_overrides: List[str],
+                    values: list) -> Optional[DictConfig]:
+    """The config of a job whose plain values alone differ from those of ``neighbour``'s job (None where Hydra's
+    helper for the job's folder name is not where this Hydra keeps it: then Hydra composes)."""
+    try:
+        from hydra._internal.config_loader_impl import get_overrides_dirname  # noqa: PLC0415
+        from hydra.core.override_parser.overrides_parser import OverridesParser  # noqa: PLC0415
+    except ImportError:
+        return None
+    composed = copy.deepcopy(neighbour)
+    for override in values:  # as Hydra's ConfigLoaderImpl._apply_overrides_to_config sets a changed key
+        OmegaConf.update(composed, override.key_or_group, override.value(), merge=True)
+    parsed = OverridesParser.create().parse_overrides(list(sweep_overrides))
+    task = [override for override in parsed if not override.is_hydra_override()]
+    composed.hydra.overrides.task = [override.input_line for override in task]
+    dirname = composed.hydra.job.config.override_dirname
+    composed.hydra.job.override_dirname = get_overrides_dirname(
+        overrides=task, kv_sep=dirname.kv_sep, item_sep=dirname.item_sep, exclude_keys=dirname.exclude_keys)
+    OmegaConf.copy_cache(from_config=master_config, to_config=composed)
+    return composed
