@@ -38,6 +38,7 @@ _HOMES = {
     "EvaluateSettings": "evaluation", "FrozenActor": "evaluation", "rollout": "evaluation",
     "OptimalSettings": "optimal", "OptimalSolution": "optimal", "solve_optimal": "optimal",
     "SolverUnavailable": "optimal", "assess": "optimality", "Assessment": "optimality",
+    "run_together": "batched", "simulate_together": "batched", "PerRunSettings": "per_run",
 }
 
 
@@ -77,4 +78,6 @@ __all__ = [
     # how optimal a run is: the learned policy alone and the optimum (docs/optimality.md)
     "EvaluateSettings", "FrozenActor", "rollout", "OptimalSettings", "OptimalSolution", "solve_optimal",
     "SolverUnavailable", "assess", "Assessment",
+    # experiments that differ only in per-run values as one batched integration (hydra/launcher=batched)
+    "run_together", "simulate_together", "PerRunSettings",
 ]

@@ -122,3 +122,15 @@ def test_per_run_settings_refuse_what_they_do_not_hold():
         module.set_per_run("other", torch.ones(2))
     with pytest.raises(ValueError, match=r"shape \(B, \*\(2,\)\)"):
         module.set_per_run("bounds", torch.ones(2))
+
+
+def test_run_together_writes_each_experiment_s_own_folder(tmp_path):
+    jobs = [["critic.gamma_c=5"], ["critic.gamma_c=20"]]
+    folders = [tmp_path / "a", tmp_path / "b"]
+    results = aac.run_together([built(*job) for job in jobs], output_dirs=folders)
+    for folder, result in zip(folders, results):
+        again = aac.load_run(folder)
+        assert again.metrics["cost"] == result.metrics["cost"] and again.metrics["batch_size"] == 1
+        assert again.config.critic.gamma_c == result.config.critic.gamma_c
+        assert (folder / "trajectory.npz").is_file() and (folder / "tb").is_dir()
+    assert results[0].metrics["cost"] != results[1].metrics["cost"]
