@@ -11,11 +11,14 @@ objective of a sweeper (e.g. optuna): the ``objective`` node picks the metric an
 
 from __future__ import annotations
 
+from aac_torch import launch  # first: its start is the import phase's, where the launcher did not start earlier
+
 import contextlib
 import json
 import logging
 import os
 import sys
+import time
 import traceback
 from importlib.resources import files
 from pathlib import Path
@@ -35,12 +38,15 @@ from aac_torch.errors import one_line
 from aac_torch.experiment import build_settings
 from aac_torch.launch import interrupt_on_sigterm
 from aac_torch.outputs.records import write_metrics
+from aac_torch.timings import Timings, table
 from aac_torch.torch_settings import set_threads
 
 log = logging.getLogger("aac_torch")
 EXIT_CODES = {"ok": 0, "error": 1, "config error": 2, "diverged": 3, "interrupted": 130}  # docs/cli.md's table
 LOG_FILE = "cli.log"  # Hydra's job log (hydra.job.name is this module's), where an unexpected error's traceback goes
 _JOBS_STARTED: list[bool] = []  # a ValueError before the first job is Hydra's, composing the overrides
+TIMINGS_FLAG = "--timings"  # aac-run --timings: the phases' table on stderr at the end (taken out before Hydra)
+_TIMINGS: dict[str, Any] = {"show": False, "first": None, "mains": 0}  # main's flag, and the timings the first job goes on with
 
 
 def _summary(metrics: dict, output_dir: Path) -> str:
@@ -140,11 +146,13 @@ def _app(cfg: DictConfig) -> float:
     output_dir = Path(hydra_config.runtime.output_dir)
     in_sweep = hydra_config.mode == RunMode.MULTIRUN
     interrupt_on_sigterm()  # a job of a launcher's own process, too
+    timings = _job_timings(single=not in_sweep)
     try:
-        objective = build_settings(aac.Objective, cfg, "objective")  # a bad node fails before the run, not after
-        experiment = aac.build(cfg)
-        set_threads(cfg.threads, experiment.state_numbers)  # a process setting: the CLI's, not the library's
-        result = aac.run(experiment, output_dir, hparams=_overrides(hydra_config.overrides.task))
+        with timings.phase("build"):
+            objective = build_settings(aac.Objective, cfg, "objective")  # a bad node fails before the run
+            experiment = aac.build(cfg)
+            set_threads(cfg.threads, experiment.state_numbers)  # a process setting: the CLI's, not the library's
+        result = aac.run(experiment, output_dir, hparams=_overrides(hydra_config.overrides.task), timings=timings)
         try:
             value = objective.value(result.metrics)
         except aac.ConfigError as error:
@@ -161,6 +169,7 @@ def _app(cfg: DictConfig) -> float:
                        EXIT_CODES["error"])
     if in_sweep:
         log.info(_summary(result.metrics, output_dir))
+        _show_timings(result.metrics)
         if result.metrics["status"] == "interrupted":  # Ctrl-C or SIGTERM stops the sweep, not only this job
             log.error("interrupted: the sweep stops at job %s; the jobs after it are not run",
                       hydra_config.job.get("num", "?"))
@@ -168,6 +177,34 @@ def _app(cfg: DictConfig) -> float:
     else:
         _finish(result.metrics, output_dir)
     return value
+
+
+def _job_timings(single: bool) -> Timings:
+    """The timings a job goes on with: a single run's, with the import and compose phases main timed (from the
+    launcher's start); a sweep's job's, started now (its import and compose are the sweep's, not its own)."""
+    started, _TIMINGS["first"] = _TIMINGS["first"], None  # main's, for its first job only
+    if not single or started is None:
+        return Timings()
+    timings, entered = started
+    timings.add("compose", time.perf_counter() - entered)
+    return timings
+
+
+def _start_timings() -> None:
+    """At main's start: the import phase, from the launcher's start (or this module's import, without the
+    launcher); a second main in the same process (a test's) has imported nothing and starts now."""
+    now = time.perf_counter()
+    started = now if _TIMINGS["mains"] else launch.STARTED
+    _TIMINGS["mains"] += 1
+    timings = Timings(started)
+    if started < now:
+        timings.add("import", now - started)
+    _TIMINGS["first"] = (timings, now)
+
+
+def _show_timings(metrics: dict) -> None:
+    if _TIMINGS["show"] and metrics.get("timings"):
+        print(table(metrics["timings"]), file=sys.stderr, flush=True)
 
 
 def _config_dirs(arguments: list[str]) -> list[Path]:
@@ -220,11 +257,13 @@ def help_text(arguments: list[str]) -> str:
 
 
 def _finish(metrics: dict, output_dir: Path) -> None:
-    """Print a single run's summary line and exit with its status's code where it did not end well."""
+    """Print a single run's summary line (and, with --timings, its phases' table on stderr) and exit with its
+    status's code where it did not end well."""
     try:
         print(_summary(metrics, output_dir), flush=True)
     except BrokenPipeError:  # `aac-run | head`: the reader left; the outputs are written already
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # as the Python docs advise
+    _show_timings(metrics)
     if metrics["status"] != "ok":
         sys.exit(EXIT_CODES[metrics["status"]])
 
@@ -237,15 +276,18 @@ def _resume(arguments: list[str]) -> None:
         _exit_config_error("resume: one run folder, and no other argument (a run goes on as it was configured); "
                            f"got {' '.join(arguments)}")
     folder = Path(folders[0])
+    timings, _ = _TIMINGS["first"] or (Timings(), None)
+    _TIMINGS["first"] = None
     try:
-        experiment, checkpoint, hparams = aac.resumable(folder)
+        with timings.phase("build"):
+            experiment, checkpoint, hparams = aac.resumable(folder)
     except (FileNotFoundError, ValueError) as error:
         _exit_config_error(f"resume: {error}")
     except aac.ConfigError as error:
         _exit_config_error(f"resume: {folder / '.hydra' / 'config.yaml'}: {error}")
     set_threads(experiment.config.threads, experiment.state_numbers)
     try:
-        result = aac.run(experiment, folder, hparams=hparams, resume=checkpoint)
+        result = aac.run(experiment, folder, hparams=hparams, resume=checkpoint, timings=timings)
     except Exception as error:  # noqa: BLE001 - as in a run: one line, the traceback in the folder's cli.log
         _failed(experiment.config, folder, False, f"error: {one_line(error)} (traceback in {_log_traceback(folder)})",
                 EXIT_CODES["error"])
@@ -255,7 +297,12 @@ def _resume(arguments: list[str]) -> None:
 def main() -> None:
     """``aac-run``: the Hydra app, with a config that does not compose reported like any config error; or, with
     ``resume=<run folder>``, an interrupted run taken up again."""
+    _start_timings()
     arguments = sys.argv[1:]
+    _TIMINGS["show"] = TIMINGS_FLAG in arguments
+    if _TIMINGS["show"]:  # ours, not Hydra's
+        arguments = [argument for argument in arguments if argument != TIMINGS_FLAG]
+        sys.argv = [sys.argv[0], *arguments]
     if "--help" in arguments or "-h" in arguments:
         print(help_text(arguments))
         return

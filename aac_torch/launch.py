@@ -5,10 +5,14 @@ run has started, the app records it in the run's metrics.json (status "interrupt
 
 from __future__ import annotations
 
-import os
-import sys
+import time
 
-from aac_torch.interrupts import interrupt_on_sigterm
+STARTED = time.perf_counter()  # the start of the import phase (aac_torch/timings.py): before anything heavy
+
+import os  # noqa: E402
+import sys  # noqa: E402
+
+from aac_torch.interrupts import interrupt_on_sigterm  # noqa: E402
 
 
 def _exit_interrupted() -> None:

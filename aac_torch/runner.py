@@ -27,6 +27,7 @@ from aac_torch.grid import grid_table
 from aac_torch.optimality import Assessment, assess
 from aac_torch.outputs.records import read_trajectory, write_metrics, write_table, write_trajectory
 from aac_torch.simulation import SimulationResult, simulate
+from aac_torch.timings import Timings
 from aac_torch.torch_settings import default_dtype
 
 
@@ -67,7 +68,8 @@ CHECKPOINT = "checkpoint.pt"  # in the run folder, while the run can go on
 
 
 def run(experiment: Experiment, output_dir: str | Path | None = None, *, progress: Any = None,
-        hparams: Mapping[str, Any] | None = None, resume: Checkpoint | None = None) -> Result:
+        hparams: Mapping[str, Any] | None = None, resume: Checkpoint | None = None,
+        timings: Timings | None = None) -> Result:
     """Simulate ``experiment`` and return its :class:`Result`; with ``output_dir``, also write the run folder.
 
     Parameters
@@ -84,13 +86,17 @@ def run(experiment: Experiment, output_dir: str | Path | None = None, *, progres
         Key -> value pairs shown beside the final metrics in TensorBoard's HParams tab (the CLI gives its overrides).
     resume : Checkpoint, optional
         Go on from this checkpoint of the same experiment (see :func:`resume`) instead of starting at t = 0.
+    timings : Timings, optional
+        The phases timed before the call (``aac-run``'s import, compose and build), which the run's own go after in
+        ``metrics["timings"]`` (:mod:`aac_torch.timings`); by default a new one, started at the call.
 
     With ``output_dir``, an interrupted run leaves ``checkpoint.pt`` there (and ``output.checkpoint_every`` writes
     one as the run goes); a run that ends removes it. Torch's thread count, default dtype and global random state
     are as they were when it returns.
     """
     with default_dtype(experiment.dtype), torch.random.fork_rng(devices=[]):
-        return _run(experiment, None if output_dir is None else Path(output_dir), progress, hparams or {}, resume)
+        return _run(experiment, None if output_dir is None else Path(output_dir), progress, hparams or {}, resume,
+                    Timings() if timings is None else timings)
 
 
 def resumable(path: str | Path) -> tuple[Experiment, Checkpoint, dict[str, Any]]:
@@ -127,7 +133,7 @@ def resume(path: str | Path, *, progress: Any = None) -> Result:
 
 
 def _run(experiment: Experiment, output_dir: Path | None, progress: Any, hparams: Mapping[str, Any],
-         resume: Checkpoint | None) -> Result:
+         resume: Checkpoint | None, timings: Timings) -> Result:
     settings = experiment.output
     bar = progress if hasattr(progress, "update") else _progress_bar(
         settings.progress if progress is None else progress, experiment.t_final)
@@ -135,13 +141,15 @@ def _run(experiment: Experiment, output_dir: Path | None, progress: Any, hparams
     if output_dir is not None:
         output_dir.mkdir(parents=True, exist_ok=True)
         if settings.tensorboard:
-            from aac_torch.outputs.tensorboard import TensorBoardLogger  # noqa: PLC0415 - TensorBoard imports slowly
+            with timings.phase("tensorboard"):
+                from aac_torch.outputs.tensorboard import TensorBoardLogger  # noqa: PLC0415 - imports slowly
 
-            tensorboard = TensorBoardLogger(output_dir / "tb", every=settings.tb_every,
-                                            histogram_every=settings.histogram_every, plant=experiment.system.plant)
-            if experiment.config is not None:
-                tensorboard.add_config(OmegaConf.to_yaml(experiment.config, resolve=True))
-            callbacks.append(tensorboard)
+                tensorboard = TensorBoardLogger(output_dir / "tb", every=settings.tb_every,
+                                                histogram_every=settings.histogram_every,
+                                                plant=experiment.system.plant)
+                if experiment.config is not None:
+                    tensorboard.add_config(OmegaConf.to_yaml(experiment.config, resolve=True))
+            callbacks.append(timings.timed("tensorboard", tensorboard))
     checkpoints = {}
     if output_dir is not None:  # checkpoints go to the run folder
         checkpoints = dict(on_checkpoint=lambda checkpoint: checkpoint.save(output_dir / CHECKPOINT),
@@ -149,33 +157,46 @@ def _run(experiment: Experiment, output_dir: Path | None, progress: Any, hparams
     metrics: dict[str, Any] | None = None
     try:
         try:
-            result = simulate(experiment.system, experiment.x0, experiment.t_final, experiment.dt_sample,
-                              experiment.solver, callbacks=callbacks, progress=bar, limits=experiment.limits,
-                              max_samples=settings.max_samples, resume=resume, **checkpoints)
-            trajectory = {key: value.detach().cpu().numpy() for key, value in result.samples.items()}
+            logged = timings.seconds.get("tensorboard", 0.0)
+            with timings.phase("simulate"):
+                result = simulate(experiment.system, experiment.x0, experiment.t_final, experiment.dt_sample,
+                                  experiment.solver, callbacks=callbacks, progress=bar, limits=experiment.limits,
+                                  max_samples=settings.max_samples, resume=resume, **checkpoints)
+                trajectory = {key: value.detach().cpu().numpy() for key, value in result.samples.items()}
+                if output_dir is not None:
+                    if result.checkpoint is not None:
+                        result.checkpoint.save(output_dir / CHECKPOINT)
+                    elif result.status != "interrupted":  # nothing to go on with
+                        (output_dir / CHECKPOINT).unlink(missing_ok=True)
+            timings.add("simulate", -(timings.seconds.get("tensorboard", 0.0) - logged))  # the callback's is TB's
+            with timings.phase("metrics"):
+                metrics = run_metrics(result, experiment.system, experiment.camera, experiment.batch,
+                                      experiment.grid)
+                assessment = assess(experiment, result)  # J_policy and J*: null unless evaluate / optimal are enabled
+                metrics.update(assessment.metrics)
+                if resume is not None:
+                    metrics["resumed_from_t"] = float(resume.t)
             if output_dir is not None:
-                if result.checkpoint is not None:
-                    result.checkpoint.save(output_dir / CHECKPOINT)
-                elif result.status != "interrupted":  # nothing to go on with
-                    (output_dir / CHECKPOINT).unlink(missing_ok=True)
-            metrics = run_metrics(result, experiment.system, experiment.camera, experiment.batch, experiment.grid)
-            assessment = assess(experiment, result)  # J_policy and J*: null unless evaluate / optimal are enabled
-            metrics.update(assessment.metrics)
-            if resume is not None:
-                metrics["resumed_from_t"] = float(resume.t)
-            if output_dir is not None:
-                write_metrics(output_dir / "metrics.json", metrics)
+                with timings.phase("writing"):
+                    metrics["timings"] = timings.mapping()
+                    write_metrics(output_dir / "metrics.json", metrics)
             if tensorboard is not None:
-                tensorboard.add_hparams(hparams, metrics)
+                with timings.phase("tensorboard"):
+                    tensorboard.add_hparams(hparams, metrics)
         finally:
             if bar is not progress:
                 bar.close()
             if tensorboard is not None:
-                tensorboard.close()
+                with timings.phase("tensorboard"):
+                    tensorboard.close()
         if output_dir is not None:
-            _write_outputs(experiment, result, metrics, output_dir, assessment)
+            _write_outputs(experiment, result, metrics, output_dir, assessment, timings)
             if tensorboard is not None:  # the figures as images, in an event file of their own
-                tensorboard.add_figures(output_dir / "figures")
+                with timings.phase("tensorboard"):
+                    tensorboard.add_figures(output_dir / "figures")
+        metrics["timings"] = timings.mapping()
+        if output_dir is not None:  # again, now that every phase is timed (the only change to the file)
+            write_metrics(output_dir / "metrics.json", metrics)
     except KeyboardInterrupt:  # once metrics.json exists: what was written stays, and metrics.json says so
         if output_dir is None or metrics is None:
             raise
@@ -209,25 +230,32 @@ def optimal_arrays(assessment: Assessment) -> dict[str, np.ndarray] | None:
 
 
 def _write_outputs(experiment: Experiment, result: SimulationResult, metrics: dict[str, Any], output_dir: Path,
-                   assessment: Assessment | None = None) -> None:
-    recorded = output_dir / ".hydra" / "config.yaml"
-    if experiment.config is not None and not recorded.exists():  # aac-run's Hydra has written it already
-        recorded.parent.mkdir(exist_ok=True)
-        OmegaConf.save(experiment.config, recorded)
-    optimal = None if assessment is None else optimal_arrays(assessment)
-    if optimal is not None:
-        write_trajectory(output_dir / "optimal.npz", optimal)  # atomically, as trajectory.npz
-    if result.samples:
-        write_trajectory(output_dir / "trajectory.npz", result.samples)
-        if experiment.output.figures:
+                   assessment: Assessment | None = None, timings: Timings | None = None) -> None:
+    timings = Timings() if timings is None else timings
+    with timings.phase("writing"):
+        recorded = output_dir / ".hydra" / "config.yaml"
+        if experiment.config is not None and not recorded.exists():  # aac-run's Hydra has written it already
+            recorded.parent.mkdir(exist_ok=True)
+            OmegaConf.save(experiment.config, recorded)
+        optimal = None if assessment is None else optimal_arrays(assessment)
+        if optimal is not None:
+            write_trajectory(output_dir / "optimal.npz", optimal)  # atomically, as trajectory.npz
+        if result.samples:
+            write_trajectory(output_dir / "trajectory.npz", result.samples)
+    if not result.samples:
+        return
+    if experiment.output.figures:
+        with timings.phase("figures"):
             from aac_torch.outputs.figures import write_figures  # noqa: PLC0415 - matplotlib imports slowly
 
             write_figures(output_dir / "figures", result.samples, experiment.system, experiment.camera,
                           settings=experiment.output, optimal=optimal,
                           policy=None if assessment is None else assessment.policy)
-        if experiment.grid is not None:  # grid.csv and its maps, from what metrics.json holds
+    if experiment.grid is not None:  # grid.csv and its maps, from what metrics.json holds
+        with timings.phase("writing"):
             write_table(output_dir / "grid.csv", grid_table(metrics))
-            if experiment.output.figures:
+        if experiment.output.figures:
+            with timings.phase("figures"):
                 from aac_torch.outputs.grid_figures import write_grid_figures  # noqa: PLC0415 - matplotlib
 
                 write_grid_figures(output_dir / "figures", metrics, settings=experiment.output)

@@ -29,7 +29,7 @@ class _StopAt:
 
 def _same_run(resumed: aac.Result, uninterrupted: aac.Result) -> None:
     differing = {key for key in uninterrupted.metrics if resumed.metrics[key] != uninterrupted.metrics[key]}
-    assert differing == {"wall_time_s"}, differing
+    assert differing == {"wall_time_s", "timings"}, differing  # how long each part took differs, nothing else
     assert resumed.trajectory.keys() == uninterrupted.trajectory.keys()
     for key, values in uninterrupted.trajectory.items():
         assert np.array_equal(resumed.trajectory[key], values, equal_nan=True), key

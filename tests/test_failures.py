@@ -138,7 +138,7 @@ def test_same_config_and_seed_give_identical_outputs(aac_run):
     assert a != b  # two folders, neither overwritten
     metrics_a, metrics_b = (json.loads((d / "metrics.json").read_text()) for d in (a, b))
     for key in metrics_a:
-        if key != "wall_time_s":
+        if key not in ("wall_time_s", "timings"):  # the times a run took are not its outputs
             assert metrics_a[key] == metrics_b[key], key
     arrays_a, arrays_b = np.load(a / "trajectory.npz"), np.load(b / "trajectory.npz")
     assert arrays_a.files == arrays_b.files
