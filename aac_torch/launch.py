@@ -24,8 +24,34 @@ def _exit_interrupted() -> None:
     os._exit(130)
 
 
+def _quick_exit_allowed(arguments: list[str]) -> bool:
+    """Whether the process may end with ``os._exit`` once the app returns: not in a sweep (a launcher's workers and
+    a sweeper's storage finish at the interpreter's exit), nor under a profiler or tracer (cProfile writes its
+    report after the app returns), nor where ``AAC_FULL_EXIT=1`` asks for the interpreter's full exit."""
+    return not ({"-m", "--multirun"} & set(arguments) or sys.getprofile() or sys.gettrace()
+                or os.environ.get("AAC_FULL_EXIT") == "1")
+
+
+def _quick_exit(code: object) -> None:
+    """End a finished single run now, with exit status ``code`` (0 for None): its outputs are written and closed,
+    and the logs and standard streams are flushed here, so the interpreter's own teardown (torch's finalizers alone
+    take about 0.4 s) is skipped. A code that is not a number (a message) leaves it to ``sys.exit``."""
+    if code is not None and not isinstance(code, int):
+        raise SystemExit(code)
+    import logging  # noqa: PLC0415 - imported by the app already
+
+    logging.shutdown()  # Hydra's job log (cli.log) and any other handler, as the interpreter's exit would
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a reader that left (`aac-run | head`), a closed stream: nothing to keep
+            pass
+    os._exit(code or 0)
+
+
 def main() -> None:
     interrupt_on_sigterm()
+    quick = _quick_exit_allowed(sys.argv[1:])
     try:
         from aac_torch.cli import main as app  # noqa: PLC0415 - after the handler: torch and Hydra import slowly
 
@@ -38,4 +64,8 @@ def main() -> None:
     except SystemExit as exit_:  # the app's own exit after an interrupted run: its outputs are written
         if exit_.code == 130:
             _exit_interrupted()
+        if quick:
+            _quick_exit(exit_.code)
         raise
+    if quick:
+        _quick_exit(0)
