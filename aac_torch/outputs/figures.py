@@ -27,17 +27,21 @@ A run frozen when it diverged is drawn up to where it froze (:func:`masked`), no
 
 from __future__ import annotations
 
+import contextlib
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Mapping, Sequence
+from typing import Callable, Iterator, Mapping, Sequence
 
 import matplotlib
 
 matplotlib.use("Agg")
+import matplotlib.image  # noqa: E402
+import matplotlib.mathtext  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
+from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 from matplotlib.figure import Figure, FigureBase  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
@@ -520,8 +524,9 @@ def build_figures(samples: Mapping[str, torch.Tensor | np.ndarray], system: Clos
                   camera: PinholeCamera | None = None, *, settings: OutputSettings | None = None) -> dict[str, Figure]:
     """The figures of :func:`write_figures`, by file stem, not saved: for a caller that shows, logs or tests them.
 
-    They are drawn in the paper style (:data:`aac_torch.outputs.style.RC`); save them with ``bbox_inches="tight"``
-    and close them when done (``plt.close(fig)``).
+    They are drawn in the paper style (:data:`aac_torch.outputs.style.RC`) with constrained layout, which keeps every
+    label and legend inside the figure (so ``bbox_inches="tight"`` is not needed: it draws a figure twice); close
+    them when done (``plt.close(fig)``).
     """
     with matplotlib.rc_context(style.RC):
         return _build(samples, system, camera, settings or OutputSettings())
@@ -629,16 +634,65 @@ def write_figures(directory: Path, samples: Mapping[str, torch.Tensor], system: 
 def save_figures(figures: Mapping[str, Figure], directory: str | Path, settings: OutputSettings,
                  dpi: float | None = None) -> list[Path]:
     """Write each figure as ``<directory>/<name>.<output.figure_format>`` (the folder made if need be) and close
-    them all, written or not; the files written."""
+    them all, written or not; the files written.
+
+    A PNG is drawn once (:func:`_write_png`), and the formulas are parsed once for all the figures
+    (:func:`shared_mathtext`); constrained layout keeps every label and legend inside the figure, so no tight
+    bounding box (another draw, to measure it) is needed."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     written = []
     try:
-        with matplotlib.rc_context(style.RC):
+        with matplotlib.rc_context(style.RC), shared_mathtext():
             for name, fig in figures.items():
                 written.append(directory / f"{name}.{settings.figure_format}")
-                fig.savefig(written[-1], dpi=dpi or style.DPI, bbox_inches="tight")
+                if settings.figure_format == "png":
+                    _write_png(fig, written[-1], dpi or style.DPI)
+                else:
+                    fig.savefig(written[-1], dpi=dpi or style.DPI, bbox_inches=None)
     finally:
         for fig in figures.values():
             plt.close(fig)
     return written
+
+
+def _write_png(fig: Figure, path: Path, dpi: float) -> None:
+    """``fig`` as a PNG of ``dpi``, drawn once: the layout engine runs at the start of the draw, as on a screen.
+    (``savefig`` draws a figure that has a layout engine twice, the first time with the output disabled, to run the
+    layout before the draw that it then makes without it; that first pass cost as much as the second.)"""
+    canvas = fig.canvas if isinstance(fig.canvas, FigureCanvasAgg) else FigureCanvasAgg(fig)
+    previous = fig.dpi
+    fig.dpi = dpi
+    try:
+        canvas.draw()
+        matplotlib.image.imsave(path, canvas.buffer_rgba(), format="png", origin="upper", dpi=dpi)
+    finally:
+        fig.dpi = previous
+
+
+@contextlib.contextmanager
+def shared_mathtext() -> Iterator[None]:
+    """Within the block, a formula (``$\\hat{W}_c$``) is parsed once for every figure drawn. matplotlib caches the
+    parse per renderer, and every figure saved has a renderer of its own, so each label, legend entry and tick of
+    each figure was parsed again (pyparsing: about a third of the drawing). The parse depends only on the cache's
+    key (output type, text, dpi, font, antialiasing, glyph flags), so one cache serves all renderers. Where
+    matplotlib's parser is not the cached method this was written for (3.7 to 3.11), nothing changes."""
+    parser = matplotlib.mathtext.MathTextParser
+    cached = parser.__dict__.get("_parse_cached")
+    parse = getattr(cached, "__wrapped__", None)
+    if parse is None:
+        yield
+        return
+    results: dict = {}
+
+    def shared(self, *key):
+        key = (self._output_type, *key)
+        if key not in results:
+            results[key] = parse(self, *key[1:])
+        return results[key]
+
+    parser._parse_cached = shared
+    try:
+        yield
+    finally:
+        parser._parse_cached = cached

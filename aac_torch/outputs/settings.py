@@ -19,7 +19,7 @@ class OutputSettings:
     figures : bool
         Draw figures (figures/*.png, or the ``figure_format``) at the end of a run.
     figure_format : str
-        The figures' file format: png (at 200 dpi), pdf or svg (vector graphics for a paper).
+        The figures' file format: png (at 150 dpi), pdf or svg (vector graphics for a paper).
     figures_window : float | None
         Seconds shown by the figures' transient column (beside the full horizon): null picks them, 1.5 times the
         time after which the error norm stays below 5 % of its start, and draws no transient column where that is

@@ -13,7 +13,7 @@ PAGE_WIDTH = 7.16  # inches: both columns (a figure*)
 ROW_HEIGHT = 1.55  # inches per row of axes (one physical quantity)
 IMAGE_PLANE_SIZE = (3.5, 3.3)  # inches: the feature trajectories in pixels, square image
 
-DPI = 200  # PNG resolution of a run's figures; pdf and svg are vector graphics
+DPI = 150  # PNG resolution of a run's figures (1074 px across a page-wide figure); pdf and svg are vector graphics
 FORMATS = ("png", "pdf", "svg")
 
 LINE_WIDTH = 1.0  # the drawn run, a median
@@ -48,6 +48,6 @@ RC = {
     "font.family": "serif",
     "pdf.fonttype": 42,  # TrueType in PDFs: journals reject Type 3 fonts
     "svg.fonttype": "none",
-    "savefig.bbox": "tight",  # nothing clipped at the edge, whatever the labels' lengths
-    "savefig.pad_inches": 0.02,
+    # no "savefig.bbox": "tight": constrained layout keeps every label and legend inside the figure, and a tight box
+    # would draw each figure twice
 }
