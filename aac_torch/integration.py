@@ -25,7 +25,7 @@ from __future__ import annotations
 from typing import Any, Callable, Sequence
 
 import torch
-from torchdiffeq import odeint
+from aac_torch.torchdiffeq_lazy import odeint  # torchdiffeq's, without its SciPy import
 
 from aac_torch.stepper import ADAPTIVE_METHODS, AdaptiveStepper, SolverStalled, tableau
 

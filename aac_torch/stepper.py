@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from typing import Callable, Sequence
 
 import torch
-from torchdiffeq._impl.odeint import SOLVERS as _TORCHDIFFEQ_SOLVERS  # the methods' constants only
+from aac_torch.torchdiffeq_lazy import SOLVERS as _TORCHDIFFEQ_SOLVERS  # the methods' constants only
 
 from aac_torch.checkpoint import copies, load_copies
 

@@ -37,3 +37,31 @@ def test_the_quick_exit_keeps_the_status_and_flushes_what_was_printed(tmp_path):
     message = subprocess.run([sys.executable, "-c", "from aac_torch import launch; launch._quick_exit('no')"],
                              capture_output=True, text=True, timeout=60)
     assert message.returncode == 1 and message.stderr.strip() == "no"  # a message goes to sys.exit as it was
+
+
+UNNEEDED = ("scipy", "matplotlib", "tensorboard", "torch.utils.tensorboard", "optuna", "joblib", "submitit")
+
+
+def test_a_run_without_figures_or_tensorboard_imports_none_of_them(tmp_path):
+    """The imports a run does not need are not paid: SciPy (torchdiffeq's scipy_solver only), matplotlib, TensorBoard
+    and the sweep plugins."""
+    script = ("import sys, aac_torch as aac, aac_torch.cli\n"
+              "cfg = aac.compose('t_final=0.02', 'output.figures=false', 'output.tensorboard=false')\n"
+              f"aac.run(aac.build(cfg), {str(tmp_path)!r})\n"
+              f"print(sorted(name for name in sys.modules if name.split('.')[0] in {UNNEEDED!r} "
+              f"or name.startswith('torch.utils.tensorboard')))\n")
+    process = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert process.returncode == 0, process.stderr
+    assert process.stdout.strip() == "[]"
+
+
+def test_torchdiffeq_s_scipy_solver_still_works_and_imports_scipy_when_used():
+    script = ("import sys, torch\nfrom aac_torch.torchdiffeq_lazy import SOLVERS, odeint\n"
+              "assert 'scipy.integrate' not in sys.modules and 'dopri5' in SOLVERS\n"
+              "y = odeint(lambda t, y: -y, torch.ones(1, dtype=torch.float64), torch.tensor([0.0, 1.0], "
+              "dtype=torch.float64), method='scipy_solver', options={'solver': 'RK45'}, rtol=1e-8, atol=1e-10)\n"
+              "print(round(float(y[-1]), 6), 'scipy.integrate' in sys.modules)\n")
+    process = subprocess.run([sys.executable, "-W", "ignore", "-c", script], capture_output=True, text=True,
+                             timeout=120)
+    assert process.returncode == 0, process.stderr
+    assert process.stdout.split() == ["0.367879", "True"]

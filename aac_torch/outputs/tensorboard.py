@@ -18,13 +18,16 @@ import re
 import statistics
 import struct
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import torch
 from omegaconf import DictConfig, OmegaConf
-from tensorboard.compat.proto.summary_pb2 import Summary
-from torch.utils.tensorboard import SummaryWriter
-from torch.utils.tensorboard.summary import hparams
+
+if TYPE_CHECKING:
+    from tensorboard.compat.proto.summary_pb2 import Summary
+
+# TensorBoard's own modules (the writer, its protocol buffers: about 0.06 s) are imported by the logger when one is
+# made: metrics.py reads STANDARD_KEYS from here in every run, with TensorBoard on or off.
 
 # sample key -> tag prefix of its components; scalars per run get a tag of their own below
 VECTOR_TAGS = {"x": "state/x", "u": "control/u", "probe": "control/probe", "Wc": "critic/Wc", "Wa": "actor/Wa",
@@ -61,6 +64,8 @@ class TensorBoardLogger:
     """
 
     def __init__(self, log_dir: Path, every: int = 1, histogram_every: int = 100, plant: Any = None):
+        from torch.utils.tensorboard import SummaryWriter  # noqa: PLC0415 - see the imports
+
         self.log_dir = Path(log_dir)
         self.writer = SummaryWriter(log_dir=str(log_dir))
         self.every = max(1, every)
@@ -97,6 +102,8 @@ class TensorBoardLogger:
         return columns
 
     def __call__(self, samples: dict[str, torch.Tensor]) -> None:
+        from tensorboard.compat.proto.summary_pb2 import Summary  # noqa: PLC0415 - imported by __init__ already
+
         columns = {tag: values.detach().cpu() for tag, values in self._columns(samples).items()}
         batch = next(iter(columns.values())).shape[0]
         runs = {tag: values[0].tolist() for tag, values in columns.items()}
@@ -135,6 +142,8 @@ class TensorBoardLogger:
         metrics as metrics/<key> (the batch median of a per-run list) and summary/<key> (the batch summary:
         success_rate, final_state_error_median, ...), in this run's own event folder: TensorBoard opened at a folder
         of runs then compares them. (SummaryWriter.add_hparams would write them to a sub-run of their own.)"""
+        from torch.utils.tensorboard.summary import hparams  # noqa: PLC0415 - see the imports
+
         values = self.hparam_values(overrides)
         values["status"] = str(metrics.get("status"))
         scalars = {f"metrics/{key}": value for key, value in
@@ -158,6 +167,9 @@ class TensorBoardLogger:
         """Every ``*.png`` in ``folder`` (the run's figures/) as the image ``figures/<name>`` at ``step`` (by default
         the last step logged: t_final in ms), also after :meth:`close` (into a new event file of the same folder).
         A missing folder logs nothing. Returns the number of images logged."""
+        from tensorboard.compat.proto.summary_pb2 import Summary  # noqa: PLC0415 - see the imports
+        from torch.utils.tensorboard import SummaryWriter  # noqa: PLC0415
+
         paths = sorted(Path(folder).glob("*.png")) if Path(folder).is_dir() else []
         images = [(path.stem, image) for path in paths if (image := _png_image(path.read_bytes())) is not None]
         if not images:
@@ -258,6 +270,8 @@ def group_choices(run_folder: Path) -> dict[str, str]:
 
 def _png_image(data: bytes) -> Summary.Image | None:
     """The PNG as an image summary, its width, height and channels from its IHDR chunk; None if it is not a PNG."""
+    from tensorboard.compat.proto.summary_pb2 import Summary  # noqa: PLC0415 - see the imports
+
     if len(data) < 26 or data[:8] != b"\x89PNG\r\n\x1a\n" or data[12:16] != b"IHDR":
         return None
     width, height = struct.unpack(">II", data[16:24])
