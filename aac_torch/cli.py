@@ -317,7 +317,8 @@ def main() -> None:
     sys.argv = [sys.argv[0], *flags, *(argument for argument in arguments if argument not in flags)]
     os.environ["HYDRA_FULL_ERROR"] = "1"  # Hydra then raises, instead of printing its report and exiting with 1
     try:
-        _app()
+        with _composed_once(arguments):
+            _app()
     except CompactHydraException as error:
         _exit_config_error(composition_error(error))
     except yaml.YAMLError as error:  # a malformed yaml file of --config-dir
@@ -334,6 +335,35 @@ def main() -> None:
                            f"({error.strerror or one_line(error)})")
     finally:
         del os.environ["HYDRA_FULL_ERROR"]
+
+
+CONFIG_FLAGS = ("--config-dir", "-cd", "--config-path", "-cp", "--config-name", "-cn")
+
+
+def single_composition(arguments: list[str]) -> bool:
+    """Whether a run's config may be composed once instead of twice. Hydra composes it first only to read
+    ``hydra.mode`` (a config may ask for a sweep), then again for the run (about 0.2 s each). No packaged config sets
+    ``hydra.mode`` (tests/test_overhead.py checks), so the first is skipped where the command line does not ask for
+    a sweep (-m), set ``hydra.mode``, or bring configs of its own (--config-dir and the like), which might."""
+    return not any(argument in ("-m", "--multirun") or "hydra.mode" in argument
+                   or argument.split("=", 1)[0] in CONFIG_FLAGS for argument in arguments)
+
+
+@contextlib.contextmanager
+def _composed_once(arguments: list[str]):
+    """Within the block, Hydra's mode lookup answers "not set" (a single run) without composing the config, where
+    :func:`single_composition` allows it: Hydra then runs the job as it does for a config that sets no mode."""
+    from hydra._internal.hydra import Hydra  # noqa: PLC0415 - Hydra's own: imported by hydra.main already
+
+    if not single_composition(arguments) or not callable(getattr(Hydra, "get_mode", None)):
+        yield
+        return
+    original = Hydra.get_mode
+    Hydra.get_mode = lambda self, config_name, overrides: None
+    try:
+        yield
+    finally:
+        Hydra.get_mode = original
 
 
 def _exit_config_error(message: str) -> None:

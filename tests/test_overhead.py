@@ -65,3 +65,44 @@ def test_torchdiffeq_s_scipy_solver_still_works_and_imports_scipy_when_used():
                              timeout=120)
     assert process.returncode == 0, process.stderr
     assert process.stdout.split() == ["0.367879", "True"]
+
+
+@pytest.mark.parametrize("arguments, once", [
+    (["t_final=1", "seed=3"], True), ([], True), (["-m", "seed=0,1"], False), (["hydra.mode=MULTIRUN"], False),
+    (["--config-dir", "mine"], False), (["-cd=mine"], False), (["--config-name", "other"], False)])
+def test_a_single_run_is_composed_once_unless_the_command_line_may_ask_for_a_sweep(arguments, once):
+    from aac_torch.cli import single_composition
+
+    assert single_composition(arguments) is once
+
+
+def test_no_packaged_config_sets_hydra_mode():
+    """What lets a single run skip Hydra's first composition (aac_torch/cli.py, single_composition)."""
+    import yaml
+
+    def sets_mode(node) -> bool:
+        if isinstance(node, dict):
+            hydra = node.get("hydra")
+            return (isinstance(hydra, dict) and "mode" in hydra) or any(sets_mode(value) for value in node.values())
+        return False
+
+    files = sorted((REPO / "conf").rglob("*.yaml"))
+    assert files
+    assert [path for path in files if sets_mode(yaml.safe_load(path.read_text()))] == []
+
+
+def test_a_run_composes_its_config_once_and_hydra_mode_on_the_command_line_still_sweeps(aac_cli, monkeypatch):
+    from hydra._internal.hydra import Hydra
+
+    composed = []
+    original = Hydra.compose_config
+    monkeypatch.setattr(Hydra, "compose_config", lambda self, *args, **kwargs: composed.append(kwargs.get(
+        "run_mode")) or original(self, *args, **kwargs))
+    quick = ("t_final=0.02", "output.figures=false", "output.tensorboard=false")
+    run = aac_cli(*quick)
+    assert run.returncode == 0, run.stderr
+    assert len(composed) == 1
+    assert Hydra.get_mode is not None and "lambda" not in Hydra.get_mode.__qualname__  # put back
+    swept = aac_cli(*quick, "hydra.mode=MULTIRUN", "seed=0,1")
+    assert swept.returncode == 0, swept.stderr
+    assert len(list((swept.cwd / "runs" / "multirun").glob("*/*/metrics.json"))) == 2
