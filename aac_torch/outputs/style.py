@@ -31,6 +31,7 @@ TRANSIENT_MAX_FRACTION = 0.5  # no transient panel when the automatic window wou
 RC = {
     "font.size": 8,
     "axes.titlesize": 8,
+    "axes.titley": 1.0,  # where the automatic placement puts a title (no tick labels on top), without its search
     "axes.labelsize": 8,
     "xtick.labelsize": 7,
     "ytick.labelsize": 7,
