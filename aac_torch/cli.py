@@ -46,7 +46,7 @@ EXIT_CODES = {"ok": 0, "error": 1, "config error": 2, "diverged": 3, "interrupte
 LOG_FILE = "cli.log"  # Hydra's job log (hydra.job.name is this module's), where an unexpected error's traceback goes
 _JOBS_STARTED: list[bool] = []  # a ValueError before the first job is Hydra's, composing the overrides
 TIMINGS_FLAG = "--timings"  # aac-run --timings: the phases' table on stderr at the end (taken out before Hydra)
-_TIMINGS: dict[str, Any] = {"show": False, "first": None, "mains": 0}  # main's flag, and the timings the first job goes on with
+_TIMINGS: dict[str, Any] = {"show": False, "first": None, "mains": 0}  # the flag; the timings the first job takes
 
 
 def _summary(metrics: dict, output_dir: Path) -> str:

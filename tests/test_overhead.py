@@ -106,3 +106,20 @@ def test_a_run_composes_its_config_once_and_hydra_mode_on_the_command_line_still
     swept = aac_cli(*quick, "hydra.mode=MULTIRUN", "seed=0,1")
     assert swept.returncode == 0, swept.stderr
     assert len(list((swept.cwd / "runs" / "multirun").glob("*/*/metrics.json"))) == 2
+
+
+def test_the_event_records_checksums_are_tensorboard_s_own(tmp_path):
+    import os
+
+    from tensorboard.compat.tensorflow_stub.pywrap_tensorflow import masked_crc32c as reference
+    from tensorboard.summary.writer import record_writer
+
+    from aac_torch.outputs import crc32c
+    from aac_torch.outputs.tensorboard import TensorBoardLogger
+
+    assert crc32c.crc32c(b"123456789") == 0xE3069283  # the standard check value of CRC-32C
+    for size in [*range(0, 600, 7), 255, 256, 257, 511, 512, 4096, 70001]:
+        data = os.urandom(size)
+        assert crc32c.masked_crc32c(data) == reference(data), size
+    TensorBoardLogger(tmp_path / "tb").close()
+    assert record_writer.masked_crc32c is crc32c.masked_crc32c

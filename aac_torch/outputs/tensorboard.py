@@ -66,6 +66,9 @@ class TensorBoardLogger:
     def __init__(self, log_dir: Path, every: int = 1, histogram_every: int = 100, plant: Any = None):
         from torch.utils.tensorboard import SummaryWriter  # noqa: PLC0415 - see the imports
 
+        from aac_torch.outputs.crc32c import install  # noqa: PLC0415 - with TensorBoard's modules
+
+        install()  # the records' checksums in NumPy, not TensorBoard's byte-by-byte Python: the same values
         self.log_dir = Path(log_dir)
         self.writer = SummaryWriter(log_dir=str(log_dir))
         self.every = max(1, every)
