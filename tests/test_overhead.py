@@ -123,3 +123,21 @@ def test_the_event_records_checksums_are_tensorboard_s_own(tmp_path):
         assert crc32c.masked_crc32c(data) == reference(data), size
     TensorBoardLogger(tmp_path / "tb").close()
     assert record_writer.masked_crc32c is crc32c.masked_crc32c
+
+
+def test_the_overhead_benchmark_reports_medians_and_the_outputs_ratio():
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    try:
+        import overhead
+    finally:
+        sys.path.remove(str(REPO / "benchmarks"))
+    runs = [{"end_to_end": wall, "wall_time_s": 0.1,
+             "timings": {"import": 1.0, "simulate": 0.5, "tensorboard": 0.1, "figures": figures, "total": wall - 0.1}}
+            for wall, figures in [(3.0, 0.4), (2.0, 0.9), (4.0, 0.4)]]
+    summary = overhead.summary(runs)
+    assert summary["end_to_end"] == 3.0 and summary["outside"] == pytest.approx(0.1)
+    assert summary["figures"] == 0.4 and summary["outputs / simulate"] == pytest.approx(1.0)
+    old = overhead.summary([{"end_to_end": 5.0, "timings": {}, "wall_time_s": 0.1}])  # a tree before the timings
+    assert old == {"end_to_end": 5.0}
+    text = overhead.report({("aac-run", "this tree"): runs, ("aac-run", "main"): runs[:1]})
+    assert "| end_to_end | 3.000 | 3.000 |" in text and "| figures | 0.400 | 0.400 |" in text
