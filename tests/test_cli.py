@@ -13,6 +13,7 @@ def test_short_run_writes_every_output(aac_run):
     metrics = run.metrics()
     assert metrics["status"] == "ok" and metrics["t_final"] == pytest.approx(1.0)
     assert metrics["nfe"] > 0 and metrics["wall_time_s"] > 0
+    assert metrics["timings"]["figures"] > 0 and metrics["timings"]["tensorboard"] > 0  # phases of their own
     for key in ["final_state_error", "theta_hat", "theta_true", "theta_error", "actor_critic_gap", "cost"]:
         assert len(metrics[key]) == 1, key
     trajectory = np.load(folder / "trajectory.npz")

@@ -141,41 +141,35 @@ def test_a_bad_figure_format_names_its_key():
     assert "png, pdf, svg" in str(raised.value)
 
 
-def test_a_png_is_drawn_once_at_the_documented_dpi_and_matches_savefig(wmr, tmp_path, monkeypatch):
-    """The figures' cost (issue 15): one draw per PNG, the pixels savefig would write, every label inside it."""
+def test_a_png_is_drawn_once_at_the_documented_dpi_with_its_formulas_parsed_once(wmr, tmp_path, monkeypatch):
+    """The figures' cost (issue 15): one draw per PNG, each formula parsed once for all the figures (matplotlib's
+    cache is per renderer), the pixels savefig would write."""
     experiment, samples = wmr
-    draws = []
+    draws, parsed = [], []
     original = matplotlib.figure.Figure.draw
     monkeypatch.setattr(matplotlib.figure.Figure, "draw", lambda fig, renderer: draws.append(fig) or original(
         fig, renderer))
-    written = figures.write_figures(tmp_path, samples, experiment.system, settings=OutputSettings())
-    assert len(draws) == len(written) == len(set(draws))
-    monkeypatch.undo()
-    built = figures.build_figures(samples, experiment.system, settings=OutputSettings())
-    fig = built["value"]
-    with matplotlib.rc_context(figures.style.RC):
-        fig.savefig(tmp_path / "savefig.png", dpi=figures.style.DPI)
-    for other in built.values():
-        plt.close(other)
-    once, saved = plt.imread(tmp_path / "value.png"), plt.imread(tmp_path / "savefig.png")
-    assert once.shape == saved.shape and np.array_equal(once, saved)
-    width = figures.style.PAGE_WIDTH * 0.72 if figures.transient_window(samples) else figures.style.COLUMN_WIDTH * 1.3
-    assert once.shape[1] == round(width * figures.style.DPI)
-
-
-def test_the_formulas_are_parsed_once_for_all_the_figures(wmr, tmp_path, monkeypatch):
-    experiment, samples = wmr
     parser = matplotlib.mathtext.MathTextParser
-    parsed = []
     inner = parser.__dict__["_parse_cached"].__wrapped__
 
-    class Counting:  # the lru_cache's own function, counted: the cache shared_mathtext puts in front calls it
+    class Counting:  # matplotlib's lru_cache, its function counted: the cache shared_mathtext puts in front calls it
         __wrapped__ = staticmethod(lambda *key: parsed.append(key[1:]) or inner(*key))
 
         def __call__(self, *args):
             return inner(*args)
 
     monkeypatch.setattr(parser, "_parse_cached", Counting())
-    figures.write_figures(tmp_path, samples, experiment.system, settings=OutputSettings())
+    written = figures.write_figures(tmp_path, samples, experiment.system, settings=OutputSettings())
+    assert len(draws) == len(written) == len(set(draws))
     assert parsed and len(parsed) == len(set(parsed))  # each formula (text, size, dpi, ...) once
     assert isinstance(parser.__dict__["_parse_cached"], Counting)  # put back after
+    monkeypatch.undo()
+    built = figures.build_figures(samples, experiment.system, settings=OutputSettings())
+    with matplotlib.rc_context(figures.style.RC):
+        built["value"].savefig(tmp_path / "savefig.png", dpi=figures.style.DPI)
+    for fig in built.values():
+        plt.close(fig)
+    once, saved = plt.imread(tmp_path / "value.png"), plt.imread(tmp_path / "savefig.png")
+    assert once.shape == saved.shape and np.array_equal(once, saved)
+    width = figures.style.PAGE_WIDTH * 0.72 if figures.transient_window(samples) else figures.style.COLUMN_WIDTH * 1.3
+    assert once.shape[1] == round(width * figures.style.DPI)

@@ -45,13 +45,6 @@ def test_a_library_run_times_its_phases_and_writes_them_to_metrics_json(tmp_path
     assert set(memory) == RUN_PHASES - {"writing"}
 
 
-def test_figures_and_tensorboard_are_phases_of_their_own(tmp_path):
-    cfg = aac.compose("t_final=0.05", "output.figures=true", "output.tensorboard=true")
-    timings = aac.run(aac.build(cfg), tmp_path).metrics["timings"]
-    assert timings["figures"] > 0 and timings["tensorboard"] > 0
-    assert json.loads((tmp_path / "metrics.json").read_text())["timings"] == timings
-
-
 def test_aac_run_timings_prints_the_table_to_stderr_and_hydra_never_sees_the_flag(aac_cli):
     run = aac_cli("t_final=0.05", "output.figures=false", "output.tensorboard=false", "--timings")
     assert run.returncode == 0, run.stderr
