@@ -12,7 +12,7 @@ from aac_torch.per_run import PerRunSettings
 
 HORIZON = "t_final=1"
 # counts and times that are the batch's, not a run's own
-BATCH_OWN = {"wall_time_s", "nfe"}
+BATCH_OWN = {"wall_time_s", "nfe", "timings"}
 
 
 def worst_difference(first, second, path="metrics"):

@@ -312,7 +312,7 @@ def test_batched_launcher_writes_the_basic_launcher_s_job_folders(tmp_path):
                 (batched_folder / job / ".hydra" / name).read_text(), (job, name)
         assert _hydra_node(basic_folder / job) == _hydra_node(batched_folder / job), job
         assert first.keys() == second.keys(), job
-        for key in first.keys() - {"wall_time_s", "nfe"}:  # the batch's own counts
+        for key in first.keys() - {"wall_time_s", "nfe", "timings"}:  # the batch's own counts and times
             if _numeric(first[key]):
                 np.testing.assert_allclose(np.asarray(second[key], dtype=float), np.asarray(first[key], dtype=float),
                                            rtol=0, atol=1e-6, err_msg=f"{job}: {key}")

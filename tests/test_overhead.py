@@ -1,0 +1,143 @@
+"""What a run costs besides its simulation: the launcher's quick exit, the imports a single run does not pay, and
+benchmarks/overhead.py's report (issue 15, per-run overhead)."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from aac_torch import launch
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+@pytest.mark.parametrize("arguments, env, allowed", [
+    (["t_final=1"], {}, True), (["-m", "seed=0,1"], {}, False), (["seed=0,1", "--multirun"], {}, False),
+    (["t_final=1"], {"AAC_FULL_EXIT": "1"}, False)])
+def test_the_quick_exit_is_for_a_single_run_only(monkeypatch, arguments, env, allowed):
+    for key, value in env.items():
+        monkeypatch.setenv(key, value)
+    assert launch._quick_exit_allowed(arguments) is allowed
+
+
+def test_the_quick_exit_is_not_taken_under_a_profiler(monkeypatch):
+    monkeypatch.setattr(sys, "getprofile", lambda: object())
+    assert not launch._quick_exit_allowed(["t_final=1"])
+
+
+def test_the_quick_exit_keeps_the_status_and_flushes_what_was_printed(tmp_path):
+    script = ("import logging, sys; from aac_torch import launch\n"
+              "logging.basicConfig(filename=sys.argv[1], level=logging.INFO)\n"
+              "print('summary line', end=''); logging.getLogger('x').info('logged'); launch._quick_exit(3)\n")
+    log = tmp_path / "cli.log"
+    process = subprocess.run([sys.executable, "-c", script, str(log)], capture_output=True, text=True, timeout=60)
+    assert process.returncode == 3 and process.stdout == "summary line"
+    assert "logged" in log.read_text()
+    message = subprocess.run([sys.executable, "-c", "from aac_torch import launch; launch._quick_exit('no')"],
+                             capture_output=True, text=True, timeout=60)
+    assert message.returncode == 1 and message.stderr.strip() == "no"  # a message goes to sys.exit as it was
+
+
+UNNEEDED = ("scipy", "matplotlib", "tensorboard", "torch.utils.tensorboard", "optuna", "joblib", "submitit")
+
+
+def test_a_run_without_figures_or_tensorboard_imports_none_of_them(tmp_path):
+    """The imports a run does not need are not paid: SciPy (torchdiffeq's scipy_solver only), matplotlib, TensorBoard
+    and the sweep plugins."""
+    script = ("import sys, aac_torch as aac, aac_torch.cli\n"
+              "cfg = aac.compose('t_final=0.02', 'output.figures=false', 'output.tensorboard=false')\n"
+              f"aac.run(aac.build(cfg), {str(tmp_path)!r})\n"
+              f"print(sorted(name for name in sys.modules if name.split('.')[0] in {UNNEEDED!r} "
+              f"or name.startswith('torch.utils.tensorboard')))\n")
+    process = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert process.returncode == 0, process.stderr
+    assert process.stdout.strip() == "[]"
+
+
+def test_torchdiffeq_s_scipy_solver_still_works_and_imports_scipy_when_used():
+    script = ("import sys, torch\nfrom aac_torch.torchdiffeq_lazy import SOLVERS, odeint\n"
+              "assert 'scipy.integrate' not in sys.modules and 'dopri5' in SOLVERS\n"
+              "y = odeint(lambda t, y: -y, torch.ones(1, dtype=torch.float64), torch.tensor([0.0, 1.0], "
+              "dtype=torch.float64), method='scipy_solver', options={'solver': 'RK45'}, rtol=1e-8, atol=1e-10)\n"
+              "print(round(float(y[-1]), 6), 'scipy.integrate' in sys.modules)\n")
+    process = subprocess.run([sys.executable, "-W", "ignore", "-c", script], capture_output=True, text=True,
+                             timeout=120)
+    assert process.returncode == 0, process.stderr
+    assert process.stdout.split() == ["0.367879", "True"]
+
+
+@pytest.mark.parametrize("arguments, once", [
+    (["t_final=1", "seed=3"], True), ([], True), (["-m", "seed=0,1"], False), (["hydra.mode=MULTIRUN"], False),
+    (["--config-dir", "mine"], False), (["-cd=mine"], False), (["--config-name", "other"], False)])
+def test_a_single_run_is_composed_once_unless_the_command_line_may_ask_for_a_sweep(arguments, once):
+    from aac_torch.cli import single_composition
+
+    assert single_composition(arguments) is once
+
+
+def test_no_packaged_config_sets_hydra_mode():
+    """What lets a single run skip Hydra's first composition (aac_torch/cli.py, single_composition)."""
+    import yaml
+
+    def sets_mode(node) -> bool:
+        if isinstance(node, dict):
+            hydra = node.get("hydra")
+            return (isinstance(hydra, dict) and "mode" in hydra) or any(sets_mode(value) for value in node.values())
+        return False
+
+    files = sorted((REPO / "conf").rglob("*.yaml"))
+    assert files
+    assert [path for path in files if sets_mode(yaml.safe_load(path.read_text()))] == []
+
+
+def test_a_run_composes_its_config_once_and_hydra_mode_on_the_command_line_still_sweeps(aac_cli, monkeypatch):
+    from hydra._internal.hydra import Hydra
+
+    composed = []
+    original = Hydra.compose_config
+    monkeypatch.setattr(Hydra, "compose_config", lambda self, *args, **kwargs: composed.append(kwargs.get(
+        "run_mode")) or original(self, *args, **kwargs))
+    quick = ("t_final=0.02", "output.figures=false", "output.tensorboard=false")
+    run = aac_cli(*quick)
+    assert run.returncode == 0, run.stderr
+    assert len(composed) == 1
+    assert Hydra.get_mode is not None and "lambda" not in Hydra.get_mode.__qualname__  # put back
+    swept = aac_cli(*quick, "hydra.mode=MULTIRUN", "seed=0,1")
+    assert swept.returncode == 0, swept.stderr
+    assert len(list((swept.cwd / "runs" / "multirun").glob("*/*/metrics.json"))) == 2
+
+
+def test_the_event_records_checksums_are_tensorboard_s_own(tmp_path):
+    import os
+
+    from tensorboard.compat.tensorflow_stub.pywrap_tensorflow import masked_crc32c as reference
+    from tensorboard.summary.writer import record_writer
+
+    from aac_torch.outputs import crc32c
+    from aac_torch.outputs.tensorboard import TensorBoardLogger
+
+    assert crc32c.crc32c(b"123456789") == 0xE3069283  # the standard check value of CRC-32C
+    for size in [*range(0, 600, 7), 255, 256, 257, 511, 512, 4096, 70001]:
+        data = os.urandom(size)
+        assert crc32c.masked_crc32c(data) == reference(data), size
+    TensorBoardLogger(tmp_path / "tb").close()
+    assert record_writer.masked_crc32c is crc32c.masked_crc32c
+
+
+def test_the_overhead_benchmark_reports_medians_and_the_outputs_ratio():
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    try:
+        import overhead
+    finally:
+        sys.path.remove(str(REPO / "benchmarks"))
+    runs = [{"end_to_end": wall, "wall_time_s": 0.1,
+             "timings": {"import": 1.0, "simulate": 0.5, "tensorboard": 0.1, "figures": figures, "total": wall - 0.1}}
+            for wall, figures in [(3.0, 0.4), (2.0, 0.9), (4.0, 0.4)]]
+    summary = overhead.summary(runs)
+    assert summary["end_to_end"] == 3.0 and summary["outside"] == pytest.approx(0.1)
+    assert summary["figures"] == 0.4 and summary["outputs / simulate"] == pytest.approx(1.0)
+    old = overhead.summary([{"end_to_end": 5.0, "timings": {}, "wall_time_s": 0.1}])  # a tree before the timings
+    assert old == {"end_to_end": 5.0}
+    text = overhead.report({("aac-run", "this tree"): runs, ("aac-run", "main"): runs[:1]})
+    assert "| end_to_end | 3.000 | 3.000 |" in text and "| figures | 0.400 | 0.400 |" in text
