@@ -165,6 +165,8 @@ class _RowRates:
                  runs: torch.Tensor) -> tuple[torch.Tensor, ...]:
         self.run.nfe += 1
         state, held = State(*parts), self.run.held
+        if len(runs) == 1:  # one row: its time as the 0-d time of every row, which the probe takes in Python floats
+            t = t[0]
         if len(runs) == len(self.run.active):  # every run: no gathering
             return self.system.rates(t, state, self.run.stack, held)
         with self.system.for_runs(runs):
