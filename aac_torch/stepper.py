@@ -142,7 +142,8 @@ class AdaptiveStepper:
         self._c_sol = torch.tensor(self.method.c_sol, dtype=dtype, device=device)
         self._c_error = torch.tensor(self.method.c_error, dtype=dtype, device=device)
         self._interpolant = interpolant(self.method, dtype, device)
-        self._part_ends = torch.tensor(list(parts), device=device).cumsum(0).tolist()
+        # the non-empty parts' sizes, one row per run, for the norm's one segment_reduce
+        self._part_sizes = torch.tensor([size for size in parts if size > 0], device=device)[None]
         self.batch, self.size = y0.shape
         every = torch.arange(self.batch, device=device)
         self.t1 = torch.full((self.batch,), float(t0), dtype=time, device=device)  # each run's time
@@ -166,13 +167,13 @@ class AdaptiveStepper:
         return self.func(t.to(y.dtype), y, runs)
 
     def norm(self, values: torch.Tensor) -> torch.Tensor:
-        """The mixed RMS norm of each row (R, D) -> (R,): the largest RMS over the state's non-empty parts."""
-        squares, start, norms = values * values, 0, []
-        for end in self._part_ends:
-            if end > start:
-                norms.append(squares[:, start:end].mean(dim=1))
-            start = end
-        return torch.stack(norms, dim=1).amax(dim=1).sqrt()
+        """The mixed RMS norm of each row (R, D) -> (R,): the largest RMS over the state's non-empty parts.
+
+        One segment_reduce for every part's mean: a slice and a mean per part cost a run alone 35 us a step, and a
+        256-run IBVS batch 5 ms (the slices of a row-major batch are strided)."""
+        means = torch.segment_reduce(values * values, "mean", lengths=self._part_sizes.expand(len(values), -1),
+                                     axis=1)
+        return means.amax(dim=1).sqrt()
 
     def _initial_step(self, t0: torch.Tensor, y0: torch.Tensor, f0: torch.Tensor, runs: torch.Tensor) -> torch.Tensor:
         """Hairer's initial step per run, as torchdiffeq's _select_initial_step (order = the method's - 1)."""
@@ -203,12 +204,14 @@ class AdaptiveStepper:
         k[0] = y0
         k[1] = f0
         h = dt[:, None].to(y0.dtype)
+        rows_by_stage = k.view(len(k), -1)  # (1 + stages, R D): a combination of stages is one vector product
+        shape = y0.shape
         for i, (alpha, beta) in enumerate(zip(self.method.alpha, self._beta)):
-            yi = y0 + h * torch.tensordot(beta, k[1:i + 2], dims=1)
+            yi = y0 + h * (beta @ rows_by_stage[1:i + 2]).view(shape)
             k[i + 2] = self._evaluate(t1 if alpha == 1.0 else t0 + alpha * dt, yi, rows)
         stages = k[1:]
-        y1 = yi if self.method.fsal else y0 + h * torch.tensordot(self._c_sol, stages, dims=1)
-        error = h * torch.tensordot(self._c_error, stages, dims=1)
+        y1 = yi if self.method.fsal else y0 + h * (self._c_sol @ rows_by_stage[1:]).view(shape)
+        error = h * (self._c_error @ rows_by_stage[1:]).view(shape)
         ratio = self.norm(error / (self.atol + self.rtol * torch.maximum(y0.abs(), y1.abs()))).to(dt.dtype)
         return t0, dt, t1, y1, stages[-1], k, ratio
 
@@ -229,11 +232,10 @@ class AdaptiveStepper:
         return self._attempt_and_rule(rows, True)
 
     def _next_step(self, dt: torch.Tensor, ratio: torch.Tensor) -> torch.Tensor:
-        """torchdiffeq's _optimal_step_size, per run."""
-        shrink = torch.where(ratio < 1, torch.ones_like(ratio), torch.full_like(ratio, self.dfactor))
-        factor = torch.minimum(torch.full_like(ratio, self.ifactor),
-                               torch.maximum(self.safety / ratio ** (1.0 / self.method.order), shrink))
-        factor = torch.where(ratio == 0, torch.full_like(ratio, self.ifactor), factor)
+        """torchdiffeq's _optimal_step_size, per run: min(ifactor, max(safety / ratio^(1/order), 1 or dfactor)),
+        ifactor where ratio = 0 (there safety / 0 = inf, which the clamp turns into ifactor; NaN stays NaN)."""
+        shrink = torch.where(ratio < 1, 1.0, torch.full_like(ratio, self.dfactor))
+        factor = torch.maximum(self.safety / ratio ** (1.0 / self.method.order), shrink).clamp(max=self.ifactor)
         return (dt * factor).clamp(self.min_step, self.max_step)
 
     def _dense(self, runs: torch.Tensor, times: torch.Tensor, columns: torch.Tensor | None = None) -> torch.Tensor:
