@@ -16,6 +16,7 @@ is called as ``func(t, y, runs)`` with the rows of those runs only: times (R,), 
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 from typing import Callable, Sequence
@@ -293,6 +294,10 @@ class AdaptiveStepper:
             sink.out[:, held] = self.y1[held] if columns is None else self.y1[held][:, columns]
             sink.kept[:, held] = self.y1[held]
             sink.kept_steps[:, held] = self._steps(held).to(sink.kept_steps)
+        if self.batch == 1:  # a run alone: the same loop in Python numbers
+            if bool(active[0]):
+                self._advance_alone(sink, grid, list(times), list(ends))
+            return sink.out, sink.kept, sink.kept_steps
         done = torch.zeros(self.batch, dtype=torch.long, device=grid.device)  # times output per run
         attempts = torch.zeros(self.batch, dtype=torch.long, device=grid.device)  # in the run's current segment
         segment = torch.zeros(self.batch, dtype=torch.long, device=grid.device)  # ends each run has passed
@@ -311,6 +316,51 @@ class AdaptiveStepper:
             taken = self.step(rows)
             attempts[rows] += 1
             self.emit(sink, grid, taken, done)
+
+    def _advance_alone(self, sink: _Outputs, grid: torch.Tensor, times: list[float], ends: list[int]) -> None:
+        """:meth:`advance_through`'s loop for a batch of one run, with its counts, times and the dense output's
+        weights in Python numbers: the loop's tensor bookkeeping for a batch (masks, nonzero, per-run indexing)
+        cost a run alone more per step than the step's own combinations of stages."""
+        run = torch.zeros(1, dtype=torch.long, device=grid.device)
+        done = self._emit_alone(sink, run, times, ends, 0)
+        attempts = segment = 0
+        while done < len(times):
+            passed = bisect.bisect_left(ends, done)  # the ends before the next time: a new segment's budget
+            if passed > segment:
+                attempts, segment = 0, passed
+            if attempts >= self.max_num_steps:
+                raise SolverStalled(f"max_num_steps exceeded ({self.max_num_steps})", [0])
+            taken = self.step(run)
+            attempts += 1
+            if len(taken):
+                done = self._emit_alone(sink, run, times, ends, done)
+
+    def _emit_alone(self, sink: _Outputs, run: torch.Tensor, times: list[float], ends: list[int],
+                    done: int) -> int:
+        """:meth:`emit` for the batch's one run ``run`` (1,): the times from ``done`` on that its last step reaches
+        (consecutive ones); returns the new ``done``."""
+        t0, t1 = float(self.t0[0]), float(self.t1[0])
+        upto = bisect.bisect_right(times, t1, lo=done)
+        if upto == done:
+            return done
+        dense = self._dense_alone(t0, t1, times[done:upto])  # (T', D): whole states, for the ends among them
+        sink.out[done:upto, 0] = dense if sink.columns is None else dense[:, sink.columns]
+        first, last = bisect.bisect_left(ends, done), bisect.bisect_left(ends, upto)
+        for j in range(first, last):  # the segment ends reached: whole states and the step there
+            sink.kept[j, 0] = dense[ends[j] - done]
+        if last > first:
+            sink.kept_steps[first:last, 0] = self._steps(run).to(sink.kept_steps)
+        return upto
+
+    def _dense_alone(self, t0: float, t1: float, times: list[float]) -> torch.Tensor:
+        """:meth:`_dense` of a batch of one run at a few ``times``, (T, D), its weights in Python floats."""
+        if t1 == t0:  # no step yet: its state
+            return self.y1[0].expand(len(times), -1)
+        h = t1 - t0
+        powers = [[x ** k for k in range(5)] for x in ((t - t0) / h for t in times)]
+        weights = torch.tensor(powers, dtype=self.rows.dtype, device=self.rows.device) @ self._interpolant
+        weights[:, 1:] *= h
+        return weights @ self.rows[:, 0]
 
     def span(self, start: float, end: float) -> None:
         """Steps are about to go from ``start`` to ``end``: a step below the time resolution there (machine epsilon
