@@ -28,9 +28,11 @@ def project_ball(weights: torch.Tensor, rate: torch.Tensor, radius: float, toler
     so at ||W|| = radius its outward component vanishes. weights, rate: (B, N).
     """
     squared_norm = (weights * weights).sum(dim=-1, keepdim=True)
-    f = ((1.0 + tolerance) * squared_norm - radius**2) / (tolerance * radius**2)
-    if eager() and not bool((f > 0).any()):  # every run well inside its ball, the usual case (aac_torch/eager.py)
+    # every run well inside its ball, the usual case (aac_torch/eager.py): tested on ||W||^2 against a bound a hair
+    # below where f turns positive, three ops fewer than on f and never wrong (between the two, f <= 0 below)
+    if eager() and not bool((squared_norm > (1.0 - 1e-9) * radius**2 / (1.0 + tolerance)).any()):
         return rate
+    f = ((1.0 + tolerance) * squared_norm - radius**2) / (tolerance * radius**2)
     radial = (weights * rate).sum(dim=-1, keepdim=True)
     # the correction where f > 0 and the rate points outward (radial > 0), zero elsewhere: one route for every run,
     # without a branch on values
