@@ -205,13 +205,14 @@ class PerRunSolver:
                                        self._flat(y0), self.sizes, method, rtol, atol, **options)
 
     def _flat(self, parts: Sequence[torch.Tensor]) -> torch.Tensor:
-        return torch.cat([part.reshape(part.shape[0], -1) for part in parts], dim=1)
+        # rows already flat (x, Wc, Wa, theta_hat) go in as they are: a reshape is an op per part and evaluation
+        return torch.cat([part if part.ndim == 2 else part.reshape(part.shape[0], -1) for part in parts], dim=1)
 
     def _parts(self, flat: torch.Tensor, light: bool = False) -> tuple[torch.Tensor | None, ...]:
         """The parts of flat states (..., D) (``light``: of their light columns, None for the others)."""
         lead = flat.shape[:-1]
-        if not light:
-            return tuple(part.reshape(*lead, *shape)
+        if not light:  # a part of one axis is its split already (``_flat`` above)
+            return tuple(part if len(shape) == 1 else part.reshape(*lead, *shape)
                          for part, shape in zip(flat.split(self.sizes, dim=-1), self.shapes))
         kept = [size for size, keep in zip(self.sizes, self.light) if keep]
         parts = iter(flat.split(kept, dim=-1))
