@@ -74,7 +74,7 @@ class QuadraticStateCost(nn.Module):
         self.register_buffer("Q", matrix)
 
     def forward(self, xbar: torch.Tensor) -> torch.Tensor:
-        return ((xbar @ self.Q) * xbar).sum(dim=-1)
+        return torch.linalg.vecdot(xbar @ self.Q, xbar)  # xbar^T Q xbar: a product and a dot, two ops
 
 
 def plant_keywords(function: Callable) -> tuple[str, ...]:
@@ -116,11 +116,13 @@ class PlantFunction:
 
     def __init__(self, function: Callable):
         self.function, self.keywords = function, plant_keywords(function)
+        # the project's quadratic Q without nn.Module's call machinery (no hooks on it): twice per evaluation
+        self._direct = function.forward if type(function) is QuadraticStateCost else function
 
     def __call__(self, xbar: torch.Tensor, x: torch.Tensor | None = None,
                  theta: torch.Tensor | None = None) -> torch.Tensor:
         if not self.keywords:  # Q(xbar) alone, the common case: called twice per evaluation of the laws
-            return self.function(xbar)
+            return self._direct(xbar)
         given = {"x": x, "theta": broadcast_theta(theta, xbar) if "theta" in self.keywords else None}
         return self.function(xbar, **{key: given[key] for key in self.keywords})
 
@@ -211,7 +213,7 @@ class Cost(nn.Module):
 
     def control_cost(self, u: torch.Tensor) -> torch.Tensor:
         """u^T R u: (...,)."""
-        return ((u @ self.R) * u).sum(dim=-1)
+        return torch.linalg.vecdot(u @ self.R, u)
 
     def forward(self, xbar: torch.Tensor, u: torch.Tensor, x: torch.Tensor | None = None,
                 theta: torch.Tensor | None = None) -> torch.Tensor:
