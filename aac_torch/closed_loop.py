@@ -192,7 +192,7 @@ class ClosedLoop(nn.Module):
             u = u_hat + self.probe(t, x.shape[0], self.plant.m)
             if self.actuator is not None:
                 u = self.actuator(u)
-        value_gradient = (wc[:, None, :] @ jacobian)[:, 0]  # phi'^T Wc: (B, n)
+        value_gradient = (wc.unsqueeze(1) @ jacobian).squeeze(1)  # phi'^T Wc: (B, n)
         xdot, hidden_rate, d = self.plant_rate(t, x, u, state.hidden, regressor if self.measurement is None else None)
         return Signals(xbar=xbar, u_hat=u_hat, u=u, xdot=xdot, value=self.critic.value(wc, phi), delta=delta, w=w,
                        phi_gain=phi_gain, regressor=regressor, value_gradient=value_gradient,
@@ -206,7 +206,7 @@ class ClosedLoop(nn.Module):
         phi_gain = jacobian @ self.plant.gain(x, theta_hat, regressor)  # phi' g(x, theta_hat)
         if u_hat is None:
             u_hat = self.actor.control(wa, phi_gain)
-        w = (phi_gain @ u_hat[:, :, None])[..., 0]  # w = phi' g(x, theta_hat) u_hat (eq:w)
+        w = (phi_gain @ u_hat.unsqueeze(-1)).squeeze(-1)  # w = phi' g(x, theta_hat) u_hat (eq:w)
         return phi_gain, u_hat, w, self.critic.bellman_error(wc, w, self.cost(xbar, u_hat, x=x,
                                                                               theta=self._true_theta(x)))
 
