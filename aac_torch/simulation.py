@@ -728,13 +728,12 @@ def simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: fl
 
     The integration runs under ``torch.inference_mode()`` (nothing in it differentiates): each of a paper run's
     thousands of small tensor operations then skips autograd's dispatch and version counting, about a fifth of an
-    eager run's time. The result's tensors are ordinary ones (copied out of inference mode where they were made in
-    it), so a caller may change them in place.
+    eager run's time. The result's samples and final state are ordinary tensors (the samples joined outside
+    inference mode, the final state copied out of it), so a caller may change them in place.
     """
     with torch.inference_mode():
         result = _simulate(system, x0, t_final, dt_sample, solver, callbacks, progress, limits, max_samples,
                            resume, on_checkpoint, checkpoint_every)
-    result.samples = {key: _ordinary(value) for key, value in result.samples.items()}
     result.final_state = State(*(_ordinary(part) for part in result.final_state))
     return result
 
@@ -824,9 +823,10 @@ def _simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: f
                                        for e in divergence[:5]) + (" ..." if len(divergence) > 5 else "")
     steps = None if loop is None else getattr(loop.integrator, "accepted", None)
     wall = time.perf_counter() - started + (0.0 if resume is None else float(resume.wall_time_s))
-    samples = store.samples()
-    if samples.get("x") is not None:  # which samples are the runs' own, and which a frozen run's held state
-        samples["valid"] = valid_mask(samples["t"], x0.shape[0], divergence, system.estimator.dt_stack)
+    with torch.inference_mode(False):  # the samples joined into ordinary tensors: no copy of them afterwards
+        samples = store.samples()
+        if samples.get("x") is not None:  # which samples are the runs' own, and which a frozen run's held state
+            samples["valid"] = valid_mask(samples["t"], x0.shape[0], divergence, system.estimator.dt_stack)
     return SimulationResult(samples=samples, final_state=state, status=status, t_final=t_reached, nfe=run.nfe,
                             wall_time_s=wall, message=message, run_status=run_status,
                             divergence=divergence, stack=run.stack,
