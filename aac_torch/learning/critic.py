@@ -90,7 +90,7 @@ class Critic(nn.Module):
               delta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Wc_dot = proj(-gamma_c Gamma w delta / (1 + c1 w^T Gamma w))      (eq:wCHatUpdate)
         Gamma_dot = -gamma Gamma w w^T Gamma / (1 + c1 w^T Gamma w)           (eq:GammaUpdate)"""
-        gamma_w = (gamma_matrix @ w.unsqueeze(-1)).squeeze(-1)  # Gamma w
+        gamma_w = (gamma_matrix @ w[:, :, None])[..., 0]  # Gamma w
         normaliser = 1.0 + self.c1 * (w * gamma_w).sum(dim=-1)
         weights_rate = -self.gamma_c * gamma_w * (delta / normaliser)[:, None]
         gamma_rate = -self.gamma * gamma_w[:, :, None] * gamma_w[:, None, :] / normaliser[:, None, None]

@@ -120,7 +120,7 @@ class ConcurrentLearningEstimator(nn.Module):
         """theta_hat_dot (B, p). regressor: Y(x) (B, n*m, p); value_gradient: phi'^T Wc (B, n)."""
         b, n = value_gradient.shape
         # (u_hat^T kron Wc^T phi')^T has entry j*n + i equal to u_hat_j (phi'^T Wc)_i
-        kron = (u_hat.unsqueeze(-1) * value_gradient.unsqueeze(1)).reshape(b, 1, -1)
+        kron = (u_hat[:, :, None] * value_gradient[:, None, :]).reshape(b, 1, -1)
         rate = self.gamma_theta * (kron @ regressor)[:, 0]  # the gradient term gamma_th Y^T (u_hat^T kron Wc^T phi')^T
         every, some = stack.every_excited, stack.any_excited  # Python flags, set when the stack changes
         if some:  # the CL term k_cl gamma_th sum_j calY_j^T (xdot_j - calY_j th)
