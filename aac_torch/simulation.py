@@ -165,6 +165,8 @@ class _RowRates:
                  runs: torch.Tensor) -> tuple[torch.Tensor, ...]:
         self.run.nfe += 1
         state, held = State(*parts), self.run.held
+        if len(runs) == 1:  # one row: its time as the 0-d time of every row, which the probe takes in Python floats
+            t = t[0]
         if len(runs) == len(self.run.active):  # every run: no gathering
             return self.system.rates(t, state, self.run.stack, held)
         with self.system.for_runs(runs):
@@ -723,7 +725,30 @@ def simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: fl
     the integration stops. A run the solver stalls on diverges too. Ctrl-C (or SIGTERM turned into it) at any point
     ends the run as "interrupted" with what it has. Returns the samples at the ``dt_sample`` grid (decimated beyond
     ``max_samples``), up to the stop.
+
+    The integration runs under ``torch.inference_mode()`` (nothing in it differentiates): each of a paper run's
+    thousands of small tensor operations then skips autograd's dispatch and version counting, about a fifth of an
+    eager run's time. The result's samples and final state are ordinary tensors (the samples joined outside
+    inference mode, the final state copied out of it), so a caller may change them in place.
     """
+    with torch.inference_mode():
+        result = _simulate(system, x0, t_final, dt_sample, solver, callbacks, progress, limits, max_samples,
+                           resume, on_checkpoint, checkpoint_every)
+    result.final_state = State(*(_ordinary(part) for part in result.final_state))
+    return result
+
+
+def _ordinary(value: torch.Tensor) -> torch.Tensor:
+    """``value``, or a copy of it outside inference mode where it is an inference tensor (which cannot be changed
+    in place there, nor saved for backward)."""
+    return value.clone() if value.is_inference() else value
+
+
+def _simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: float, solver: SolverSettings | None,
+              callbacks: list[Callback], progress: Any, limits: Limits | None, max_samples: int | None,
+              resume: Checkpoint | None, on_checkpoint: Callable[[Checkpoint], None] | None,
+              checkpoint_every: float | None) -> SimulationResult:
+    """:func:`simulate`'s work, under inference mode."""
     solver = solver or SolverSettings()
     limits = limits or Limits()
     if not t_final > 0:
@@ -798,9 +823,10 @@ def simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: fl
                                        for e in divergence[:5]) + (" ..." if len(divergence) > 5 else "")
     steps = None if loop is None else getattr(loop.integrator, "accepted", None)
     wall = time.perf_counter() - started + (0.0 if resume is None else float(resume.wall_time_s))
-    samples = store.samples()
-    if samples.get("x") is not None:  # which samples are the runs' own, and which a frozen run's held state
-        samples["valid"] = valid_mask(samples["t"], x0.shape[0], divergence, system.estimator.dt_stack)
+    with torch.inference_mode(False):  # the samples joined into ordinary tensors: no copy of them afterwards
+        samples = store.samples()
+        if samples.get("x") is not None:  # which samples are the runs' own, and which a frozen run's held state
+            samples["valid"] = valid_mask(samples["t"], x0.shape[0], divergence, system.estimator.dt_stack)
     return SimulationResult(samples=samples, final_state=state, status=status, t_final=t_reached, nfe=run.nfe,
                             wall_time_s=wall, message=message, run_status=run_status,
                             divergence=divergence, stack=run.stack,

@@ -16,6 +16,7 @@ is called as ``func(t, y, runs)`` with the rows of those runs only: times (R,), 
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 from typing import Callable, Sequence
@@ -142,7 +143,8 @@ class AdaptiveStepper:
         self._c_sol = torch.tensor(self.method.c_sol, dtype=dtype, device=device)
         self._c_error = torch.tensor(self.method.c_error, dtype=dtype, device=device)
         self._interpolant = interpolant(self.method, dtype, device)
-        self._part_ends = torch.tensor(list(parts), device=device).cumsum(0).tolist()
+        # the non-empty parts' sizes, one row per run, for the norm's one segment_reduce
+        self._part_sizes = torch.tensor([size for size in parts if size > 0], device=device)[None]
         self.batch, self.size = y0.shape
         every = torch.arange(self.batch, device=device)
         self.t1 = torch.full((self.batch,), float(t0), dtype=time, device=device)  # each run's time
@@ -166,13 +168,13 @@ class AdaptiveStepper:
         return self.func(t.to(y.dtype), y, runs)
 
     def norm(self, values: torch.Tensor) -> torch.Tensor:
-        """The mixed RMS norm of each row (R, D) -> (R,): the largest RMS over the state's non-empty parts."""
-        squares, start, norms = values * values, 0, []
-        for end in self._part_ends:
-            if end > start:
-                norms.append(squares[:, start:end].mean(dim=1))
-            start = end
-        return torch.stack(norms, dim=1).amax(dim=1).sqrt()
+        """The mixed RMS norm of each row (R, D) -> (R,): the largest RMS over the state's non-empty parts.
+
+        One segment_reduce for every part's mean: a slice and a mean per part cost a run alone 35 us a step, and a
+        256-run IBVS batch 5 ms (the slices of a row-major batch are strided)."""
+        means = torch.segment_reduce(values * values, "mean", lengths=self._part_sizes.expand(len(values), -1),
+                                     axis=1)
+        return means.amax(dim=1).sqrt()
 
     def _initial_step(self, t0: torch.Tensor, y0: torch.Tensor, f0: torch.Tensor, runs: torch.Tensor) -> torch.Tensor:
         """Hairer's initial step per run, as torchdiffeq's _select_initial_step (order = the method's - 1)."""
@@ -203,12 +205,14 @@ class AdaptiveStepper:
         k[0] = y0
         k[1] = f0
         h = dt[:, None].to(y0.dtype)
+        rows_by_stage = k.view(len(k), -1)  # (1 + stages, R D): a combination of stages is one vector product
+        shape = y0.shape
         for i, (alpha, beta) in enumerate(zip(self.method.alpha, self._beta)):
-            yi = y0 + h * torch.tensordot(beta, k[1:i + 2], dims=1)
+            yi = y0 + h * (beta @ rows_by_stage[1:i + 2]).view(shape)
             k[i + 2] = self._evaluate(t1 if alpha == 1.0 else t0 + alpha * dt, yi, rows)
         stages = k[1:]
-        y1 = yi if self.method.fsal else y0 + h * torch.tensordot(self._c_sol, stages, dims=1)
-        error = h * torch.tensordot(self._c_error, stages, dims=1)
+        y1 = yi if self.method.fsal else y0 + h * (self._c_sol @ rows_by_stage[1:]).view(shape)
+        error = h * (self._c_error @ rows_by_stage[1:]).view(shape)
         ratio = self.norm(error / (self.atol + self.rtol * torch.maximum(y0.abs(), y1.abs()))).to(dt.dtype)
         return t0, dt, t1, y1, stages[-1], k, ratio
 
@@ -229,11 +233,10 @@ class AdaptiveStepper:
         return self._attempt_and_rule(rows, True)
 
     def _next_step(self, dt: torch.Tensor, ratio: torch.Tensor) -> torch.Tensor:
-        """torchdiffeq's _optimal_step_size, per run."""
-        shrink = torch.where(ratio < 1, torch.ones_like(ratio), torch.full_like(ratio, self.dfactor))
-        factor = torch.minimum(torch.full_like(ratio, self.ifactor),
-                               torch.maximum(self.safety / ratio ** (1.0 / self.method.order), shrink))
-        factor = torch.where(ratio == 0, torch.full_like(ratio, self.ifactor), factor)
+        """torchdiffeq's _optimal_step_size, per run: min(ifactor, max(safety / ratio^(1/order), 1 or dfactor)),
+        ifactor where ratio = 0 (there safety / 0 = inf, which the clamp turns into ifactor; NaN stays NaN)."""
+        shrink = torch.where(ratio < 1, 1.0, torch.full_like(ratio, self.dfactor))
+        factor = torch.maximum(self.safety / ratio ** (1.0 / self.method.order), shrink).clamp(max=self.ifactor)
         return (dt * factor).clamp(self.min_step, self.max_step)
 
     def _dense(self, runs: torch.Tensor, times: torch.Tensor, columns: torch.Tensor | None = None) -> torch.Tensor:
@@ -291,6 +294,10 @@ class AdaptiveStepper:
             sink.out[:, held] = self.y1[held] if columns is None else self.y1[held][:, columns]
             sink.kept[:, held] = self.y1[held]
             sink.kept_steps[:, held] = self._steps(held).to(sink.kept_steps)
+        if self.batch == 1:  # a run alone: the same loop in Python numbers
+            if bool(active[0]):
+                self._advance_alone(sink, grid, list(times), list(ends))
+            return sink.out, sink.kept, sink.kept_steps
         done = torch.zeros(self.batch, dtype=torch.long, device=grid.device)  # times output per run
         attempts = torch.zeros(self.batch, dtype=torch.long, device=grid.device)  # in the run's current segment
         segment = torch.zeros(self.batch, dtype=torch.long, device=grid.device)  # ends each run has passed
@@ -309,6 +316,51 @@ class AdaptiveStepper:
             taken = self.step(rows)
             attempts[rows] += 1
             self.emit(sink, grid, taken, done)
+
+    def _advance_alone(self, sink: _Outputs, grid: torch.Tensor, times: list[float], ends: list[int]) -> None:
+        """:meth:`advance_through`'s loop for a batch of one run, with its counts, times and the dense output's
+        weights in Python numbers: the loop's tensor bookkeeping for a batch (masks, nonzero, per-run indexing)
+        cost a run alone more per step than the step's own combinations of stages."""
+        run = torch.zeros(1, dtype=torch.long, device=grid.device)
+        done = self._emit_alone(sink, run, times, ends, 0)
+        attempts = segment = 0
+        while done < len(times):
+            passed = bisect.bisect_left(ends, done)  # the ends before the next time: a new segment's budget
+            if passed > segment:
+                attempts, segment = 0, passed
+            if attempts >= self.max_num_steps:
+                raise SolverStalled(f"max_num_steps exceeded ({self.max_num_steps})", [0])
+            taken = self.step(run)
+            attempts += 1
+            if len(taken):
+                done = self._emit_alone(sink, run, times, ends, done)
+
+    def _emit_alone(self, sink: _Outputs, run: torch.Tensor, times: list[float], ends: list[int],
+                    done: int) -> int:
+        """:meth:`emit` for the batch's one run ``run`` (1,): the times from ``done`` on that its last step reaches
+        (consecutive ones); returns the new ``done``."""
+        t0, t1 = float(self.t0[0]), float(self.t1[0])
+        upto = bisect.bisect_right(times, t1, lo=done)
+        if upto == done:
+            return done
+        dense = self._dense_alone(t0, t1, times[done:upto])  # (T', D): whole states, for the ends among them
+        sink.out[done:upto, 0] = dense if sink.columns is None else dense[:, sink.columns]
+        first, last = bisect.bisect_left(ends, done), bisect.bisect_left(ends, upto)
+        for j in range(first, last):  # the segment ends reached: whole states and the step there
+            sink.kept[j, 0] = dense[ends[j] - done]
+        if last > first:
+            sink.kept_steps[first:last, 0] = self._steps(run).to(sink.kept_steps)
+        return upto
+
+    def _dense_alone(self, t0: float, t1: float, times: list[float]) -> torch.Tensor:
+        """:meth:`_dense` of a batch of one run at a few ``times``, (T, D), its weights in Python floats."""
+        if t1 == t0:  # no step yet: its state
+            return self.y1[0].expand(len(times), -1)
+        h = t1 - t0
+        powers = [[x ** k for k in range(5)] for x in ((t - t0) / h for t in times)]
+        weights = torch.tensor(powers, dtype=self.rows.dtype, device=self.rows.device) @ self._interpolant
+        weights[:, 1:] *= h
+        return weights @ self.rows[:, 0]
 
     def span(self, start: float, end: float) -> None:
         """Steps are about to go from ``start`` to ``end``: a step below the time resolution there (machine epsilon
