@@ -43,6 +43,10 @@ NAMED_BY = {"x": "state_names", "u": "input_names", "probe": "input_names", "the
             "theta_true": "param_names", "theta_error": "param_names", "measurement_noise": "state_names",
             "input_disturbance": "input_names", "state_disturbance": "state_names"}
 LIST_LEAVES = 16   # a list of at most this many numbers becomes one hparam per entry (x0.0, ...), a longer one a text
+# events the writer thread may hold: with SummaryWriter's default of 10 every put() waited on it, and a 20 s run's
+# 2000 events took 0.38 s instead of 0.22 s (one chunk, medians of 3, 2 cores); they are written as they come all the
+# same, and all of them by close()
+MAX_QUEUE = 100_000
 TEXT_LENGTH = 200  # characters of a list or a long string kept as an hparam's text
 PNG_COLOURS = {0: 1, 2: 3, 3: 3, 4: 2, 6: 4}  # PNG colour type -> channels, for the image summary's colorspace
 
@@ -70,7 +74,7 @@ class TensorBoardLogger:
 
         install()  # the records' checksums in NumPy, not TensorBoard's byte-by-byte Python: the same values
         self.log_dir = Path(log_dir)
-        self.writer = SummaryWriter(log_dir=str(log_dir))
+        self.writer = SummaryWriter(log_dir=str(log_dir), max_queue=MAX_QUEUE)
         self.every = max(1, every)
         self.histogram_every = max(1, histogram_every)
         self.count = 0
