@@ -42,8 +42,9 @@ _DEPTH = 6  # how deep plain objects held by a module are compared, before they 
 
 def _canonical(value: Any, depth: int = 0) -> Any:
     """A hashable stand-in for ``value`` that is equal for equal settings built twice: numbers, strings, tensors by
-    dtype, shape and contents, containers and dataclasses by their items, functions by name, other objects by type
-    and attributes; anything else by identity (which only splits a batch, never joins what differs)."""
+    dtype, shape and contents, containers and dataclasses by their items, functions by name with what their closures
+    and defaults hold, methods with what they are bound to, other objects by type and attributes; anything else, or
+    anything deeper than :data:`_DEPTH`, by identity (which only splits a batch, never joins what differs)."""
     if value is None or isinstance(value, (bool, int, float, complex, str, bytes)):
         return value
     if isinstance(value, (torch.dtype, torch.device)):
@@ -61,8 +62,14 @@ def _canonical(value: Any, depth: int = 0) -> Any:
         return tuple(sorted(str(_canonical(item, depth + 1)) for item in value))
     if isinstance(value, type):
         return "type", value.__module__, value.__qualname__
-    if isinstance(value, (types.FunctionType, types.BuiltinFunctionType, types.MethodType)):
-        return "function", getattr(value, "__module__", None), getattr(value, "__qualname__", repr(value))
+    if isinstance(value, types.MethodType):  # the function and what it is bound to
+        return "method", _canonical(value.__func__, depth + 1), _canonical(value.__self__, depth + 1)
+    if isinstance(value, types.FunctionType):  # by name, with what a closure or a default holds
+        cells = tuple(cell.cell_contents for cell in value.__closure__ or ())
+        return ("function", value.__module__, value.__qualname__, _canonical(value.__defaults__, depth + 1),
+                _canonical(value.__kwdefaults__, depth + 1), _canonical(cells, depth + 1))
+    if isinstance(value, types.BuiltinFunctionType):
+        return "builtin", getattr(value, "__module__", None), value.__qualname__
     if isinstance(value, functools.partial):
         return "partial", _canonical(value.func, depth + 1), _canonical(value.args, depth + 1), \
             _canonical(value.keywords, depth + 1)

@@ -134,3 +134,13 @@ def test_run_together_writes_each_experiment_s_own_folder(tmp_path):
         assert again.config.critic.gamma_c == result.config.critic.gamma_c
         assert (folder / "trajectory.npz").is_file() and (folder / "tb").is_dir()
     assert results[0].metrics["cost"] != results[1].metrics["cost"]
+
+
+def test_functions_are_compared_with_what_they_hold():
+    def scaled(gain):
+        return lambda xbar: gain * (xbar * xbar).sum(dim=-1)
+
+    first, same, other = (batched._canonical(scaled(gain)) for gain in (1.0, 1.0, 2.0))
+    assert first == same and first != other
+    method = [batched._canonical(torch.nn.Softplus(beta=beta).forward) for beta in (1.0, 1.0, 2.0)]
+    assert method[0] == method[1] and method[0] != method[2]  # a bound method: with what it is bound to
