@@ -6,7 +6,7 @@ config gives it, until :meth:`PerRunSettings.set_per_run` gives it one value per
 unchanged (the arithmetic of a single run is the same as before) and lays per-run values out for the rows being
 evaluated: the B runs, a per-run solver's subset of them (:meth:`PerRunSettings.for_runs`), or the runs at several
 instants each (the vectorised sampling, run-major). A sweep over gains can then be one batched integration
-(aac_torch/sweeps.py).
+(aac_torch/batched.py; hydra/launcher=batched).
 """
 
 from __future__ import annotations
@@ -31,7 +31,8 @@ class PerRunSettings:
 
     def set_per_run(self, name: str, values: torch.Tensor) -> None:
         """Give every run its own value of the setting ``name``: ``values`` (B,) for a float setting, (B, ...) for a
-        buffer of shape (...). The caller checks the values (the module's constructor checked each run's)."""
+        buffer of shape (...), on the module's device and in its dtype. The caller checks the values (the module's
+        constructor checked each run's)."""
         if name not in self.per_run_settings:
             raise ValueError(f"{type(self).__name__}.{name} is not a per-run setting (those are "
                              f"{list(self.per_run_settings)})")

@@ -37,8 +37,9 @@ _HANDED: dict[int, tuple[Experiment, SimulationResult | None]] = {}
 
 
 def take(job_number: Any) -> tuple[Experiment, SimulationResult | None] | None:
-    """The experiment and the simulated run that the batched launcher has for job ``job_number`` (once), or None
-    (another launcher, or a job that runs alone)."""
+    """What the batched launcher has for job ``job_number``, once: its experiment and its run of a batch (None for a
+    job that runs alone); None under another launcher, or for a job that did not build (its task builds it and
+    reports the error)."""
     return _HANDED.pop(job_number, None) if isinstance(job_number, int) else None
 
 
