@@ -44,3 +44,24 @@ def held_interrupts() -> Iterator[None]:
             signal.signal(number, handler)
     if received:
         raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def exit_on_interrupt(exit_now) -> Iterator[None]:
+    """Ctrl-C and SIGTERM call ``exit_now()`` at once while the block runs, instead of raising a KeyboardInterrupt
+    in it: for the imports before a run exists, where there is nothing to keep, and where an exception raised in the
+    middle of a library's import can be swallowed by it (numpy half imported: measured, 3 of 8 signals 0.34 to 0.36 s
+    into `aac-run`, which then failed or ran to its end). Handlers as before after the block; outside the main
+    thread it runs as it is."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {number: signal.getsignal(number) for number in _SIGNALS}
+    handled = [number for number, handler in previous.items() if handler not in (signal.SIG_IGN, None)]
+    for number in handled:
+        signal.signal(number, lambda signum, frame: exit_now())
+    try:
+        yield
+    finally:
+        for number in handled:
+            signal.signal(number, previous[number])

@@ -12,7 +12,7 @@ STARTED = time.perf_counter()  # the start of the import phase (aac_torch/timing
 import os  # noqa: E402
 import sys  # noqa: E402
 
-from aac_torch.interrupts import interrupt_on_sigterm  # noqa: E402
+from aac_torch.interrupts import exit_on_interrupt, interrupt_on_sigterm  # noqa: E402
 
 
 def _exit_interrupted() -> None:
@@ -22,6 +22,11 @@ def _exit_interrupted() -> None:
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(130)
+
+
+def _interrupted_before_the_app() -> None:
+    print("aac-run: interrupted", file=sys.stderr)
+    _exit_interrupted()
 
 
 def _quick_exit_allowed(arguments: list[str]) -> bool:
@@ -53,7 +58,8 @@ def main() -> None:
     interrupt_on_sigterm()
     quick = _quick_exit_allowed(sys.argv[1:])
     try:
-        from aac_torch.cli import main as app  # noqa: PLC0415 - after the handler: torch and Hydra import slowly
+        with exit_on_interrupt(_interrupted_before_the_app):  # nothing is written yet: out at once
+            from aac_torch.cli import main as app  # noqa: PLC0415 - after the handler: torch and Hydra import slowly
 
         app()
     except KeyboardInterrupt:
