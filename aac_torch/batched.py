@@ -32,7 +32,8 @@ from torch import nn
 from aac_torch.experiment import Experiment
 from aac_torch.perturbations import Signal
 from aac_torch.plants.base import DriftFreePlant
-from aac_torch.simulation import FIXED_STEP_SOLVERS, SimulationResult, State
+from aac_torch.simulation import FIXED_STEP_SOLVERS, SimulationResult, State, divergence_message, simulate
+from aac_torch.torch_settings import default_dtype
 
 _MODULE_INTERNALS = frozenset(vars(nn.Module())) | {"_per_run_values"}
 # the Experiment's fields that only the writing of a run's own outputs reads: each experiment of a batch keeps its own
@@ -195,11 +196,11 @@ def alone_because(experiment: Experiment) -> str | None:
 @dataclass
 class Group:
     """Experiments (by their index in the list given to :func:`groups`) that share one integration, or one that
-    runs alone and why (``alone``); ``apart`` says what kept this group from the one before it."""
+    runs alone and why (``alone``); ``apart`` says what kept this group from the group it is closest to."""
 
     members: list[int]
     alone: str | None = None
-    apart: str | None = None  # where it differs from the group it is closest to
+    apart: str | None = None
 
 
 def groups(experiments: Sequence[Experiment]) -> list[Group]:
@@ -268,12 +269,7 @@ def split(result: SimulationResult, run: int) -> SimulationResult:
     samples = {key: value if key == "t" else value[one] for key, value in result.samples.items()}
     status = result.run_status[run] if result.run_status else result.status
     divergence = [dict(event, run=0) for event in result.divergence if event["run"] == run]
-    message = ""
-    if status == "interrupted":
-        message = result.message
-    elif divergence:
-        message = "; ".join(f"run 0 at t = {event['time']:.6g} s: {', '.join(event['quantities'])}"
-                            for event in divergence)
+    message = result.message if status == "interrupted" else divergence_message(divergence)
     return dataclasses.replace(
         result, samples=samples, final_state=State(*(part[one] for part in result.final_state)), status=status,
         message=message, run_status=[status], divergence=divergence,
@@ -281,25 +277,23 @@ def split(result: SimulationResult, run: int) -> SimulationResult:
         accepted_steps=None if result.accepted_steps is None else [result.accepted_steps[run]], checkpoint=None)
 
 
-def simulate_together(experiments: Sequence[Experiment], progress: Any = None) -> list[SimulationResult]:
+def simulate_together(experiments: Sequence[Experiment], progress: Any = None) -> list[SimulationResult | None]:
     """Integrate experiments of equal :func:`structure` as one batch (:func:`merge`) and return each one's result
-    (:func:`split`)."""
-    from aac_torch.simulation import simulate  # noqa: PLC0415 - simulation is imported already; keeps the names
-    from aac_torch.torch_settings import default_dtype  # noqa: PLC0415
-
+    (:func:`split`); None for a run that diverged, which must be run alone to give what it gives alone (a single run
+    stops where it diverges; a batch holds its state and goes on)."""
     merged = merge(experiments)
     with default_dtype(merged.dtype), torch.random.fork_rng(devices=[]):
         result = simulate(merged.system, merged.x0, merged.t_final, merged.dt_sample, merged.solver,
                           progress=progress, limits=merged.limits, max_samples=merged.output.max_samples)
-    return [split(result, run) for run in range(len(experiments))]
+    ones = [split(result, run) for run in range(len(experiments))]
+    return [None if one.status == "diverged" else one for one in ones]
 
 
 def run_together(experiments: Sequence[Experiment], output_dirs: Iterable[str | Path | None] | None = None,
                  hparams: Sequence[dict] | None = None) -> list[Any]:
     """Run each experiment as :func:`aac_torch.run` would, integrating those that can share an integration as one
     batch (:func:`groups`); with ``output_dirs``, each writes its own folder. A run that diverged in a batch is
-    run again alone, so that its result is what it gives alone (a single run stops where it diverges; a batch holds
-    its state and goes on). Returns the :class:`aac_torch.Result` of each, in order."""
+    run again alone (:func:`simulate_together`). Returns the :class:`aac_torch.Result` of each, in order."""
     from aac_torch.runner import run  # noqa: PLC0415 - the runner imports this module's neighbours
 
     experiments = list(experiments)
@@ -310,7 +304,5 @@ def run_together(experiments: Sequence[Experiment], output_dirs: Iterable[str | 
         members = group.members
         simulated = simulate_together([experiments[i] for i in members]) if len(members) > 1 else [None]
         for index, result in zip(members, simulated):
-            alone = result is None or result.status == "diverged"
-            results[index] = run(experiments[index], folders[index], hparams=hparams[index],
-                                 simulated=None if alone else result)
+            results[index] = run(experiments[index], folders[index], hparams=hparams[index], simulated=result)
     return results

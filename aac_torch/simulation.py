@@ -221,6 +221,12 @@ class SimulationResult:
     checkpoint: Checkpoint | None = None  # where an interrupted run can go on from (when checkpoints were asked for)
 
 
+def divergence_message(divergence: list[dict], most: int = 5) -> str:
+    """The status message of diverged runs, from their ``SimulationResult.divergence`` events (the first ``most``)."""
+    return "; ".join(f"run {e['run']} at t = {e['time']:.6g} s: {', '.join(e['quantities'])}"
+                     for e in divergence[:most]) + (" ..." if len(divergence) > most else "")
+
+
 def frozen_at(event: Mapping[str, Any], dt_stack: float) -> float:
     """The time a diverged run's state is held from, for one ``SimulationResult.divergence`` event: a run the solver
     stalled on is held where the stall was met (its ``time``); one that crossed a limit at a checked time t, from the
@@ -819,8 +825,7 @@ def _simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: f
         run_status[event["run"]] = "diverged"
     if divergence:
         status = "diverged" if status != "interrupted" else status
-        message = message or "; ".join(f"run {e['run']} at t = {e['time']:.6g} s: {', '.join(e['quantities'])}"
-                                       for e in divergence[:5]) + (" ..." if len(divergence) > 5 else "")
+        message = message or divergence_message(divergence)
     steps = None if loop is None else getattr(loop.integrator, "accepted", None)
     wall = time.perf_counter() - started + (0.0 if resume is None else float(resume.wall_time_s))
     with torch.inference_mode(False):  # the samples joined into ordinary tensors: no copy of them afterwards

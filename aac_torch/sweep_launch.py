@@ -107,16 +107,14 @@ def launch(launcher: Any, job_overrides: Sequence[Sequence[str]], initial_job_id
     size = max(1, int(launcher.max_runs))
     units = [group.members[start:start + size] for group in sorted(found, key=lambda item: item.members[0])
              for start in range(0, len(group.members), size)]
+    if launcher.executor is None:  # one unit after the other, here
+        done = (_run_unit(context, launcher.task_function, [sweep_configs[i] for i in unit],
+                          [experiments[i] for i in unit]) for unit in units)
+    else:
+        done = _submitted(launcher, sweep_dir, units, sweep_configs)
     returns: list[JobReturn | None] = [None] * len(job_overrides)
-    if launcher.executor is None:
-        for unit in units:
-            done = _run_unit(context, launcher.task_function, [sweep_configs[i] for i in unit],
-                             [experiments[i] for i in unit])
-            for index, value in zip(unit, done):
-                returns[index] = value
-        return returns
-    for unit, done in zip(units, _submitted(launcher, sweep_dir, units, sweep_configs)):
-        for index, value in zip(unit, done):
+    for unit, values in zip(units, done):
+        for index, value in zip(unit, values):
             returns[index] = value
     return returns
 
@@ -149,7 +147,7 @@ def _run_unit(context: Any, task_function: Any, sweep_configs: list[DictConfig],
     done, interrupted = [], None
     for index, result in enumerate(results):
         try:
-            done.append(write(index, None if result.status == "diverged" else result))
+            done.append(write(index, result))  # None for a run that diverged: its job runs alone
         except KeyboardInterrupt as error:  # the batch was interrupted: every job of it is written first
             interrupted = error
     if interrupted is not None:

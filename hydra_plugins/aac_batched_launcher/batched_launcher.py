@@ -80,11 +80,11 @@ def _compose_once(hydra_context: HydraContext) -> None:
         key = (id(master_config), tuple(sweep_overrides))
         if key in kept:
             return kept.pop(key)
-        values = _values(master_config, sweep_overrides)
-        like = None if values is None else (id(master_config), values[0], tuple(o.key_or_group for o in values[1]))
+        split = _values(master_config, sweep_overrides)
+        like = None if split is None else (id(master_config), split[0], tuple(o.key_or_group for o in split[1]))
         composed = None
         if like in neighbours:
-            composed = _from_neighbour(neighbours[like], master_config, sweep_overrides, values[1])
+            composed = _from_neighbour(neighbours[like], master_config, *split[1:])
         if composed is None:
             composed = compose(master_config, sweep_overrides)
             if like is not None:
@@ -96,9 +96,10 @@ def _compose_once(hydra_context: HydraContext) -> None:
     loader.load_sweep_config = load_sweep_config  # type: ignore[method-assign]
 
 
-def _values(master_config: DictConfig, sweep_overrides: List[str]) -> Optional[Tuple[Tuple[str, ...], list]]:
-    """(the overrides that are not plain values, the plain value overrides) of a job, or None where they do not
-    parse. A plain value override changes an existing key of the config, not a group (``hydra.runtime.choices``)."""
+def _values(master_config: DictConfig, sweep_overrides: List[str]) -> Optional[Tuple[Tuple[str, ...], list, list]]:
+    """(the overrides that are not plain values, the plain value overrides, all of them parsed) of a job, or None
+    where they do not parse. A plain value override changes an existing key of the config, not a group
+    (``hydra.runtime.choices``)."""
     from hydra.core.override_parser.overrides_parser import OverridesParser  # noqa: PLC0415
     from hydra.core.override_parser.types import OverrideType  # noqa: PLC0415
 
@@ -113,22 +114,20 @@ def _values(master_config: DictConfig, sweep_overrides: List[str]) -> Optional[T
         plain = (override.type == OverrideType.CHANGE and override.package is None and not override.is_sweep_override()
                  and not override.is_hydra_override() and "/" not in key and key not in choices)
         (values if plain else fixed).append(override if plain else override.input_line)
-    return tuple(fixed), values
+    return tuple(fixed), values, parsed
 
 
-def _from_neighbour(neighbour: DictConfig, master_config: DictConfig, sweep_overrides: List[str],
-                    values: list) -> Optional[DictConfig]:
+def _from_neighbour(neighbour: DictConfig, master_config: DictConfig, values: list,
+                    parsed: list) -> Optional[DictConfig]:
     """The config of a job whose plain values alone differ from those of ``neighbour``'s job (None where Hydra's
     helper for the job's folder name is not where this Hydra keeps it: then Hydra composes)."""
     try:
         from hydra._internal.config_loader_impl import get_overrides_dirname  # noqa: PLC0415
-        from hydra.core.override_parser.overrides_parser import OverridesParser  # noqa: PLC0415
     except ImportError:
         return None
     composed = copy.deepcopy(neighbour)
     for override in values:  # as Hydra's ConfigLoaderImpl._apply_overrides_to_config sets a changed key
         OmegaConf.update(composed, override.key_or_group, override.value(), merge=True)
-    parsed = OverridesParser.create().parse_overrides(list(sweep_overrides))
     task = [override for override in parsed if not override.is_hydra_override()]
     composed.hydra.overrides.task = [override.input_line for override in task]
     dirname = composed.hydra.job.config.override_dirname
