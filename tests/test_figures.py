@@ -142,8 +142,8 @@ def test_a_bad_figure_format_names_its_key():
 
 
 def test_a_png_is_drawn_once_at_the_documented_dpi_with_its_formulas_parsed_once(wmr, tmp_path, monkeypatch):
-    """The figures' cost (issue 15): one draw per PNG, each formula parsed once for all the figures (matplotlib's
-    cache is per renderer), the pixels savefig would write."""
+    """The figures' cost (issue 15): one draw per panel (a combined figure is its panels' pixels), each formula
+    parsed once for all the figures (matplotlib's cache is per renderer), the pixels savefig would write."""
     experiment, samples = wmr
     draws, parsed = [], []
     original = matplotlib.figure.Figure.draw
@@ -159,8 +159,9 @@ def test_a_png_is_drawn_once_at_the_documented_dpi_with_its_formulas_parsed_once
             return inner(*args)
 
     monkeypatch.setattr(parser, "_parse_cached", Counting())
-    written = figures.write_figures(tmp_path, samples, experiment.system, settings=OutputSettings())
-    assert len(draws) == len(written) == len(set(draws))
+    here = OutputSettings(figure_processes=1)  # every draw in this process, where it is counted
+    written = figures.write_figures(tmp_path, samples, experiment.system, settings=here)
+    assert len(draws) == len(written) - len(figures.FIGURES) == len(set(draws))
     assert parsed and len(parsed) == len(set(parsed))  # each formula (text, size, dpi, ...) once
     assert isinstance(parser.__dict__["_parse_cached"], Counting)  # put back after
     monkeypatch.undo()
@@ -171,5 +172,26 @@ def test_a_png_is_drawn_once_at_the_documented_dpi_with_its_formulas_parsed_once
         plt.close(fig)
     once, saved = plt.imread(tmp_path / "value.png"), plt.imread(tmp_path / "savefig.png")
     assert once.shape == saved.shape and np.array_equal(once, saved)
-    width = figures.style.PAGE_WIDTH * 0.72 if figures.transient_window(samples) else figures.style.COLUMN_WIDTH * 1.3
+    width = figures.style.PAGE_WIDTH if figures.transient_window(samples) else figures.style.COLUMN_WIDTH * 1.3
     assert once.shape[1] == round(width * figures.style.DPI)
+
+
+@pytest.mark.parametrize("run", ["wmr", "ibvs"])
+def test_figures_drawn_in_two_processes_are_those_of_one_and_combined_from_their_panels(run, wmr, tmp_path):
+    """Forked drawing (``output.figure_processes``) writes the same files, pixel for pixel, as drawing in the run's
+    process; each combined figure is its three panels one above the other."""
+    experiment, samples = wmr if run == "wmr" else _run("experiment=ibvs_paper", "t_final=1")
+    pixels = {}
+    for processes in (1, 2):
+        written = figures.write_figures(tmp_path / str(processes), samples, experiment.system, experiment.camera,
+                                        settings=OutputSettings(figure_processes=processes))
+        pixels[processes] = {path.stem: plt.imread(path) for path in written}
+    assert set(pixels[1]) == set(pixels[2]) >= {*figures.FIGURES, *figures._panels(figures._context(
+        samples, experiment.system, experiment.camera, OutputSettings()))}
+    assert ("image_plane" in pixels[1]) == (run == "ibvs")
+    for name in pixels[1]:
+        assert np.array_equal(pixels[1][name], pixels[2][name]), name
+    order = list(figures.IMAGE_PANELS if run == "ibvs" else figures.PANELS)
+    for name, first in figures.FIGURES.items():
+        stacked = np.concatenate([pixels[1][member] for member in order[first:first + 3]])
+        assert np.array_equal(pixels[1][name], stacked)

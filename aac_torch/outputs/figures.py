@@ -4,7 +4,9 @@ State-space experiments (the paper's Figs. 3 and 4, WMR): regulation errors, con
 the truth, critic weights and actor weights. Image-based experiments (Figs. 1 and 2, IBVS): the norm of the feature
 errors, the norms of the linear and angular velocities, value, theta_hat with the true inverse depths, critic and
 actor weights, and the feature trajectories in the image plane, in pixels. One file per panel and the paper's two
-three-panel figures (``fig_regulation``, ``fig_learning``), in ``output.figure_format``.
+three-panel figures (``fig_regulation``, ``fig_learning``), in ``output.figure_format``. A combined PNG is its panels'
+pixels one above the other, so each panel is drawn once; the PNGs are drawn by ``output.figure_processes`` processes
+at once (:mod:`aac_torch.forked`), as matplotlib draws on one core.
 
 How they read:
 
@@ -28,6 +30,7 @@ A run frozen when it diverged is drawn up to where it froze (:func:`masked`), no
 from __future__ import annotations
 
 import contextlib
+import functools
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -45,6 +48,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 from matplotlib.figure import Figure, FigureBase  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
+from aac_torch import forked  # noqa: E402
 from aac_torch.closed_loop import ClosedLoop  # noqa: E402
 from aac_torch.outputs import style  # noqa: E402
 from aac_torch.outputs.settings import OutputSettings  # noqa: E402
@@ -120,6 +124,8 @@ class _Context:
     camera: PinholeCamera | None
     window: float | None
     w_star: np.ndarray | None
+    pixels: np.ndarray | None = None  # (B, T, N, 2): the features in the camera's pixels, for the image plane
+    goal_pixels: np.ndarray | None = None  # (N, 2)
 
     @property
     def runs(self) -> int:
@@ -457,10 +463,8 @@ def velocity_norms(fig: FigureBase, ctx: _Context) -> None:
 
 
 def image_plane(fig: FigureBase, ctx: _Context) -> None:
-    camera, system, s = ctx.camera, ctx.system, ctx.s
-    pixels = camera.pixels_from_features(torch.as_tensor(s["x"])).numpy()  # (B, T, N, 2)
-    goal = camera.pixels_from_features(system.x_desired.cpu()).numpy()
-    width, height = camera.image_size
+    pixels, goal = ctx.pixels, ctx.goal_pixels
+    width, height = ctx.camera.image_size
     ax = fig.subplots()
     ax.add_patch(plt.Rectangle((0, 0), width, height, fill=False, color="0.5", linewidth=0.8))
     for i in range(pixels.shape[2]):
@@ -516,8 +520,13 @@ def _context(samples: Mapping[str, torch.Tensor | np.ndarray], system: ClosedLoo
         w_star = w_star.detach().cpu().numpy()
         if w_star.ndim == 2:  # per-run parameters: the W* of the drawn run, or the median of the batch's
             w_star = np.median(w_star, axis=0) if s["xbar"].shape[0] > style.FAINT_RUNS else w_star[0]
+    pixels = goal = None
+    if camera is not None:
+        with torch.no_grad():
+            pixels = camera.pixels_from_features(torch.as_tensor(s["x"])).numpy()
+            goal = camera.pixels_from_features(system.x_desired.detach().cpu()).numpy()
     return _Context(s=s, system=system, camera=camera, window=transient_window(s, settings.figures_window),
-                    w_star=w_star)
+                    w_star=w_star, pixels=pixels, goal_pixels=goal)
 
 
 def build_figures(samples: Mapping[str, torch.Tensor | np.ndarray], system: ClosedLoop,
@@ -532,29 +541,50 @@ def build_figures(samples: Mapping[str, torch.Tensor | np.ndarray], system: Clos
         return _build(samples, system, camera, settings or OutputSettings())
 
 
+def _panels(ctx: _Context) -> dict[str, Panel]:
+    return dict(PANELS if ctx.camera is None else IMAGE_PANELS)
+
+
+def _members(ctx: _Context, first: int) -> list[str]:
+    """The panels of the combined figure that starts at panel ``first``."""
+    return list(_panels(ctx))[first:first + 3]
+
+
+def _panel_width(ctx: _Context) -> float:
+    """A panel's width, and so its combined figure's: the page with the transient column, else 1.3 columns."""
+    return style.PAGE_WIDTH if ctx.window else style.COLUMN_WIDTH * 1.3
+
+
+def _panel_figure(ctx: _Context, name: str) -> Figure:
+    panel = _panels(ctx)[name]
+    fig = plt.figure(figsize=(_panel_width(ctx), _height(panel.rows(ctx))), layout="constrained")
+    panel.draw(fig, ctx)
+    return fig
+
+
+def _image_plane_figure(ctx: _Context) -> Figure:
+    fig = plt.figure(figsize=style.IMAGE_PLANE_SIZE, layout="constrained")
+    image_plane(fig, ctx)
+    return fig
+
+
+def _combined_figure(ctx: _Context, first: int) -> Figure:
+    """The paper's three-panel figure as one vector figure: its panels as subfigures, one above the other."""
+    members = _members(ctx, first)
+    heights = [_height(_panels(ctx)[member].rows(ctx)) for member in members]
+    fig = plt.figure(figsize=(_panel_width(ctx), sum(heights)), layout="constrained")
+    for subfigure, member in zip(fig.subfigures(len(members), 1, height_ratios=heights), members):
+        _panels(ctx)[member].draw(subfigure, ctx)
+    return fig
+
+
 def _build(samples, system, camera, settings: OutputSettings) -> dict[str, Figure]:
     ctx = _context(samples, system, camera, settings)
-    panels = dict(PANELS if camera is None else IMAGE_PANELS)
-    order = list(panels)
-    figures: dict[str, Figure] = {}
-    for name, panel in panels.items():
-        rows = panel.rows(ctx)
-        width = style.PAGE_WIDTH * 0.72 if ctx.window else style.COLUMN_WIDTH * 1.3
-        fig = plt.figure(figsize=(width, _height(rows)), layout="constrained")
-        panel.draw(fig, ctx)
-        figures[name] = fig
+    figures = {name: _panel_figure(ctx, name) for name in _panels(ctx)}
     if camera is not None:
-        fig = plt.figure(figsize=style.IMAGE_PLANE_SIZE, layout="constrained")
-        image_plane(fig, ctx)
-        figures["image_plane"] = fig
+        figures["image_plane"] = _image_plane_figure(ctx)
     for name, first in FIGURES.items():
-        members = order[first:first + 3]
-        heights = [panels[member].rows(ctx) for member in members]
-        fig = plt.figure(figsize=(style.PAGE_WIDTH, sum(_height(h) for h in heights)), layout="constrained")
-        for subfigure, member in zip(fig.subfigures(len(members), 1, height_ratios=[_height(h) for h in heights]),
-                                     members):
-            panels[member].draw(subfigure, ctx)
-        figures[name] = fig
+        figures[name] = _combined_figure(ctx, first)
     return figures
 
 
@@ -611,7 +641,8 @@ def write_figures(directory: Path, samples: Mapping[str, torch.Tensor], system: 
     camera : PinholeCamera, optional
         An image-based experiment's camera: the IBVS panels and the image plane, in pixels.
     settings : OutputSettings, optional
-        ``output.figure_format`` and ``output.figures_window`` (defaults: png, automatic).
+        ``output.figure_format``, ``output.figures_window`` and ``output.figure_processes`` (defaults: png,
+        automatic, 2).
     dpi : float, optional
         The PNGs' resolution; default ``style.DPI``.
     optimal, policy : mapping of str to ndarray, optional
@@ -624,11 +655,44 @@ def write_figures(directory: Path, samples: Mapping[str, torch.Tensor], system: 
         The files written.
     """
     settings = settings or OutputSettings()
-    with matplotlib.rc_context(style.RC):
-        figures = _build(samples, system, camera, settings)
+    if settings.figure_format != "png":  # vector files: each figure drawn whole
+        with matplotlib.rc_context(style.RC):
+            figures = _build(samples, system, camera, settings)
+            if optimal is not None:
+                figures["optimal"] = optimal_figure(samples, system, optimal, policy, settings.figures_window)
+            return save_figures(figures, directory, settings, dpi)
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    dpi = dpi or style.DPI
+    with matplotlib.rc_context(style.RC), shared_mathtext():
+        ctx = _context(samples, system, camera, settings)  # the work with torch: none is left to the processes
+        panels = _panels(ctx)
+        names = sorted(panels, key=lambda name: -panels[name].rows(ctx))  # the largest first: even shares
+        drawing = {name: functools.partial(_panel_figure, ctx, name) for name in names}
+        if camera is not None:
+            drawing["image_plane"] = functools.partial(_image_plane_figure, ctx)
         if optimal is not None:
-            figures["optimal"] = optimal_figure(samples, system, optimal, policy, settings.figures_window)
-        return save_figures(figures, directory, settings, dpi)
+            drawing["optimal"] = functools.partial(optimal_figure, samples, system, optimal, policy,
+                                                   settings.figures_window)
+        pieces = [functools.partial(_write_png_of, make, directory / f"{name}.png", dpi)
+                  for name, make in drawing.items()]
+        pixels = dict(zip(drawing, forked.at_once(pieces, settings.figure_processes)))
+        combined = {name: np.concatenate([pixels[member] for member in _members(ctx, first)])
+                    for name, first in FIGURES.items()}  # the panels share a width: each is drawn once
+        forked.at_once([functools.partial(matplotlib.image.imsave, directory / f"{name}.png", image, format="png",
+                                          origin="upper", dpi=dpi) for name, image in combined.items()],
+                       settings.figure_processes)
+    order = [*panels, *(name for name in drawing if name not in panels), *combined]
+    return [directory / f"{name}.png" for name in order]
+
+
+def _write_png_of(make: Callable[[], Figure], path: Path, dpi: float) -> np.ndarray:
+    """The figure ``make()`` drawn as the PNG ``path`` and closed; its pixels (H, W, 4)."""
+    fig = make()
+    try:
+        return _write_png(fig, path, dpi)
+    finally:
+        plt.close(fig)
 
 
 def save_figures(figures: Mapping[str, Figure], directory: str | Path, settings: OutputSettings,
@@ -656,7 +720,7 @@ def save_figures(figures: Mapping[str, Figure], directory: str | Path, settings:
     return written
 
 
-def _write_png(fig: Figure, path: Path, dpi: float) -> None:
+def _write_png(fig: Figure, path: Path, dpi: float) -> np.ndarray:
     """``fig`` as a PNG of ``dpi``, drawn once: the layout engine runs at the start of the draw, as on a screen.
     (``savefig`` draws a figure that has a layout engine twice, the first time with the output disabled, to run the
     layout before the draw that it then makes without it; that first pass cost as much as the second.)"""
@@ -665,7 +729,9 @@ def _write_png(fig: Figure, path: Path, dpi: float) -> None:
     fig.dpi = dpi
     try:
         canvas.draw()
-        matplotlib.image.imsave(path, canvas.buffer_rgba(), format="png", origin="upper", dpi=dpi)
+        pixels = np.asarray(canvas.buffer_rgba())
+        matplotlib.image.imsave(path, pixels, format="png", origin="upper", dpi=dpi)
+        return pixels
     finally:
         fig.dpi = previous
 

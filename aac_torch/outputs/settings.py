@@ -20,6 +20,9 @@ class OutputSettings:
         Draw figures (figures/*.png, or the ``figure_format``) at the end of a run.
     figure_format : str
         The figures' file format: png (at 150 dpi), pdf or svg (vector graphics for a paper).
+    figure_processes : int
+        Processes that draw a run's PNGs at once: the run's and forked ones (Linux only, at most one per core); 1
+        draws them all in the run's process.
     figures_window : float | None
         Seconds shown by the figures' transient column (beside the full horizon): null picks them, 1.5 times the
         time after which the error norm stays below 5 % of its start, and draws no transient column where that is
@@ -42,6 +45,7 @@ class OutputSettings:
     tensorboard: bool = True
     figures: bool = True
     figure_format: str = "png"
+    figure_processes: int = 2
     figures_window: float | None = None
     progress: bool | str = "auto"
     tb_every: int = 1
@@ -61,6 +65,7 @@ class OutputSettings:
             raise ConfigError("figures_window", "a positive, finite number of seconds, or null (automatic)", window)
         if not (isinstance(self.progress, bool) or self.progress == "auto"):
             raise ConfigError("progress", "true, false or auto", self.progress)
+        check_count("figure_processes", self.figure_processes)
         check_count("tb_every", self.tb_every)
         check_count("histogram_every", self.histogram_every)
         check_count("max_samples", self.max_samples, minimum=3)

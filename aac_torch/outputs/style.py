@@ -1,9 +1,10 @@
 """The one place that sets how figures look: sizes for a two-column paper, fonts, line widths and resolutions.
 
-A panel is drawn at :data:`COLUMN_WIDTH` (one column of a two-column paper, e.g. IEEEtran's 3.5 in) and the paper's
-combined figures at :data:`PAGE_WIDTH` (both columns), so the fonts in :data:`RC` print at their nominal size
-without scaling. :mod:`aac_torch.outputs.figures` draws inside ``matplotlib.rc_context(RC)``. This module imports
-nothing from matplotlib: the settings are plain values.
+A run's panels are drawn at :data:`PAGE_WIDTH` (both columns of a two-column paper, a figure*) where they have the
+transient column beside the full horizon, else at 1.3 :data:`COLUMN_WIDTH` (one column, e.g. IEEEtran's 3.5 in, and
+the legend beside it); the paper's combined figures are three panels one above the other, at their width. The fonts
+in :data:`RC` so print at their nominal size without scaling. :mod:`aac_torch.outputs.figures` draws inside
+``matplotlib.rc_context(RC)``. This module imports nothing from matplotlib: the settings are plain values.
 """
 
 from __future__ import annotations

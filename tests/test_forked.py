@@ -1,0 +1,89 @@
+"""Pieces of work done at once in forked processes: the same results as one after the other, their errors raised
+here, and no child left behind."""
+
+from __future__ import annotations
+
+import os
+import time
+
+import pytest
+
+from aac_torch import forked
+
+FORKS = forked.usable_processes(2) > 1
+needs_fork = pytest.mark.skipif(not FORKS, reason="fork is used on Linux with two or more cores")
+
+
+def _gone(pid: int) -> bool:
+    """The process ``pid`` has ended and been reaped (no zombie)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    return False
+
+
+def _noting_pid(folder, then=lambda: None):
+    def piece():
+        (folder / str(os.getpid())).touch()
+        return then()
+    return piece
+
+
+def _children(folder) -> list[int]:
+    return [int(path.name) for path in folder.iterdir() if int(path.name) != os.getpid()]
+
+
+@pytest.mark.parametrize("processes", [1, 2, 3])
+def test_the_results_are_those_of_the_pieces_in_their_order(processes, tmp_path):
+    pieces = [_noting_pid(tmp_path, lambda k=k: (k, k * k)) for k in range(7)]
+    assert forked.at_once(pieces, processes) == [(k, k * k) for k in range(7)]
+    assert len(_children(tmp_path)) == min(processes, forked.usable_processes(processes)) - 1
+    assert all(_gone(pid) for pid in _children(tmp_path))
+
+
+@needs_fork
+def test_the_pieces_share_the_processes_round_robin():
+    pids = forked.at_once([os.getpid for _ in range(4)], 2)
+    assert pids[0] == pids[2] == os.getpid() and pids[1] == pids[3] != os.getpid()
+
+
+@needs_fork
+def test_a_child_s_exception_is_raised_here_with_its_type_and_message(tmp_path):
+    def failing():
+        raise ValueError("output.figure_format: no such format")
+
+    with pytest.raises(ValueError, match="no such format"):
+        forked.at_once([lambda: 1, _noting_pid(tmp_path, failing)], 2)
+    assert len(_children(tmp_path)) == 1 and all(_gone(pid) for pid in _children(tmp_path))
+
+
+@needs_fork
+def test_an_exception_that_does_not_pickle_comes_back_as_its_text():
+    class Local(Exception):  # a local class does not pickle
+        pass
+
+    def failing():
+        raise Local("a local failure")
+
+    with pytest.raises(RuntimeError, match="Local: a local failure"):
+        forked.at_once([lambda: 1, failing], 2)
+
+
+@needs_fork
+def test_an_exception_here_ends_the_children_at_once(tmp_path):
+    def failing():
+        while not _children(tmp_path):  # the child has started
+            time.sleep(0.01)
+        raise KeyboardInterrupt
+
+    started = time.perf_counter()
+    with pytest.raises(KeyboardInterrupt):
+        forked.at_once([failing, _noting_pid(tmp_path, lambda: time.sleep(30))], 2)
+    assert time.perf_counter() - started < 10 and all(_gone(pid) for pid in _children(tmp_path))
+
+
+def test_one_process_or_one_piece_forks_nothing():
+    assert forked.at_once([os.getpid], 4) == [os.getpid()]
+    assert forked.at_once([os.getpid, os.getpid], 1) == [os.getpid()] * 2
+    assert forked.usable_processes(1) == 1
