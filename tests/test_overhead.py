@@ -125,6 +125,43 @@ def test_the_event_records_checksums_are_tensorboard_s_own(tmp_path):
     assert record_writer.masked_crc32c is crc32c.masked_crc32c
 
 
+def test_a_chunk_s_events_are_protobuf_s_bytes_and_tensorboard_s_records(tmp_path):
+    import os
+    import struct
+
+    import numpy as np
+    from tensorboard.compat.proto.event_pb2 import Event
+    from tensorboard.compat.proto.summary_pb2 import Summary
+    from tensorboard.compat.tensorflow_stub.pywrap_tensorflow import masked_crc32c as reference
+
+    from aac_torch.outputs import crc32c
+    from aac_torch.outputs.tensorboard import records, scalar_events
+
+    tags = ["state/x/psi", "a" * 130, "cost/J/median", "é/ü"]  # a tag whose length takes two varint bytes
+    values = np.array([[0.1, -0.0, 1e300, float("nan")], [3.4e38 * 1.0000001, -float("inf"), 1e-50, 2.5],
+                       [1.0, 2.0, 3.0, 4.0]])
+    steps = [0, 127, 2 ** 35]
+    events = scalar_events(tags, values, steps, 1797348498.25)
+    for event, row, step in zip(events, values.tolist(), steps):
+        expected = Event(wall_time=1797348498.25, step=step,
+                         summary=Summary(value=[Summary.Value(tag=tag, simple_value=v) for tag, v in zip(tags, row)]))
+        assert event == expected.SerializeToString()
+    framed, at = records([*events, b"", os.urandom(1000)]), 0
+    for event in [*events, b"", None]:
+        length, = struct.unpack("<Q", framed[at:at + 8])
+        data = framed[at + 12:at + 12 + length]
+        assert struct.unpack("<II", framed[at + 8:at + 12] + framed[at + 12 + length:at + 16 + length]) \
+            == (reference(framed[at:at + 8]), reference(data))
+        assert event is None or data == event
+        at += 16 + length
+    assert at == len(framed)
+    messages = [os.urandom(size) for size in (0, 1, 63, 256, 257, 1777)]
+    rows = np.zeros((len(messages), 1800), dtype=np.uint8)
+    for row, message in zip(rows, messages):
+        row[len(row) - len(message):] = np.frombuffer(message, dtype=np.uint8)
+    assert crc32c.crc32c_rows(rows, np.array(list(map(len, messages)))).tolist() == list(map(crc32c.crc32c, messages))
+
+
 def test_the_overhead_benchmark_reports_medians_and_the_outputs_ratio():
     sys.path.insert(0, str(REPO / "benchmarks"))
     try:

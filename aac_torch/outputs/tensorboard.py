@@ -17,9 +17,11 @@ import math
 import re
 import statistics
 import struct
+import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
+import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
@@ -109,24 +111,29 @@ class TensorBoardLogger:
         return columns
 
     def __call__(self, samples: dict[str, torch.Tensor]) -> None:
-        from tensorboard.compat.proto.summary_pb2 import Summary  # noqa: PLC0415 - imported by __init__ already
+        from torch.utils.tensorboard.summary import histogram  # noqa: PLC0415 - imported by __init__ already
 
         columns = {tag: values.detach().cpu() for tag, values in self._columns(samples).items()}
-        batch = next(iter(columns.values())).shape[0]
-        runs = {tag: values[0].tolist() for tag, values in columns.items()}
-        medians = {f"{tag}/median": values.median(dim=0).values.tolist() for tag, values in columns.items()} \
-            if batch > 1 else {}
-        for k, t in enumerate(samples["t"].tolist()):
-            index, self.count = self.count, self.count + 1
-            if index % self.every:
-                continue
-            step = self.step = round(t * 1000)
-            # one event per step carrying every scalar: far cheaper than one add_scalar call per tag
-            values = [Summary.Value(tag=tag, simple_value=series[k]) for tag, series in (runs | medians).items()]
-            self.writer.file_writer.add_summary(Summary(value=values), step)
-            if index % self.histogram_every == 0:
-                self.writer.add_histogram("critic/Wc", samples["Wc"][0, k].detach().cpu(), step)
-                self.writer.add_histogram("actor/Wa", samples["Wa"][0, k].detach().cpu(), step)
+        series = {tag: values[0] for tag, values in columns.items()}
+        if next(iter(columns.values())).shape[0] > 1:
+            series.update({f"{tag}/median": values.median(dim=0).values for tag, values in columns.items()})
+        first, self.count = self.count, self.count + len(samples["t"])
+        kept = [k for k in range(len(samples["t"])) if (first + k) % self.every == 0]
+        if not kept:
+            return
+        steps = [round(t * 1000) for t in samples["t"][kept].tolist()]
+        self.step = steps[-1]
+        # one event per step carrying every scalar, all of a chunk encoded at once (scalar_events)
+        events = scalar_events(list(series), torch.stack(list(series.values()), dim=1)[kept].numpy(), steps,
+                               time.time())
+        for position in reversed([i for i, k in enumerate(kept) if (first + k) % self.histogram_every == 0]):
+            k, step = kept[position], steps[position]
+            events[position + 1:position + 1] = [_event(histogram(tag, samples[key][0, k].detach().cpu(),
+                                                                 self.writer.default_bins), step)
+                                                 for key, tag in (("Wc", "critic/Wc"), ("Wa", "actor/Wa"))]
+        self.writer.flush()  # the events queued before (the config's text) are in the file first
+        # the writer's own file, appended to while its thread waits on an empty queue (flushed just above)
+        self.writer.file_writer.event_writer._general_file_writer.write(records(events))
         self.writer.flush()
 
     def hparam_values(self, overrides: Mapping[str, Any]) -> dict[str, bool | int | float | str]:
@@ -193,6 +200,60 @@ class TensorBoardLogger:
         self.writer.flush()
         self.writer.close()
         self.closed = True
+
+
+def scalar_events(tags: Sequence[str], values: np.ndarray, steps: Sequence[int], wall_time: float) -> list[bytes]:
+    """The serialized ``Event`` of each row of ``values`` (S, T): ``Event(wall_time, step, Summary(value=[Value(tag,
+    simple_value), ...]))``, byte for byte what protobuf gives, without making S x T messages: the summary's bytes are
+    the same for every step but for each value's four bytes (fields in number order, a float field always written
+    since simple_value is one of a oneof; step 0 left out, as proto3 leaves a default)."""
+    template, slots = bytearray(), []
+    for tag in tags:
+        name = tag.encode()
+        value = b"\x0a" + _varint(len(name)) + name + b"\x15"  # Value.tag (1), then Value.simple_value (2): float32
+        template += b"\x0a" + _varint(len(value) + 4) + value  # Summary.value (1)
+        slots.append(len(template))
+        template += bytes(4)
+    rows = np.tile(np.frombuffer(bytes(template), dtype=np.uint8), (len(steps), 1))
+    with np.errstate(over="ignore"):  # a float64 beyond float32's range is inf, as protobuf makes it
+        floats = np.ascontiguousarray(values, dtype="<f4").view(np.uint8).reshape(len(steps), -1)
+    rows[:, (np.array(slots)[:, None] + np.arange(4)).ravel()] = floats
+    head = b"\x09" + struct.pack("<d", wall_time)  # Event.wall_time (1)
+    summary = b"\x2a" + _varint(len(template))  # Event.summary (5)
+    return [head + (b"\x10" + _varint(step) if step else b"") + summary + row.tobytes()  # Event.step (2)
+            for step, row in zip(steps, rows)]
+
+
+def records(events: Sequence[bytes]) -> bytes:
+    """The events as TFRecords, as TensorBoard's RecordWriter frames each: its length (uint64), the masked CRC-32C
+    of the length, the bytes, their masked CRC-32C; the checksums of all of them at once (crc32c.py)."""
+    from aac_torch.outputs.crc32c import masked_crc32c, masked_crc32c_rows  # noqa: PLC0415 - with TensorBoard's
+
+    lengths = np.array([len(event) for event in events])
+    rows = np.zeros((len(events), int(lengths.max())), dtype=np.uint8)
+    for row, event in zip(rows, events):  # right-aligned, as crc32c_rows takes them
+        row[len(row) - len(event):] = np.frombuffer(event, dtype=np.uint8)
+    checksums = masked_crc32c_rows(rows, lengths).tolist()
+    headers = {length: struct.pack("<Q", length) for length in set(lengths.tolist())}
+    headers = {length: header + struct.pack("<I", masked_crc32c(header)) for length, header in headers.items()}
+    return b"".join(headers[len(event)] + event + struct.pack("<I", checksum)
+                    for event, checksum in zip(events, checksums))
+
+
+def _event(summary: Summary, step: int) -> bytes:
+    from tensorboard.compat.proto.event_pb2 import Event  # noqa: PLC0415 - see the imports
+
+    return Event(wall_time=time.time(), step=step, summary=summary).SerializeToString()
+
+
+def _varint(number: int) -> bytes:
+    """Protobuf's base-128 varint of a non-negative integer."""
+    out = bytearray()
+    while number > 0x7F:
+        out.append(number & 0x7F | 0x80)
+        number >>= 7
+    out.append(number)
+    return bytes(out)
 
 
 def tag_names(names: Sequence[str], count: int) -> list[str]:
