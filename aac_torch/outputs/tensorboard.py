@@ -23,7 +23,9 @@ from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import numpy as np
 import torch
+import yaml
 from omegaconf import DictConfig, OmegaConf
+from omegaconf._utils import get_yaml_loader
 
 if TYPE_CHECKING:
     from tensorboard.compat.proto.summary_pb2 import Summary
@@ -87,8 +89,8 @@ class TensorBoardLogger:
 
     def add_config(self, config: str | Mapping | DictConfig) -> None:
         """The composed config (its YAML text, or the config itself) as the text "config", kept for the HParams."""
-        if isinstance(config, str):
-            yaml_text, container = config, OmegaConf.to_container(OmegaConf.create(config), resolve=False)
+        if isinstance(config, str):  # parsed as OmegaConf.create parses it, without making the DictConfig (3x slower)
+            yaml_text, container = config, yaml.load(config, Loader=get_yaml_loader())
         else:
             node = config if isinstance(config, DictConfig) else OmegaConf.create(dict(config))
             yaml_text, container = OmegaConf.to_yaml(node, resolve=True), OmegaConf.to_container(node, resolve=True)
