@@ -44,8 +44,9 @@ def take(job_number: Any) -> tuple[Experiment, SimulationResult | None] | None:
 
 
 def _task_config(sweep_config: DictConfig) -> DictConfig:
-    """The job's config as its task function sees it: without the ``hydra`` node (as Hydra's run_job makes it)."""
-    task = copy.deepcopy(sweep_config)
+    """The job's config as its task function sees it: without the ``hydra`` node (as Hydra's run_job makes it).
+    That node, half of the config, is left out of the copy instead of copied and deleted."""
+    task = copy.deepcopy(sweep_config, memo={id(sweep_config._get_node("hydra")): DictConfig({})})
     with read_write(task), open_dict(task):
         del task["hydra"]
     return task
@@ -53,11 +54,15 @@ def _task_config(sweep_config: DictConfig) -> DictConfig:
 
 def _built(sweep_config: DictConfig) -> Experiment | None:
     """The job's experiment, or None where it does not build (its job, run alone, reports why)."""
-    HydraConfig.instance().set_config(sweep_config)  # interpolations of ${hydra:...} resolve as in its job
+    hydra_config = HydraConfig.instance()
+    # interpolations of ${hydra:...} resolve as in its job: what set_config gives them, without its copy of the node
+    previous, hydra_config.cfg = hydra_config.cfg, sweep_config
     try:
         return build(_task_config(sweep_config))
     except Exception:  # noqa: BLE001 - the job's own run gives the error its one line and its exit status
         return None
+    finally:
+        hydra_config.cfg = previous
 
 
 def _label(numbers: Sequence[int]) -> str:
