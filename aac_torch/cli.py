@@ -350,17 +350,17 @@ CONFIG_FLAGS = ("--config-dir", "-cd", "--config-path", "-cp", "--config-name", 
 
 
 def single_composition(arguments: list[str]) -> bool:
-    """Whether a run's config may be composed once instead of twice. Hydra composes it first only to read
-    ``hydra.mode`` (a config may ask for a sweep), then again for the run (about 0.2 s each). No packaged config sets
-    ``hydra.mode`` (tests/test_overhead.py checks), so the first is skipped where the command line does not ask for
-    a sweep (-m), set ``hydra.mode``, or bring configs of its own (--config-dir and the like), which might."""
-    return not any(argument in ("-m", "--multirun") or "hydra.mode" in argument
-                   or argument.split("=", 1)[0] in CONFIG_FLAGS for argument in arguments)
+    """Whether a run's (or a sweep's) config may be composed once instead of twice. Hydra composes it first only to
+    read ``hydra.mode`` (a config may ask for a sweep), then again for the run or the sweep (about 0.2 s each). No
+    packaged config sets ``hydra.mode`` (tests/test_overhead.py checks), so the first is skipped where the command
+    line does not set ``hydra.mode`` or bring configs of its own (--config-dir and the like), which might. With or
+    without -m, Hydra then goes on as it does for a config that sets no mode."""
+    return not any("hydra.mode" in argument or argument.split("=", 1)[0] in CONFIG_FLAGS for argument in arguments)
 
 
 @contextlib.contextmanager
 def _composed_once(arguments: list[str]):
-    """Within the block, Hydra's mode lookup answers "not set" (a single run) without composing the config, where
+    """Within the block, Hydra's mode lookup answers "not set" without composing the config, where
     :func:`single_composition` allows it: Hydra then runs the job as it does for a config that sets no mode."""
     from hydra._internal.hydra import Hydra  # noqa: PLC0415 - Hydra's own: imported by hydra.main already
 

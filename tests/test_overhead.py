@@ -68,9 +68,9 @@ def test_torchdiffeq_s_scipy_solver_still_works_and_imports_scipy_when_used():
 
 
 @pytest.mark.parametrize("arguments, once", [
-    (["t_final=1", "seed=3"], True), ([], True), (["-m", "seed=0,1"], False), (["hydra.mode=MULTIRUN"], False),
+    (["t_final=1", "seed=3"], True), ([], True), (["-m", "seed=0,1"], True), (["hydra.mode=MULTIRUN"], False),
     (["--config-dir", "mine"], False), (["-cd=mine"], False), (["--config-name", "other"], False)])
-def test_a_single_run_is_composed_once_unless_the_command_line_may_ask_for_a_sweep(arguments, once):
+def test_a_run_or_sweep_is_composed_once_unless_the_command_line_may_set_the_mode(arguments, once):
     from aac_torch.cli import single_composition
 
     assert single_composition(arguments) is once
@@ -91,7 +91,7 @@ def test_no_packaged_config_sets_hydra_mode():
     assert [path for path in files if sets_mode(yaml.safe_load(path.read_text()))] == []
 
 
-def test_a_run_composes_its_config_once_and_hydra_mode_on_the_command_line_still_sweeps(aac_cli, monkeypatch):
+def test_a_run_or_sweep_composes_its_config_once_and_hydra_mode_on_the_command_line_still_sweeps(aac_cli, monkeypatch):
     from hydra._internal.hydra import Hydra
 
     composed = []
@@ -103,9 +103,12 @@ def test_a_run_composes_its_config_once_and_hydra_mode_on_the_command_line_still
     assert run.returncode == 0, run.stderr
     assert len(composed) == 1
     assert Hydra.get_mode is not None and "lambda" not in Hydra.get_mode.__qualname__  # put back
+    swept = aac_cli(*quick, "-m", "seed=0,1")
+    assert swept.returncode == 0, swept.stderr
+    assert len(composed) == 2  # the sweep's config, once: its jobs' come from the launcher's config loader
     swept = aac_cli(*quick, "hydra.mode=MULTIRUN", "seed=0,1")
     assert swept.returncode == 0, swept.stderr
-    assert len(list((swept.cwd / "runs" / "multirun").glob("*/*/metrics.json"))) == 2
+    assert len(list((swept.cwd / "runs" / "multirun").glob("*/*/metrics.json"))) == 4  # both sweeps' jobs
 
 
 def test_the_event_records_checksums_are_tensorboard_s_own(tmp_path):
