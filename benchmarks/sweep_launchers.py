@@ -1,6 +1,6 @@
 """A gain sweep with hydra/launcher=batched beside the basic launcher and one job, end to end, in one run:
 
-    python benchmarks/sweep_launchers.py [--repeats 3] [--points 64] [--basic-points] [overrides ...]
+    python benchmarks/sweep_launchers.py [--repeats 3] [--points 64] [--basic-points] [--against TREE] [overrides ...]
 
 Each case is a fresh ``python -m aac_torch`` process timed from start to exit (imports, composition, every job's
 integration and outputs), the cases interleaved repeat by repeat so that a noisy machine's load falls on all of
@@ -8,7 +8,8 @@ them; medians, and each median over that of one job (the default run, ``aac-run`
 the 3 x 3 grid ``critic.gamma_c=5,10,20 actor.gamma_a2=5,10.9,20`` with the batched and the basic launchers, and a
 ``--points``-point grid (gamma_c x gamma_a2, evenly spaced, both axes sqrt(points) long) with the batched launcher
 (with the basic one too under ``--basic-points``: minutes). Extra overrides (``output.figures=false``) go to every
-case.
+case. ``--against TREE`` times every case also with another checkout of aac_torch first on PYTHONPATH (the tree
+before a change, say), interleaved with this one's, each tree's ratios over its own one job.
 """
 
 from __future__ import annotations
@@ -32,10 +33,13 @@ def grid(points: int) -> list[str]:
     return [f"critic.gamma_c={','.join(gains)}", f"actor.gamma_a2={','.join(gains)}"]
 
 
-def timed(arguments: list[str], folder: Path) -> float:
+def timed(arguments: list[str], folder: Path, tree: str | None = None) -> float:
+    environment = {**os.environ, "PYTHONWARNINGS": "ignore"}
+    if tree is not None:
+        environment["PYTHONPATH"] = os.pathsep.join([tree, *filter(None, [os.environ.get("PYTHONPATH")])])
     started = time.perf_counter()
     process = subprocess.run([sys.executable, "-m", "aac_torch", *arguments], cwd=folder, capture_output=True,
-                             text=True, env={**os.environ, "PYTHONWARNINGS": "ignore"})
+                             text=True, env=environment)
     elapsed = time.perf_counter() - started
     if process.returncode != 0:
         raise SystemExit(f"{' '.join(arguments)}: exit {process.returncode}\n{process.stderr[-2000:]}")
@@ -47,6 +51,7 @@ def main(argv=None) -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--points", type=int, default=64)
     parser.add_argument("--basic-points", action="store_true", help="the --points sweep with the basic launcher too")
+    parser.add_argument("--against", metavar="TREE", help="another checkout, timed beside this one")
     parser.add_argument("overrides", nargs="*")
     args = parser.parse_args(argv)
     large = grid(args.points)
@@ -57,24 +62,27 @@ def main(argv=None) -> None:
              f"{jobs}-point sweep, batched": ["-m", "hydra/launcher=batched", *large]}
     if args.basic_points:
         cases[f"{jobs}-point sweep, basic"] = ["-m", *large]
-    times: dict[str, list[float]] = {name: [] for name in cases}
+    trees = {"this tree": None, **({args.against: str(Path(args.against).resolve())} if args.against else {})}
+    times = {(tree, name): [] for tree in trees for name in cases}
     with tempfile.TemporaryDirectory() as scratch:
         for repeat in range(args.repeats):
             for index, (name, arguments) in enumerate(cases.items()):
-                folder = Path(scratch) / f"{repeat}_{index}"
-                folder.mkdir()
-                times[name].append(timed([*arguments, *args.overrides], folder))
-                print(f"  repeat {repeat + 1}, {name}: {times[name][-1]:.2f} s", file=sys.stderr)
+                for number, (tree, path) in enumerate(trees.items()):
+                    folder = Path(scratch) / f"{repeat}_{index}_{number}"
+                    folder.mkdir()
+                    times[tree, name].append(timed([*arguments, *args.overrides], folder, path))
+                    print(f"  repeat {repeat + 1}, {tree}, {name}: {times[tree, name][-1]:.2f} s", file=sys.stderr)
     print(f"nproc {os.cpu_count()} | python {sys.version.split()[0]} | overrides {' '.join(args.overrides) or '-'}"
           f" | {args.repeats} repeats, medians")
-    one = statistics.median(times["one job (aac-run)"])
-    print("| case | jobs | end to end (s) | / one job |")
-    print("|---|---|---|---|")
-    for name, arguments in cases.items():
-        count = 1 if not arguments else math.prod(len(item.split("=", 1)[1].split(",")) for item in arguments
-                                                   if "=" in item and "," in item)
-        median = statistics.median(times[name])
-        print(f"| {name} | {count} | {median:.2f} | {median / one:.2f} |")
+    print("| tree | case | jobs | end to end (s) | / one job |")
+    print("|---|---|---|---|---|")
+    for tree in trees:
+        one = statistics.median(times[tree, "one job (aac-run)"])
+        for name, arguments in cases.items():
+            count = 1 if not arguments else math.prod(len(item.split("=", 1)[1].split(",")) for item in arguments
+                                                       if "=" in item and "," in item)
+            median = statistics.median(times[tree, name])
+            print(f"| {tree} | {name} | {count} | {median:.2f} | {median / one:.2f} |")
 
 
 if __name__ == "__main__":
