@@ -349,3 +349,25 @@ def test_batched_groups_go_out_as_submitit_jobs(tmp_path):
     assert len([path for path in (folder / ".submitit").iterdir() if path.name != "%j"]) == 2
     rows = _summary([sys.executable, "-m", "aac_torch.summarize"], folder)
     assert [row["status"] for row in rows] == ["ok"] * 4
+
+
+def test_a_plain_gain_sweep_s_jobs_are_made_from_the_sweep_s_config_and_a_bad_value_is_hydra_s_error(aac_cli,
+                                                                                                     monkeypatch):
+    """hydra/launcher=batched composes none of a plain value sweep's jobs (each is the sweep's config with its
+    values set); a value that does not fit its key, or a key that is not there, is reported as the basic launcher
+    reports it (Hydra composes that job)."""
+    from hydra._internal.config_loader_impl import ConfigLoaderImpl
+
+    loads = []
+    original = ConfigLoaderImpl.load_configuration
+    monkeypatch.setattr(ConfigLoaderImpl, "load_configuration",
+                        lambda self, *args, **kwargs: loads.append(1) or original(self, *args, **kwargs))
+    quick = ("t_final=0.02", "output.figures=false", "output.tensorboard=false", "hydra/launcher=batched")
+    swept = aac_cli("-m", *quick, "critic.gamma_c=5,10", "actor.gamma_a2=5,20")
+    assert swept.returncode == 0, swept.stderr
+    assert len(loads) == 1  # the sweep's own config
+    assert len(list((swept.cwd / "runs" / "multirun").glob("*/*/metrics.json"))) == 4
+    for bad in ("critic.gamma_c=5,abc", "critic.gamma_cc=5,10"):
+        lines = [aac_cli("-m", *quick[:3], *launcher, bad).config_error_line()
+                 for launcher in ([], ["hydra/launcher=batched"])]
+        assert lines[0] == lines[1] and bad.split("=")[0] in lines[0], lines
