@@ -128,7 +128,7 @@ def test_the_event_records_checksums_are_tensorboard_s_own(tmp_path):
     assert record_writer.masked_crc32c is crc32c.masked_crc32c
 
 
-def test_a_chunk_s_events_are_protobuf_s_bytes_and_tensorboard_s_records(tmp_path):
+def test_a_chunk_s_records_are_protobuf_s_events_with_tensorboard_s_checksums():
     import os
     import struct
 
@@ -138,31 +138,34 @@ def test_a_chunk_s_events_are_protobuf_s_bytes_and_tensorboard_s_records(tmp_pat
     from tensorboard.compat.tensorflow_stub.pywrap_tensorflow import masked_crc32c as reference
 
     from aac_torch.outputs import crc32c
-    from aac_torch.outputs.tensorboard import records, scalar_events
+    from aac_torch.outputs.tensorboard import records, scalar_records
+
+    def unframed(framed: bytes) -> list[bytes]:
+        events, at = [], 0
+        while at < len(framed):
+            length, = struct.unpack("<Q", framed[at:at + 8])
+            data = framed[at + 12:at + 12 + length]
+            assert struct.unpack("<II", framed[at + 8:at + 12] + framed[at + 12 + length:at + 16 + length]) \
+                == (reference(framed[at:at + 8]), reference(data))
+            events.append(data)
+            at += 16 + length
+        return events
 
     tags = ["state/x/psi", "a" * 130, "cost/J/median", "é/ü"]  # a tag whose length takes two varint bytes
     values = np.array([[0.1, -0.0, 1e300, float("nan")], [3.4e38 * 1.0000001, -float("inf"), 1e-50, 2.5],
-                       [1.0, 2.0, 3.0, 4.0]])
-    steps = [0, 127, 2 ** 35]
-    events = scalar_events(tags, values, steps, 1797348498.25)
-    for event, row, step in zip(events, values.tolist(), steps):
+                       [1.0, 2.0, 3.0, 4.0], [5.0, 6.0, 7.0, 8.0], [-1.0, -2.0, -3.0, -4.0]])
+    steps = [0, 127, 128, 20000, 2 ** 35]  # varints of 0 (no field), 1, 2, 3 and 6 bytes
+    framed = scalar_records(tags, values, steps, 1797348498.25)
+    for record, row, step in zip(framed, values.tolist(), steps, strict=True):
         expected = Event(wall_time=1797348498.25, step=step,
                          summary=Summary(value=[Summary.Value(tag=tag, simple_value=v) for tag, v in zip(tags, row)]))
-        assert event == expected.SerializeToString()
-    framed, at = records([*events, b"", os.urandom(1000)]), 0
-    for event in [*events, b"", None]:
-        length, = struct.unpack("<Q", framed[at:at + 8])
-        data = framed[at + 12:at + 12 + length]
-        assert struct.unpack("<II", framed[at + 8:at + 12] + framed[at + 12 + length:at + 16 + length]) \
-            == (reference(framed[at:at + 8]), reference(data))
-        assert event is None or data == event
-        at += 16 + length
-    assert at == len(framed)
-    messages = [os.urandom(size) for size in (0, 1, 63, 256, 257, 1777)]
-    rows = np.zeros((len(messages), 1800), dtype=np.uint8)
-    for row, message in zip(rows, messages):
-        row[len(row) - len(message):] = np.frombuffer(message, dtype=np.uint8)
-    assert crc32c.crc32c_rows(rows, np.array(list(map(len, messages)))).tolist() == list(map(crc32c.crc32c, messages))
+        assert unframed(record) == [expected.SerializeToString()]
+    events = [b"", os.urandom(1000)]
+    assert unframed(records(events)) == events
+    rows = np.tile(np.frombuffer(os.urandom(1800), dtype=np.uint8), (4, 1))
+    columns = np.array([0, 5, 255, 256, 1000, 1799])
+    rows[1:, columns] = np.frombuffer(os.urandom(3 * len(columns)), dtype=np.uint8).reshape(3, -1)
+    assert crc32c.crc32c_rows(rows, columns).tolist() == [crc32c.crc32c(row.tobytes()) for row in rows]
 
 
 def test_the_overhead_benchmark_reports_medians_and_the_outputs_ratio():

@@ -95,22 +95,29 @@ def install() -> bool:
     return True
 
 
-def crc32c_rows(rows: np.ndarray, lengths: np.ndarray) -> np.ndarray:
-    """The CRC-32C of many messages at once: row k of ``rows`` (uint8) holds message k right-aligned, zeros before
-    it, and ``lengths[k]`` is its length. Zeros before a message leave the linear part of its CRC as it is (state 0
-    stays 0), so every row goes through the same blocks; the initial value's part, which depends on the length alone,
-    is that of ``lengths[k]`` zero bytes."""
-    count, width = rows.shape
-    blocks = np.pad(rows, ((0, 0), ((-width) % BLOCK, 0))).reshape(count, -1, BLOCK)
-    parts = np.bitwise_xor.reduce(PLACE[np.arange(BLOCK), blocks], axis=2)
+def crc32c_rows(rows: np.ndarray, columns: np.ndarray) -> np.ndarray:
+    """The CRC-32C of each row of ``rows`` (N x L bytes, uint8): messages of one length that differ from the first
+    only in ``columns``. A CRC is linear over GF(2) (the CRC of a ^ b is crc(a) ^ crc(b) with no initial value or
+    final XOR), so each is the first row's CRC and the part of its bytes in those columns that differs: a table
+    lookup per such byte, not per byte of the row."""
+    count, length = rows.shape
+    first = np.uint32(crc32c(rows[0].tobytes()))
+    columns = np.unique(columns)
+    if not len(columns):
+        return np.full(count, first, dtype=np.uint32)
+    places = columns + (-length) % BLOCK  # in the row padded in front to whole blocks: zeros there change nothing
+    blocks = places // BLOCK
+    values = PLACE[places % BLOCK, rows[:, columns] ^ rows[0, columns]]
+    starts = np.flatnonzero(np.r_[True, blocks[1:] != blocks[:-1]])
+    parts = np.zeros((count, -(-length // BLOCK)), dtype=np.uint32)
+    parts[:, blocks[starts]] = np.bitwise_xor.reduceat(values, starts, axis=1)
     crc = np.zeros(count, dtype=np.uint32)
     for part in parts.T:
         crc = SKIP[0][crc & 0xFF] ^ SKIP[1][(crc >> 8) & 0xFF] ^ SKIP[2][(crc >> 16) & 0xFF] ^ SKIP[3][crc >> 24] ^ part
-    starts = {length: crc32c(bytes(length)) for length in set(lengths.tolist())}  # A^L(0xffffffff) ^ 0xffffffff
-    return crc ^ np.array([starts[length] for length in lengths.tolist()], dtype=np.uint32)
+    return crc ^ first
 
 
-def masked_crc32c_rows(rows: np.ndarray, lengths: np.ndarray) -> np.ndarray:
-    """:func:`masked_crc32c` of each message of :func:`crc32c_rows`."""
-    x = crc32c_rows(rows, lengths).astype(np.uint64)
+def masked_crc32c_rows(rows: np.ndarray, columns: np.ndarray) -> np.ndarray:
+    """:func:`masked_crc32c` of each row of :func:`crc32c_rows`."""
+    x = crc32c_rows(rows, columns).astype(np.uint64)
     return ((((x >> 15) | (x << 17)) & 0xFFFFFFFF) + 0xA282EAD8) & 0xFFFFFFFF

@@ -41,6 +41,7 @@ VECTOR_TAGS = {"x": "state/x", "u": "control/u", "probe": "control/probe", "Wc":
 SCALAR_TAGS = {"value": "value/V", "lambda_min": "estimator/lambda_min", "bellman_error": "bellman/delta",
                "J": "cost/J", "extrapolated_bellman_error": "bellman/extrapolated_mean_abs",
                "extrapolation_excitation": "bellman/extrapolation_lambda_min"}
+HISTOGRAMS = (("Wc", "critic/Wc"), ("Wa", "actor/Wa"))  # sample key, tag: run 0's weights every histogram_every
 STANDARD_KEYS = set(VECTOR_TAGS) | set(SCALAR_TAGS) | {"t", "xbar", "u_hat", "valid"}
 # sample key -> the plant attribute naming its components
 NAMED_BY = {"x": "state_names", "u": "input_names", "probe": "input_names", "theta_hat": "param_names",
@@ -79,6 +80,7 @@ class TensorBoardLogger:
         install()  # the records' checksums in NumPy, not TensorBoard's byte-by-byte Python: the same values
         self.log_dir = Path(log_dir)
         self.writer = SummaryWriter(log_dir=str(log_dir), max_queue=MAX_QUEUE)
+        self.bins = np.asarray(self.writer.default_bins)  # as np.histogram makes the list, once
         self.every = max(1, every)
         self.histogram_every = max(1, histogram_every)
         self.count = 0
@@ -125,17 +127,16 @@ class TensorBoardLogger:
             return
         steps = [round(t * 1000) for t in samples["t"][kept].tolist()]
         self.step = steps[-1]
-        # one event per step carrying every scalar, all of a chunk encoded at once (scalar_events)
-        events = scalar_events(list(series), torch.stack(list(series.values()), dim=1)[kept].numpy(), steps,
-                               time.time())
+        # one event per step carrying every scalar, all of a chunk encoded at once (scalar_records)
+        framed = scalar_records(list(series), torch.stack(list(series.values()), dim=1)[kept].numpy(), steps,
+                                time.time())
         for position in reversed([i for i, k in enumerate(kept) if (first + k) % self.histogram_every == 0]):
             k, step = kept[position], steps[position]
-            events[position + 1:position + 1] = [_event(histogram(tag, samples[key][0, k].detach().cpu(),
-                                                                 self.writer.default_bins), step)
-                                                 for key, tag in (("Wc", "critic/Wc"), ("Wa", "actor/Wa"))]
+            framed.insert(position + 1, records([_event(histogram(tag, samples[key][0, k].detach().cpu(), self.bins),
+                                                        step) for key, tag in HISTOGRAMS]))
         self.writer.flush()  # the events queued before (the config's text) are in the file first
         # the writer's own file, appended to while its thread waits on an empty queue (flushed just above)
-        self.writer.file_writer.event_writer._general_file_writer.write(records(events))
+        self.writer.file_writer.event_writer._general_file_writer.write(b"".join(framed))
         self.writer.flush()
 
     def hparam_values(self, overrides: Mapping[str, Any]) -> dict[str, bool | int | float | str]:
@@ -204,11 +205,15 @@ class TensorBoardLogger:
         self.closed = True
 
 
-def scalar_events(tags: Sequence[str], values: np.ndarray, steps: Sequence[int], wall_time: float) -> list[bytes]:
-    """The serialized ``Event`` of each row of ``values`` (S, T): ``Event(wall_time, step, Summary(value=[Value(tag,
-    simple_value), ...]))``, byte for byte what protobuf gives, without making S x T messages: the summary's bytes are
-    the same for every step but for each value's four bytes (fields in number order, a float field always written
-    since simple_value is one of a oneof; step 0 left out, as proto3 leaves a default)."""
+def scalar_records(tags: Sequence[str], values: np.ndarray, steps: Sequence[int], wall_time: float) -> list[bytes]:
+    """The serialized ``Event`` of each row of ``values`` (S, T), ``Event(wall_time, step, Summary(value=[Value(tag,
+    simple_value), ...]))``, byte for byte what protobuf gives, framed as a TFRecord as :func:`records` frames it,
+    without making S x T messages. The records of steps whose varints are equally long are one byte matrix: the same
+    bytes in every row but for the step and each value's four bytes (fields in number order, a float field always
+    written since simple_value is one of a oneof; step 0 left out, as proto3 leaves a default); their checksums
+    are computed from those bytes alone (crc32c_rows)."""
+    from aac_torch.outputs.crc32c import masked_crc32c, masked_crc32c_rows  # noqa: PLC0415 - with TensorBoard's
+
     template, slots = bytearray(), []
     for tag in tags:
         name = tag.encode()
@@ -216,30 +221,50 @@ def scalar_events(tags: Sequence[str], values: np.ndarray, steps: Sequence[int],
         template += b"\x0a" + _varint(len(value) + 4) + value  # Summary.value (1)
         slots.append(len(template))
         template += bytes(4)
-    rows = np.tile(np.frombuffer(bytes(template), dtype=np.uint8), (len(steps), 1))
     with np.errstate(over="ignore"):  # a float64 beyond float32's range is inf, as protobuf makes it
         floats = np.ascontiguousarray(values, dtype="<f4").view(np.uint8).reshape(len(steps), -1)
-    rows[:, (np.array(slots)[:, None] + np.arange(4)).ravel()] = floats
     head = b"\x09" + struct.pack("<d", wall_time)  # Event.wall_time (1)
-    summary = b"\x2a" + _varint(len(template))  # Event.summary (5)
-    return [head + (b"\x10" + _varint(step) if step else b"") + summary + row.tobytes()  # Event.step (2)
-            for step, row in zip(steps, rows)]
+    summary = b"\x2a" + _varint(len(template)) + bytes(template)  # Event.summary (5)
+    columns = (np.array(slots, dtype=np.int64)[:, None] + np.arange(4)).ravel()
+    steps = np.asarray(steps, dtype=np.int64)
+    sizes = (steps > 0) * (1 + sum((steps >> (7 * k)) > 0 for k in range(1, 10)))  # the step's varint bytes
+    framed: list[bytes] = [b""] * len(steps)
+    for size in np.unique(sizes).tolist():
+        rows = np.flatnonzero(sizes == size)
+        length = len(head) + (1 + size if size else 0) + len(summary)
+        header = struct.pack("<Q", length)
+        record = np.zeros((len(rows), 12 + length + 4), dtype=np.uint8)  # length, its CRC, event, the event's CRC
+        record[:, :12] = np.frombuffer(header + struct.pack("<I", masked_crc32c(header)), dtype=np.uint8)
+        record[:, 12:12 + len(head)] = np.frombuffer(head, dtype=np.uint8)
+        at = 12 + len(head)
+        if size:  # Event.step (2): base-128, low group first, the high bit on all but the last byte
+            record[:, at] = 0x10
+            for k in range(size):
+                record[:, at + 1 + k] = (steps[rows] >> (7 * k)) & 0x7F | (0x80 if k < size - 1 else 0)
+            at += 1 + size
+        record[:, at:at + len(summary)] = np.frombuffer(summary, dtype=np.uint8)
+        floats_at = at + len(summary) - len(template) + columns
+        record[:, floats_at] = floats[rows]
+        varying = np.r_[np.arange(len(head) + 1, len(head) + 1 + size), floats_at - 12]  # in the event's bytes
+        record[:, -4:] = masked_crc32c_rows(record[:, 12:-4], varying).astype("<u4").view(np.uint8).reshape(-1, 4)
+        data = record.tobytes()
+        width = record.shape[1]
+        for position, row in enumerate(rows.tolist()):
+            framed[row] = data[position * width:(position + 1) * width]
+    return framed
 
 
 def records(events: Sequence[bytes]) -> bytes:
     """The events as TFRecords, as TensorBoard's RecordWriter frames each: its length (uint64), the masked CRC-32C
-    of the length, the bytes, their masked CRC-32C; the checksums of all of them at once (crc32c.py)."""
-    from aac_torch.outputs.crc32c import masked_crc32c, masked_crc32c_rows  # noqa: PLC0415 - with TensorBoard's
+    of the length, the bytes, their masked CRC-32C."""
+    from aac_torch.outputs.crc32c import masked_crc32c  # noqa: PLC0415 - with TensorBoard's
 
-    lengths = np.array([len(event) for event in events])
-    rows = np.zeros((len(events), int(lengths.max())), dtype=np.uint8)
-    for row, event in zip(rows, events):  # right-aligned, as crc32c_rows takes them
-        row[len(row) - len(event):] = np.frombuffer(event, dtype=np.uint8)
-    checksums = masked_crc32c_rows(rows, lengths).tolist()
-    headers = {length: struct.pack("<Q", length) for length in set(lengths.tolist())}
-    headers = {length: header + struct.pack("<I", masked_crc32c(header)) for length, header in headers.items()}
-    return b"".join(headers[len(event)] + event + struct.pack("<I", checksum)
-                    for event, checksum in zip(events, checksums))
+    framed = []
+    for event in events:
+        header = struct.pack("<Q", len(event))
+        framed.append(header + struct.pack("<I", masked_crc32c(header)) + event
+                      + struct.pack("<I", masked_crc32c(event)))
+    return b"".join(framed)
 
 
 def _event(summary: Summary, step: int) -> bytes:
