@@ -244,8 +244,7 @@ def merge(experiments: Sequence[Experiment]) -> Experiment:
     value that differs between them set per run. The experiments must have equal :func:`structure` and be single
     runs (:func:`alone_because` None); they are left unchanged."""
     base = experiments[0]
-    merged = copy.deepcopy(base)
-    merged.config = base.config
+    merged = copy.deepcopy(base, memo={id(base.config): base.config})  # the config shared, not copied
     merged.x0 = torch.cat([experiment.x0 for experiment in experiments])
     own = [dict(experiment.system.named_modules()) for experiment in experiments]
     for name, module in merged.system.named_modules():
