@@ -68,9 +68,9 @@ def test_torchdiffeq_s_scipy_solver_still_works_and_imports_scipy_when_used():
 
 
 @pytest.mark.parametrize("arguments, once", [
-    (["t_final=1", "seed=3"], True), ([], True), (["-m", "seed=0,1"], False), (["hydra.mode=MULTIRUN"], False),
+    (["t_final=1", "seed=3"], True), ([], True), (["-m", "seed=0,1"], True), (["hydra.mode=MULTIRUN"], False),
     (["--config-dir", "mine"], False), (["-cd=mine"], False), (["--config-name", "other"], False)])
-def test_a_single_run_is_composed_once_unless_the_command_line_may_ask_for_a_sweep(arguments, once):
+def test_a_run_or_sweep_is_composed_once_unless_the_command_line_may_set_the_mode(arguments, once):
     from aac_torch.cli import single_composition
 
     assert single_composition(arguments) is once
@@ -91,7 +91,7 @@ def test_no_packaged_config_sets_hydra_mode():
     assert [path for path in files if sets_mode(yaml.safe_load(path.read_text()))] == []
 
 
-def test_a_run_composes_its_config_once_and_hydra_mode_on_the_command_line_still_sweeps(aac_cli, monkeypatch):
+def test_a_run_or_sweep_composes_its_config_once_and_hydra_mode_on_the_command_line_still_sweeps(aac_cli, monkeypatch):
     from hydra._internal.hydra import Hydra
 
     composed = []
@@ -103,9 +103,12 @@ def test_a_run_composes_its_config_once_and_hydra_mode_on_the_command_line_still
     assert run.returncode == 0, run.stderr
     assert len(composed) == 1
     assert Hydra.get_mode is not None and "lambda" not in Hydra.get_mode.__qualname__  # put back
+    swept = aac_cli(*quick, "-m", "seed=0,1")
+    assert swept.returncode == 0, swept.stderr
+    assert len(composed) == 2  # the sweep's config, once: its jobs' come from the launcher's config loader
     swept = aac_cli(*quick, "hydra.mode=MULTIRUN", "seed=0,1")
     assert swept.returncode == 0, swept.stderr
-    assert len(list((swept.cwd / "runs" / "multirun").glob("*/*/metrics.json"))) == 2
+    assert len(list((swept.cwd / "runs" / "multirun").glob("*/*/metrics.json"))) == 4  # both sweeps' jobs
 
 
 def test_the_event_records_checksums_are_tensorboard_s_own(tmp_path):
@@ -123,6 +126,46 @@ def test_the_event_records_checksums_are_tensorboard_s_own(tmp_path):
         assert crc32c.masked_crc32c(data) == reference(data), size
     TensorBoardLogger(tmp_path / "tb").close()
     assert record_writer.masked_crc32c is crc32c.masked_crc32c
+
+
+def test_a_chunk_s_records_are_protobuf_s_events_with_tensorboard_s_checksums():
+    import os
+    import struct
+
+    import numpy as np
+    from tensorboard.compat.proto.event_pb2 import Event
+    from tensorboard.compat.proto.summary_pb2 import Summary
+    from tensorboard.compat.tensorflow_stub.pywrap_tensorflow import masked_crc32c as reference
+
+    from aac_torch.outputs import crc32c
+    from aac_torch.outputs.tensorboard import records, scalar_records
+
+    def unframed(framed: bytes) -> list[bytes]:
+        events, at = [], 0
+        while at < len(framed):
+            length, = struct.unpack("<Q", framed[at:at + 8])
+            data = framed[at + 12:at + 12 + length]
+            assert struct.unpack("<II", framed[at + 8:at + 12] + framed[at + 12 + length:at + 16 + length]) \
+                == (reference(framed[at:at + 8]), reference(data))
+            events.append(data)
+            at += 16 + length
+        return events
+
+    tags = ["state/x/psi", "a" * 130, "cost/J/median", "é/ü"]  # a tag whose length takes two varint bytes
+    values = np.array([[0.1, -0.0, 1e300, float("nan")], [3.4e38 * 1.0000001, -float("inf"), 1e-50, 2.5],
+                       [1.0, 2.0, 3.0, 4.0], [5.0, 6.0, 7.0, 8.0], [-1.0, -2.0, -3.0, -4.0]])
+    steps = [0, 127, 128, 20000, 2 ** 35]  # varints of 0 (no field), 1, 2, 3 and 6 bytes
+    framed = scalar_records(tags, values, steps, 1797348498.25)
+    for record, row, step in zip(framed, values.tolist(), steps, strict=True):
+        expected = Event(wall_time=1797348498.25, step=step,
+                         summary=Summary(value=[Summary.Value(tag=tag, simple_value=v) for tag, v in zip(tags, row)]))
+        assert unframed(record) == [expected.SerializeToString()]
+    events = [b"", os.urandom(1000)]
+    assert unframed(records(events)) == events
+    rows = np.tile(np.frombuffer(os.urandom(1800), dtype=np.uint8), (4, 1))
+    columns = np.array([0, 5, 255, 256, 1000, 1799])
+    rows[1:, columns] = np.frombuffer(os.urandom(3 * len(columns)), dtype=np.uint8).reshape(3, -1)
+    assert crc32c.crc32c_rows(rows, columns).tolist() == [crc32c.crc32c(row.tobytes()) for row in rows]
 
 
 def test_the_overhead_benchmark_reports_medians_and_the_outputs_ratio():
