@@ -30,11 +30,17 @@ def _interrupted_before_the_app() -> None:
 
 
 def _quick_exit_allowed(arguments: list[str]) -> bool:
-    """Whether the process may end with ``os._exit`` once the app returns: not in a sweep (a launcher's workers and
-    a sweeper's storage finish at the interpreter's exit), nor under a profiler or tracer (cProfile writes its
-    report after the app returns), nor where ``AAC_FULL_EXIT=1`` asks for the interpreter's full exit."""
-    return not ({"-m", "--multirun"} & set(arguments) or sys.getprofile() or sys.gettrace()
-                or os.environ.get("AAC_FULL_EXIT") == "1")
+    """Whether the process may end with ``os._exit`` once the app has returned: a single run, or a sweep whose every
+    job the batched launcher ran in this process under Hydra's basic sweeper
+    (:func:`aac_torch.sweep_launch.nothing_left_at_exit`); not another sweep (a launcher's workers and a sweeper's
+    storage finish at the interpreter's exit), nor under a profiler or tracer (cProfile writes its report after the
+    app returns), nor where ``AAC_FULL_EXIT=1`` asks for the interpreter's full exit."""
+    if sys.getprofile() or sys.gettrace() or os.environ.get("AAC_FULL_EXIT") == "1":
+        return False
+    if {"-m", "--multirun"} & set(arguments):
+        launched = sys.modules.get("aac_torch.sweep_launch")  # imported by the batched launcher only
+        return launched is not None and launched.nothing_left_at_exit()
+    return True
 
 
 def _quick_exit(code: object) -> None:
@@ -56,7 +62,6 @@ def _quick_exit(code: object) -> None:
 
 def main() -> None:
     interrupt_on_sigterm()
-    quick = _quick_exit_allowed(sys.argv[1:])
     try:
         with exit_on_interrupt(_interrupted_before_the_app):  # nothing is written yet: out at once
             from aac_torch.cli import main as app  # noqa: PLC0415 - after the handler: torch and Hydra import slowly
@@ -70,8 +75,8 @@ def main() -> None:
     except SystemExit as exit_:  # the app's own exit after an interrupted run: its outputs are written
         if exit_.code == 130:
             _exit_interrupted()
-        if quick:
+        if _quick_exit_allowed(sys.argv[1:]):
             _quick_exit(exit_.code)
         raise
-    if quick:
+    if _quick_exit_allowed(sys.argv[1:]):
         _quick_exit(0)

@@ -82,11 +82,23 @@ def _plan(found: list[batched.Group], numbers: list[int], overrides: list[list[s
                      " ".join(filter_overrides(overrides[group.members[0]])), group.apart)
 
 
+_BASIC_SWEEPER = "hydra._internal.core_plugins.basic_sweeper.BasicSweeper"
+_launched_here: list[bool] = []  # per launch of this process: its jobs ran here, under Hydra's basic sweeper
+
+
+def nothing_left_at_exit() -> bool:
+    """Whether every launch of this process ran its jobs here (no submitit executor) under Hydra's basic sweeper,
+    so that nothing of the sweep is left to finish at the interpreter's exit (an optuna sweeper's storage or
+    submitit's workers may have): ``aac-run -m`` may then skip that exit, as a single run does."""
+    return bool(_launched_here) and all(_launched_here)
+
+
 def launch(launcher: Any, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
     """Hydra's Launcher.launch for ``hydra/launcher=batched``; the returns are in the order of ``job_overrides``.
     With ``hydra.launcher.executor`` each group (or part of one) is a submitit job, on SLURM or local processes."""
     setup_globals()
     config, context = launcher.config, launcher.hydra_context
+    _launched_here.append(launcher.executor is None and config.hydra.sweeper.get("_target_") == _BASIC_SWEEPER)
     configure_log(config.hydra.hydra_logging, config.hydra.verbose)
     sweep_dir = Path(str(config.hydra.sweep.dir))
     sweep_dir.mkdir(parents=True, exist_ok=True)

@@ -18,7 +18,43 @@ REPO = Path(__file__).resolve().parent.parent
 def test_the_quick_exit_is_for_a_single_run_only(monkeypatch, arguments, env, allowed):
     for key, value in env.items():
         monkeypatch.setenv(key, value)
+    monkeypatch.delitem(sys.modules, "aac_torch.sweep_launch", raising=False)  # no batched launch in this process
     assert launch._quick_exit_allowed(arguments) is allowed
+
+
+@pytest.mark.parametrize("launches, allowed", [([], False), ([True], True), ([True, True], True),
+                                               ([True, False], False)])
+def test_a_sweep_exits_at_once_only_where_every_launch_ran_here_under_the_basic_sweeper(monkeypatch, launches,
+                                                                                       allowed):
+    from aac_torch import sweep_launch  # noqa: PLC0415 - the batched launcher's side
+
+    monkeypatch.setattr(sweep_launch, "_launched_here", launches)
+    assert launch._quick_exit_allowed(["-m", "seed=0,1"]) is allowed
+    monkeypatch.setenv("AAC_FULL_EXIT", "1")
+    assert not launch._quick_exit_allowed(["-m", "seed=0,1"])
+
+
+@pytest.mark.parametrize("launcher, quick", [("batched", True), ("basic", False)])
+def test_a_batched_sweep_skips_the_interpreter_s_exit_with_every_job_written(tmp_path, launcher, quick):
+    """The exit handlers (atexit) run only where the process ends the slow way; every job's outputs and the
+    sweep's log are there either way."""
+    marker = tmp_path / "exited the slow way"
+    script = ("import atexit, pathlib, sys\n"
+              f"atexit.register(pathlib.Path({str(marker)!r}).touch)\n"
+              "from aac_torch.launch import main\n"
+              "sys.argv[0] = 'aac-run'\n"
+              "main()\n")
+    arguments = ["-m", f"hydra/launcher={launcher}", "seed=0,1", "t_final=0.05", "output.figures=false",
+                 "output.tensorboard=false", f"hydra.sweep.dir={tmp_path / 'sweep'}"]
+    process = subprocess.run([sys.executable, "-c", script, *arguments], cwd=tmp_path, capture_output=True,
+                             text=True, timeout=300)
+    assert process.returncode == 0, process.stderr[-2000:]
+    assert marker.exists() is not quick
+    jobs = sorted((tmp_path / "sweep").glob("*seed=*"))
+    assert len(jobs) == 2
+    for job in jobs:
+        assert '"status": "ok"' in (job / "metrics.json").read_text()
+        assert "status ok" in (job / "cli.log").read_text()
 
 
 def test_the_quick_exit_is_not_taken_under_a_profiler(monkeypatch):
