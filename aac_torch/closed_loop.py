@@ -197,7 +197,7 @@ class ClosedLoop(nn.Module):
             u = u_hat + self.probe(t, x.shape[0], self.plant.m)
             if self.actuator is not None:
                 u = self.actuator(u)
-        value_gradient = (wc.unsqueeze(1) @ jacobian).squeeze(1)  # phi'^T Wc: (B, n)
+        value_gradient = torch.bmm(wc.unsqueeze(1), jacobian).squeeze(1)  # phi'^T Wc: (B, n)
         xdot, hidden_rate, d = self.plant_rate(t, x, u, state.hidden, regressor if self.measurement is None else None)
         return Signals(xbar=xbar, u_hat=u_hat, u=u, xdot=xdot, value=self.critic.value(wc, phi), delta=delta, w=w,
                        phi_gain=phi_gain, regressor=regressor, value_gradient=value_gradient,
@@ -208,10 +208,10 @@ class ClosedLoop(nn.Module):
                  u_hat: torch.Tensor | None = None) -> tuple[torch.Tensor, ...]:
         """(phi' g(x, theta_hat) (R, N, m), u_hat (R, m), w (R, N), delta (R,)) at the rows x, for the actor's control
         or the given one."""
-        phi_gain = jacobian @ self.plant.gain(x, theta_hat, regressor)  # phi' g(x, theta_hat)
+        phi_gain = torch.bmm(jacobian, self.plant.gain(x, theta_hat, regressor))  # phi' g(x, theta_hat)
         if u_hat is None:
             u_hat = self.actor.control(wa, phi_gain)
-        w = (phi_gain @ u_hat.unsqueeze(-1)).squeeze(-1)  # w = phi' g(x, theta_hat) u_hat (eq:w)
+        w = torch.bmm(phi_gain, u_hat.unsqueeze(2)).squeeze(2)  # w = phi' g(x, theta_hat) u_hat (eq:w)
         return phi_gain, u_hat, w, self.critic.bellman_error(wc, w, self.cost(xbar, u_hat, x=x,
                                                                               theta=self._true_theta(x)))
 
@@ -310,7 +310,7 @@ class ClosedLoop(nn.Module):
             u_hat = self.policy(t, y, xbar, state.hidden, self.plant)
         else:
             _, jacobian = self.basis.features_and_jacobian(xbar)
-            phi_gain = jacobian @ self.plant.gain(y, state.theta_hat, self.plant.regressor(y))  # as in _bellman
+            phi_gain = torch.bmm(jacobian, self.plant.gain(y, state.theta_hat, self.plant.regressor(y)))  # _bellman's
             u_hat = self.actor.control(state.Wa, phi_gain)
         u = u_hat + self.probe(t, state.x.shape[0], self.plant.m)
         return y, u if self.actuator is None else self.actuator(u)

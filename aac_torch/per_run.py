@@ -54,7 +54,7 @@ class PerRunSettings:
         """The setting ``name`` for the rows of ``like`` (R, ...): a shared value as it is; per-run values laid out
         for those rows and shaped to broadcast against ``like`` ((R, 1, ...) for a float setting)."""
         value = getattr(self, name)
-        if name not in self.per_run_values:
+        if name not in self.__dict__.get("_per_run_values", ()):  # the property's setdefault, a call fewer per law
             return value
         rows = run_rows(value, like.shape[0])
         if rows.ndim == 1:

@@ -152,7 +152,7 @@ class PolynomialBasis(Basis):
     def features_and_jacobian(self, xbar: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         if self.quadratic:
             jacobian = (xbar @ self.hessians).view(xbar.shape[0], self.n_features, self.n_inputs)  # phi' (B, N, n)
-            return 0.5 * (jacobian @ xbar.unsqueeze(-1)).squeeze(-1), jacobian  # phi = 1/2 phi' xbar
+            return 0.5 * torch.bmm(jacobian, xbar.unsqueeze(2)).squeeze(2), jacobian  # phi = 1/2 phi' xbar
         powers = self._powers(xbar)
         # d/dx_i x_i^e = e x_i^(e-1); the clamp keeps 0 ** -1 out where e = 0 (the factor e is zero there anyway)
         derivatives = self.exponents * xbar[:, None, :] ** (self.exponents - 1).clamp(min=0)

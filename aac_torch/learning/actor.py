@@ -53,7 +53,7 @@ class Actor(PerRunSettings, nn.Module):
 
     def control(self, weights: torch.Tensor, phi_gain: torch.Tensor) -> torch.Tensor:
         """u_hat = -1/2 R^-1 (phi' g)^T Wa (eq:ApproxValueControl); phi_gain = phi' g(x, theta_hat): (B, N, m)."""
-        return -0.5 * (weights[:, None, :] @ phi_gain)[:, 0] @ self.R_inv.T  # (phi' g)^T Wa, then R^-1
+        return -0.5 * torch.bmm(weights.unsqueeze(1), phi_gain).squeeze(1) @ self.R_inv.T  # (phi' g)^T Wa, then R^-1
 
     def rate(self, weights: torch.Tensor, critic_weights: torch.Tensor, phi_gain: torch.Tensor, w: torch.Tensor,
              delta: torch.Tensor) -> torch.Tensor:
@@ -61,10 +61,10 @@ class Actor(PerRunSettings, nn.Module):
         with g_phi = phi' g R^-1 g^T phi'^T."""
         gap = weights - critic_weights
         # g_phi (Wa - Wc) without forming the (N, N) matrix g_phi
-        pulled = (gap[:, None, :] @ phi_gain)[:, 0] @ self.R_inv.T  # R^-1 (phi' g)^T (Wa - Wc): (B, m)
-        g_phi_gap = (phi_gain @ pulled[:, :, None])[..., 0]
+        pulled = torch.bmm(gap.unsqueeze(1), phi_gain).squeeze(1) @ self.R_inv.T  # R^-1 (phi' g)^T (Wa - Wc): (B, m)
+        g_phi_gap = torch.bmm(phi_gain, pulled.unsqueeze(2)).squeeze(2)
         scale = self.per_row("gamma_a", delta) * delta / torch.sqrt(1.0 + (w * w).sum(dim=-1))
-        rate = -scale[:, None] * g_phi_gap - self.per_row("gamma_a2", gap) * gap
+        rate = -scale.unsqueeze(1) * g_phi_gap - self.per_row("gamma_a2", gap) * gap
         return project_ball(weights, rate, self.per_row("weight_bound", weights))
 
     def extra_repr(self) -> str:

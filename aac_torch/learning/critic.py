@@ -96,11 +96,11 @@ class Critic(PerRunSettings, nn.Module):
               delta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Wc_dot = proj(-gamma_c Gamma w delta / (1 + c1 w^T Gamma w))      (eq:wCHatUpdate)
         Gamma_dot = -gamma Gamma w w^T Gamma / (1 + c1 w^T Gamma w)           (eq:GammaUpdate)"""
-        gamma_w = (gamma_matrix @ w[:, :, None])[..., 0]  # Gamma w
+        gamma_w = torch.bmm(gamma_matrix, w.unsqueeze(2)).squeeze(2)  # Gamma w (bmm: a 3-d @ costs twice as much)
         normaliser = 1.0 + self.per_row("c1", delta) * (w * gamma_w).sum(dim=-1)
-        weights_rate = -self.per_row("gamma_c", gamma_w) * gamma_w * (delta / normaliser)[:, None]
-        gamma_rate = -self.per_row("gamma", gamma_matrix) * gamma_w[:, :, None] * gamma_w[:, None, :] \
-            / normaliser[:, None, None]
+        weights_rate = -self.per_row("gamma_c", gamma_w) * gamma_w * (delta / normaliser).unsqueeze(1)
+        gamma_rate = -self.per_row("gamma", gamma_matrix) * gamma_w.unsqueeze(2) * gamma_w.unsqueeze(1) \
+            / normaliser.view(-1, 1, 1)
         return project_ball(weights, weights_rate, self.per_row("weight_bound", weights)), gamma_rate
 
     def extra_repr(self) -> str:

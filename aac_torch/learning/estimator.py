@@ -126,13 +126,13 @@ class ConcurrentLearningEstimator(PerRunSettings, nn.Module):
         """theta_hat_dot (B, p). regressor: Y(x) (B, n*m, p); value_gradient: phi'^T Wc (B, n)."""
         b, n = value_gradient.shape
         # (u_hat^T kron Wc^T phi')^T has entry j*n + i equal to u_hat_j (phi'^T Wc)_i
-        kron = (u_hat[:, :, None] * value_gradient[:, None, :]).reshape(b, 1, -1)
+        kron = (u_hat.unsqueeze(2) * value_gradient.unsqueeze(1)).view(b, 1, -1)
         gamma_theta = self.per_row("gamma_theta", theta_hat)
-        rate = gamma_theta * (kron @ regressor)[:, 0]  # the gradient term gamma_th Y^T (u_hat^T kron Wc^T phi')^T
+        rate = gamma_theta * torch.bmm(kron, regressor).squeeze(1)  # gamma_th Y^T (u_hat^T kron Wc^T phi')^T
         every, some = stack.every_excited, stack.any_excited  # Python flags, set when the stack changes
         if some:  # the CL term k_cl gamma_th sum_j calY_j^T (xdot_j - calY_j th)
             concurrent = self.per_row("k_cl", theta_hat) * gamma_theta * (
-                stack.correlation - (stack.information @ theta_hat[:, :, None])[..., 0])
+                stack.correlation - torch.bmm(stack.information, theta_hat.unsqueeze(2)).squeeze(2))
         sigma2 = self.per_row("sigma2", theta_hat)
         if every:
             rate = rate + concurrent

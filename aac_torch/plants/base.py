@@ -133,7 +133,7 @@ class DriftFreePlant(nn.Module):
     def vec_gain(self, x: torch.Tensor, theta: torch.Tensor, regressor: torch.Tensor | None = None) -> torch.Tensor:
         """vec(g(x, theta)): (B, n*m). Pass ``regressor`` = Y(x) where it is already at hand."""
         regressor = self.regressor(x) if regressor is None else regressor
-        vec = (regressor @ theta.expand(x.shape[0], self.p).unsqueeze(-1)).squeeze(-1)
+        vec = torch.bmm(regressor, theta.expand(x.shape[0], self.p).unsqueeze(2)).squeeze(2)  # bmm: 3-d @ is slower
         return vec + self.regressor_offset(x) if self.has_offset else vec
 
     @property
@@ -157,7 +157,7 @@ class DriftFreePlant(nn.Module):
                         regressor: torch.Tensor | None = None) -> torch.Tensor:
         """The state derivative that moves the simulated plant: by default g(x, theta_true) u. ``regressor`` is
         Y(x) where the caller has it (an override may ignore it)."""
-        return (self.gain(x, self.theta_rows(x.shape[0]), regressor) @ u.unsqueeze(-1)).squeeze(-1)
+        return torch.bmm(self.gain(x, self.theta_rows(x.shape[0]), regressor), u.unsqueeze(2)).squeeze(2)
 
     def initial_hidden(self, x0: torch.Tensor) -> torch.Tensor:
         """The hidden true state at t = 0: (B, hidden_dim)."""
