@@ -200,21 +200,26 @@ class AdaptiveStepper:
         t0, y0, f0, dt = self._take(None if every else rows)
         dt = dt.clamp(self.min_step, self.max_step)
         t1 = t0 + dt
+        y1, k, ratio = self._stages(y0, f0, dt[:, None].to(y0.dtype),
+                                    lambda alpha: t1 if alpha == 1.0 else t0 + alpha * dt, rows)
+        return t0, dt, t1, y1, k[-1], k, ratio.to(dt.dtype)
+
+    def _stages(self, y0: torch.Tensor, f0: torch.Tensor, h: torch.Tensor | float,
+                stage_time: Callable[[float], torch.Tensor], rows: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """The stages of a step h ((R, 1), or a float for a run alone) from y0 (R, D) with slope f0, the rows at
+        ``stage_time(alpha)`` (R,): (y1, the interpolant rows (1 + stages, R, D), the error ratio (R,))."""
         # stage-major (1 + stages, R, D): each combination of stages is one (stages) x (R D) product
         k = y0.new_empty(self.method.stages + 1, len(rows), self.size)
         k[0] = y0
         k[1] = f0
-        h = dt[:, None].to(y0.dtype)
         rows_by_stage = k.view(len(k), -1)  # (1 + stages, R D): a combination of stages is one vector product
         shape = y0.shape
         for i, (alpha, beta) in enumerate(zip(self.method.alpha, self._beta)):
             yi = y0 + h * (beta @ rows_by_stage[1:i + 2]).view(shape)
-            k[i + 2] = self._evaluate(t1 if alpha == 1.0 else t0 + alpha * dt, yi, rows)
-        stages = k[1:]
+            k[i + 2] = self._evaluate(stage_time(alpha), yi, rows)
         y1 = yi if self.method.fsal else y0 + h * (self._c_sol @ rows_by_stage[1:]).view(shape)
         error = h * (self._c_error @ rows_by_stage[1:]).view(shape)
-        ratio = self.norm(error / (self.atol + self.rtol * torch.maximum(y0.abs(), y1.abs()))).to(dt.dtype)
-        return t0, dt, t1, y1, stages[-1], k, ratio
+        return y1, k, self.norm(error / (self.atol + self.rtol * torch.maximum(y0.abs(), y1.abs())))
 
     def _attempt_and_rule(self, rows: torch.Tensor, every: bool) -> tuple[torch.Tensor, ...]:
         """:meth:`_attempt`, then the accept test and the next step: (t0, dt, t1, y1, f1, rows, accept (R,),
@@ -322,7 +327,8 @@ class AdaptiveStepper:
         weights in Python numbers: the loop's tensor bookkeeping for a batch (masks, nonzero, per-run indexing)
         cost a run alone more per step than the step's own combinations of stages."""
         run = torch.zeros(1, dtype=torch.long, device=grid.device)
-        done = self._emit_alone(sink, run, times, ends, 0)
+        t0, t1, dt, floor = float(self.t0[0]), float(self.t1[0]), float(self.dt[0]), float(self._floor)
+        done = self._emit_alone(sink, run, times, ends, 0, t0, t1)
         attempts = segment = 0
         while done < len(times):
             passed = bisect.bisect_left(ends, done)  # the ends before the next time: a new segment's budget
@@ -330,16 +336,46 @@ class AdaptiveStepper:
                 attempts, segment = 0, passed
             if attempts >= self.max_num_steps:
                 raise SolverStalled(f"max_num_steps exceeded ({self.max_num_steps})", [0])
-            taken = self.step(run)
+            reached, dt = self._step_alone(run, t1, dt, floor)
             attempts += 1
-            if len(taken):
-                done = self._emit_alone(sink, run, times, ends, done)
+            if reached is not None:
+                t0, t1 = t1, reached
+                done = self._emit_alone(sink, run, times, ends, done, t0, t1)
+
+    def _step_alone(self, run: torch.Tensor, t0: float, dt: float, floor: float) -> tuple[float | None, float]:
+        """:meth:`step` of a batch of one run ``run`` (1,) from its time t0 with the proposed step dt: the times,
+        the accept test and the step rule in Python floats, with the tensor rule's results (NaN stays NaN through
+        the clamps). Returns (the time reached, None where the step was rejected; the next proposed step)."""
+        dt = min(max(dt, self.min_step), self.max_step)
+        t1 = t0 + dt
+        time = self.t1.dtype
+        y1, k, ratio = self._stages(self.y1, self.f1, dt, lambda alpha: torch.full(
+            (1,), t1 if alpha == 1.0 else t0 + alpha * dt, dtype=time, device=self.y1.device), run)
+        ratio = float(ratio)  # the step's one synchronisation
+        if not (t1 > t0 and dt >= floor):
+            raise SolverStalled("a non-finite step (its error overflowed)" if math.isnan(dt)
+                                else f"underflow in dt {dt:.3g}", [0])
+        accept = (ratio <= 1 and dt <= self.max_step) or dt <= self.min_step
+        if math.isnan(ratio):
+            dt_next = math.nan
+        else:  # _next_step's arithmetic: a tensor's safety / r is safety * (1 / r), inf at r = 0 (then ifactor)
+            shrink = 1.0 if ratio < 1 else self.dfactor
+            grow = self.safety * (1.0 / ratio ** (1.0 / self.method.order)) if ratio > 0 else math.inf
+            dt_next = min(max(dt * min(max(grow, shrink), self.ifactor), self.min_step), self.max_step)
+        self.dt.fill_(dt_next)
+        if not accept:
+            self.rejected += 1
+            return None, dt_next
+        self.t0.fill_(t0)
+        self.t1.fill_(t1)
+        self.y1, self.f1, self.rows = y1, k[-1], k
+        self.accepted += 1
+        return t1, dt_next
 
     def _emit_alone(self, sink: _Outputs, run: torch.Tensor, times: list[float], ends: list[int],
-                    done: int) -> int:
-        """:meth:`emit` for the batch's one run ``run`` (1,): the times from ``done`` on that its last step reaches
-        (consecutive ones); returns the new ``done``."""
-        t0, t1 = float(self.t0[0]), float(self.t1[0])
+                    done: int, t0: float, t1: float) -> int:
+        """:meth:`emit` for the batch's one run ``run`` (1,): the times from ``done`` on that its last step, on
+        [t0, t1], reaches (consecutive ones); returns the new ``done``."""
         upto = bisect.bisect_right(times, t1, lo=done)
         if upto == done:
             return done
