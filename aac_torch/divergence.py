@@ -63,8 +63,19 @@ class Limits:
         return problems
 
     def exceeded(self, samples: dict[str, torch.Tensor], initial_error: torch.Tensor | None = None) -> torch.Tensor:
-        """(B, S) bool: whether any of :meth:`problems` holds, what the simulation asks at every sample time."""
-        return torch.stack(list(self.problems(samples, initial_error).values())).any(dim=0)
+        """(B, S) bool: whether any of :meth:`problems` holds, what the simulation asks at every segment's end.
+
+        In fewer operations than the problems one by one (a paper run checks 200 segments): a bounded part's norm
+        is NaN or inf where one of its entries is not finite, so ``not norm <= bound`` is both of its tests, and the
+        unbounded parts are tested for non-finite entries together."""
+        batch, steps = samples["x"].shape[:2]
+        others = [value.reshape(batch, steps, -1) for key, value in samples.items()
+                  if key != "t" and key not in self.BOUNDED]
+        masks = [~torch.isfinite(torch.cat(others, dim=-1)).all(dim=-1)] if others else []
+        masks += [~(samples[key].norm(dim=-1) <= bound) for key, bound in zip(self.BOUNDED, self._bounds())]
+        if initial_error is not None:
+            masks.append(samples["xbar"].norm(dim=-1) > self._error_bound(initial_error)[:, None])
+        return torch.stack(masks).any(dim=0)
 
     def check(self, samples: dict[str, torch.Tensor],
               initial_error: torch.Tensor | None = None) -> tuple[torch.Tensor, list[list[str]]]:

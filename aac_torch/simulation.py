@@ -530,6 +530,8 @@ class _Simulation:
         self.store, self.segment_end, self.initial_error, self.progress = store, segment_end, initial_error, progress
         self.integrator = solver.solver_for(system, run, t_start, state)
         self.per_run = isinstance(self.integrator, PerRunSolver)
+        # whether a stall may leave runs to integrate again from the window's start (a run alone's stall ends it)
+        self.rewinds = self.per_run and len(run.active) > 1
         self.divergence = divergence
         self.status, self.message, self.t_reached = "ok", "", t_start
         self.took = False  # whether a stack changed at the end of the segment settled last
@@ -590,7 +592,7 @@ class _Simulation:
                 return
             window = _Window.of(batch)
             # the window's start: the per-run solver goes back there after a stall; a checkpoint saves it
-            snapshot = self.integrator.snapshot() if self.per_run or self.on_checkpoint is not None else None
+            snapshot = self.integrator.snapshot() if self.rewinds or self.on_checkpoint is not None else None
             if self.on_checkpoint is not None:
                 due = self.t_reached >= self.next_checkpoint - 1e-9
                 if due or time.perf_counter() - self.captured_at >= _CAPTURE_EVERY_S:
@@ -623,7 +625,7 @@ class _Simulation:
         there, where the caller took one), the per-run ones exactly as before."""
         times, ends = window.from_segment(first)
         while True:
-            if snapshot is None and self.per_run:
+            if snapshot is None and self.rewinds:
                 snapshot = self.integrator.snapshot()
             try:
                 if self.per_run:

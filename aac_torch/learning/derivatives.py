@@ -21,7 +21,7 @@ class Stencil:
     def estimate(self, samples: torch.Tensor, step: float) -> torch.Tensor:
         """samples: (len(offsets), B, n) states at t + offsets * step -> (B, n)."""
         weights = torch.as_tensor(self.weights, dtype=samples.dtype, device=samples.device)
-        return torch.einsum("s,sbn->bn", weights, samples) / step
+        return (weights @ samples.reshape(len(weights), -1)).view(samples.shape[1:]) / step  # einsum: 8 us
 
 
 STENCILS: dict[str, Stencil | None] = {

@@ -147,10 +147,11 @@ class DriftFreePlant(nn.Module):
 
     def lip_regressor(self, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """calY = (u^T kron I_n) Y(x): (B, n, p), and the theta-free drift (u^T kron I_n) y0(x): (B, n)."""
-        b = x.shape[0]
-        regressor = self.regressor(x).reshape(b, self.m, self.n, self.p)
-        offset = self.regressor_offset(x).reshape(b, self.m, self.n)
-        return torch.einsum("bm,bmnp->bnp", u, regressor), torch.einsum("bm,bmn->bn", u, offset)
+        b, weights = x.shape[0], u.unsqueeze(1)  # sum_j u_j (block j of Y): one bmm, not einsum's 8 us
+        calY = torch.bmm(weights, self.regressor(x).reshape(b, self.m, self.n * self.p)).view(b, self.n, self.p)
+        if not self.has_offset:
+            return calY, x.new_zeros(b, self.n)
+        return calY, torch.bmm(weights, self.regressor_offset(x).reshape(b, self.m, self.n)).squeeze(1)
 
     # --- the truth ---------------------------------------------------------------------------------------------
     def true_derivative(self, t: torch.Tensor, x: torch.Tensor, u: torch.Tensor, hidden: torch.Tensor | None = None,
