@@ -16,7 +16,7 @@ moves in the camera frame as Pdot = v + w x P.
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Callable, Sequence
 
 import torch
 
@@ -92,6 +92,10 @@ class ImageBasedVisualServo(DriftFreePlant):
         self.state_names = tuple(f"x_{{{k},{i + 1}}}" for i in range(n_points) for k in (1, 2))
         self.param_names = tuple(rf"\theta_{{{i + 1}}}" for i in range(n_points)) if per_point_depth else (r"\theta",)
         self.param_units = ("1/m",) * self.p  # inverse depths
+        # Y(x) and y0(x), the blocks below, as constant maps of each point's monomials (_monomial_map): a product
+        # each instead of the blocks' two dozen small operations, three times per evaluation of the laws
+        self.register_buffer("_translation_map", self._monomial_map(self._translation_blocks, 0), persistent=False)
+        self.register_buffer("_rotation_map", self._monomial_map(self._rotation_blocks, 3), persistent=False)
 
     # --- the paper's model ---------------------------------------------------------------------------------------
     def _points(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -111,6 +115,29 @@ class ImageBasedVisualServo(DriftFreePlant):
         return torch.stack([torch.stack([-x1 * x2, 1 + x1 * x1, -x2], -1),
                             torch.stack([-1 - x2 * x2, x1 * x2, x1], -1)], -2)
 
+    def _monomial_map(self, blocks: Callable[[torch.Tensor], torch.Tensor], column: int) -> torch.Tensor:
+        """(7, 12): the constant, then the coefficients of x1, x2, x1^2, x1 x2, x2 x1, x2^2 (x2 x1's zero) in one
+        point's 2 x 6 block of g (row-major) whose columns ``column`` to ``column + 2`` are ``blocks`` (of degree 2
+        or less), the others zero; read off ``blocks`` at points with coordinates 0 and +-1, exactly."""
+        def at(x1: float, x2: float) -> torch.Tensor:
+            points = torch.tensor([[x1, x2] * self.n_points], dtype=self.initial_inverse_depth.dtype)
+            row = torch.zeros(2, 6, dtype=points.dtype)
+            row[:, column:column + 3] = blocks(points)[0, 0]
+            return row.reshape(12)
+
+        constant, right, left, up, down = at(0, 0), at(1, 0), at(-1, 0), at(0, 1), at(0, -1)
+        x1, x2 = (right - left) / 2, (up - down) / 2
+        x1x1, x2x2 = (right + left) / 2 - constant, (up + down) / 2 - constant
+        x1x2 = at(1, 1) - constant - x1 - x2 - x1x1 - x2x2
+        return torch.stack([constant, x1, x2, x1x1, x1x2, torch.zeros_like(x1x2), x2x2])
+
+    def _mapped(self, mapping: torch.Tensor, points: torch.Tensor, quadratic: torch.Tensor | None) -> torch.Tensor:
+        """vec of the blocks of ``mapping`` (:meth:`_monomial_map`) at the points (B N, 2) with their products
+        (B N, 4) (None: a map of degree 1): (B, 12N)."""
+        monomials, rows = (points, mapping[1:3]) if quadratic is None else (torch.cat([points, quadratic], 1),
+                                                                          mapping[1:])
+        return self._vec(torch.addmm(mapping[0], monomials, rows).view(-1, self.n_points, 2, 6))
+
     @staticmethod
     def _vec(blocks: torch.Tensor) -> torch.Tensor:
         """Per-point blocks (B, N, 2, m, ...) -> column-major vec (B, n*m, ...)."""
@@ -120,17 +147,18 @@ class ImageBasedVisualServo(DriftFreePlant):
 
     def regressor(self, x: torch.Tensor) -> torch.Tensor:
         """Y(x): (B, 12N, p), the translational columns per unit inverse depth (point i's on theta_i if per point)."""
-        translation = self._translation_blocks(x)
-        blocks = torch.cat([translation, torch.zeros_like(translation)], dim=-1)  # (B, N, 2, 6)
         if self.per_point_depth:
+            translation = self._translation_blocks(x)
+            blocks = torch.cat([translation, torch.zeros_like(translation)], dim=-1)  # (B, N, 2, 6)
             eye = torch.eye(self.n_points, dtype=x.dtype, device=x.device)
             return self._vec(blocks[..., None] * eye[None, :, None, None, :])
-        return self._vec(blocks)[..., None]
+        return self._mapped(self._translation_map, x.reshape(-1, 2), None)[..., None]
 
     def regressor_offset(self, x: torch.Tensor) -> torch.Tensor:
         """y0(x): (B, 12N), the rotational columns, free of theta."""
-        rotation = self._rotation_blocks(x)
-        return self._vec(torch.cat([torch.zeros_like(rotation), rotation], dim=-1))
+        points = x.reshape(-1, 2)
+        products = (points.unsqueeze(2) * points.unsqueeze(1)).view(-1, 4)  # x1^2, x1 x2, x2 x1, x2^2
+        return self._mapped(self._rotation_map, points, products)
 
     def interaction(self, x: torch.Tensor, inverse_depths: torch.Tensor) -> torch.Tensor:
         """The paper's g with each point's own inverse depth: (B, 2N, 6) from inverse_depths (B, N) or (B, 1).
