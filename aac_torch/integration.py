@@ -211,9 +211,10 @@ class PerRunSolver:
     def _parts(self, flat: torch.Tensor, light: bool = False) -> tuple[torch.Tensor | None, ...]:
         """The parts of flat states (..., D) (``light``: of their light columns, None for the others)."""
         lead = flat.shape[:-1]
-        if not light:  # a part of one axis is its split already (``_flat`` above)
+        if not light:  # a part of one axis is its split already (``_flat`` above); Tensor.split's Python wrapper
+            # cost a third of the split, once per evaluation
             return tuple(part if len(shape) == 1 else part.reshape(*lead, *shape)
-                         for part, shape in zip(flat.split(self.sizes, dim=-1), self.shapes))
+                         for part, shape in zip(flat.split_with_sizes(self.sizes, dim=-1), self.shapes))
         kept = [size for size, keep in zip(self.sizes, self.light) if keep]
         parts = iter(flat.split(kept, dim=-1))
         return tuple(next(parts).reshape(*lead, *shape) if keep else None

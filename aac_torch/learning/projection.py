@@ -48,7 +48,6 @@ def project_box(values: torch.Tensor, rate: torch.Tensor, lower: torch.Tensor, u
     at the face, so theta_hat never leaves the box and the rate stays continuous. values, rate: (B, p).
     """
     width = (upper - lower) * band
-    to_upper = ((upper - values) / width).clamp(0.0, 1.0)
-    to_lower = ((values - lower) / width).clamp(0.0, 1.0)
-    scale = torch.where(rate > 0, to_upper, to_lower)
+    # the distance to the face the rate points at (upper where it is positive), in widths, at most 1
+    scale = (torch.where(rate > 0, upper - values, values - lower) / width).clamp(0.0, 1.0)
     return rate * scale
