@@ -201,7 +201,8 @@ class ClosedLoop(nn.Module):
         xdot, hidden_rate, d = self.plant_rate(t, x, u, state.hidden, regressor if self.measurement is None else None)
         return Signals(xbar=xbar, u_hat=u_hat, u=u, xdot=xdot, value=self.critic.value(wc, phi), delta=delta, w=w,
                        phi_gain=phi_gain, regressor=regressor, value_gradient=value_gradient,
-                       true_xbar=x - self.x_desired, measured=y, disturbance=d, hidden_rate=hidden_rate)
+                       true_xbar=xbar if y is x else x - self.x_desired, measured=y, disturbance=d,
+                       hidden_rate=hidden_rate)
 
     def _bellman(self, x: torch.Tensor, xbar: torch.Tensor, jacobian: torch.Tensor, wc: torch.Tensor,
                  wa: torch.Tensor, theta_hat: torch.Tensor, regressor: torch.Tensor | None = None,
