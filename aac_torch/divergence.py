@@ -67,14 +67,16 @@ class Limits:
 
         In fewer operations than the problems one by one (a paper run checks 200 segments): a bounded part's norm
         is NaN or inf where one of its entries is not finite, so ``not norm <= bound`` is both of its tests, and the
-        unbounded parts are tested for non-finite entries together."""
+        unbounded parts are tested for non-finite entries together; the norms are Tensor.norm's without its Python
+        dispatch (half its time)."""
         batch, steps = samples["x"].shape[:2]
         others = [value.reshape(batch, steps, -1) for key, value in samples.items()
                   if key != "t" and key not in self.BOUNDED]
         masks = [~torch.isfinite(torch.cat(others, dim=-1)).all(dim=-1)] if others else []
-        masks += [~(samples[key].norm(dim=-1) <= bound) for key, bound in zip(self.BOUNDED, self._bounds())]
+        norm = torch.linalg.vector_norm
+        masks += [~(norm(samples[key], dim=-1) <= bound) for key, bound in zip(self.BOUNDED, self._bounds())]
         if initial_error is not None:
-            masks.append(samples["xbar"].norm(dim=-1) > self._error_bound(initial_error)[:, None])
+            masks.append(norm(samples["xbar"], dim=-1) > self._error_bound(initial_error)[:, None])
         return torch.stack(masks).any(dim=0)
 
     def check(self, samples: dict[str, torch.Tensor],
