@@ -99,6 +99,17 @@ def test_gain_is_the_papers_jacobian(generator):
         torch.testing.assert_close(g[:, 2 * i:2 * i + 2], paper, **EXACT)
 
 
+
+@pytest.mark.parametrize("points", [1, 4, 7])
+def test_regressor_and_offset_maps_equal_the_blocks(generator, points):
+    """Y(x) and y0(x), evaluated as constant maps of each point's monomials, are the paper's blocks bit for bit."""
+    plant = ImageBasedVisualServo(n_points=points)
+    x = torch.cat([random_features(generator, points=points), 1e3 * random_features(generator, points=points)])
+    translation, rotation = plant._translation_blocks(x), plant._rotation_blocks(x)
+    zeros = torch.zeros_like(translation)
+    assert torch.equal(plant.regressor(x), plant._vec(torch.cat([translation, zeros], dim=-1))[..., None])
+    assert torch.equal(plant.regressor_offset(x), plant._vec(torch.cat([zeros, rotation], dim=-1)))
+
 # --- (b) the sign convention ----------------------------------------------------------------------------------------
 @pytest.mark.parametrize("per_point", [False, True])
 def test_gain_is_minus_classic_interaction_matrix(generator, per_point):
