@@ -154,6 +154,10 @@ def test_a_step_below_the_times_resolution_or_nan_is_a_stall_and_not_an_endless_
         stepper.advance([0.1])
     assert sorted(stall.value.runs) == [0, 1]
     assert stepper.accepted.max() < 10 and stepper.rejected.max() < 2000
+    alone = AdaptiveStepper(huge, 0.0, torch.ones(1, 2, dtype=torch.float64), [1, 1])  # its step rule in floats
+    with pytest.raises(SolverStalled, match="non-finite step|underflow") as stall:
+        alone.advance([0.1])
+    assert stall.value.runs == [0] and alone.accepted.max() < 10 and alone.rejected.max() < 2000
 
     def stiff(t, y, runs):  # stable only for steps below about 3e-30 s: far below a 0.1 s span's 2.2e-17 s
         return -1e30 * y
