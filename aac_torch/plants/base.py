@@ -133,7 +133,7 @@ class DriftFreePlant(nn.Module):
     def vec_gain(self, x: torch.Tensor, theta: torch.Tensor, regressor: torch.Tensor | None = None) -> torch.Tensor:
         """vec(g(x, theta)): (B, n*m). Pass ``regressor`` = Y(x) where it is already at hand."""
         regressor = self.regressor(x) if regressor is None else regressor
-        vec = (regressor @ theta.expand(x.shape[0], self.p).unsqueeze(-1)).squeeze(-1)
+        vec = torch.bmm(regressor, theta.expand(x.shape[0], self.p).unsqueeze(2)).squeeze(2)  # bmm: 3-d @ is slower
         return vec + self.regressor_offset(x) if self.has_offset else vec
 
     @property
@@ -147,17 +147,18 @@ class DriftFreePlant(nn.Module):
 
     def lip_regressor(self, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """calY = (u^T kron I_n) Y(x): (B, n, p), and the theta-free drift (u^T kron I_n) y0(x): (B, n)."""
-        b = x.shape[0]
-        regressor = self.regressor(x).reshape(b, self.m, self.n, self.p)
-        offset = self.regressor_offset(x).reshape(b, self.m, self.n)
-        return torch.einsum("bm,bmnp->bnp", u, regressor), torch.einsum("bm,bmn->bn", u, offset)
+        b, weights = x.shape[0], u.unsqueeze(1)  # sum_j u_j (block j of Y): one bmm, not einsum's 8 us
+        calY = torch.bmm(weights, self.regressor(x).reshape(b, self.m, self.n * self.p)).view(b, self.n, self.p)
+        if not self.has_offset:
+            return calY, x.new_zeros(b, self.n)
+        return calY, torch.bmm(weights, self.regressor_offset(x).reshape(b, self.m, self.n)).squeeze(1)
 
     # --- the truth ---------------------------------------------------------------------------------------------
     def true_derivative(self, t: torch.Tensor, x: torch.Tensor, u: torch.Tensor, hidden: torch.Tensor | None = None,
                         regressor: torch.Tensor | None = None) -> torch.Tensor:
         """The state derivative that moves the simulated plant: by default g(x, theta_true) u. ``regressor`` is
         Y(x) where the caller has it (an override may ignore it)."""
-        return (self.gain(x, self.theta_rows(x.shape[0]), regressor) @ u.unsqueeze(-1)).squeeze(-1)
+        return torch.bmm(self.gain(x, self.theta_rows(x.shape[0]), regressor), u.unsqueeze(2)).squeeze(2)
 
     def initial_hidden(self, x0: torch.Tensor) -> torch.Tensor:
         """The hidden true state at t = 0: (B, hidden_dim)."""
