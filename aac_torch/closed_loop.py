@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import math
 from contextlib import ExitStack, contextmanager
 from typing import Iterator, NamedTuple
@@ -135,6 +136,8 @@ class ClosedLoop(nn.Module):
         span = max(estimator.sample_offsets()) - min(estimator.sample_offsets())
         self.sample_period = check_sample_period(sample_period, estimator.dt_stack, span)
         self.register_buffer("x_desired", x_desired)
+        # y0(x) once per evaluation for g(x, theta_hat) and the true g, where the plant's true_derivative takes it
+        self._shares_offset = plant.has_offset and "offset" in inspect.signature(plant.true_derivative).parameters
 
     @contextmanager
     def for_runs(self, runs: torch.Tensor) -> Iterator[ClosedLoop]:
@@ -156,13 +159,17 @@ class ClosedLoop(nn.Module):
         return x if self.measurement is None else x + self.measurement(t, x.shape[0])
 
     def plant_rate(self, t: torch.Tensor, x: torch.Tensor, u: torch.Tensor, hidden: torch.Tensor,
-                   regressor: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+                   regressor: torch.Tensor | None = None,
+                   offset: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """(xdot, the hidden state's rate, d(t)) of the true plant under the applied u and the disturbance;
-        ``regressor`` is Y(x) at the true state where the caller has it."""
+        ``regressor`` is Y(x) and ``offset`` y0(x) at the true state where the caller has them."""
         d = None if self.disturbance is None else self.disturbance(t, x.shape[0])
         if d is not None and self.disturbance.channel == "input":
             u = u + d
-        xdot = self.plant.true_derivative(t, x, u, hidden, regressor)
+        if offset is None:
+            xdot = self.plant.true_derivative(t, x, u, hidden, regressor)
+        else:
+            xdot = self.plant.true_derivative(t, x, u, hidden, regressor, offset)
         if d is not None and self.disturbance.channel == "state":
             xdot = xdot + d
         return xdot, self.plant.hidden_derivative(t, x, u, hidden), d
@@ -189,8 +196,10 @@ class ClosedLoop(nn.Module):
         xbar = y - self.x_desired
         phi, jacobian = self.basis.features_and_jacobian(xbar)
         regressor = self.plant.regressor(y)
+        offset = self.plant.regressor_offset(y) if self._shares_offset else None
         policy = None if self.policy is None else self.policy(t, y, xbar, state.hidden, self.plant)
-        phi_gain, u_hat, w, delta = self._bellman(y, xbar, jacobian, wc, state.Wa, state.theta_hat, regressor, policy)
+        phi_gain, u_hat, w, delta = self._bellman(y, xbar, jacobian, wc, state.Wa, state.theta_hat, regressor, policy,
+                                                  offset)
         if held is not None:
             u = held.u
         else:
@@ -198,7 +207,8 @@ class ClosedLoop(nn.Module):
             if self.actuator is not None:
                 u = self.actuator(u)
         value_gradient = torch.bmm(wc.unsqueeze(1), jacobian).squeeze(1)  # phi'^T Wc: (B, n)
-        xdot, hidden_rate, d = self.plant_rate(t, x, u, state.hidden, regressor if self.measurement is None else None)
+        xdot, hidden_rate, d = self.plant_rate(t, x, u, state.hidden, regressor if self.measurement is None else None,
+                                               offset if y is x else None)
         return Signals(xbar=xbar, u_hat=u_hat, u=u, xdot=xdot, value=self.critic.value(wc, phi), delta=delta, w=w,
                        phi_gain=phi_gain, regressor=regressor, value_gradient=value_gradient,
                        true_xbar=xbar if y is x else x - self.x_desired, measured=y, disturbance=d,
@@ -206,10 +216,10 @@ class ClosedLoop(nn.Module):
 
     def _bellman(self, x: torch.Tensor, xbar: torch.Tensor, jacobian: torch.Tensor, wc: torch.Tensor,
                  wa: torch.Tensor, theta_hat: torch.Tensor, regressor: torch.Tensor | None = None,
-                 u_hat: torch.Tensor | None = None) -> tuple[torch.Tensor, ...]:
+                 u_hat: torch.Tensor | None = None, offset: torch.Tensor | None = None) -> tuple[torch.Tensor, ...]:
         """(phi' g(x, theta_hat) (R, N, m), u_hat (R, m), w (R, N), delta (R,)) at the rows x, for the actor's control
-        or the given one."""
-        phi_gain = torch.bmm(jacobian, self.plant.gain(x, theta_hat, regressor))  # phi' g(x, theta_hat)
+        or the given one; ``regressor`` Y(x) and ``offset`` y0(x) where the caller has them."""
+        phi_gain = torch.bmm(jacobian, self.plant.gain(x, theta_hat, regressor, offset))  # phi' g(x, theta_hat)
         if u_hat is None:
             u_hat = self.actor.control(wa, phi_gain)
         w = torch.bmm(phi_gain, u_hat.unsqueeze(2)).squeeze(2)  # w = phi' g(x, theta_hat) u_hat (eq:w)

@@ -69,3 +69,42 @@ def test_theta_true_must_match_p():
     plant = WheeledMobileRobot()
     with pytest.raises(ValueError, match=r"\(2,\) or \(B, 2\)"):
         plant.set_theta_true([1.0, 2.0, 3.0])
+
+
+def test_closed_loop_shares_y0_only_with_a_true_derivative_that_takes_it():
+    """The closed loop computes y0(x) once for g(x, theta_hat) and the true g where the plant's true_derivative takes
+    ``offset``; a user's override of the older signature (no ``offset``) is called as before, with the same rates."""
+    from aac_torch.bases import PolynomialBasis
+    from aac_torch.closed_loop import ClosedLoop
+    from aac_torch.learning import Actor, ConcurrentLearningEstimator, Cost, Critic
+    from aac_torch.probing import PaperProbe
+
+    class Offset(DriftFreePlant):
+        def __init__(self):
+            super().__init__(n=2, m=1, p=1)
+            self.set_theta_true([3.0])
+
+        def regressor(self, x):
+            return torch.stack([x[:, 0], x.new_zeros(x.shape[0])], dim=1)[:, :, None]
+
+        def regressor_offset(self, x):
+            return torch.stack([x[:, 1], x.new_ones(x.shape[0])], dim=1)
+
+    class OldSignature(Offset):
+        def true_derivative(self, t, x, u, hidden=None, regressor=None):
+            return super().true_derivative(t, x, u, hidden, regressor)
+
+    def rates(plant):
+        basis = PolynomialBasis(plant.n, degrees=[2])
+        cost = Cost(plant.n, plant.m, Q=1.0, R=1.0)
+        system = ClosedLoop(plant, basis, cost, Critic(basis, initial_weights=0.5),
+                            Actor(basis, cost.R, initial_weights=0.4), ConcurrentLearningEstimator(plant.p),
+                            PaperProbe(), torch.zeros(plant.n))
+        state = system.initial_state(torch.tensor([[0.3, -0.2], [1.0, 0.5]]))
+        return system._shares_offset, system.rates(torch.tensor(0.2), state, system.new_stack(2))
+
+    shares, new = rates(Offset())
+    shares_old, old = rates(OldSignature())
+    assert shares and not shares_old
+    for a, b in zip(new, old):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)

@@ -130,20 +130,24 @@ class DriftFreePlant(nn.Module):
         """y0(x): (B, n*m), the part of vec(g) free of theta. Zero unless the plant overrides it."""
         return x.new_zeros(x.shape[0], self.n * self.m)
 
-    def vec_gain(self, x: torch.Tensor, theta: torch.Tensor, regressor: torch.Tensor | None = None) -> torch.Tensor:
-        """vec(g(x, theta)): (B, n*m). Pass ``regressor`` = Y(x) where it is already at hand."""
+    def vec_gain(self, x: torch.Tensor, theta: torch.Tensor, regressor: torch.Tensor | None = None,
+                 offset: torch.Tensor | None = None) -> torch.Tensor:
+        """vec(g(x, theta)): (B, n*m). Pass ``regressor`` = Y(x) and ``offset`` = y0(x) where already at hand."""
         regressor = self.regressor(x) if regressor is None else regressor
         vec = torch.bmm(regressor, theta.expand(x.shape[0], self.p).unsqueeze(2)).squeeze(2)  # bmm: 3-d @ is slower
-        return vec + self.regressor_offset(x) if self.has_offset else vec
+        if not self.has_offset:
+            return vec
+        return vec + (self.regressor_offset(x) if offset is None else offset)
 
     @property
     def has_offset(self) -> bool:
         """Whether vec(g) has a theta-free part y0(x), i.e. the plant overrides :meth:`regressor_offset`."""
         return type(self).regressor_offset is not DriftFreePlant.regressor_offset
 
-    def gain(self, x: torch.Tensor, theta: torch.Tensor, regressor: torch.Tensor | None = None) -> torch.Tensor:
+    def gain(self, x: torch.Tensor, theta: torch.Tensor, regressor: torch.Tensor | None = None,
+             offset: torch.Tensor | None = None) -> torch.Tensor:
         """g(x, theta): (B, n, m), undoing the column-major vec (column j is entries j*n ... j*n + n - 1)."""
-        return self.vec_gain(x, theta, regressor).reshape(x.shape[0], self.m, self.n).transpose(1, 2)
+        return self.vec_gain(x, theta, regressor, offset).reshape(x.shape[0], self.m, self.n).transpose(1, 2)
 
     def lip_regressor(self, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """calY = (u^T kron I_n) Y(x): (B, n, p), and the theta-free drift (u^T kron I_n) y0(x): (B, n)."""
@@ -155,10 +159,12 @@ class DriftFreePlant(nn.Module):
 
     # --- the truth ---------------------------------------------------------------------------------------------
     def true_derivative(self, t: torch.Tensor, x: torch.Tensor, u: torch.Tensor, hidden: torch.Tensor | None = None,
-                        regressor: torch.Tensor | None = None) -> torch.Tensor:
+                        regressor: torch.Tensor | None = None, offset: torch.Tensor | None = None) -> torch.Tensor:
         """The state derivative that moves the simulated plant: by default g(x, theta_true) u. ``regressor`` is
-        Y(x) where the caller has it (an override may ignore it)."""
-        return torch.bmm(self.gain(x, self.theta_rows(x.shape[0]), regressor), u.unsqueeze(2)).squeeze(2)
+        Y(x) and ``offset`` y0(x) where the caller has them (an override may ignore them, or leave ``offset`` out
+        of its signature: then it is not passed)."""
+        gain = self.gain(x, self.theta_rows(x.shape[0]), regressor, offset)
+        return torch.bmm(gain, u.unsqueeze(2)).squeeze(2)
 
     def initial_hidden(self, x0: torch.Tensor) -> torch.Tensor:
         """The hidden true state at t = 0: (B, hidden_dim)."""

@@ -194,10 +194,10 @@ class ImageBasedVisualServo(DriftFreePlant):
         return points, v + torch.linalg.cross(w, points, dim=-1)
 
     def true_derivative(self, t: torch.Tensor, x: torch.Tensor, u: torch.Tensor, hidden: torch.Tensor | None = None,
-                        regressor: torch.Tensor | None = None) -> torch.Tensor:
+                        regressor: torch.Tensor | None = None, offset: torch.Tensor | None = None) -> torch.Tensor:
         """constant: g(x, theta_true) u. rigid: xdot_i = (Pdot_xy - x_i Pdot_z) / Z_i of the moving points."""
         if self.depth_model == "constant":
-            return super().true_derivative(t, x, u, hidden, regressor)
+            return super().true_derivative(t, x, u, hidden, regressor, offset)
         points, rates = self._point_velocities(x, u, hidden)
         features = points[..., :2] / points[..., 2:]
         return ((rates[..., :2] - features * rates[..., 2:]) / points[..., 2:]).reshape(x.shape[0], self.n)
