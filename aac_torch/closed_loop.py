@@ -13,7 +13,7 @@ from torch import nn
 from aac_torch.bases.base import Basis
 from aac_torch.errors import ConfigError
 from aac_torch.learning.actor import Actor
-from aac_torch.learning.cost import QuadraticCost
+from aac_torch.learning.cost import Cost, QuadraticCost
 from aac_torch.learning.critic import Critic
 from aac_torch.learning.estimator import ConcurrentLearningEstimator
 from aac_torch.learning.extrapolation import BellmanExtrapolation, PointSignals
@@ -58,6 +58,7 @@ class Signals(NamedTuple):
     measured: torch.Tensor  # y = x + n(t), the state the controller sees
     disturbance: torch.Tensor | None  # d(t) on the plant's input or state, None without one
     hidden_rate: torch.Tensor  # d/dt of the plant's hidden true state
+    state_cost: torch.Tensor | None = None  # Q(xbar) of the Bellman error where J's running cost may reuse it
 
 
 def on_grid(t: float, step: float) -> bool:
@@ -138,6 +139,10 @@ class ClosedLoop(nn.Module):
         self.register_buffer("x_desired", x_desired)
         # y0(x) once per evaluation for g(x, theta_hat) and the true g, where the plant's true_derivative takes it
         self._shares_offset = plant.has_offset and "offset" in inspect.signature(plant.true_derivative).parameters
+        # r = Q(xbar) + u^T R u in its two parts, Q(xbar) once for the Bellman error and J, unless the cost has its
+        # own forward (or hooks on it)
+        self._splits_cost = type(cost).forward is Cost.forward and not (cost._forward_hooks or
+                                                                         cost._forward_pre_hooks)
 
     @contextmanager
     def for_runs(self, runs: torch.Tensor) -> Iterator[ClosedLoop]:
@@ -198,8 +203,8 @@ class ClosedLoop(nn.Module):
         regressor = self.plant.regressor(y)
         offset = self.plant.regressor_offset(y) if self._shares_offset else None
         policy = None if self.policy is None else self.policy(t, y, xbar, state.hidden, self.plant)
-        phi_gain, u_hat, w, delta = self._bellman(y, xbar, jacobian, wc, state.Wa, state.theta_hat, regressor, policy,
-                                                  offset)
+        phi_gain, u_hat, w, delta, state_cost = self._bellman(y, xbar, jacobian, wc, state.Wa, state.theta_hat,
+                                                              regressor, policy, offset)
         if held is not None:
             u = held.u
         else:
@@ -212,19 +217,23 @@ class ClosedLoop(nn.Module):
         return Signals(xbar=xbar, u_hat=u_hat, u=u, xdot=xdot, value=self.critic.value(wc, phi), delta=delta, w=w,
                        phi_gain=phi_gain, regressor=regressor, value_gradient=value_gradient,
                        true_xbar=xbar if y is x else x - self.x_desired, measured=y, disturbance=d,
-                       hidden_rate=hidden_rate)
+                       hidden_rate=hidden_rate, state_cost=state_cost if y is x else None)
 
     def _bellman(self, x: torch.Tensor, xbar: torch.Tensor, jacobian: torch.Tensor, wc: torch.Tensor,
                  wa: torch.Tensor, theta_hat: torch.Tensor, regressor: torch.Tensor | None = None,
                  u_hat: torch.Tensor | None = None, offset: torch.Tensor | None = None) -> tuple[torch.Tensor, ...]:
-        """(phi' g(x, theta_hat) (R, N, m), u_hat (R, m), w (R, N), delta (R,)) at the rows x, for the actor's control
-        or the given one; ``regressor`` Y(x) and ``offset`` y0(x) where the caller has them."""
+        """(phi' g(x, theta_hat) (R, N, m), u_hat (R, m), w (R, N), delta (R,), Q(xbar) (R,) or None) at the rows x,
+        for the actor's control or the given one; ``regressor`` Y(x) and ``offset`` y0(x) where the caller has them."""
         phi_gain = torch.bmm(jacobian, self.plant.gain(x, theta_hat, regressor, offset))  # phi' g(x, theta_hat)
         if u_hat is None:
             u_hat = self.actor.control(wa, phi_gain)
         w = torch.bmm(phi_gain, u_hat.unsqueeze(2)).squeeze(2)  # w = phi' g(x, theta_hat) u_hat (eq:w)
-        return phi_gain, u_hat, w, self.critic.bellman_error(wc, w, self.cost(xbar, u_hat, x=x,
-                                                                              theta=self._true_theta(x)))
+        if not self._splits_cost:
+            running = self.cost(xbar, u_hat, x=x, theta=self._true_theta(x))
+            return phi_gain, u_hat, w, self.critic.bellman_error(wc, w, running), None
+        state_cost = self.cost.state_cost(xbar, x=x, theta=self._true_theta(x))  # Cost.forward's two parts
+        return phi_gain, u_hat, w, self.critic.bellman_error(wc, w, state_cost + self.cost.control_cost(u_hat)), \
+            state_cost
 
     def _true_theta(self, x: torch.Tensor) -> torch.Tensor | None:
         """Each row's true theta, for a state cost that reads it (None for one that does not)."""
@@ -238,7 +247,7 @@ class ClosedLoop(nn.Module):
         x = points.reshape(rows * count, self.plant.n)
         _, jacobian = self.basis.features_and_jacobian(x - self.x_desired)
         per_point = [part.repeat_interleave(count, dim=0) for part in (state.Wc, state.Wa, state.theta_hat)]
-        _, _, omega, delta = self._bellman(x, x - self.x_desired, jacobian, *per_point)
+        _, _, omega, delta, _ = self._bellman(x, x - self.x_desired, jacobian, *per_point)
         return PointSignals(omega.reshape(rows, count, -1), delta.reshape(rows, count))
 
     def extrapolation_signals(self, state: State) -> dict[str, torch.Tensor]:
@@ -272,7 +281,10 @@ class ClosedLoop(nn.Module):
         calls."""
         s = self.signals(t, state, held)
         hidden_rate = s.hidden_rate
-        cost_rate = self.cost(s.true_xbar, s.u, x=state.x, theta=self._true_theta(state.x))
+        if s.state_cost is None:
+            cost_rate = self.cost(s.true_xbar, s.u, x=state.x, theta=self._true_theta(state.x))
+        else:  # J's running cost at the Bellman error's xbar, x and theta: its Q(xbar)
+            cost_rate = s.state_cost + self.cost.control_cost(s.u)
         if self.policy is not None:
             frozen = [torch.zeros_like(part) for part in (state.Wc, state.Wa, state.Gamma, state.theta_hat)]
             return (s.xdot, *frozen, cost_rate, hidden_rate)

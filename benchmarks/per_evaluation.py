@@ -25,6 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import numpy_reference as ref  # noqa: E402
 
 from aac_torch import closed_loop, integration, simulation, stepper  # noqa: E402
+from aac_torch.learning import cost  # noqa: E402
 from aac_torch.simulation import simulate  # noqa: E402
 
 
@@ -71,6 +72,8 @@ def pieces(system) -> list[tuple[object, str, str]]:
         (type(basis), "features_and_jacobian", "basis: phi and Jacobian"),
         (type(system.probe), "forward", "probe"),
         (type(system.cost), "forward", "cost r(xbar, u)"),
+        (cost.Cost, "state_cost", "cost r(xbar, u)"),  # the closed loop's split r: Q(xbar) once, u^T R u twice
+        (cost.Cost, "control_cost", "cost r(xbar, u)"),
         (type(system.critic), "rates", "critic law (eq:wCHatUpdate, eq:GammaUpdate)"),
         (type(system.actor), "control", "actor: u_hat"),
         (type(system.actor), "rate", "actor law (eq:wAHatUpdate)"),

@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from aac_torch import compose
+from aac_torch.closed_loop import ClosedLoop
 from aac_torch.errors import ConfigError
 from aac_torch.experiment import build
 from aac_torch.learning import Cost, QuadraticCost, QuadraticStateCost
@@ -134,3 +135,28 @@ def test_user_state_cost_enters_the_bellman_error(user_module):
         deltas[name] = signals.delta
     torch.testing.assert_close(deltas["user"], torch.tensor([49.5]), rtol=0, atol=1e-13)
     torch.testing.assert_close(deltas["user"] - deltas["zero"], torch.tensor([48.0]), rtol=0, atol=1e-13)
+
+
+def test_a_cost_with_its_own_forward_gives_the_bellman_error_and_J():
+    """The closed loop splits r into Q(xbar) (once, for the Bellman error and J) and u^T R u only for Cost's own
+    forward; a subclass's forward is called for both, as before."""
+
+    class Doubled(Cost):
+        def forward(self, xbar, u, x=None, theta=None):
+            return 2.0 * super().forward(xbar, u, x=x, theta=theta)
+
+    common = ["experiment=linear_optimal", "x0=[2.0, -1.0]", "probing.amplitudes=0.0", "probing.frequencies=1.0"]
+    experiment = build(composed(*common))
+    system, t = experiment.system, torch.tensor(0.3)
+    state = system.initial_state(experiment.x0)
+    assert system._splits_cost
+    plain = system.signals(t, state), system.rates(t, state, system.new_stack(1))
+    doubled_cost = Doubled(system.plant.n, system.plant.m, Q=system.cost.Q, R=system.cost.R)
+    system = ClosedLoop(system.plant, system.basis, doubled_cost, system.critic, system.actor, system.estimator,
+                        system.probe, system.x_desired)
+    assert not system._splits_cost
+    doubled = system.signals(t, state), system.rates(t, state, system.new_stack(1))
+    running = plain[0].delta - (state.Wc * plain[0].w).sum(-1)
+    torch.testing.assert_close(doubled[0].delta - (state.Wc * doubled[0].w).sum(-1), 2 * running, rtol=0, atol=1e-12)
+    torch.testing.assert_close(doubled[1][5], 2 * plain[1][5], rtol=0, atol=1e-12)
+    assert doubled[0].state_cost is None
