@@ -309,31 +309,40 @@ class ClosedLoop(nn.Module):
         offsets = self.estimator.sample_offsets()
         at = offsets.index(0.0)
         centre = State(*(None if part is None else part[at] for part in states))  # Gamma may be left out: unread
+        parametrisation = None, None  # Y(y), y0(y) where the control's g built them at the sensor's sample y
         if self.estimator.stencil is None:  # the true derivative: an ideal sensor, noise-free
             s = self.signals(t, centre, held)
             xdot, measured_now, u = s.xdot, s.measured, s.u
         else:  # from the states as measured at the stencil's instants; of the laws only the control is needed
-            measured_now, u = self.applied(t, centre, held)
+            measured_now, u, parametrisation = self._applied(t, centre, held)
             measured = torch.stack([self.measured(t + offset, x) for offset, x in zip(offsets, states.x)])
             xdot = self.estimator.stencil.estimate(measured, self.estimator.derivative_step)
         # the sensor's sample at the recording time (a sampled-data controller holds an older one)
         y = measured_now if held is None else self.measured(t, centre.x)
-        regressor, drift = self.plant.lip_regressor(y, u)
+        regressor, drift = self.plant.lip_regressor(y, u, *parametrisation)
         return regressor, xdot - drift
 
     def applied(self, t: torch.Tensor, state: State, held: Held | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """(y, u) of :meth:`signals` alone: what the controller measures and the control applied (u_hat + probe
         through the actuator, or what a sampled-data controller holds), without the Bellman error, the value and
         the plant's rate, which the stack's candidate does not read."""
+        return self._applied(t, state, held)[:2]
+
+    def _applied(self, t: torch.Tensor, state: State,
+                 held: Held | None = None) -> tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor | None, ...]]:
+        """:meth:`applied`, and (Y(y), y0(y)) where it built them (None each where not)."""
         if held is not None:
-            return held.y, held.u
+            return held.y, held.u, (None, None)
         y = self.measured(t, state.x)
         xbar = y - self.x_desired
+        parametrisation = None, None
         if self.policy is not None:
             u_hat = self.policy(t, y, xbar, state.hidden, self.plant)
         else:
             _, jacobian = self.basis.features_and_jacobian(xbar)
-            phi_gain = torch.bmm(jacobian, self.plant.gain(y, state.theta_hat, self.plant.regressor(y)))  # _bellman's
+            offset = self.plant.regressor_offset(y) if self.plant.has_offset else None
+            parametrisation = self.plant.regressor(y), offset
+            phi_gain = torch.bmm(jacobian, self.plant.gain(y, state.theta_hat, *parametrisation))  # _bellman's
             u_hat = self.actor.control(state.Wa, phi_gain)
         u = u_hat + self.probe(t, state.x.shape[0], self.plant.m)
-        return y, u if self.actuator is None else self.actuator(u)
+        return y, u if self.actuator is None else self.actuator(u), parametrisation

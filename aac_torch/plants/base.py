@@ -149,13 +149,17 @@ class DriftFreePlant(nn.Module):
         """g(x, theta): (B, n, m), undoing the column-major vec (column j is entries j*n ... j*n + n - 1)."""
         return self.vec_gain(x, theta, regressor, offset).reshape(x.shape[0], self.m, self.n).transpose(1, 2)
 
-    def lip_regressor(self, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """calY = (u^T kron I_n) Y(x): (B, n, p), and the theta-free drift (u^T kron I_n) y0(x): (B, n)."""
+    def lip_regressor(self, x: torch.Tensor, u: torch.Tensor, regressor: torch.Tensor | None = None,
+                      offset: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """calY = (u^T kron I_n) Y(x): (B, n, p), and the theta-free drift (u^T kron I_n) y0(x): (B, n). Pass
+        ``regressor`` = Y(x) and ``offset`` = y0(x) where already at hand."""
         b, weights = x.shape[0], u.unsqueeze(1)  # sum_j u_j (block j of Y): one bmm, not einsum's 8 us
-        calY = torch.bmm(weights, self.regressor(x).reshape(b, self.m, self.n * self.p)).view(b, self.n, self.p)
+        regressor = self.regressor(x) if regressor is None else regressor
+        calY = torch.bmm(weights, regressor.reshape(b, self.m, self.n * self.p)).view(b, self.n, self.p)
         if not self.has_offset:
             return calY, x.new_zeros(b, self.n)
-        return calY, torch.bmm(weights, self.regressor_offset(x).reshape(b, self.m, self.n)).squeeze(1)
+        offset = self.regressor_offset(x) if offset is None else offset
+        return calY, torch.bmm(weights, offset.reshape(b, self.m, self.n)).squeeze(1)
 
     # --- the truth ---------------------------------------------------------------------------------------------
     def true_derivative(self, t: torch.Tensor, x: torch.Tensor, u: torch.Tensor, hidden: torch.Tensor | None = None,
