@@ -158,3 +158,19 @@ def test_smallest_eigenvalue_is_eigvalsh_s(p):
     expected = torch.linalg.eigvalsh(matrices)[:, 0]
     scale = matrices.flatten(1).abs().max(dim=1).values
     assert ((smallest_eigenvalue(matrices) - expected).abs() <= 1e-14 * scale).all()
+
+
+def test_best_swap_of_the_kept_sums_equals_that_of_a_fresh_stack():
+    """A full stack keeps its sums without each slot until it changes: its best_swap after swaps equals that of a
+    stack rebuilt from its points."""
+    generator = torch.Generator().manual_seed(3)
+    stack = HistoryStack(4, 5, 3, 2, torch.float64, "cpu", threshold=1e-3)
+    for k in range(12):
+        regressor = torch.randn(5, 3, 2, generator=generator, dtype=torch.float64)
+        stack.offer(regressor, torch.randn(5, 3, generator=generator, dtype=torch.float64), 0.1 * k)
+        fresh = HistoryStack(4, 5, 3, 2, torch.float64, "cpu", threshold=1e-3)
+        fresh.load_state_dict(stack.state_dict())
+        fresh._without = None
+        probe = torch.randn(5, 3, 2, generator=generator, dtype=torch.float64)
+        for kept, rebuilt in zip(stack.best_swap(probe), fresh.best_swap(probe)):
+            assert torch.equal(kept, rebuilt)

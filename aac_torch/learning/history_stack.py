@@ -64,6 +64,8 @@ class HistoryStack:
         self.lambda_min = smallest_eigenvalue(self.information)
         self.excited = self.lambda_min > self.threshold  # (B,): finite excitation (Assumption ass:FiniteExcitation)
         self.every_excited, self.any_excited = bool(self.excited.all()), bool(self.excited.any())
+        # best_swap's sums without each slot: a full stack changes at few of the recordings it is offered a point at
+        self._without = self._without_each() if self.full else None
 
     CARRIED = ("regressors", "targets", "times", "replacements")  # the rest follows from them
 
@@ -90,6 +92,10 @@ class HistoryStack:
         return StackRows(self.information[runs], self.correlation[runs], excited, bool(excited.all()),
                          bool(excited.any()))
 
+    def _without_each(self) -> torch.Tensor:
+        """sum calY^T calY without each slot's point: (B, M, p, p)."""
+        return self.information[:, None] - self.regressors.transpose(2, 3) @ self.regressors
+
     @property
     def full(self) -> bool:
         return self.count >= self.size
@@ -98,8 +104,7 @@ class HistoryStack:
         """For a full stack and a candidate calY (B, n, p): whether swapping it in raises lambda_min (B,) bool, and
         the slot it would replace (B,), the one whose removal leaves the largest lambda_min. Tensors only."""
         candidate = regressor.transpose(1, 2) @ regressor  # (B, p, p)
-        slots = self.regressors.transpose(2, 3) @ self.regressors  # (B, M, p, p)
-        swapped = self.information[:, None] - slots + candidate[:, None]
+        swapped = (self._without_each() if self._without is None else self._without) + candidate[:, None]
         best_lambda, best_slot = smallest_eigenvalue(swapped).max(dim=1)
         return best_lambda > self.lambda_min, best_slot
 
