@@ -201,12 +201,13 @@ class PerRunSolver:
         self._columns = torch.cat([torch.arange(starts[i], starts[i + 1]) for i, keep in enumerate(self.light)
                                    if keep]).to(y0[0].device)
         self.active = active
-        self.stepper = AdaptiveStepper(lambda t, y, runs: self._flat(func(t, self._parts(y), runs)), t0,
-                                       self._flat(y0), self.sizes, method, rtol, atol, **options)
+        self.stepper = AdaptiveStepper(lambda t, y, runs, out=None: self._flat(func(t, self._parts(y), runs), out),
+                                       t0, self._flat(y0), self.sizes, method, rtol, atol, writes_out=True, **options)
 
-    def _flat(self, parts: Sequence[torch.Tensor]) -> torch.Tensor:
+    def _flat(self, parts: Sequence[torch.Tensor], out: torch.Tensor | None = None) -> torch.Tensor:
         # rows already flat (x, Wc, Wa, theta_hat) go in as they are: a reshape is an op per part and evaluation
-        return torch.cat([part if part.ndim == 2 else part.reshape(part.shape[0], -1) for part in parts], dim=1)
+        return torch.cat([part if part.ndim == 2 else part.reshape(part.shape[0], -1) for part in parts], dim=1,
+                         out=out)
 
     def _parts(self, flat: torch.Tensor, light: bool = False) -> tuple[torch.Tensor | None, ...]:
         """The parts of flat states (..., D) (``light``: of their light columns, None for the others)."""

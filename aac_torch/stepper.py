@@ -125,6 +125,9 @@ class AdaptiveStepper:
     compile : bool
         Whether each step attempt of all the runs (its stages, error ratio) is one compiled graph (:func:`compiled`);
         a compiled attempt's evaluations are counted in ``compiled_evaluations``, not by ``func``.
+    writes_out : bool
+        Whether ``func`` takes ``out=``, a (R, D) row block it writes dy/dt into: the stages are then written
+        straight into the step's stage rows, without a copy per evaluation.
     """
 
     CARRIED = ("t0", "t1", "y1", "f1", "dt", "rows", "accepted", "rejected")  # the stepper's state
@@ -132,8 +135,9 @@ class AdaptiveStepper:
     def __init__(self, func: RowFunction, t0: float, y0: torch.Tensor, parts: Sequence[int], method: str = "dopri5",
                  rtol: float = 1e-7, atol: float = 1e-9, max_num_steps: int = 2 ** 31 - 1,
                  first_step: float | None = None, min_step: float = 0.0, max_step: float = math.inf,
-                 safety: float = 0.9, ifactor: float = 10.0, dfactor: float = 0.2, compile: bool = False):
-        self.func, self.method = func, tableau(method)
+                 safety: float = 0.9, ifactor: float = 10.0, dfactor: float = 0.2, compile: bool = False,
+                 writes_out: bool = False):
+        self.func, self.method, self.writes_out = func, tableau(method), writes_out
         self.rtol, self.atol, self.max_num_steps = float(rtol), float(atol), int(max_num_steps)
         self.min_step, self.max_step = float(min_step), float(max_step)
         self.safety, self.ifactor, self.dfactor = float(safety), float(ifactor), float(dfactor)
@@ -216,7 +220,10 @@ class AdaptiveStepper:
         shape = y0.shape
         for i, (alpha, beta) in enumerate(zip(self.method.alpha, self._beta)):
             yi = y0 + h * (beta @ rows_by_stage[1:i + 2]).view(shape)
-            k[i + 2] = self._evaluate(stage_time(alpha), yi, rows)
+            if self.writes_out:
+                self.func(stage_time(alpha).to(yi.dtype), yi, rows, out=k[i + 2])
+            else:
+                k[i + 2] = self._evaluate(stage_time(alpha), yi, rows)
         y1 = yi if self.method.fsal else y0 + h * (self._c_sol @ rows_by_stage[1:]).view(shape)
         error = h * (self._c_error @ rows_by_stage[1:]).view(shape)
         return y1, k, self.norm(error / (self.atol + self.rtol * torch.maximum(y0.abs(), y1.abs())))
