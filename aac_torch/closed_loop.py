@@ -212,7 +212,9 @@ class ClosedLoop(nn.Module):
             if self.actuator is not None:
                 u = self.actuator(u)
         value_gradient = torch.bmm(wc.unsqueeze(1), jacobian).squeeze(1)  # phi'^T Wc: (B, n)
-        xdot, hidden_rate, d = self.plant_rate(t, x, u, state.hidden, regressor if self.measurement is None else None,
+        # Y(y) and y0(y) are the true plant's only where the controller sees the state itself: not a noisy
+        # measurement, nor a sampled-data controller's held sample
+        xdot, hidden_rate, d = self.plant_rate(t, x, u, state.hidden, regressor if y is x else None,
                                                offset if y is x else None)
         return Signals(xbar=xbar, u_hat=u_hat, u=u, xdot=xdot, value=self.critic.value(wc, phi), delta=delta, w=w,
                        phi_gain=phi_gain, regressor=regressor, value_gradient=value_gradient,

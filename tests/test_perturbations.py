@@ -11,6 +11,7 @@ import pytest
 import torch
 
 import aac_torch as aac
+from aac_torch.closed_loop import Held
 from aac_torch.perturbations import Actuator, BandLimitedNoise, ConstantSignal, Disturbance, StepSignal, stream_seed
 from aac_torch.simulation import simulate
 
@@ -154,6 +155,21 @@ def test_a_sampled_data_controller_holds_what_it_computed_at_each_sampling_insta
         for j in range(k + 1, k + 5):  # the samples in (t_k, t_k + T]
             torch.testing.assert_close(torch.as_tensor(trajectory["u"][:, j]), u_k, rtol=0, atol=1e-12)
     assert not np.allclose(trajectory["x"][:, instants[3] + 1], trajectory["x"][:, instants[3] + 2])  # x moves
+
+
+def test_between_sampling_instants_the_plant_moves_with_its_own_state_s_g():
+    """xdot = g(x(t), theta) u_k: the held u_k, but the input matrix at the plant's current state, not at the held
+    sample y_k (the controller's regressor Y(y_k) is not the plant's)."""
+    system = aac.build(aac.compose("t_final=0.5", *QUICK)).system
+    x = torch.tensor([[0.7, -0.4, 0.3]], dtype=torch.float64)
+    state = system.initial_state(x)
+    held = Held(y=torch.tensor([[1.5, 0.2, -0.6]], dtype=torch.float64), u=torch.tensor([[0.3, -0.8]],
+                                                                                       dtype=torch.float64))
+    xdot = system.signals(torch.tensor(0.1, dtype=torch.float64), state, held).xdot
+    plant = system.plant
+    expected = (plant.gain(x, plant.theta_rows(1)) @ held.u.unsqueeze(-1)).squeeze(-1)
+    torch.testing.assert_close(xdot, expected, rtol=1e-14, atol=0)
+    assert not torch.allclose(xdot, (plant.gain(held.y, plant.theta_rows(1)) @ held.u.unsqueeze(-1)).squeeze(-1))
 
 
 def test_a_sampling_period_off_the_stack_grid_is_refused_on_its_key():
