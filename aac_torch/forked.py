@@ -1,5 +1,6 @@
-"""Independent pieces of work done at once in forked processes: the figures of a run, which matplotlib draws on one
-core at a time, take the others.
+"""Work done in forked processes: independent pieces at once (:func:`at_once`: the figures of a run, which
+matplotlib draws on one core at a time, take the others), and a piece prepared ahead (:class:`Prepared`: the figures'
+process imports matplotlib while the run integrates).
 
 A forked child starts with everything the parent has built (the samples, the figures' context) at no cost, and hands
 back only what each piece returns, pickled through a pipe. Where fork is not safe or not there (other platforms than
@@ -12,8 +13,9 @@ import os
 import pickle
 import signal
 import sys
+import traceback
 import warnings
-from typing import Callable, Sequence, TypeVar
+from typing import Any, Callable, Sequence, TypeVar
 
 Result = TypeVar("Result")
 
@@ -57,20 +59,82 @@ def at_once(pieces: Sequence[Callable[[], Result]], processes: int) -> list[Resu
             _kill(pid)
 
 
+class Prepared:
+    """A process forked now that runs ``prepare()`` (imports, say) while this one goes on, then waits to do
+    ``work(*payload)`` once: :meth:`result` sends the payload (pickled) and returns what ``work`` returned, or raises
+    its exception. ``work`` sees the objects of this process as they were at the fork. Without fork (see
+    :func:`usable_processes`) ``work`` runs here, in :meth:`result`. :meth:`close` (or leaving a ``with`` block)
+    ends a process not used, so none outlives its caller; the same rules as :func:`at_once` hold for ``work``."""
+
+    def __init__(self, prepare: Callable[[], None], work: Callable[..., Result]):
+        self._work, self._pid = work, None
+        if usable_processes(2) < 2:
+            return
+        requests, self._requests = os.pipe()
+        self._replies, replies = os.pipe()
+        self._pid = _forked(lambda: self._serve(prepare, work, requests), closed=(self._requests, self._replies),
+                            writing=replies)
+        os.close(requests)
+        os.close(replies)
+
+    @staticmethod
+    def _serve(prepare: Callable[[], None], work: Callable[..., Result], requests: int) -> Result:
+        prepare()
+        with os.fdopen(requests, "rb") as pipe:
+            payload = pickle.load(pipe)
+        return work(*payload)
+
+    def result(self, *payload: Any) -> Result:
+        if self._pid is None:
+            return self._work(*payload)
+        pid, self._pid = self._pid, None
+        try:
+            with os.fdopen(self._requests, "wb") as pipe:
+                pickle.dump(payload, pipe, protocol=pickle.HIGHEST_PROTOCOL)
+        except BrokenPipeError:  # the child ended before reading it (its prepare failed): its error comes below
+            pass
+        except BaseException:
+            os.close(self._replies)
+            _kill(pid)
+            raise
+        return _collected(pid, self._replies)
+
+    def close(self) -> None:
+        if self._pid is not None:
+            pid, self._pid = self._pid, None
+            os.close(self._requests)
+            os.close(self._replies)
+            _kill(pid)
+
+    def __enter__(self) -> Prepared:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+
 def _fork(pieces: list[Callable[[], Result]]) -> tuple[int, int]:
     reading, writing = os.pipe()
-    with warnings.catch_warnings():  # python >= 3.12 warns of threads in the parent: the pieces use none of theirs
+    pid = _forked(lambda: [piece() for piece in pieces], closed=(reading,), writing=writing)
+    os.close(writing)
+    return pid, reading
+
+
+def _forked(job: Callable[[], Any], closed: Sequence[int], writing: int) -> int:
+    """The pid of a child that closes the descriptors ``closed``, runs ``job`` and writes its pickled result (or
+    exception) to ``writing``, then ends without the parent's clean-up."""
+    with warnings.catch_warnings():  # python >= 3.12 warns of threads in the parent: the children use none of theirs
         warnings.simplefilter("ignore", DeprecationWarning)
         pid = os.fork()
     if pid:
-        os.close(writing)
-        return pid, reading
-    os.close(reading)  # the child: its pieces, their results (or the exception) back, and out without clean-up
+        return pid
+    for descriptor in closed:
+        os.close(descriptor)
     signal.signal(signal.SIGINT, signal.SIG_DFL)  # a Ctrl-C reaches the process group: the child just ends
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     status = 0
     try:
-        message = pickle.dumps(("ok", [piece() for piece in pieces]))
+        message = pickle.dumps(("ok", job()), protocol=pickle.HIGHEST_PROTOCOL)
     except BaseException as error:  # noqa: BLE001 - every failure goes back to the parent, which raises it
         status = 1
         message = _pickled_error(error)
@@ -82,6 +146,8 @@ def _fork(pieces: list[Callable[[], Result]]) -> tuple[int, int]:
 
 
 def _pickled_error(error: BaseException) -> bytes:
+    if hasattr(error, "add_note"):  # python >= 3.11: the child's traceback travels with the exception
+        error.add_note("in a forked process:\n" + traceback.format_exc().rstrip())
     try:
         return pickle.dumps(("error", error))
     except Exception:  # noqa: BLE001 - an exception that does not pickle goes back as its text

@@ -8,6 +8,7 @@ A run folder is the contract of docs/cli.md: ``metrics.json``, ``trajectory.npz`
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import sys
 from dataclasses import dataclass
@@ -18,6 +19,7 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from aac_torch import forked
 from aac_torch.checkpoint import Checkpoint
 from aac_torch.errors import one_line
 from aac_torch.interrupts import held_interrupts
@@ -139,6 +141,33 @@ def resume(path: str | Path, *, progress: Any = None) -> Result:
 
 def _run(experiment: Experiment, output_dir: Path | None, progress: Any, hparams: Mapping[str, Any],
          resume: Checkpoint | None, simulated: SimulationResult | None, timings: Timings) -> Result:
+    drawing = None
+    if output_dir is not None and experiment.output.figures:  # matplotlib imports while the run integrates
+        drawing = forked.Prepared(_prepare_drawing,
+                                  functools.partial(_draw_figures, experiment, output_dir / "figures"))
+    with drawing if drawing is not None else contextlib.nullcontext():
+        return _run_drawing(experiment, output_dir, progress, hparams, resume, simulated, timings, drawing)
+
+
+def _prepare_drawing() -> None:
+    """The figures' own process, forked before the integration: matplotlib imported while the run integrates, and
+    torch on one thread (a thread pool is not carried by a fork)."""
+    torch.set_num_threads(1)
+    import aac_torch.outputs.figures  # noqa: F401, PLC0415 - matplotlib imports slowly
+
+
+def _draw_figures(experiment: Experiment, directory: Path, samples: Mapping[str, Any],
+                  optimal: Mapping[str, np.ndarray] | None, policy: Mapping[str, np.ndarray] | None) -> list[Path]:
+    """The run's figures (:func:`aac_torch.outputs.figures.write_figures`)."""
+    from aac_torch.outputs import figures  # noqa: PLC0415 - matplotlib imports slowly
+
+    return figures.write_figures(directory, samples, experiment.system, experiment.camera,
+                                 settings=experiment.output, optimal=optimal, policy=policy)
+
+
+def _run_drawing(experiment: Experiment, output_dir: Path | None, progress: Any, hparams: Mapping[str, Any],
+                 resume: Checkpoint | None, simulated: SimulationResult | None, timings: Timings,
+                 drawing: forked.Prepared | None) -> Result:
     settings = experiment.output
     bar = progress if hasattr(progress, "update") else progress_bar(
         settings.progress if progress is None else progress, experiment.t_final)
@@ -200,7 +229,7 @@ def _run(experiment: Experiment, output_dir: Path | None, progress: Any, hparams
                 with timings.phase("tensorboard"):
                     tensorboard.close()
         if output_dir is not None:
-            _write_outputs(experiment, result, metrics, output_dir, assessment, timings)
+            _write_outputs(experiment, result, metrics, output_dir, assessment, timings, drawing, trajectory)
             if tensorboard is not None:  # the figures as images, in an event file of their own
                 with timings.phase("tensorboard"):
                     tensorboard.add_figures(output_dir / "figures")
@@ -240,7 +269,8 @@ def optimal_arrays(assessment: Assessment) -> dict[str, np.ndarray] | None:
 
 
 def _write_outputs(experiment: Experiment, result: SimulationResult, metrics: dict[str, Any], output_dir: Path,
-                   assessment: Assessment | None = None, timings: Timings | None = None) -> None:
+                   assessment: Assessment | None = None, timings: Timings | None = None,
+                   drawing: forked.Prepared | None = None, trajectory: Mapping[str, np.ndarray] | None = None) -> None:
     timings = Timings() if timings is None else timings
     with timings.phase("writing"):
         recorded = output_dir / ".hydra" / "config.yaml"
@@ -256,11 +286,13 @@ def _write_outputs(experiment: Experiment, result: SimulationResult, metrics: di
         return
     if experiment.output.figures:
         with timings.phase("figures"):
-            from aac_torch.outputs.figures import write_figures  # noqa: PLC0415 - matplotlib imports slowly
-
-            write_figures(output_dir / "figures", result.samples, experiment.system, experiment.camera,
-                          settings=experiment.output, optimal=optimal,
-                          policy=None if assessment is None else assessment.policy)
+            policy = None if assessment is None else assessment.policy
+            if drawing is None:
+                _draw_figures(experiment, output_dir / "figures", result.samples, optimal, policy)
+            else:  # the process forked before the integration, matplotlib imported: the samples as arrays
+                samples = trajectory if trajectory is not None else {
+                    key: value.detach().cpu().numpy() for key, value in result.samples.items()}
+                drawing.result(samples, optimal, policy)
     if experiment.grid is not None:  # grid.csv and its maps, from what metrics.json holds
         with timings.phase("writing"):
             write_table(output_dir / "grid.csv", grid_table(metrics))

@@ -87,3 +87,43 @@ def test_one_process_or_one_piece_forks_nothing():
     assert forked.at_once([os.getpid], 4) == [os.getpid()]
     assert forked.at_once([os.getpid, os.getpid], 1) == [os.getpid()] * 2
     assert forked.usable_processes(1) == 1
+
+
+@needs_fork
+def test_a_prepared_process_works_on_what_it_had_at_the_fork_and_the_payload(tmp_path):
+    seen = {"at the fork": 1}
+    with forked.Prepared(lambda: (tmp_path / "prepared").touch(),
+                         lambda extra: (os.getpid(), seen["at the fork"], extra)) as prepared:
+        seen["at the fork"] = 2  # after the fork: the child keeps its own copy
+        pid, value, extra = prepared.result([3, 4])
+    assert pid != os.getpid() and value == 1 and extra == [3, 4] and (tmp_path / "prepared").exists()
+    assert _gone(pid)
+
+
+@needs_fork
+@pytest.mark.parametrize("where", ["prepare", "work"])
+def test_a_prepared_process_s_exception_is_raised_by_result(where):
+    def failing(*args):
+        raise ValueError(f"failed in {where}")
+
+    prepared = forked.Prepared(failing if where == "prepare" else lambda: None,
+                               failing if where == "work" else lambda: None)
+    with pytest.raises(ValueError, match=f"failed in {where}") as raised:
+        prepared.result()
+    assert any("in a forked process" in note for note in getattr(raised.value, "__notes__", ["in a forked process"]))
+
+
+@needs_fork
+def test_a_prepared_process_not_used_is_ended_by_close(tmp_path):
+    prepared = forked.Prepared(_noting_pid(tmp_path), lambda: None)
+    while not _children(tmp_path):
+        time.sleep(0.01)
+    prepared.close()
+    prepared.close()  # twice is harmless
+    assert all(_gone(pid) for pid in _children(tmp_path))
+
+
+def test_without_fork_a_prepared_piece_runs_here(monkeypatch):
+    monkeypatch.setattr(forked, "usable_processes", lambda wanted: 1)
+    prepared = forked.Prepared(lambda: pytest.fail("nothing to prepare ahead"), lambda x: (os.getpid(), x))
+    assert prepared.result(5) == (os.getpid(), 5)

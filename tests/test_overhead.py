@@ -220,3 +220,17 @@ def test_the_overhead_benchmark_reports_medians_and_the_outputs_ratio():
     assert old == {"end_to_end": 5.0}
     text = overhead.report({("aac-run", "this tree"): runs, ("aac-run", "main"): runs[:1]})
     assert "| end_to_end | 3.000 | 3.000 |" in text and "| figures | 0.400 | 0.400 |" in text
+
+
+def test_a_run_s_figures_are_drawn_by_a_process_that_imported_matplotlib_while_it_integrated(tmp_path):
+    """The run's own process never imports matplotlib where it can fork (aac_torch.forked): the figures' process,
+    forked before the integration, imports it meanwhile and draws them."""
+    script = ("import sys, aac_torch as aac; from aac_torch import forked\n"
+              "aac.run(aac.build(aac.compose('t_final=0.2', 'output.tensorboard=false')), output_dir=sys.argv[1])\n"
+              "print(forked.usable_processes(2) > 1, 'matplotlib' in sys.modules)\n")
+    process = subprocess.run([sys.executable, "-c", script, str(tmp_path)], capture_output=True, text=True,
+                             timeout=300)
+    assert process.returncode == 0, process.stderr[-2000:]
+    forks, imported = process.stdout.split()
+    assert imported == ("False" if forks == "True" else "True")
+    assert {path.stem for path in (tmp_path / "figures").glob("*.png")} >= {"fig_regulation", "fig_learning"}
