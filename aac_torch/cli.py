@@ -47,6 +47,7 @@ LOG_FILE = "cli.log"  # Hydra's job log (hydra.job.name is this module's), where
 _JOBS_STARTED: list[bool] = []  # a ValueError before the first job is Hydra's, composing the overrides
 TIMINGS_FLAG = "--timings"  # aac-run --timings: the phases' table on stderr at the end (taken out before Hydra)
 _TIMINGS: dict[str, Any] = {"show": False, "first": None, "mains": 0}  # the flag; the timings the first job takes
+_DRAWING: dict[str, Any] = {}  # a single run's figures' process, forked before Hydra composes (runner.drawing_process)
 
 
 def _summary(metrics: dict, output_dir: Path) -> str:
@@ -160,7 +161,7 @@ def _app(cfg: DictConfig) -> float:
             experiment, simulated = _handed_over(hydra_config) or (aac.build(cfg), None)
             set_threads(cfg.threads, experiment.state_numbers)  # a process setting: the CLI's, not the library's
         result = aac.run(experiment, output_dir, hparams=_overrides(hydra_config.overrides.task), timings=timings,
-                         simulated=simulated)
+                         simulated=simulated, drawing=None if in_sweep else _DRAWING.pop("process", None))
         try:
             value = objective.value(result.metrics)
         except aac.ConfigError as error:
@@ -325,8 +326,15 @@ def main() -> None:
     flags = [argument for argument in arguments if argument in ("-m", "--multirun")]
     sys.argv = [sys.argv[0], *flags, *(argument for argument in arguments if argument not in flags)]
     os.environ["HYDRA_FULL_ERROR"] = "1"  # Hydra then raises, instead of printing its report and exiting with 1
+    drawing = None
+    # a single run: its figures' process imports matplotlib while Hydra composes and the run goes (not where the
+    # command line turns the figures off; a config file that does is found later, and the process then ended)
+    if not flags and not {"output.figures=false", "output.figures=False"} & set(arguments):
+        from aac_torch.runner import drawing_process  # noqa: PLC0415 - with the app's modules, imported already
+
+        drawing = _DRAWING["process"] = drawing_process()
     try:
-        with _composed_once(arguments):
+        with _composed_once(arguments), drawing or contextlib.nullcontext():  # ended, used or not
             _app()
     except CompactHydraException as error:
         _exit_config_error(composition_error(error))

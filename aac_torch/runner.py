@@ -72,7 +72,8 @@ CHECKPOINT = "checkpoint.pt"  # in the run folder, while the run can go on
 
 def run(experiment: Experiment, output_dir: str | Path | None = None, *, progress: Any = None,
         hparams: Mapping[str, Any] | None = None, resume: Checkpoint | None = None,
-        simulated: SimulationResult | None = None, timings: Timings | None = None) -> Result:
+        simulated: SimulationResult | None = None, timings: Timings | None = None,
+        drawing: forked.Prepared | None = None) -> Result:
     """Simulate ``experiment`` and return its :class:`Result`; with ``output_dir``, also write the run folder.
 
     Parameters
@@ -96,6 +97,10 @@ def run(experiment: Experiment, output_dir: str | Path | None = None, *, progres
     timings : Timings, optional
         The phases timed before the call (``aac-run``'s import, compose and build), which the run's own go after in
         ``metrics["timings"]`` (:mod:`aac_torch.timings`); by default a new one, started at the call.
+    drawing : forked.Prepared, optional
+        The process that draws the figures, from :func:`drawing_process` (``aac-run`` forks one before Hydra
+        composes); by default one is forked at the call, to import matplotlib while the run integrates. The run
+        uses it once and ends it.
 
     With ``output_dir``, an interrupted run leaves ``checkpoint.pt`` there (and ``output.checkpoint_every`` writes
     one as the run goes); a run that ends removes it. Torch's thread count, default dtype and global random state
@@ -103,7 +108,7 @@ def run(experiment: Experiment, output_dir: str | Path | None = None, *, progres
     """
     with default_dtype(experiment.dtype), torch.random.fork_rng(devices=[]):
         return _run(experiment, None if output_dir is None else Path(output_dir), progress, hparams or {}, resume,
-                    simulated, Timings() if timings is None else timings)
+                    simulated, Timings() if timings is None else timings, drawing)
 
 
 def resumable(path: str | Path) -> tuple[Experiment, Checkpoint, dict[str, Any]]:
@@ -140,20 +145,37 @@ def resume(path: str | Path, *, progress: Any = None) -> Result:
 
 
 def _run(experiment: Experiment, output_dir: Path | None, progress: Any, hparams: Mapping[str, Any],
-         resume: Checkpoint | None, simulated: SimulationResult | None, timings: Timings) -> Result:
-    drawing = None
-    if output_dir is not None and experiment.output.figures:  # matplotlib imports while the run integrates
-        drawing = forked.Prepared(_prepare_drawing,
-                                  functools.partial(_draw_figures, experiment, output_dir / "figures"))
+         resume: Checkpoint | None, simulated: SimulationResult | None, timings: Timings,
+         drawing: forked.Prepared | None) -> Result:
+    if drawing is None and output_dir is not None and experiment.output.figures:
+        drawing = drawing_process(experiment)
     with drawing if drawing is not None else contextlib.nullcontext():
         return _run_drawing(experiment, output_dir, progress, hparams, resume, simulated, timings, drawing)
 
 
+def drawing_process(experiment: Experiment | None = None) -> forked.Prepared:
+    """A process forked now to draw a run's figures later (:class:`aac_torch.forked.Prepared`), which imports
+    matplotlib meanwhile: the figures of ``experiment`` as it is now, or, without one, of the experiment it builds
+    from the config it is sent (``aac-run`` forks it before Hydra composes the config). Pass it to :func:`run`."""
+    return forked.Prepared(_prepare_drawing, functools.partial(_draw_in_process, experiment))
+
+
 def _prepare_drawing() -> None:
-    """The figures' own process, forked before the integration: matplotlib imported while the run integrates, and
-    torch on one thread (a thread pool is not carried by a fork)."""
+    """The figures' own process: matplotlib imported while the run integrates, and torch on one thread (a thread
+    pool is not carried by a fork)."""
     torch.set_num_threads(1)
     import aac_torch.outputs.figures  # noqa: F401, PLC0415 - matplotlib imports slowly
+
+
+def _draw_in_process(experiment: Experiment | None, config: dict | None, directory: Path,
+                     samples: Mapping[str, np.ndarray], optimal: Mapping[str, np.ndarray] | None,
+                     policy: Mapping[str, np.ndarray] | None) -> list[Path]:
+    """The figures, in the drawing process: of the experiment it had at the fork, or built from ``config`` (the
+    run's config, resolved)."""
+    if experiment is None:
+        experiment = build(OmegaConf.create(config))
+    with default_dtype(experiment.dtype):  # as in the run's own process
+        return _draw_figures(experiment, directory, samples, optimal, policy)
 
 
 def _draw_figures(experiment: Experiment, directory: Path, samples: Mapping[str, Any],
@@ -292,7 +314,9 @@ def _write_outputs(experiment: Experiment, result: SimulationResult, metrics: di
             else:  # the process forked before the integration, matplotlib imported: the samples as arrays
                 samples = trajectory if trajectory is not None else {
                     key: value.detach().cpu().numpy() for key, value in result.samples.items()}
-                drawing.result(samples, optimal, policy)
+                config = None if experiment.config is None else OmegaConf.to_container(experiment.config,
+                                                                                       resolve=True)
+                drawing.result(config, output_dir / "figures", samples, optimal, policy)
     if experiment.grid is not None:  # grid.csv and its maps, from what metrics.json holds
         with timings.phase("writing"):
             write_table(output_dir / "grid.csv", grid_table(metrics))

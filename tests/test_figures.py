@@ -195,3 +195,19 @@ def test_figures_drawn_in_two_processes_are_those_of_one_and_combined_from_their
     for name, first in figures.FIGURES.items():
         stacked = np.concatenate([pixels[1][member] for member in order[first:first + 3]])
         assert np.array_equal(pixels[1][name], stacked)
+
+
+@pytest.mark.parametrize("experiment_name", ["wmr_paper", "ibvs_paper"])
+def test_aac_run_s_figures_process_draws_what_the_run_s_own_process_would(aac_run, tmp_path, experiment_name):
+    """aac-run forks the figures' process before Hydra composes, and it builds the experiment from the run's
+    config: the same PNGs, pixel for pixel, as drawing the run folder's trajectory here."""
+    run = aac_run(f"experiment={experiment_name}", "t_final=1", "output.tensorboard=false")
+    assert run.returncode == 0, run.stderr[-2000:]
+    folder = run.run_dir()
+    experiment = aac.build(aac.compose(f"experiment={experiment_name}", "t_final=1"))
+    samples = dict(np.load(folder / "trajectory.npz"))
+    here = figures.write_figures(tmp_path / "here", samples, experiment.system, experiment.camera,
+                                 settings=OutputSettings(figure_processes=1))
+    assert {path.name for path in here} == {path.name for path in (folder / "figures").glob("*.png")}
+    for path in here:
+        assert np.array_equal(plt.imread(path), plt.imread(folder / "figures" / path.name)), path.name
