@@ -156,8 +156,15 @@ def _run(experiment: Experiment, output_dir: Path | None, progress: Any, hparams
 def drawing_process(experiment: Experiment | None = None) -> forked.Prepared:
     """A process forked now to draw a run's figures later (:class:`aac_torch.forked.Prepared`), which imports
     matplotlib meanwhile: the figures of ``experiment`` as it is now, or, without one, of the experiment it builds
-    from the config it is sent (``aac-run`` forks it before Hydra composes the config). Pass it to :func:`run`."""
+    from the config it is sent (``aac-run`` forks it before Hydra composes the config). Pass it to :func:`run`. A
+    process that makes a second one (a sweep's jobs) imports matplotlib itself first, once, for all that follow."""
+    if _DRAWING_PROCESSES:  # a process's second run and on (a sweep's jobs): matplotlib imported once, here, and
+        import aac_torch.outputs.figures  # noqa: F401, PLC0415 - so that every later figures' process has it
+    _DRAWING_PROCESSES.append(True)
     return forked.Prepared(_prepare_drawing, functools.partial(_draw_in_process, experiment))
+
+
+_DRAWING_PROCESSES: list[bool] = []  # one per drawing_process of this process
 
 
 def _prepare_drawing() -> None:
