@@ -46,19 +46,24 @@ def test_true_derivative_defaults_to_the_true_gain():
                                rtol=0, atol=1e-15)
 
 
+class _Offset(DriftFreePlant):
+    """g(x, theta) = [theta x_1, 1]^T plus, with ``moving``, x_2 on the first row: a plant with a theta-free part."""
+
+    def __init__(self, moving: bool = False):
+        super().__init__(n=2, m=1, p=1)
+        self.moving = moving
+        self.set_theta_true([3.0])
+
+    def regressor(self, x):
+        return torch.stack([x[:, 0], x.new_zeros(x.shape[0])], dim=1)[:, :, None]
+
+    def regressor_offset(self, x):
+        first = x[:, 1] if self.moving else x.new_zeros(x.shape[0])
+        return torch.stack([first, x.new_ones(x.shape[0])], dim=1)
+
+
 def test_theta_free_part_enters_vec_gain():
-    class Offset(DriftFreePlant):
-        def __init__(self):
-            super().__init__(n=2, m=1, p=1)
-            self.set_theta_true([3.0])
-
-        def regressor(self, x):
-            return torch.stack([x[:, 0], x.new_zeros(x.shape[0])], dim=1)[:, :, None]
-
-        def regressor_offset(self, x):
-            return torch.stack([x.new_zeros(x.shape[0]), x.new_ones(x.shape[0])], dim=1)
-
-    plant = Offset()
+    plant = _Offset()
     x, u = torch.tensor([[2.0, 5.0]]), torch.tensor([[0.5]])
     torch.testing.assert_close(plant.gain(x, plant.theta_true), torch.tensor([[[6.0], [1.0]]]))
     calY, drift = plant.lip_regressor(x, u)
@@ -79,18 +84,7 @@ def test_closed_loop_shares_y0_only_with_a_true_derivative_that_takes_it():
     from aac_torch.learning import Actor, ConcurrentLearningEstimator, Cost, Critic
     from aac_torch.probing import PaperProbe
 
-    class Offset(DriftFreePlant):
-        def __init__(self):
-            super().__init__(n=2, m=1, p=1)
-            self.set_theta_true([3.0])
-
-        def regressor(self, x):
-            return torch.stack([x[:, 0], x.new_zeros(x.shape[0])], dim=1)[:, :, None]
-
-        def regressor_offset(self, x):
-            return torch.stack([x[:, 1], x.new_ones(x.shape[0])], dim=1)
-
-    class OldSignature(Offset):
+    class OldSignature(_Offset):
         def true_derivative(self, t, x, u, hidden=None, regressor=None):
             return super().true_derivative(t, x, u, hidden, regressor)
 
@@ -103,8 +97,8 @@ def test_closed_loop_shares_y0_only_with_a_true_derivative_that_takes_it():
         state = system.initial_state(torch.tensor([[0.3, -0.2], [1.0, 0.5]]))
         return system._shares_offset, system.rates(torch.tensor(0.2), state, system.new_stack(2))
 
-    shares, new = rates(Offset())
-    shares_old, old = rates(OldSignature())
+    shares, new = rates(_Offset(moving=True))
+    shares_old, old = rates(OldSignature(moving=True))
     assert shares and not shares_old
     for a, b in zip(new, old):
         torch.testing.assert_close(a, b, rtol=0, atol=0)
