@@ -38,8 +38,6 @@ def at_once(pieces: Sequence[Callable[[], Result]], processes: int) -> list[Resu
     count = min(usable_processes(processes), len(pieces))
     if count <= 1:
         return [piece() for piece in pieces]
-    sys.stdout.flush()
-    sys.stderr.flush()
     children = []  # (pid, the pipe's reading end, the indices of its pieces)
     try:
         for child in range(1, count):
@@ -123,6 +121,8 @@ def _fork(pieces: list[Callable[[], Result]]) -> tuple[int, int]:
 def _forked(job: Callable[[], Any], closed: Sequence[int], writing: int) -> int:
     """The pid of a child that closes the descriptors ``closed``, runs ``job`` and writes its pickled result (or
     exception) to ``writing``, then ends without the parent's clean-up."""
+    sys.stdout.flush()  # what this process printed is not printed again by a child that prints
+    sys.stderr.flush()
     with warnings.catch_warnings():  # python >= 3.12 warns of threads in the parent: the children use none of theirs
         warnings.simplefilter("ignore", DeprecationWarning)
         pid = os.fork()

@@ -180,6 +180,9 @@ def _draw_in_process(experiment: Experiment | None, config: dict | None, directo
     """The figures, in the drawing process: of the experiment it had at the fork, or built from ``config`` (the
     run's config, resolved)."""
     if experiment is None:
+        if config is None:
+            raise ValueError("drawing_process() without an experiment builds the run's from its config, and this "
+                             "experiment has none (experiment.config): pass drawing_process(experiment)")
         experiment = build(OmegaConf.create(config))
     with default_dtype(experiment.dtype):  # as in the run's own process
         return _draw_figures(experiment, directory, samples, optimal, policy)
@@ -319,11 +322,9 @@ def _write_outputs(experiment: Experiment, result: SimulationResult, metrics: di
             if drawing is None:
                 _draw_figures(experiment, output_dir / "figures", result.samples, optimal, policy)
             else:  # the process forked before the integration, matplotlib imported: the samples as arrays
-                samples = trajectory if trajectory is not None else {
-                    key: value.detach().cpu().numpy() for key, value in result.samples.items()}
                 config = None if experiment.config is None else OmegaConf.to_container(experiment.config,
                                                                                        resolve=True)
-                drawing.result(config, output_dir / "figures", samples, optimal, policy)
+                drawing.result(config, output_dir / "figures", trajectory, optimal, policy)
     if experiment.grid is not None:  # grid.csv and its maps, from what metrics.json holds
         with timings.phase("writing"):
             write_table(output_dir / "grid.csv", grid_table(metrics))
