@@ -241,14 +241,24 @@ class PerRunSolver:
         index = runs.nonzero().flatten()
         self.stepper.y1[index] = self._flat(y)[index]
 
-    def advance_through(self, times: Sequence[float], ends: Sequence[int],
-                        runs: torch.Tensor | None = None) -> tuple[States, States, torch.Tensor]:
+    def advance_through(self, times: Sequence[float], ends: Sequence[int], runs: torch.Tensor | None = None,
+                        at_end: Callable | None = None,
+                        start: tuple[torch.Tensor, ...] | None = None) -> tuple[States, States, torch.Tensor]:
         """Through several segments: (the light parts at every time (T, B, ...), the others None; every part at
         the positions ``ends`` of the segments' ends (E, B, ...); each run's proposed step and counts there
         (E, B, 3), for :meth:`restart`). Only the active runs of ``runs`` (a (B,) mask; None: all) step; the others'
-        entries are their current states."""
+        entries are their current states.
+
+        ``at_end(runs, j, light)`` settles runs at their own segment ends as they reach them (the stepper's
+        ``at_end``, with the light parts at every time so far, (T, B, ...) each): it returns (restart, freeze) masks
+        of ``runs``; ``start`` is the state at the first time, which a run frozen in the first segment holds."""
         active = self.active if runs is None else self.active & runs
-        light, ends_out, steps = self.stepper.advance_through(times, active, self._columns, ends)
+        hook = None
+        if at_end is not None:
+            def hook(rows: torch.Tensor, j: torch.Tensor, out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+                return at_end(rows, j, self._parts(out, light=True))
+        light, ends_out, steps = self.stepper.advance_through(times, active, self._columns, ends, hook,
+                                                              None if start is None else self._flat(start))
         return self._parts(light, light=True), self._parts(ends_out), steps
 
     def snapshot(self) -> dict[str, torch.Tensor]:

@@ -7,6 +7,7 @@ sampling grid (for outputs) and for the stencil times of the derivative estimate
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import math
 import time
@@ -442,10 +443,13 @@ class _SampleBuffer:
     def count(self) -> int:
         return sum(entry[0].size for entry in self.pending)
 
-    def add(self, times: np.ndarray, states: State) -> None:
+    def add(self, times: np.ndarray, states: State, lambda_min: torch.Tensor | None = None) -> None:
+        """The states (S, B, ...) at ``times`` (S,), with each run's lambda_min of its stack then (B,; default: the
+        stack's now)."""
         if not times.size:
             return
-        self.pending.append((times, states, self.run.stack.lambda_min[:, None].expand(-1, times.size), self.run.held))
+        lambda_min = self.run.stack.lambda_min if lambda_min is None else lambda_min
+        self.pending.append((times, states, lambda_min[:, None].expand(-1, times.size), self.run.held))
         if self.count >= self.size:
             self.flush()
 
@@ -473,9 +477,14 @@ class _SampleBuffer:
 
 
 # A window's outputs (every time's light parts, every segment end's whole state) stay under this many numbers
-# (64 MiB in float64) and this many segments: a 256-run IBVS batch's window then holds about a dozen segments.
-_WINDOW_NUMBERS = 2 ** 23
+# (256 MiB in float64) and this many segments: a 1024-run WMR batch's window then holds 64 segments, a 256-run IBVS
+# batch's about 48. With runs that settle their own ends, fewer, longer windows are fewer waits for the slowest run
+# (the default 1024-run spread batch: 1107 step iterations at 64 segments a window, 1538 at the 30 of 64 MiB)
+_WINDOW_NUMBERS = 2 ** 25
 _WINDOW_SEGMENTS = 64
+# Whether a batch's runs settle their own segment ends in a window (_Simulation.own_ends); tests turn it off to
+# compare with the loop that settles every run at each end together
+_OWN_ENDS = True
 # An interrupted run goes on from a window start captured at most this long (wall time) before: capturing at every
 # segment cost a run alone 9 % of its time
 _CAPTURE_EVERY_S = 0.5
@@ -509,6 +518,45 @@ class _Window:
         """The times of the segments from ``first`` on, and the positions of their ends (b ends each request)."""
         offset = self.starts[first]
         return self.times[offset:], [start - 1 - offset for start in self.starts[first + 1:]]
+
+    def tables(self, device: torch.device) -> _WindowTables:
+        """Each segment's checked and stencil times as rows of tensors, for the segment ends that runs reach one by
+        one (:meth:`_Simulation.settle_runs`)."""
+        width = max(len(segment.checked) for segment in self.segments)
+        checked, checked_times, stencil, record_at = [], [], [], []
+        stencil_size = max((len(s.stencil_index) for s in self.segments if s.stencil_index is not None), default=0)
+        for start, segment in zip(self.starts, self.segments):
+            pad = width - len(segment.checked)  # the last time again: a repeated check changes no answer
+            positions = (segment.checked_index + start).tolist()
+            checked.append(positions + positions[-1:] * pad)
+            checked_times.append(segment.checked.tolist() + segment.checked[-1:].tolist() * pad)
+            recording = segment.stencil_index is not None
+            stencil.append((segment.stencil_index + start).tolist() if recording else [0] * stencil_size)
+            record_at.append(segment.record_at if recording else math.nan)
+        long = dict(dtype=torch.long, device=device)
+        return _WindowTables(torch.tensor(checked, **long), torch.tensor(checked_times, dtype=torch.float64),
+                             torch.tensor(stencil, **long), torch.tensor(record_at, dtype=torch.float64),
+                             torch.tensor([s.stencil_index is not None for s in self.segments], device=device))
+
+
+class _WindowTables(NamedTuple):
+    checked: torch.Tensor  # (E, S): positions in the window's times of each segment's checked times (padded)
+    checked_times: torch.Tensor  # (E, S) float64: those times
+    stencil: torch.Tensor  # (E, K): positions of each recording's stencil times (rows of zeros where none)
+    record_at: torch.Tensor  # (E,) float64: each segment's recording time (NaN where none)
+    recording: torch.Tensor  # (E,) bool
+
+
+class _Resync(Exception):
+    """A window whose runs settle their own segment ends must go one segment at a time instead (a stall, or no run
+    left): the exact semantics of the synchronous loop there."""
+
+
+def _gathered(states: State, positions: torch.Tensor, runs: torch.Tensor) -> State:
+    """The states (T, B, ...) of each run of ``runs`` (R,) at its own time positions (R, S): (S, R, ...), Gamma
+    left out."""
+    return State(*(None if part is None or name == "Gamma" else part[positions.T, runs[None]]
+                   for name, part in zip(State._fields, states)))
 
 
 def _overwrite(target: State, source: State, runs: torch.Tensor, first: int = 0) -> None:
@@ -586,8 +634,9 @@ class _Simulation:
         slowest (a 256-run IBVS batch: half the wall time); a run alone and the shared-step solvers take one
         segment at a time."""
         window_state = self.window
+        again: list[_Segment] = []  # a window's segments to go through one at a time (:class:`_Resync`)
         while True:
-            batch = list(itertools.islice(segments, window_state["size"]))
+            batch = [again.pop(0)] if again else list(itertools.islice(segments, window_state["size"]))
             if not batch:
                 return
             window = _Window.of(batch)
@@ -601,6 +650,16 @@ class _Simulation:
                     self.on_checkpoint(self.last_checkpoint)
                     self.next_checkpoint += self.checkpoint_every * max(
                         1, math.ceil((self.t_reached - self.next_checkpoint) / self.checkpoint_every + 1e-9))
+            if self.own_ends and not again:
+                settled = self.integrate_settling(window, snapshot)
+                if settled is None:  # a stall, or no run left: this window one segment at a time
+                    again = batch
+                    continue
+                for j in range(len(batch)):
+                    self.sampled(window, j, *settled)
+                # no run waits for another's stack: the window as long as memory allows
+                window_state["size"] = self.window_cap(window_state, *settled[:2], len(batch), 0.0)
+                continue
             light, ends, steps = self.integrate(window, snapshot=snapshot)
             changed = []
             for j in range(len(batch)):
@@ -610,11 +669,101 @@ class _Simulation:
                 window_state["change_rate"] = 0.9 * window_state["change_rate"] + 0.1 * self.took
             if not self.per_run or len(self.run.active) == 1 or self.system.sample_period is not None:
                 continue  # a run alone has no slower run to wait for; a sampled-data run restarts every segment
-            if window_state["numbers_per_segment"] is None:  # light numbers of every time, a whole state per segment
-                window_state["numbers_per_segment"] = (sum(part.numel() for part in light if part is not None)
-                                                       + sum(part.numel() for part in ends)) / len(batch)
-            cap = _window_cap(window_state["numbers_per_segment"], window_state["change_rate"])
+            cap = self.window_cap(window_state, light, ends, len(batch), window_state["change_rate"])
             window_state["size"] = 1 if any(changed) else min(2 * window_state["size"], cap)
+
+    @staticmethod
+    def window_cap(window_state: dict, light: State, ends: State, segments: int, change_rate: float) -> int:
+        """:func:`_window_cap` at ``change_rate``, with the numbers a segment takes read off the first window's
+        outputs (light numbers of every time, a whole state per segment) and kept in ``window_state``."""
+        if window_state["numbers_per_segment"] is None:
+            window_state["numbers_per_segment"] = (sum(part.numel() for part in light if part is not None)
+                                                   + sum(part.numel() for part in ends)) / segments
+        return _window_cap(window_state["numbers_per_segment"], change_rate)
+
+    @property
+    def own_ends(self) -> bool:
+        """Whether the runs of the batch settle their own segment ends as they reach them (:meth:`settle_runs`):
+        the per-run solver, more than one run, full stacks (a filling stack appends for every run at once) and no
+        sampled-data controller (whose instants restart every run)."""
+        return (_OWN_ENDS and self.per_run and len(self.run.active) > 1 and self.system.sample_period is None
+                and self.run.stack.full)
+
+    def integrate_settling(self, window: _Window, snapshot: dict | None) -> tuple[State, State, torch.Tensor] | None:
+        """The window integrated with each run settling its own segment ends as it reaches them: divergence
+        checked, frozen, its stack offered the point, restarted where the stack took it (:meth:`settle_runs`), so
+        that a run whose stack changes does not hold the others at every recording, nor they it. Returns (the light
+        parts at every time, every part at the segments' ends, each segment's lambda_min per run (E, B)); None where
+        the window must go one segment at a time instead (a stall, or no run left), everything as at its start."""
+        stack, active, divergence = self.run.stack.state_dict(), self.run.active.clone(), len(self.divergence)
+        tables = window.tables(self.state.x.device)
+        lambda_min = self.run.stack.lambda_min[None].repeat(len(window.segments), 1)
+        events: list[tuple[int, dict]] = []
+        times, ends = window.from_segment(0)
+
+        def at_end(runs: torch.Tensor, j: torch.Tensor, light: tuple) -> tuple[torch.Tensor, torch.Tensor]:
+            return self.settle_runs(tables, lambda_min, events, runs, j, State(*light))
+
+        try:
+            light, at_ends, _ = self.integrator.advance_through(times, ends, None, at_end, tuple(self.state))
+        except (SolverStalled, _Resync, KeyboardInterrupt) as stop:
+            self.integrator.restore(snapshot)
+            self.run.stack.load_state_dict(stack)
+            self.run.active.copy_(active)
+            del self.divergence[divergence:]
+            if isinstance(stop, KeyboardInterrupt):
+                raise
+            return None
+        self.divergence.extend(event for _, event in sorted(events, key=lambda e: (e[0], e[1]["run"])))
+        return State(*light), State(*at_ends), lambda_min
+
+    def settle_runs(self, tables: _WindowTables, lambda_min: torch.Tensor, events: list, runs: torch.Tensor,
+                    j: torch.Tensor, light: State) -> tuple[torch.Tensor, torch.Tensor]:
+        """The ends of segments ``j`` (R,) of the window reached by the runs ``runs`` (R,), each its own: check the
+        segment's times for divergence and freeze the runs that diverged in it, keep each run's lambda_min for the
+        segment's samples, and offer the stack the others' points. Returns (the runs whose stack took the point,
+        the runs frozen), (R,) masks, for the stepper. What the synchronous loop does at a segment's end, for any
+        mix of runs and segments."""
+        checked = _gathered(light, tables.checked[j], runs)
+        bad = self.limits.exceeded(state_samples(self.system, checked), self.initial_error[runs])
+        newly = bad.any(dim=1)
+        if bool(newly.any()):
+            frozen = runs[newly]
+            mask = torch.zeros_like(self.run.active)
+            mask[frozen] = True
+            if not bool((self.run.active & ~mask).any()):
+                raise _Resync  # the synchronous loop stops at the first of them: its samples up to there
+            _, reasons = self.limits.check(state_samples(self.system, _gathered(light, tables.checked[j[newly]],
+                                                                                frozen)),
+                                           self.initial_error[frozen])
+            first = bad[newly].float().argmax(dim=1)
+            when = tables.checked_times[j[newly].cpu(), first.cpu()].tolist()
+            for index, segment, t, why in zip(frozen.tolist(), j[newly].tolist(), when, reasons):
+                events.append((segment, {"run": index, "time": t, "quantities": why}))
+            self.run.active[frozen] = False
+        # the samples of segment j on carry the stack as it is before the offer at its end
+        later = torch.arange(len(lambda_min), device=j.device)[:, None] >= j[None]
+        lambda_min[:, runs] = torch.where(later, self.run.stack.lambda_min[runs][None], lambda_min[:, runs])
+        offered = ~newly & tables.recording[j]
+        took = torch.zeros_like(newly)
+        if bool(offered.any()):
+            rows, at = runs[offered], j[offered]
+            same = bool((at == at[0]).all())
+            t = tables.record_at[at].to(self.state.x)
+            t = t[0] if same else t  # one time for all, as the synchronous loop gives it
+            with self.system.for_runs(rows) if len(rows) < len(self.run.active) else contextlib.nullcontext():
+                regressor, target = self.system.candidate(t, _gathered(light, tables.stencil[at], rows))
+            took[offered] = self.run.stack.offer_rows(rows, regressor, target, t)
+        return took, newly
+
+    def sampled(self, window: _Window, j: int, light: State, ends: State, lambda_min: torch.Tensor) -> None:
+        """The window's segment j, settled already by its runs: its samples, the state and the time at its end."""
+        segment, start = window.segments[j], window.starts[j]
+        checked = _instants(_at(light, slice(start, window.starts[j + 1])), segment.checked_index)
+        self.buffer.add(segment.checked[:segment.samples], _at(checked, slice(0, segment.samples)), lambda_min[j])
+        self.state, self.t_reached = _at(ends, j), segment.b
+        if self.progress is not None:
+            self.progress.update(segment.b - segment.a)
 
     def integrate(self, window: _Window, first: int = 0, runs: torch.Tensor | None = None,
                   snapshot: dict | None = None) -> tuple[State, State, torch.Tensor | None]:
@@ -683,7 +832,7 @@ class _Simulation:
         self.buffer.add(segment.checked[:segment.samples], end.sampled)
         self.state, self.t_reached = end.final, segment.b
         if end.candidate is not None:
-            took = self.run.stack.offer(*end.candidate[:2], segment.record_at, end.candidate[2])
+            took = self.run.stack.offer(*end.candidate[:2], segment.record_at, end.candidate[2], self.run.active)
             if took.any():
                 # their right-hand side changed at b; their steps beyond it saw the old stack and are taken again
                 if steps is None:

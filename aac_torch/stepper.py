@@ -252,30 +252,34 @@ class AdaptiveStepper:
         return (dt * factor).clamp(self.min_step, self.max_step)
 
     def _dense(self, runs: torch.Tensor, times: torch.Tensor, columns: torch.Tensor | None = None) -> torch.Tensor:
-        """The states of ``runs`` (R,) at ``times`` (T,) from their last accepted steps: (R, T, D), one product per
-        run from its rows (y0, stages) (a run without a step yet: its state); only ``columns`` of D where given
-        (gathering every column of a batch's rows, Gamma's included, was most of the dense output's time)."""
-        t0, t1 = self.t0[runs, None], self.t1[runs, None]
-        h = t1 - t0  # (R, 1)
+        """The state of run ``runs[i]`` at ``times[i]``, (P,) each, from its last accepted step: (P, D), one product
+        per pair from its rows (y0, stages) (a run without a step yet: its state); only ``columns`` of D where given
+        (gathering every column of a batch's rows, Gamma's included, was most of the dense output's time). Pairs,
+        not every run at every time asked of any: runs that go through a window's segments each at its own pace
+        ask for times far apart."""
+        t0, t1 = self.t0[runs], self.t1[runs]
+        h = t1 - t0  # (P,)
         stepped = h > 0
-        x = torch.where(stepped, (times[None] - t0) / torch.where(stepped, h, 1.0), 1.0)  # (R, T)
-        powers = x[..., None] ** torch.arange(5, device=x.device, dtype=x.dtype)
-        weights = powers.to(self.rows.dtype) @ self._interpolant  # (R, T, 1 + stages)
-        weights[..., 1:] *= h[..., None].to(weights.dtype)
+        x = torch.where(stepped, (times - t0) / torch.where(stepped, h, 1.0), 1.0)  # (P,)
+        powers = x[:, None] ** torch.arange(5, device=x.device, dtype=x.dtype)
+        weights = powers.to(self.rows.dtype) @ self._interpolant  # (P, 1 + stages)
+        weights[:, 1:] *= h[:, None].to(weights.dtype)
         rows = self.rows[:, runs] if columns is None else self.rows[:, runs[:, None], columns[None]]
-        dense = weights @ rows.transpose(0, 1)  # (R, T, 1 + stages) @ (R, 1 + stages, D)
+        dense = torch.bmm(weights[:, None], rows.transpose(0, 1))[:, 0]  # (P, 1, 1 + stages) @ (P, 1 + stages, D)
         if bool(stepped.all()):
             return dense
-        held = self.y1[runs, None] if columns is None else self.y1[runs[:, None], columns[None]][:, None]
-        return torch.where(stepped[..., None], dense, held)
+        held = self.y1[runs] if columns is None else self.y1[runs[:, None], columns[None]]
+        return torch.where(stepped[:, None], dense, held)
 
     # --- driving ------------------------------------------------------------------------------------------------
-    def restart(self, t: float, y: torch.Tensor, runs: torch.Tensor | None = None) -> None:
-        """Runs ``runs`` (all: None) go on from states ``y`` (R, D) at time t with a fresh slope and their steps."""
+    def restart(self, t: float | torch.Tensor, y: torch.Tensor, runs: torch.Tensor | None = None) -> None:
+        """Runs ``runs`` (all: None) go on from states ``y`` (R, D) at time t (one for all, or (R,)) with a fresh
+        slope and their steps."""
         runs = torch.arange(self.batch, device=y.device) if runs is None else runs
         if not len(runs):
             return
-        t_rows = torch.full((len(runs),), float(t), dtype=self.t1.dtype, device=y.device)
+        t_rows = (t.to(self.t1.dtype) if isinstance(t, torch.Tensor)
+                  else torch.full((len(runs),), float(t), dtype=self.t1.dtype, device=y.device))
         self.t0[runs], self.t1[runs], self.y1[runs] = t_rows, t_rows, y
         self.f1[runs] = self._evaluate(t_rows, y, runs)
 
@@ -285,14 +289,20 @@ class AdaptiveStepper:
         return self.advance_through(times, active)[0]
 
     def advance_through(self, times: Sequence[float], active: torch.Tensor | None = None,
-                        columns: torch.Tensor | None = None,
-                        ends: Sequence[int] = ()) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+                        columns: torch.Tensor | None = None, ends: Sequence[int] = (),
+                        at_end: EndHook | None = None,
+                        start: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """:meth:`advance` through several segments at once: (the states' ``columns`` (all: None) at every time,
         (T, B, D'), the whole states at the time positions ``ends`` (E, B, D), and each run's proposed step and
         counts there (E, B, 3), what :meth:`rewind` takes back).
 
         ``ends`` are the positions in ``times`` where a segment ends; a run's ``max_num_steps`` counts its step
-        attempts within one segment (from one end to the next), whatever the number of segments asked for."""
+        attempts within one segment (from one end to the next), whatever the number of segments asked for.
+
+        ``at_end(runs, j, out)``, where given, settles the runs ``runs`` (R,) at their segment ends ``j`` (R,) as
+        each run reaches its own (:meth:`_settle_ends`): it returns which of them restart there, their right-hand
+        side changed (their later outputs are taken again), and which freeze, holding their state at the segment's
+        start from then on (``start`` (B, D): the states at ``times``' start, for the first segment)."""
         grid = torch.tensor(list(times), dtype=self.t1.dtype, device=self.y1.device)
         count = len(grid)
         self.span(times[0], times[-1])
@@ -313,7 +323,16 @@ class AdaptiveStepper:
         done = torch.zeros(self.batch, dtype=torch.long, device=grid.device)  # times output per run
         attempts = torch.zeros(self.batch, dtype=torch.long, device=grid.device)  # in the run's current segment
         segment = torch.zeros(self.batch, dtype=torch.long, device=grid.device)  # ends each run has passed
-        self.emit(sink, grid, active.nonzero().flatten(), done)
+        ending = None
+        if at_end is not None:  # the hook freezes runs: a mask of this call's own
+            if start is None:
+                raise ValueError("advance_through: at_end needs start, the states at the first time")
+            active = active.clone()
+            ending = _Ending(at_end, start, grid, active, done, attempts, segment)
+        first = active.nonzero().flatten()
+        self.emit(sink, grid, first, done)
+        if ending is not None:
+            self._settle_ends(sink, ending, first)
         while True:
             rows = (active & (done < count)).nonzero().flatten()
             if not len(rows):
@@ -328,6 +347,42 @@ class AdaptiveStepper:
             taken = self.step(rows)
             attempts[rows] += 1
             self.emit(sink, grid, taken, done)
+            if ending is not None:
+                self._settle_ends(sink, ending, taken)
+
+    def _settle_ends(self, sink: _Outputs, ending: _Ending, runs: torch.Tensor) -> None:
+        """The segment ends that the runs ``runs`` passed with their last steps, each run's in order, settled by
+        ``ending.hook``. A run that restarts at an end goes back there: its proposed step and counts as they were
+        there (:meth:`rewind`), its state there, and its outputs beyond it taken again; a run that freezes holds its
+        state at the segment's start in every later output."""
+        ends, done, settled = sink.ends, ending.done, ending.settled
+        while len(runs):
+            reached = (done[runs, None] > ends[None]).sum(dim=1)  # the ends each has passed
+            due = reached > settled[runs]
+            if not bool(due.any()):
+                return
+            runs = runs[due]
+            j = settled[runs]
+            restart, freeze = ending.hook(runs, j, sink.out)
+            settled[runs] = j + 1
+            if bool(freeze.any()):
+                frozen, at = runs[freeze], j[freeze]
+                held = torch.where((at > 0)[:, None], sink.kept[(at - 1).clamp(min=0), frozen], ending.start[frozen])
+                from_time = torch.where(at > 0, ends[(at - 1).clamp(min=0)] + 1, 0)  # the segment's first time
+                later = torch.arange(len(sink.out), device=done.device)[:, None] >= from_time[None]  # (T, R)
+                shown = held if sink.columns is None else held[:, sink.columns]
+                sink.out[:, frozen] = torch.where(later[..., None], shown[None], sink.out[:, frozen])
+                later_ends = torch.arange(len(ends), device=done.device)[:, None] >= at[None]  # (E, R)
+                sink.kept[:, frozen] = torch.where(later_ends[..., None], held[None], sink.kept[:, frozen])
+                self.y1[frozen] = held
+                ending.active[frozen] = False
+            if bool(restart.any()):
+                again, at = runs[restart], j[restart]
+                self.rewind(again, sink.kept_steps[at, again])
+                self.restart(ending.grid[ends[at]], sink.kept[at, again], again)
+                done[again] = ends[at] + 1
+                ending.attempts[again], ending.segment[again] = 0, at + 1  # the next segment's budget, afresh
+            runs = runs[~restart & ~freeze]  # those that went on may have passed further ends in the same step
 
     def _advance_alone(self, sink: _Outputs, grid: torch.Tensor, times: list[float], ends: list[int]) -> None:
         """:meth:`advance_through`'s loop for a batch of one run, with its counts, times and the dense output's
@@ -465,38 +520,48 @@ class AdaptiveStepper:
         (T,) their last steps reach, from index ``done[run]`` on, and move ``done`` past them."""
         if not len(runs):
             return
-        index = torch.arange(len(grid), device=grid.device)
-        covered = (index[None] >= done[runs, None]) & (grid[None] <= self.t1[runs, None])  # (R, T)
-        counts = covered.sum(dim=1)
+        first = done[runs]
+        counts = (torch.searchsorted(grid, self.t1[runs], right=True) - first).clamp(min=0)  # times each reached
         some = counts > 0
         if not bool(some.any()):
             return
-        runs, covered, counts = runs[some], covered[some], counts[some]
-        columns = covered.any(dim=0).nonzero().flatten()  # the times some of them reach
-        first, last = int(columns[0]), int(columns[-1]) + 1
+        runs, first, counts = runs[some], first[some], counts[some]
+        owner = torch.repeat_interleave(torch.arange(len(runs), device=grid.device), counts)  # (P,): each pair's run
+        position = first[owner] + torch.arange(len(owner), device=grid.device) - (counts.cumsum(0) - counts)[owner]
+        pair_runs = runs[owner]
         sink = out if isinstance(out, _Outputs) else _Outputs(out)
-        # a small batch's whole states cost less than a second call for the ends' (a run alone: 4 % of its time)
-        whole_once = sink.columns is None or len(runs) * self.size <= 4096
-        dense = self._dense(runs, grid[first:last], None if whole_once else sink.columns)  # (R, T', D or D')
-        pairs = covered[:, first:last].nonzero()
-        values = dense[pairs[:, 0], pairs[:, 1]]
-        if whole_once and sink.columns is not None:
-            values = values[:, sink.columns]
-        sink.out[first + pairs[:, 1], runs[pairs[:, 0]]] = values
-        if len(sink.ends):
-            at_end = covered[:, sink.ends]  # (R, E): the segment ends each run reached now, whole states there
-            reached = at_end.any(dim=1)
-            if bool(reached.any()):
-                which, ends = reached.nonzero().flatten(), at_end.any(dim=0).nonzero().flatten()
-                pairs = at_end[which][:, ends].nonzero()
-                rows, where = runs[which][pairs[:, 0]], ends[pairs[:, 1]]
-                if whole_once:  # the ends are among the times just computed
-                    whole = dense[which[pairs[:, 0]], sink.ends[where] - first]
-                else:
-                    whole = self._dense(runs[which], grid[sink.ends[ends]])[pairs[:, 0], pairs[:, 1]]  # (P, D)
-                sink.kept[where, rows] = whole
-                sink.kept_steps[where, rows] = self._steps(rows).to(sink.kept_steps)
+        at_end = sink.end_of[position] if len(sink.ends) else None  # (P,): the segment end at each time, or -1
+        ending = None if at_end is None else (at_end >= 0).nonzero().flatten()
+        # whole states where an end is among few pairs: one product instead of a second one for the ends
+        whole_once = sink.columns is None or (ending is not None and len(ending) and len(owner) * self.size <= 4096)
+        dense = self._dense(pair_runs, grid[position], None if whole_once else sink.columns)  # (P, D or D')
+        sink.out[position, pair_runs] = dense[:, sink.columns] if whole_once and sink.columns is not None else dense
+        if ending is not None and len(ending):
+            rows, where = pair_runs[ending], at_end[ending]
+            whole = dense[ending] if whole_once else self._dense(rows, grid[position[ending]])  # (P', D)
+            sink.kept[where, rows] = whole
+            sink.kept_steps[where, rows] = self._steps(rows).to(sink.kept_steps)
         done[runs] += counts
+
+
+EndHook = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
+
+
+@dataclass
+class _Ending:
+    """What :meth:`AdaptiveStepper._settle_ends` reads and changes of one :meth:`~AdaptiveStepper.advance_through`
+    call: the hook, the states at its start, its times, and its per-run masks and counters (changed in place)."""
+
+    hook: EndHook
+    start: torch.Tensor
+    grid: torch.Tensor
+    active: torch.Tensor
+    done: torch.Tensor
+    attempts: torch.Tensor
+    segment: torch.Tensor
+
+    def __post_init__(self):
+        self.settled = torch.zeros_like(self.done)  # the ends each run has settled
 
 
 class _Outputs:
@@ -508,3 +573,5 @@ class _Outputs:
                  kept: torch.Tensor | None = None, kept_steps: torch.Tensor | None = None):
         self.out, self.columns, self.kept, self.kept_steps = out, columns, kept, kept_steps
         self.ends = torch.zeros(0, dtype=torch.long, device=out.device) if ends is None else ends
+        self.end_of = torch.full((len(out),), -1, dtype=torch.long, device=out.device)  # each time's end, or -1
+        self.end_of[self.ends] = torch.arange(len(self.ends), device=out.device)

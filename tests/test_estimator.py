@@ -174,3 +174,36 @@ def test_best_swap_of_the_kept_sums_equals_that_of_a_fresh_stack():
         probe = torch.randn(5, 3, 2, generator=generator, dtype=torch.float64)
         for kept, rebuilt in zip(stack.best_swap(probe), fresh.best_swap(probe)):
             assert torch.equal(kept, rebuilt)
+
+
+def test_offers_to_some_runs_of_a_full_stack_equal_the_same_offers_to_all():
+    """offer_rows, the offer to the runs that reached a recording (each run's own, in a window), leaves every run's
+    points and sums exactly as the offer to the whole batch with the others not offered; a frozen run's full stack
+    takes nothing."""
+    generator = torch.Generator().manual_seed(7)
+    draw = lambda *shape: torch.randn(*shape, generator=generator, dtype=torch.float64)  # noqa: E731
+    threshold = torch.full((6,), 1e-3, dtype=torch.float64)
+    whole, some = (HistoryStack(3, 6, 3, 2, torch.float64, "cpu", threshold=threshold) for _ in range(2))
+    for k in range(3):  # filling: every run appends
+        regressor, target = draw(6, 3, 2), draw(6, 3)
+        whole.offer(regressor, target, 0.1 * k)
+        some.offer(regressor, target, 0.1 * k)
+    with pytest.raises(ValueError, match="not full"):
+        HistoryStack(3, 6, 3, 2, torch.float64, "cpu", threshold=1e-3).offer_rows(torch.arange(2), draw(2, 3, 2),
+                                                                                  draw(2, 3), 0.0)
+    taken = 0
+    for k in range(3, 40):
+        runs = torch.randperm(6, generator=generator)[:3].sort().values
+        offered = torch.zeros(6, dtype=torch.bool)
+        offered[runs] = True
+        regressor, target = draw(6, 3, 2), draw(6, 3)
+        took_whole = whole.offer(regressor, target, 0.1 * k, offered=offered)
+        took_some = some.offer_rows(runs, regressor[runs], target[runs], torch.full((3,), 0.1 * k))
+        assert torch.equal(took_whole[runs], took_some) and not took_whole[~offered].any()
+        taken += int(took_some.sum())
+        for name in ("regressors", "targets", "times", "replacements", "information", "correlation", "lambda_min",
+                     "excited", "_without"):
+            torch.testing.assert_close(getattr(some, name), getattr(whole, name), rtol=0, atol=0, equal_nan=True,
+                                       msg=name)
+        assert (whole.every_excited, whole.any_excited) == (some.every_excited, some.any_excited)
+    assert taken > 5  # the stacks did change

@@ -202,3 +202,35 @@ def test_a_sampled_data_controllers_instants_end_segments(period):
     if period < 0.1:
         resumed = list(_segments(1.0, 0.1, 0.01, np.array([-1e-3, 0.0, 1e-3]), t_start=0.44, period=period))
         assert resumed[0].a == 0.44 and [s.b for s in resumed] == [b for b in ends if b > 0.44]
+
+
+@pytest.mark.parametrize("overrides", [("t_final=8", "batch=monte_carlo", "batch.size=24", "seed=5"),
+                                       ("t_final=14", "batch.size=40", "seed=2")],
+                         ids=["stacks-swap-mid-window", "members-run-away"])
+def test_runs_that_settle_their_own_segment_ends_match_the_loop_that_settles_all_at_once(monkeypatch, overrides):
+    """Within a window each run of a batch settles its own segment ends as it reaches them (divergence, freeze,
+    the stack's offer, a restart where it took the point), instead of every run at each end together: the same
+    steps, stacks, divergences and states, to rounding (the candidate's probe is evaluated at a vector of times
+    where runs are at different ends, at one 0-d time otherwise)."""
+    from aac_torch import simulation
+
+    settled = []
+    own = simulation._Simulation.settle_runs
+    monkeypatch.setattr(simulation._Simulation, "settle_runs",
+                        lambda self, *args: settled.append(len(args[3])) or own(self, *args))
+    each_its_own = _simulate(_experiment(*overrides))
+    assert len(settled) > 10 and min(settled) < max(settled)  # runs did reach their ends apart
+    monkeypatch.setattr(simulation, "_OWN_ENDS", False)
+    all_at_once = _simulate(_experiment(*overrides))
+    assert each_its_own.run_status == all_at_once.run_status
+    assert each_its_own.accepted_steps == all_at_once.accepted_steps
+    assert torch.equal(each_its_own.stack.replacements, all_at_once.stack.replacements)
+    assert int(each_its_own.stack.replacements.sum()) > 0
+    assert [(e["run"], e["time"], e["quantities"]) for e in each_its_own.divergence] == \
+        [(e["run"], e["time"], e["quantities"]) for e in all_at_once.divergence]
+    if "batch.size=40" in overrides:
+        assert each_its_own.divergence  # some members ran away and were frozen
+    torch.testing.assert_close(_final(each_its_own), _final(all_at_once), rtol=1e-10, atol=1e-12)
+    for key, value in all_at_once.samples.items():
+        torch.testing.assert_close(each_its_own.samples[key], value, rtol=1e-8, atol=1e-10, equal_nan=True, msg=key)
+    assert each_its_own.nfe < all_at_once.nfe

@@ -56,16 +56,31 @@ class HistoryStack:
         self.replacements = torch.zeros(batch_size, dtype=torch.long, device=device)
         self._refresh()
 
-    def _refresh(self) -> None:
-        batch, size, n, p = self.regressors.shape
-        stacked = self.regressors.reshape(batch, size * n, p)  # the M points' calY one above the other
-        self.information = stacked.transpose(1, 2) @ stacked  # sum calY^T calY: (B, p, p)
-        self.correlation = (self.targets.reshape(batch, 1, size * n) @ stacked)[:, 0]  # sum calY^T target: (B, p)
-        self.lambda_min = smallest_eigenvalue(self.information)
-        self.excited = self.lambda_min > self.threshold  # (B,): finite excitation (Assumption ass:FiniteExcitation)
+    def _refresh(self, runs: torch.Tensor | None = None) -> None:
+        """The sums and tests from the points, of every run or of the runs ``runs`` (R,), whose points changed."""
+        if runs is not None and self._without is not None:
+            regressors = self.regressors[runs]
+            information, correlation = self._sums(regressors, self.targets[runs])
+            self.information[runs], self.correlation[runs] = information, correlation
+            self.lambda_min[runs] = smallest_eigenvalue(information)
+            threshold = self.threshold[runs] if isinstance(self.threshold, torch.Tensor) else self.threshold
+            self.excited[runs] = self.lambda_min[runs] > threshold
+            self._without[runs] = information[:, None] - regressors.transpose(2, 3) @ regressors
+        else:
+            self.information, self.correlation = self._sums(self.regressors, self.targets)
+            self.lambda_min = smallest_eigenvalue(self.information)
+            self.excited = self.lambda_min > self.threshold  # (B,): finite excitation (Assumption ass:FiniteExcitation)
+            # best_swap's sums without each slot: a full stack changes at few of the recordings it is offered a
+            # point at
+            self._without = self._without_each() if self.full else None
         self.every_excited, self.any_excited = bool(self.excited.all()), bool(self.excited.any())
-        # best_swap's sums without each slot: a full stack changes at few of the recordings it is offered a point at
-        self._without = self._without_each() if self.full else None
+
+    @staticmethod
+    def _sums(regressors: torch.Tensor, targets: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(sum calY^T calY (B, p, p), sum calY^T target (B, p)) of points (B, M, n, p) and (B, M, n)."""
+        batch, size, n, p = regressors.shape
+        stacked = regressors.reshape(batch, size * n, p)  # the M points' calY one above the other
+        return stacked.transpose(1, 2) @ stacked, (targets.reshape(batch, 1, size * n) @ stacked)[:, 0]
 
     CARRIED = ("regressors", "targets", "times", "replacements")  # the rest follows from them
 
@@ -109,9 +124,12 @@ class HistoryStack:
         return best_lambda > self.lambda_min, best_slot
 
     def offer(self, regressor: torch.Tensor, target: torch.Tensor, time: float,
-              swap: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
+              swap: tuple[torch.Tensor, torch.Tensor] | None = None,
+              offered: torch.Tensor | None = None) -> torch.Tensor:
         """Offer one candidate per run: regressor (B, n, p), target (B, n). Returns the (B,) mask of runs that took it.
-        ``swap`` is :meth:`best_swap` of the regressor where the caller has it (computed here otherwise)."""
+        ``swap`` is :meth:`best_swap` of the regressor where the caller has it (computed here otherwise). Once the
+        stack is full only the runs ``offered`` ((B,) mask; None: all) may take it (a frozen run's stack stays as it
+        froze); until then every run appends, since they fill together."""
         batch = regressor.shape[0]
         if not self.full:
             self.regressors[:, self.count] = regressor
@@ -121,6 +139,8 @@ class HistoryStack:
             self._refresh()
             return torch.ones(batch, dtype=torch.bool, device=regressor.device)
         accept, best_slot = self.best_swap(regressor) if swap is None else swap
+        if offered is not None:
+            accept = accept & offered
         rows = torch.nonzero(accept).flatten()
         if rows.numel():
             columns = best_slot[rows]
@@ -129,4 +149,23 @@ class HistoryStack:
             self.times[rows, columns] = time
             self.replacements[rows] += 1
             self._refresh()
+        return accept
+
+    def offer_rows(self, runs: torch.Tensor, regressor: torch.Tensor, target: torch.Tensor,
+                   time: float | torch.Tensor) -> torch.Tensor:
+        """:meth:`offer` to a full stack of the runs ``runs`` (R,) alone: their candidates regressor (R, n, p) and
+        target (R, n), at ``time`` (one, or (R,)). Returns the (R,) mask of those that took theirs; the other runs'
+        points and sums are left as they are."""
+        if not self.full:
+            raise ValueError("offer_rows: the stack is not full (a filling stack appends for every run at once)")
+        candidate = regressor.transpose(1, 2) @ regressor  # (R, p, p)
+        best_lambda, best_slot = smallest_eigenvalue(self._without[runs] + candidate[:, None]).max(dim=1)
+        accept = best_lambda > self.lambda_min[runs]
+        if bool(accept.any()):
+            rows, columns = runs[accept], best_slot[accept]
+            self.regressors[rows, columns] = regressor[accept]
+            self.targets[rows, columns] = target[accept]
+            self.times[rows, columns] = time[accept] if isinstance(time, torch.Tensor) and time.ndim else time
+            self.replacements[rows] += 1
+            self._refresh(rows)
         return accept
