@@ -252,24 +252,22 @@ class AdaptiveStepper:
         return (dt * factor).clamp(self.min_step, self.max_step)
 
     def _dense(self, runs: torch.Tensor, times: torch.Tensor, columns: torch.Tensor | None = None) -> torch.Tensor:
-        """The state of run ``runs[i]`` at ``times[i]``, (P,) each, from its last accepted step: (P, D), one product
-        per pair from its rows (y0, stages) (a run without a step yet: its state); only ``columns`` of D where given
-        (gathering every column of a batch's rows, Gamma's included, was most of the dense output's time). Pairs,
-        not every run at every time asked of any: runs that go through a window's segments each at its own pace
-        ask for times far apart."""
-        t0, t1 = self.t0[runs], self.t1[runs]
-        h = t1 - t0  # (P,)
+        """The states of ``runs`` (R,) at their own ``times`` (R, K) from their last accepted steps: (R, K, D), one
+        product per run from its rows (y0, stages) (a run without a step yet: its state); only ``columns`` of D where
+        given (gathering every column of a batch's rows, Gamma's included, was most of the dense output's time)."""
+        t0, t1 = self.t0[runs, None], self.t1[runs, None]
+        h = t1 - t0  # (R, 1)
         stepped = h > 0
-        x = torch.where(stepped, (times - t0) / torch.where(stepped, h, 1.0), 1.0)  # (P,)
-        powers = x[:, None] ** torch.arange(5, device=x.device, dtype=x.dtype)
-        weights = powers.to(self.rows.dtype) @ self._interpolant  # (P, 1 + stages)
-        weights[:, 1:] *= h[:, None].to(weights.dtype)
+        x = torch.where(stepped, (times - t0) / torch.where(stepped, h, 1.0), 1.0)  # (R, K)
+        powers = x[..., None] ** torch.arange(5, device=x.device, dtype=x.dtype)
+        weights = powers.to(self.rows.dtype) @ self._interpolant  # (R, K, 1 + stages)
+        weights[..., 1:] *= h[..., None].to(weights.dtype)
         rows = self.rows[:, runs] if columns is None else self.rows[:, runs[:, None], columns[None]]
-        dense = torch.bmm(weights[:, None], rows.transpose(0, 1))[:, 0]  # (P, 1, 1 + stages) @ (P, 1 + stages, D)
+        dense = weights @ rows.transpose(0, 1)  # (R, K, 1 + stages) @ (R, 1 + stages, D)
         if bool(stepped.all()):
             return dense
-        held = self.y1[runs] if columns is None else self.y1[runs[:, None], columns[None]]
-        return torch.where(stepped[:, None], dense, held)
+        held = self.y1[runs, None] if columns is None else self.y1[runs[:, None], columns[None]][:, None]
+        return torch.where(stepped[..., None], dense, held)
 
     # --- driving ------------------------------------------------------------------------------------------------
     def restart(self, t: float | torch.Tensor, y: torch.Tensor, runs: torch.Tensor | None = None) -> None:
@@ -517,7 +515,8 @@ class AdaptiveStepper:
 
     def emit(self, out: torch.Tensor | _Outputs, grid: torch.Tensor, runs: torch.Tensor, done: torch.Tensor) -> None:
         """Write into ``out`` (T, B, D) (or :class:`_Outputs`) the dense output of ``runs`` at the times of ``grid``
-        (T,) their last steps reach, from index ``done[run]`` on, and move ``done`` past them."""
+        (T,) their last steps reach, from index ``done[run]`` on, and move ``done`` past them. Each run's own
+        times: runs that go through a window's segments each at its own pace reach times far apart."""
         if not len(runs):
             return
         first = done[runs]
@@ -526,21 +525,39 @@ class AdaptiveStepper:
         if not bool(some.any()):
             return
         runs, first, counts = runs[some], first[some], counts[some]
-        owner = torch.repeat_interleave(torch.arange(len(runs), device=grid.device), counts)  # (P,): each pair's run
-        position = first[owner] + torch.arange(len(owner), device=grid.device) - (counts.cumsum(0) - counts)[owner]
-        pair_runs = runs[owner]
+        offsets = torch.arange(int(counts.max()), device=grid.device)
+        reached = offsets[None] < counts[:, None]  # (R, K): which of each run's next K times it reached
+        positions = (first[:, None] + offsets[None]).clamp(max=len(grid) - 1)
         sink = out if isinstance(out, _Outputs) else _Outputs(out)
-        at_end = sink.end_of[position] if len(sink.ends) else None  # (P,): the segment end at each time, or -1
-        ending = None if at_end is None else (at_end >= 0).nonzero().flatten()
-        # whole states where an end is among few pairs: one product instead of a second one for the ends
-        whole_once = sink.columns is None or (ending is not None and len(ending) and len(owner) * self.size <= 4096)
-        dense = self._dense(pair_runs, grid[position], None if whole_once else sink.columns)  # (P, D or D')
-        sink.out[position, pair_runs] = dense[:, sink.columns] if whole_once and sink.columns is not None else dense
-        if ending is not None and len(ending):
-            rows, where = pair_runs[ending], at_end[ending]
-            whole = dense[ending] if whole_once else self._dense(rows, grid[position[ending]])  # (P', D)
-            sink.kept[where, rows] = whole
-            sink.kept_steps[where, rows] = self._steps(rows).to(sink.kept_steps)
+        # a small batch's whole states cost less than a second call for the ends' (a run alone: 4 % of its time)
+        whole_once = sink.columns is None or len(runs) * self.size <= 4096
+        dense = self._dense(runs, grid[positions], None if whole_once else sink.columns)  # (R, K, D or D')
+        pairs = reached.nonzero()
+        values = dense[pairs[:, 0], pairs[:, 1]]
+        if whole_once and sink.columns is not None:
+            values = values[:, sink.columns]
+        at = positions[pairs[:, 0], pairs[:, 1]]
+        sink.out[at, runs[pairs[:, 0]]] = values
+        if len(sink.ends):
+            end = torch.where(reached, sink.end_of[positions], -1)  # (R, K): the segment end at each time, or -1
+            at_ends = end >= 0
+            if bool(at_ends.any()):
+                if whole_once:  # the ends are among the times just computed
+                    which = at_ends.nonzero()
+                    rows, where = runs[which[:, 0]], end[which[:, 0], which[:, 1]]
+                    whole = dense[which[:, 0], which[:, 1]]
+                else:  # the whole states at each run's ends only, its ends first in its row
+                    some = at_ends.any(dim=1)
+                    first_ends = torch.argsort((~at_ends[some]).to(torch.int8), dim=1, stable=True)
+                    first_ends = first_ends[:, :int(at_ends.sum(dim=1).max())]  # (R', K')
+                    ended = at_ends[some].gather(1, first_ends)
+                    whole = self._dense(runs[some], grid[positions[some].gather(1, first_ends)])  # (R', K', D)
+                    which = ended.nonzero()
+                    rows = runs[some][which[:, 0]]
+                    where = end[some].gather(1, first_ends)[which[:, 0], which[:, 1]]
+                    whole = whole[which[:, 0], which[:, 1]]
+                sink.kept[where, rows] = whole
+                sink.kept_steps[where, rows] = self._steps(rows).to(sink.kept_steps)
         done[runs] += counts
 
 
