@@ -198,7 +198,10 @@ def test_offers_to_some_runs_of_a_full_stack_equal_the_same_offers_to_all():
         offered[runs] = True
         regressor, target = draw(6, 3, 2), draw(6, 3)
         took_whole = whole.offer(regressor, target, 0.1 * k, offered=offered)
+        before = some.lambda_min
+        kept = before.clone()
         took_some = some.offer_rows(runs, regressor[runs], target[runs], torch.full((3,), 0.1 * k))
+        assert torch.equal(before, kept)  # a sample that holds the earlier lambda_min keeps it
         assert torch.equal(took_whole[runs], took_some) and not took_whole[~offered].any()
         taken += int(took_some.sum())
         for name in ("regressors", "targets", "times", "replacements", "information", "correlation", "lambda_min",

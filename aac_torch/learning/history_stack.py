@@ -59,12 +59,15 @@ class HistoryStack:
     def _refresh(self, runs: torch.Tensor | None = None) -> None:
         """The sums and tests from the points, of every run or of the runs ``runs`` (R,), whose points changed."""
         if runs is not None and self._without is not None:
+            # new tensors, not changed in place: the samples taken before hold the earlier lambda_min
             regressors = self.regressors[runs]
             information, correlation = self._sums(regressors, self.targets[runs])
-            self.information[runs], self.correlation[runs] = information, correlation
-            self.lambda_min[runs] = smallest_eigenvalue(information)
+            lambda_min = smallest_eigenvalue(information)
             threshold = self.threshold[runs] if isinstance(self.threshold, torch.Tensor) else self.threshold
-            self.excited[runs] = self.lambda_min[runs] > threshold
+            self.information = self.information.index_put((runs,), information)
+            self.correlation = self.correlation.index_put((runs,), correlation)
+            self.lambda_min = self.lambda_min.index_put((runs,), lambda_min)
+            self.excited = self.excited.index_put((runs,), lambda_min > threshold)
             self._without[runs] = information[:, None] - regressors.transpose(2, 3) @ regressors
         else:
             self.information, self.correlation = self._sums(self.regressors, self.targets)
