@@ -479,7 +479,7 @@ class _SampleBuffer:
 # A window's outputs (every time's light parts, every segment end's whole state) stay under this many numbers
 # (256 MiB in float64) and this many segments: a 1024-run WMR batch's window then holds 64 segments, a 256-run IBVS
 # batch's about 48. With runs that settle their own ends, fewer, longer windows are fewer waits for the slowest run
-# (the default 1024-run spread batch: 1107 step iterations at 64 segments a window, 1538 at the 30 of 64 MiB)
+# (docs/simulation.md, "Measured")
 _WINDOW_NUMBERS = 2 ** 25
 _WINDOW_SEGMENTS = 64
 # Whether a batch's runs settle their own segment ends in a window (_Simulation.own_ends); tests turn it off to
