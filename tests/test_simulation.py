@@ -234,3 +234,44 @@ def test_runs_that_settle_their_own_segment_ends_match_the_loop_that_settles_all
     for key, value in all_at_once.samples.items():
         torch.testing.assert_close(each_its_own.samples[key], value, rtol=1e-8, atol=1e-10, equal_nan=True, msg=key)
     assert each_its_own.nfe < all_at_once.nfe
+
+
+@pytest.mark.parametrize("cause", ["stall", "forced"])
+def test_a_window_whose_runs_settle_their_own_ends_goes_one_segment_at_a_time_after_a_stall(monkeypatch, cause):
+    """A stall inside such a window (or any other reason to resynchronise, here forced) takes the window again one
+    segment at a time from its start, with the stacks, frozen runs and solver as they were there: the result is the
+    synchronous loop's."""
+    from aac_torch import simulation
+
+    overrides = ("t_final=10", "batch.size=40", "seed=2", "solver.options.max_num_steps=40",
+                 "limits.error_ratio=1000")  # run 24 turns stiff and stalls at 7.4 s
+    fallbacks = []
+    integrate = simulation._Simulation.integrate_settling
+
+    def counted(self, *args):
+        result = integrate(self, *args)
+        fallbacks.append(result is None)
+        return result
+
+    monkeypatch.setattr(simulation._Simulation, "integrate_settling", counted)
+    if cause == "forced":
+        calls, settle = [], simulation._Simulation.settle_runs
+
+        def forced(self, *args):
+            calls.append(None)
+            if len(calls) == 30:
+                raise simulation._Resync
+            return settle(self, *args)
+
+        monkeypatch.setattr(simulation._Simulation, "settle_runs", forced)
+    own = _simulate(_experiment(*overrides))
+    assert any(fallbacks) and not all(fallbacks)
+    monkeypatch.setattr(simulation, "_OWN_ENDS", False)
+    synchronous = _simulate(_experiment(*overrides))
+    assert [(e["run"], e["time"], e["quantities"]) for e in own.divergence] == \
+        [(e["run"], e["time"], e["quantities"]) for e in synchronous.divergence]
+    assert any("solver stalled" in q for e in own.divergence for q in e["quantities"])
+    assert own.run_status == synchronous.run_status and own.accepted_steps == synchronous.accepted_steps
+    torch.testing.assert_close(_final(own), _final(synchronous), rtol=1e-10, atol=1e-12)
+    for key, value in synchronous.samples.items():
+        torch.testing.assert_close(own.samples[key], value, rtol=1e-8, atol=1e-10, equal_nan=True, msg=key)
