@@ -251,3 +251,54 @@ def test_a_snapshot_taken_back_repeats_the_same_steps():
     assert torch.equal(stepper.advance([0.5, 1.0]), first)
     with pytest.raises(ValueError, match="snapshot: y1 of shape"):
         stepper.restore({**snapshot, "y1": torch.ones(3, 2, dtype=torch.float64)})
+
+
+def test_runs_settled_at_their_own_ends_inside_a_call_step_as_if_stopped_there():
+    """advance_through(at_end=): a run whose right-hand side changes at an end (its rate doubled) restarts there and
+    goes on exactly as one call per segment with a restart between, a frozen run holds its state at its segment's
+    start in every later output, and the others are not touched: the same outputs and step counts."""
+    base = torch.tensor([0.5, 3.0, 40.0, 2.0], dtype=torch.float64)
+    y0 = torch.tensor([[1.0, 2.0], [0.5, -1.0], [2.0, 1.0], [1.0, 1.0]], dtype=torch.float64)
+    segments = [[0.05, 0.1], [0.15, 0.2], [0.25, 0.3], [0.4]]
+    ends = [1, 3, 5, 6]
+    changes, freeze_at = {(1, 0), (1, 2), (2, 1)}, (3, 1)  # (run, end): rate doubled there; run 3 frozen in segment 1
+
+    rates = base.clone()
+    one_by_one = AdaptiveStepper(decay_and_forcing(rates), 0.0, y0, [1, 1])
+    active = torch.ones(4, dtype=torch.bool)
+    expected, start = [], y0.clone()
+    for j, times in enumerate(segments):
+        out = one_by_one.advance(times, active)
+        if freeze_at[1] == j:  # frozen at the segment's start: its outputs there are that state
+            out[:, freeze_at[0]] = start[freeze_at[0]]
+            active[freeze_at[0]] = False
+            one_by_one.y1[freeze_at[0]] = start[freeze_at[0]]
+        expected.append(out)
+        start = out[-1].clone()
+        for run, end in changes:
+            if end == j:
+                rates[run] *= 2
+                one_by_one.restart(times[-1], out[-1][run:run + 1], torch.tensor([run]))
+    expected = torch.cat(expected)
+
+    rates = base.clone()
+    settled = []
+
+    def at_end(runs, j, out):
+        settled.append(list(zip(runs.tolist(), j.tolist())))
+        restart = torch.tensor([(r, e) in changes for r, e in zip(runs.tolist(), j.tolist())])
+        freeze = torch.tensor([(r, e) == freeze_at for r, e in zip(runs.tolist(), j.tolist())])
+        rates[runs[restart]] *= 2
+        return restart, freeze
+
+    through = AdaptiveStepper(decay_and_forcing(rates), 0.0, y0, [1, 1])
+    light, at_ends, _ = through.advance_through([t for s in segments for t in s], ends=ends, at_end=at_end,
+                                                start=y0)
+    torch.testing.assert_close(light, expected, rtol=1e-13, atol=1e-15)
+    torch.testing.assert_close(at_ends, expected[ends], rtol=1e-13, atol=1e-15)
+    assert torch.equal(through.accepted, one_by_one.accepted) and torch.equal(through.rejected, one_by_one.rejected)
+    reached = [pair for call in settled for pair in call]
+    assert sorted(reached) == sorted({(r, e) for r in range(3) for e in range(4)} | {(3, 0), (3, 1)})
+    assert any(len({e for _, e in call}) > 1 for call in settled)  # runs at different ends settled in one call
+    with pytest.raises(ValueError, match="start"):
+        through.advance_through([0.5], ends=[0], at_end=at_end)
