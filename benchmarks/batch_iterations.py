@@ -15,6 +15,7 @@ rows (a few ms, the evaluations' Python and dispatch overhead), so these counts 
 from __future__ import annotations
 
 import sys
+import time
 
 import numpy as np
 import torch
@@ -24,14 +25,18 @@ from aac_torch import stepper
 from aac_torch.torch_settings import set_threads
 
 
-def attempts_per_segment(overrides: list[str]) -> tuple[np.ndarray, np.ndarray]:
-    """(calls, B) step attempts of each run in each call of the stepper, and the (B,) mask of diverged runs."""
-    deltas = []
+def attempts_per_segment(overrides: list[str]) -> tuple[np.ndarray, np.ndarray, list[tuple[int, float]]]:
+    """(calls, B) step attempts of each run in each call of the stepper, the (B,) mask of diverged runs, and each
+    call's (segments, wall seconds)."""
+    deltas, calls = [], []
     original = stepper.AdaptiveStepper.advance_through
 
-    def counted(self, *args, **kwargs):
+    def counted(self, times, *args, **kwargs):
         before = self.accepted + self.rejected
-        out = original(self, *args, **kwargs)
+        started = time.perf_counter()
+        out = original(self, times, *args, **kwargs)
+        ends = kwargs.get("ends", args[2] if len(args) > 2 else ())
+        calls.append((max(len(ends), 1), time.perf_counter() - started))
         deltas.append((self.accepted + self.rejected - before).numpy().copy())
         return out
 
@@ -43,17 +48,22 @@ def attempts_per_segment(overrides: list[str]) -> tuple[np.ndarray, np.ndarray]:
         result = aac.run(experiment)
     finally:
         stepper.AdaptiveStepper.advance_through = original
-    return np.stack(deltas), np.array([status == "diverged" for status in result.metrics["run_status"]])
+    return np.stack(deltas), np.array([status == "diverged" for status in result.metrics["run_status"]]), calls
 
 
 def main(argv: list[str]) -> None:
     overrides = argv or ["batch.size=1024"]
-    attempts, diverged = attempts_per_segment(overrides)
+    attempts, diverged, calls = attempts_per_segment(overrides)
     print(f"aac-run {' '.join(overrides)}: {attempts.shape[0]} solver calls, {attempts.shape[1]} runs, "
           f"{int(diverged.sum())} diverged | torch {torch.__version__}")
     print("| schedule | step iterations |")
     print("|---|---|")
     print(f"| measured: the slowest run of each call | {int(attempts.max(axis=1).sum())} |")
+    single = np.array([segments == 1 for segments, _ in calls])
+    if single.any() and not single.all():
+        print(f"| of which in calls of one segment (stacks filling) | {int(attempts[single].max(axis=1).sum())} "
+              f"(wall {sum(wall for (_, wall), one in zip(calls, single) if one):.2f} s, "
+              f"of {sum(wall for _, wall in calls):.2f} s in the stepper) |")
     if diverged.any() and not diverged.all():
         print(f"| the same without the diverged runs | {int(attempts[:, ~diverged].max(axis=1).sum())} |")
     print(f"| the median run alone | {int(np.median(attempts.sum(axis=0)))} |")
