@@ -636,6 +636,7 @@ class _Simulation:
         window_state = self.window
         again: list[_Segment] = []  # a window's segments to go through one at a time (:class:`_Resync`)
         while True:
+            synchronous = bool(again)  # a window taken again one segment at a time: every run at each end together
             batch = [again.pop(0)] if again else list(itertools.islice(segments, window_state["size"]))
             if not batch:
                 return
@@ -650,7 +651,7 @@ class _Simulation:
                     self.on_checkpoint(self.last_checkpoint)
                     self.next_checkpoint += self.checkpoint_every * max(
                         1, math.ceil((self.t_reached - self.next_checkpoint) / self.checkpoint_every + 1e-9))
-            if self.own_ends and not again:
+            if self.own_ends and not synchronous:
                 settled = self.integrate_settling(window, snapshot)
                 if settled is None:  # a stall, or no run left: this window one segment at a time
                     again = batch

@@ -236,11 +236,11 @@ def test_runs_that_settle_their_own_segment_ends_match_the_loop_that_settles_all
     assert each_its_own.nfe < all_at_once.nfe
 
 
-@pytest.mark.parametrize("cause", ["stall", "forced"])
+@pytest.mark.parametrize("cause", ["stall", "forced", "forced-at-every-last-segment"])
 def test_a_window_whose_runs_settle_their_own_ends_goes_one_segment_at_a_time_after_a_stall(monkeypatch, cause):
-    """A stall inside such a window (or any other reason to resynchronise, here forced) takes the window again one
-    segment at a time from its start, with the stacks, frozen runs and solver as they were there: the result is the
-    synchronous loop's."""
+    """A stall inside such a window (or any other reason to resynchronise, here forced, once or at every window's
+    last segment) takes the window again one segment at a time from its start, with the stacks, frozen runs and
+    solver as they were there: the result is the synchronous loop's."""
     from aac_torch import simulation
 
     overrides = ("t_final=10", "batch.size=40", "seed=2", "solver.options.max_num_steps=40",
@@ -254,18 +254,19 @@ def test_a_window_whose_runs_settle_their_own_ends_goes_one_segment_at_a_time_af
         return result
 
     monkeypatch.setattr(simulation._Simulation, "integrate_settling", counted)
-    if cause == "forced":
+    if cause.startswith("forced"):
         calls, settle = [], simulation._Simulation.settle_runs
 
-        def forced(self, *args):
+        def forced(self, tables, lambda_min, events, runs, j, light):
             calls.append(None)
-            if len(calls) == 30:
+            last = len(tables.checked) - 1
+            if len(calls) == 30 if cause == "forced" else bool((j == last).any()):
                 raise simulation._Resync
-            return settle(self, *args)
+            return settle(self, tables, lambda_min, events, runs, j, light)
 
         monkeypatch.setattr(simulation._Simulation, "settle_runs", forced)
     own = _simulate(_experiment(*overrides))
-    assert any(fallbacks) and not all(fallbacks)
+    assert any(fallbacks) and (cause == "forced-at-every-last-segment" or not all(fallbacks))
     monkeypatch.setattr(simulation, "_OWN_ENDS", False)
     synchronous = _simulate(_experiment(*overrides))
     assert [(e["run"], e["time"], e["quantities"]) for e in own.divergence] == \
