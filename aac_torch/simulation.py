@@ -627,12 +627,15 @@ class _Simulation:
     def run_through(self, segments: Iterator[_Segment]) -> None:
         """Window after window: integrate, then settle each segment (check, freeze, record, sample).
 
-        A stack that changes mid-window restarts its runs there, and their later steps in the window are taken
-        again; so a window is one segment after a change and doubles after a window without one, up to about one
-        change in four windows (a running average of the segments with a change) and to the memory of
-        ``_WINDOW_NUMBERS``. Windows serve batches, whose runs would otherwise wait at every segment's end for the
-        slowest (a 256-run IBVS batch: half the wall time); a run alone and the shared-step solvers take one
-        segment at a time."""
+        Windows serve batches, whose runs would otherwise wait at every segment's end for the slowest; a run alone
+        and the shared-step solvers take one segment at a time. Where a batch's runs settle their own ends inside
+        the window (:attr:`own_ends`, :meth:`integrate_settling`), a window is as long as memory allows
+        (``_WINDOW_NUMBERS``, ``_WINDOW_SEGMENTS``), and one that meets a stall or would leave no run is taken
+        again one segment at a time. Otherwise (the stacks filling, a sampled-data controller) every run is settled
+        at each end together: a stack that changes mid-window restarts its runs there, and their later steps in the
+        window are taken again; so a window is one segment after a change and doubles after a window without one,
+        up to about one change in four windows (a running average of the segments with a change) and to the same
+        memory."""
         window_state = self.window
         again: list[_Segment] = []  # a window's segments to go through one at a time (:class:`_Resync`)
         while True:
@@ -879,7 +882,8 @@ def simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: fl
     The loop, segment by segment between the history stack's recording times: advance the solver to the segment's
     times, check them for divergence, freeze the runs that diverged (each run's own steps never saw them; the shared
     step integrates the segment again without them), record the stack's candidate, sample. The per-run solver
-    advances through several segments at once while no stack changes (:class:`_Simulation`). When no run is left
+    advances a batch through several segments at once, each run settling its own segment ends as it reaches them
+    once the stacks are full (:class:`_Simulation`; docs/simulation.md, "Windows of segments"). When no run is left
     the integration stops. A run the solver stalls on diverges too. Ctrl-C (or SIGTERM turned into it) at any point
     ends the run as "interrupted" with what it has. Returns the samples at the ``dt_sample`` grid (decimated beyond
     ``max_samples``), up to the stop.
