@@ -139,12 +139,14 @@ def test_a_run_or_sweep_composes_its_config_once_and_hydra_mode_on_the_command_l
     assert run.returncode == 0, run.stderr
     assert len(composed) == 1
     assert Hydra.get_mode is not None and "lambda" not in Hydra.get_mode.__qualname__  # put back
-    swept = aac_cli(*quick, "-m", "seed=0,1")
+    # each sweep its own folder: two sweeps started within one second share the default, named by the second
+    swept = aac_cli(*quick, "-m", "seed=0,1", "hydra.sweep.dir=runs/multirun/first")
     assert swept.returncode == 0, swept.stderr
     assert len(composed) == 2  # the sweep's config, once: its jobs' come from the launcher's config loader
-    swept = aac_cli(*quick, "hydra.mode=MULTIRUN", "seed=0,1")
+    swept = aac_cli(*quick, "hydra.mode=MULTIRUN", "seed=0,1", "hydra.sweep.dir=runs/multirun/second")
     assert swept.returncode == 0, swept.stderr
-    assert len(list((swept.cwd / "runs" / "multirun").glob("*/*/metrics.json"))) == 4  # both sweeps' jobs
+    for sweep in ("first", "second"):  # both swept: two jobs each
+        assert len(list((swept.cwd / "runs" / "multirun" / sweep).glob("*/metrics.json"))) == 2, sweep
 
 
 def test_the_event_records_checksums_are_tensorboard_s_own(tmp_path):
