@@ -732,10 +732,8 @@ class _Simulation:
         bad = self.limits.exceeded(state_samples(self.system, checked), self.initial_error[runs])
         newly = bad.any(dim=1)
         if bool(newly.any()):
-            frozen = runs[newly]
-            mask = torch.zeros_like(self.run.active)
-            mask[frozen] = True
-            if not bool((self.run.active & ~mask).any()):
+            frozen = runs[newly]  # all of them integrated still
+            if int(self.run.active.sum()) == len(frozen):
                 raise _Resync  # the synchronous loop stops at the first of them: its samples up to there
             _, reasons = self.limits.check(state_samples(self.system, _gathered(light, tables.checked[j[newly]],
                                                                                 frozen)),

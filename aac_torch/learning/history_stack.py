@@ -118,13 +118,17 @@ class HistoryStack:
     def full(self) -> bool:
         return self.count >= self.size
 
-    def best_swap(self, regressor: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """For a full stack and a candidate calY (B, n, p): whether swapping it in raises lambda_min (B,) bool, and
-        the slot it would replace (B,), the one whose removal leaves the largest lambda_min. Tensors only."""
+    def best_swap(self, regressor: torch.Tensor, runs: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """For a full stack and a candidate calY (B, n, p) (or (R, n, p) of the runs ``runs``): whether swapping it in
+        raises lambda_min (B,) bool, and the slot it would replace (B,), the one whose removal leaves the largest
+        lambda_min. Tensors only."""
         candidate = regressor.transpose(1, 2) @ regressor  # (B, p, p)
-        swapped = (self._without_each() if self._without is None else self._without) + candidate[:, None]
-        best_lambda, best_slot = smallest_eigenvalue(swapped).max(dim=1)
-        return best_lambda > self.lambda_min, best_slot
+        without = self._without_each() if self._without is None else self._without
+        lambda_min = self.lambda_min
+        if runs is not None:
+            without, lambda_min = without[runs], lambda_min[runs]
+        best_lambda, best_slot = smallest_eigenvalue(without + candidate[:, None]).max(dim=1)
+        return best_lambda > lambda_min, best_slot
 
     def offer(self, regressor: torch.Tensor, target: torch.Tensor, time: float,
               swap: tuple[torch.Tensor, torch.Tensor] | None = None,
@@ -146,11 +150,7 @@ class HistoryStack:
             accept = accept & offered
         rows = torch.nonzero(accept).flatten()
         if rows.numel():
-            columns = best_slot[rows]
-            self.regressors[rows, columns] = regressor[rows]
-            self.targets[rows, columns] = target[rows]
-            self.times[rows, columns] = time
-            self.replacements[rows] += 1
+            self._replace(rows, best_slot[rows], regressor[rows], target[rows], time)
             self._refresh()
         return accept
 
@@ -161,14 +161,18 @@ class HistoryStack:
         points and sums are left as they are."""
         if not self.full:
             raise ValueError("offer_rows: the stack is not full (a filling stack appends for every run at once)")
-        candidate = regressor.transpose(1, 2) @ regressor  # (R, p, p)
-        best_lambda, best_slot = smallest_eigenvalue(self._without[runs] + candidate[:, None]).max(dim=1)
-        accept = best_lambda > self.lambda_min[runs]
+        accept, best_slot = self.best_swap(regressor, runs)
         if bool(accept.any()):
-            rows, columns = runs[accept], best_slot[accept]
-            self.regressors[rows, columns] = regressor[accept]
-            self.targets[rows, columns] = target[accept]
-            self.times[rows, columns] = time[accept] if isinstance(time, torch.Tensor) and time.ndim else time
-            self.replacements[rows] += 1
-            self._refresh(rows)
+            self._replace(runs[accept], best_slot[accept], regressor[accept], target[accept],
+                          time[accept] if isinstance(time, torch.Tensor) and time.ndim else time)
+            self._refresh(runs[accept])
         return accept
+
+    def _replace(self, rows: torch.Tensor, slots: torch.Tensor, regressor: torch.Tensor, target: torch.Tensor,
+                 time: float | torch.Tensor) -> None:
+        """The candidates regressor (K, n, p) and target (K, n) of the runs ``rows`` (K,) in their ``slots`` (K,),
+        recorded at ``time``; the sums are the caller's to refresh."""
+        self.regressors[rows, slots] = regressor
+        self.targets[rows, slots] = target
+        self.times[rows, slots] = time
+        self.replacements[rows] += 1
