@@ -249,14 +249,16 @@ class PerRunSolver:
         (E, B, 3), for :meth:`restart`). Only the active runs of ``runs`` (a (B,) mask; None: all) step; the others'
         entries are their current states.
 
-        ``at_end(runs, j, light)`` settles runs at their own segment ends as they reach them (the stepper's
-        ``at_end``, with the light parts at every time so far, (T, B, ...) each): it returns (restart, freeze) masks
+        ``at_end(runs, j, light, ends)`` settles runs at their own segment ends as they reach them (the stepper's
+        ``at_end``, with the light parts at every time so far, (T, B, ...) each, and every part at the ends so far,
+        (E, B, ...) each): it returns (restart, freeze) masks
         of ``runs``; ``start`` is the state at the first time, which a run frozen in the first segment holds."""
         active = self.active if runs is None else self.active & runs
         hook = None
         if at_end is not None:
-            def hook(rows: torch.Tensor, j: torch.Tensor, out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-                return at_end(rows, j, self._parts(out, light=True))
+            def hook(rows: torch.Tensor, j: torch.Tensor, out: torch.Tensor,
+                     kept: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+                return at_end(rows, j, self._parts(out, light=True), self._parts(kept))
         light, ends_out, steps = self.stepper.advance_through(times, active, self._columns, ends, hook,
                                                               None if start is None else self._flat(start))
         return self._parts(light, light=True), self._parts(ends_out), steps

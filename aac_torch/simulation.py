@@ -477,11 +477,13 @@ class _SampleBuffer:
 
 
 # A window's outputs (every time's light parts, every segment end's whole state) stay under this many numbers
-# (256 MiB in float64) and this many segments: a 1024-run WMR batch's window then holds 64 segments, a 256-run IBVS
-# batch's about 48. With runs that settle their own ends, fewer, longer windows are fewer waits for the slowest run
+# (512 MiB in float64) and this many segments: a 1024-run WMR batch's window then holds 242 segments, a 256-run
+# IBVS batch's 110. With runs that settle their own ends, fewer, longer windows are fewer waits for the slowest run:
+# the default spread batch took 8.5 s against 9.5 s with half the numbers, and 10.5 s with half of them and at most
+# 64 segments, for 50 MiB more peak RSS; a 256-run IBVS Monte Carlo, as fast either way, 280 MiB more
 # (docs/simulation.md, "Measured")
-_WINDOW_NUMBERS = 2 ** 25
-_WINDOW_SEGMENTS = 64
+_WINDOW_NUMBERS = 2 ** 26
+_WINDOW_SEGMENTS = 256
 # Whether a batch's runs settle their own segment ends in a window (_Simulation.own_ends); tests turn it off to
 # compare with the loop that settles every run at each end together
 _OWN_ENDS = True
@@ -583,6 +585,8 @@ class _Simulation:
         self.divergence = divergence
         self.status, self.message, self.t_reached = "ok", "", t_start
         self.took = False  # whether a stack changed at the end of the segment settled last
+        # segments sampled already by a window whose runs settled their own ends, then taken again one at a time
+        self.emitted_ahead = 0
         self.window = {"size": 1, "change_rate": 1.0, "numbers_per_segment": None}
         self.wall_before = 0.0  # wall time of the run before a resumed one
         self.on_checkpoint: Callable[[Checkpoint], None] | None = None
@@ -640,7 +644,7 @@ class _Simulation:
         again: list[_Segment] = []  # a window's segments to go through one at a time (:class:`_Resync`)
         while True:
             synchronous = bool(again)  # a window taken again one segment at a time: every run at each end together
-            batch = [again.pop(0)] if again else list(itertools.islice(segments, window_state["size"]))
+            batch = [again.pop(0)] if again else self.next_window(segments, window_state["size"])
             if not batch:
                 return
             window = _Window.of(batch)
@@ -659,10 +663,8 @@ class _Simulation:
                 if settled is None:  # a stall, or no run left: this window one segment at a time
                     again = batch
                     continue
-                for j in range(len(batch)):
-                    self.sampled(window, j, *settled)
                 # no run waits for another's stack: the window as long as memory allows
-                window_state["size"] = self.window_cap(window_state, *settled[:2], len(batch), 0.0)
+                window_state["size"] = self.window_cap(window_state, *settled, len(batch), 0.0)
                 continue
             light, ends, steps = self.integrate(window, snapshot=snapshot)
             changed = []
@@ -675,6 +677,16 @@ class _Simulation:
                 continue  # a run alone has no slower run to wait for; a sampled-data run restarts every segment
             cap = self.window_cap(window_state, light, ends, len(batch), window_state["change_rate"])
             window_state["size"] = 1 if any(changed) else min(2 * window_state["size"], cap)
+
+    def next_window(self, segments: Iterator[_Segment], size: int) -> list[_Segment]:
+        """The next ``size`` segments, fewer where one ends at the next checkpoint's time: a checkpoint is taken at
+        a window's start, and ``output.checkpoint_every`` must not wait for a long window."""
+        window = []
+        for segment in itertools.islice(segments, size):
+            window.append(segment)
+            if segment.b >= self.next_checkpoint - 1e-9:
+                break
+        return window
 
     @staticmethod
     def window_cap(window_state: dict, light: State, ends: State, segments: int, change_rate: float) -> int:
@@ -693,33 +705,56 @@ class _Simulation:
         return (_OWN_ENDS and self.per_run and len(self.run.active) > 1 and self.system.sample_period is None
                 and self.run.stack.full)
 
-    def integrate_settling(self, window: _Window, snapshot: dict | None) -> tuple[State, State, torch.Tensor] | None:
+    def integrate_settling(self, window: _Window, snapshot: dict | None) -> tuple[State, State] | None:
         """The window integrated with each run settling its own segment ends as it reaches them: divergence
         checked, frozen, its stack offered the point, restarted where the stack took it (:meth:`settle_runs`), so
-        that a run whose stack changes does not hold the others at every recording, nor they it. Returns (the light
-        parts at every time, every part at the segments' ends, each segment's lambda_min per run (E, B)); None where
-        the window must go one segment at a time instead (a stall, or no run left), everything as at its start."""
+        that a run whose stack changes does not hold the others at every recording, nor they it. A segment is
+        sampled as soon as every run has settled its end (:meth:`sampled`): the progress and the callbacks follow
+        the slowest run, and an interruption keeps every segment sampled. Returns (the light parts at every time,
+        every part at the segments' ends); None where the window must go one segment at a time instead (a stall,
+        or no run left), everything as at its start but the segments sampled already, which
+        :attr:`emitted_ahead` counts."""
         stack, active, divergence = self.run.stack.state_dict(), self.run.active.clone(), len(self.divergence)
+        start_state, start_t = self.state, self.t_reached
         tables = window.tables(self.state.x.device)
-        lambda_min = self.run.stack.lambda_min[None].repeat(len(window.segments), 1)
+        count = len(window.segments)
+        lambda_min = self.run.stack.lambda_min[None].repeat(count, 1)
         events: list[tuple[int, dict]] = []
         times, ends = window.from_segment(0)
+        settled = torch.where(self.run.active, 0, count)  # the ends each run has settled (a frozen run: all)
+        sampled = 0
 
-        def at_end(runs: torch.Tensor, j: torch.Tensor, light: tuple) -> tuple[torch.Tensor, torch.Tensor]:
-            return self.settle_runs(tables, lambda_min, events, runs, j, State(*light))
+        def sample_settled(light: State, at_ends: State, upto: int) -> None:
+            nonlocal sampled
+            for j in range(sampled, upto):
+                self.divergence.extend(event for segment, event in sorted(events, key=lambda e: e[1]["run"])
+                                       if segment == j)
+                self.sampled(window, j, light, at_ends, lambda_min)
+            sampled = max(sampled, upto)
+
+        def at_end(runs: torch.Tensor, j: torch.Tensor, light: tuple, at_ends: tuple) -> tuple[torch.Tensor, ...]:
+            light, at_ends = State(*light), State(*at_ends)
+            sample_settled(light, at_ends, int(settled.min()))  # every earlier call's changes are in the outputs
+            took, newly = self.settle_runs(tables, lambda_min, events, runs, j, light)
+            settled[runs] = torch.where(newly, count, j + 1)
+            return took, newly
 
         try:
             light, at_ends, _ = self.integrator.advance_through(times, ends, None, at_end, tuple(self.state))
         except (SolverStalled, _Resync, KeyboardInterrupt) as stop:
+            if isinstance(stop, KeyboardInterrupt) and sampled:  # the run ends at the last segment sampled
+                raise
             self.integrator.restore(snapshot)
             self.run.stack.load_state_dict(stack)
             self.run.active.copy_(active)
             del self.divergence[divergence:]
+            self.state, self.t_reached, self.emitted_ahead = start_state, start_t, sampled
             if isinstance(stop, KeyboardInterrupt):
                 raise
             return None
-        self.divergence.extend(event for _, event in sorted(events, key=lambda e: (e[0], e[1]["run"])))
-        return State(*light), State(*at_ends), lambda_min
+        light, at_ends = State(*light), State(*at_ends)
+        sample_settled(light, at_ends, count)
+        return light, at_ends
 
     def settle_runs(self, tables: _WindowTables, lambda_min: torch.Tensor, events: list, runs: torch.Tensor,
                     j: torch.Tensor, light: State) -> tuple[torch.Tensor, torch.Tensor]:
@@ -759,7 +794,7 @@ class _Simulation:
         return took, newly
 
     def sampled(self, window: _Window, j: int, light: State, ends: State, lambda_min: torch.Tensor) -> None:
-        """The window's segment j, settled already by its runs: its samples, the state and the time at its end."""
+        """The window's segment j, settled already by every run: its samples, the state and the time at its end."""
         segment, start = window.segments[j], window.starts[j]
         checked = _instants(_at(light, slice(start, window.starts[j + 1])), segment.checked_index)
         self.buffer.add(segment.checked[:segment.samples], _at(checked, slice(0, segment.samples)), lambda_min[j])
@@ -803,6 +838,8 @@ class _Simulation:
         point. False when no run is left."""
         segment, start = window.segments[j], window.starts[j]
         self.took = False
+        emitted = self.emitted_ahead > 0  # its samples and progress are out already
+        self.emitted_ahead -= emitted
         t_record = torch.tensor(segment.record_at or segment.b, dtype=self.state.x.dtype, device=self.state.x.device)
 
         def end_of_segment() -> _SegmentEnd:
@@ -817,7 +854,8 @@ class _Simulation:
             first = end.bad.float().argmax(dim=1)
             if not self.freeze(newly, lambda index: float(segment.checked[first[index]]), reasons.__getitem__):
                 stop = int(first[newly].min())  # no run left: the samples before the first bad one, and stop
-                self.buffer.add(segment.checked[:stop], _at(end.checked, slice(0, stop)))
+                if not emitted:
+                    self.buffer.add(segment.checked[:stop], _at(end.checked, slice(0, stop)))
                 self.status = "diverged"
                 return False
             if self.per_run:  # the others' steps never saw them: they hold their state from the segment's start
@@ -831,7 +869,8 @@ class _Simulation:
                 _overwrite(light, again, every, start)
                 _overwrite(ends, again_ends, every, j)
             end = end_of_segment()
-        self.buffer.add(segment.checked[:segment.samples], end.sampled)
+        if not emitted:
+            self.buffer.add(segment.checked[:segment.samples], end.sampled)
         self.state, self.t_reached = end.final, segment.b
         if end.candidate is not None:
             took = self.run.stack.offer(*end.candidate[:2], segment.record_at, end.candidate[2], self.run.active)
@@ -854,7 +893,7 @@ class _Simulation:
                 self.integrator.restart(segment.b, self.state)
             else:
                 self.integrator.restart(segment.b, self.state, None, steps[j])
-        if self.progress is not None:
+        if self.progress is not None and not emitted:
             self.progress.update(segment.b - segment.a)
         return True
 

@@ -297,10 +297,12 @@ class AdaptiveStepper:
         ``ends`` are the positions in ``times`` where a segment ends; a run's ``max_num_steps`` counts its step
         attempts within one segment (from one end to the next), whatever the number of segments asked for.
 
-        ``at_end(runs, j, out)``, where given, settles the runs ``runs`` (R,) at their segment ends ``j`` (R,) as
-        each run reaches its own (:meth:`_settle_ends`): it returns which of them restart there, their right-hand
-        side changed (their later outputs are taken again), and which freeze, holding their state at the segment's
-        start from then on (``start`` (B, D): the states at ``times``' start, for the first segment)."""
+        ``at_end(runs, j, out, kept)``, where given, settles the runs ``runs`` (R,) at their segment ends ``j``
+        (R,) as each run reaches its own (:meth:`_settle_ends`), with the outputs so far (the first and second of
+        what this returns): it returns which of them restart there, their right-hand side changed (their later
+        outputs are taken again), and which freeze, holding their state at the segment's start from then on
+        (``start`` (B, D): the states at ``times``' start, for the first segment). When it is called, every earlier
+        call's restarts and freezes are in the outputs: a segment every run has settled is final there."""
         grid = torch.tensor(list(times), dtype=self.t1.dtype, device=self.y1.device)
         count = len(grid)
         self.span(times[0], times[-1])
@@ -361,7 +363,7 @@ class AdaptiveStepper:
                 return
             runs = runs[due]
             j = settled[runs]
-            restart, freeze = ending.hook(runs, j, sink.out)
+            restart, freeze = ending.hook(runs, j, sink.out, sink.kept)
             settled[runs] = j + 1
             if bool(freeze.any()):
                 frozen, at = runs[freeze], j[freeze]
@@ -561,7 +563,7 @@ class AdaptiveStepper:
         done[runs] += counts
 
 
-EndHook = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
+EndHook = Callable[[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
 
 
 @dataclass

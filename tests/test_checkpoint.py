@@ -84,6 +84,10 @@ def test_checkpoints_fall_every_checkpoint_every_seconds_and_a_resume_refuses_an
     taken = []
     _simulation(("t_final=5",), on_checkpoint=taken.append, checkpoint_every=1.5)
     assert [round(checkpoint.t, 6) for checkpoint in taken] == [1.5, 3.0, 4.5]
+    batched = []  # a batch's windows of many segments end at the checkpoints' times
+    _simulation(("t_final=5", "batch=monte_carlo", "batch.size=8"), on_checkpoint=batched.append,
+                checkpoint_every=1.5)
+    assert [round(checkpoint.t, 6) for checkpoint in batched] == [1.5, 3.0, 4.5]
     with pytest.raises(ValueError, match="resume: the checkpoint's x is"):
         _simulation(("t_final=5", "batch.size=2"), resume=taken[0])
     (tmp_path / "bad.pt").write_text("not a checkpoint")

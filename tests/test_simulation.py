@@ -276,3 +276,50 @@ def test_a_window_whose_runs_settle_their_own_ends_goes_one_segment_at_a_time_af
     torch.testing.assert_close(_final(own), _final(synchronous), rtol=1e-10, atol=1e-12)
     for key, value in synchronous.samples.items():
         torch.testing.assert_close(own.samples[key], value, rtol=1e-8, atol=1e-10, equal_nan=True, msg=key)
+
+
+class _Progress:
+    """A progress bar that notes, at each update, whether a window of runs settling their own ends is under way, and
+    interrupts the run once it has simulated ``stop_at`` seconds."""
+
+    def __init__(self, stop_at=math.inf):
+        self.n, self.stop_at, self.inside, self.updates = 0.0, stop_at, False, []
+
+    def update(self, seconds):
+        self.n += seconds
+        self.updates.append((self.n, self.inside))
+        if self.n >= self.stop_at - 1e-9:
+            raise KeyboardInterrupt
+
+
+def test_a_window_samples_each_segment_once_every_run_has_settled_it_and_an_interruption_keeps_them(monkeypatch):
+    """Inside a window whose runs settle their own ends, a segment is sampled (its samples out, the progress moved
+    on) as soon as the slowest run has settled it, not at the window's end; so a Ctrl-C there keeps every segment
+    sampled, and the run ends at the last of them with the uninterrupted run's samples and state up to there."""
+    from aac_torch import simulation
+
+    overrides = ("t_final=8", "batch.size=40", "seed=2")
+    progress = _Progress()
+    integrate = simulation._Simulation.integrate_settling
+
+    def noted(self, *args):
+        progress.inside = True
+        try:
+            return integrate(self, *args)
+        finally:
+            progress.inside = False
+
+    monkeypatch.setattr(simulation._Simulation, "integrate_settling", noted)
+    whole = _simulate(_experiment(*overrides), progress=progress)
+    inside = [t for t, within in progress.updates if within]
+    assert len(inside) > 40 and inside[-1] == pytest.approx(8.0)  # one window from the full stacks to the end
+    assert whole.divergence  # runs froze inside it
+
+    stopped = _simulate(_experiment(*overrides), progress=_Progress(stop_at=6.0))
+    assert stopped.status == "interrupted" and stopped.t_final == pytest.approx(6.0)
+    kept = whole.samples["t"] <= 6.0 + 1e-9
+    assert len(stopped.samples["t"]) == int(kept.sum()) and stopped.samples["t"][-1] == pytest.approx(6.0)
+    for key in ("x", "Wc", "theta_hat", "J", "lambda_min"):
+        torch.testing.assert_close(stopped.samples[key], whole.samples[key][:, kept], rtol=0, atol=0, msg=key)
+    torch.testing.assert_close(stopped.final_state.x, whole.samples["x"][:, kept][:, -1], rtol=0, atol=0)
+    assert [e for e in stopped.divergence] == [e for e in whole.divergence if e["time"] <= 6.0]

@@ -284,7 +284,7 @@ def test_runs_settled_at_their_own_ends_inside_a_call_step_as_if_stopped_there()
     rates = base.clone()
     settled = []
 
-    def at_end(runs, j, out):
+    def at_end(runs, j, out, kept):
         settled.append(list(zip(runs.tolist(), j.tolist())))
         restart = torch.tensor([(r, e) in changes for r, e in zip(runs.tolist(), j.tolist())])
         freeze = torch.tensor([(r, e) == freeze_at for r, e in zip(runs.tolist(), j.tolist())])
