@@ -778,9 +778,11 @@ class _Simulation:
             for index, segment, t, why in zip(frozen.tolist(), j[newly].tolist(), when, reasons):
                 events.append((segment, {"run": index, "time": t, "quantities": why}))
             self.run.active[frozen] = False
-        # the samples of segment j on carry the stack as it is before the offer at its end
-        later = torch.arange(len(lambda_min), device=j.device)[:, None] >= j[None]
-        lambda_min[:, runs] = torch.where(later, self.run.stack.lambda_min[runs][None], lambda_min[:, runs])
+            # a frozen run settles no later end: its stack as it is now in the rest of the window's samples
+            later = torch.arange(len(lambda_min), device=j.device)[:, None] >= j[newly][None]
+            lambda_min[:, frozen] = torch.where(later, self.run.stack.lambda_min[frozen][None], lambda_min[:, frozen])
+        # the samples of segment j carry the stack as it is before the offer at its end
+        lambda_min[j, runs] = self.run.stack.lambda_min[runs]
         offered = ~newly & tables.recording[j]
         took = torch.zeros_like(newly)
         if bool(offered.any()):
