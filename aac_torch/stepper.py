@@ -338,7 +338,7 @@ class AdaptiveStepper:
             if not len(rows):
                 return sink.out, sink.kept, sink.kept_steps
             if len(end_index):  # a run past a segment's end has that segment's budget afresh
-                passed = (done[rows, None] > end_index[None]).sum(dim=1)
+                passed = torch.searchsorted(end_index, done[rows])  # the ends before each run's next time
                 attempts[rows] = torch.where(passed > segment[rows], 0, attempts[rows])
                 segment[rows] = passed
             if bool((attempts[rows] >= self.max_num_steps).any()):
@@ -357,7 +357,7 @@ class AdaptiveStepper:
         state at the segment's start in every later output."""
         ends, done, settled = sink.ends, ending.done, ending.settled
         while len(runs):
-            reached = (done[runs, None] > ends[None]).sum(dim=1)  # the ends each has passed
+            reached = torch.searchsorted(ends, done[runs])  # the ends each has passed: those before its next time
             due = reached > settled[runs]
             if not bool(due.any()):
                 return
