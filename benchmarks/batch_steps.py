@@ -1,7 +1,7 @@
 """Batches against one run, with each run's own step sizes (solver.per_run: true) and with one step shared by the
 batch (false), measured side by side in one process:
 
-    python benchmarks/batch_steps.py [--repeats 3] [--cases wmr_spread,wmr_mc,ibvs_mc]
+    python benchmarks/batch_steps.py [--repeats 3] [--cases wmr_spread,wmr_mc,ibvs_mc] [--modes true,false]
 
 For each case and mode: the median wall time of the batch over the repeats, that of one run (the batch's run 0
 alone) and their ratio; the right-hand-side evaluations; with per-run steps, the median member's accepted steps
@@ -53,6 +53,7 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--cases", default=",".join(CASES))
+    parser.add_argument("--modes", default="true,false", help="the values of solver.per_run to measure")
     args = parser.parse_args(argv)
     print(f"nproc {os.cpu_count()} | torch {torch.__version__} | load average at start {os.getloadavg()[0]:.1f}")
     print("| case | solver.per_run | B | batch wall median (s) | one run median (s) | ratio | nfe batch | nfe one | "
@@ -60,7 +61,7 @@ def main(argv=None) -> None:
     print("|---|---|---|---|---|---|---|---|---|---|")
     for name in args.cases.split(","):
         batch_overrides, alone_overrides = CASES[name]
-        for per_run in ("true", "false"):
+        for per_run in args.modes.split(","):
             mode = [f"solver.per_run={per_run}"]
             walls, ones = [], []
             for _ in range(args.repeats):  # batch and one run interleaved: the machine's drift hits both
