@@ -268,9 +268,10 @@ class BellmanExtrapolation(PerRunSettings, nn.Module):
         gamma_omega = (gamma_matrix @ omega[:, :, None])[..., 0]
         trace = torch.diagonal(gamma_matrix, dim1=-2, dim2=-1).sum(dim=-1)
         fade = (1.0 - trace / self.per_row("gamma_bound", trace)).clamp(min=0.0)
+        # the outer product's scale on Gamma omega first: one operation on (R, N, N) fewer (critic.py's rates)
+        scaled = (self.per_row("eta_c1", rho) / rho ** 2)[:, None] * gamma_omega
         gamma_rate = self.per_row("beta", gamma_matrix) * fade[:, None, None] * gamma_matrix \
-            - self.per_row("eta_c1", gamma_matrix) * gamma_omega[:, :, None] * gamma_omega[:, None, :] \
-            / (rho ** 2)[:, None, None]
+            - scaled[:, :, None] * gamma_omega[:, None, :]
         # (eta G_phi^T Wa omega^T / (4 rho)) Wc with G_phi^T Wa = -2 omega: -eta omega (omega^T Wc) / (2 rho)
         along = (omega * critic_weights).sum(dim=-1) / rho
         along_k = (points.omega * critic_weights[:, None, :]).sum(dim=-1) / rho_k
