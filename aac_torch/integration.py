@@ -197,6 +197,7 @@ class PerRunSolver:
         self.shapes = [part.shape[1:] for part in y0]
         self.sizes = [int(torch.Size(shape).numel()) for shape in self.shapes]
         self.light = [True] * len(y0) if light is None else list(light)
+        self._light_sizes = [size for size, keep in zip(self.sizes, self.light) if keep]
         starts = torch.tensor([0, *self.sizes]).cumsum(0).tolist()
         self._columns = torch.cat([torch.arange(starts[i], starts[i + 1]) for i, keep in enumerate(self.light)
                                    if keep]).to(y0[0].device)
@@ -216,8 +217,7 @@ class PerRunSolver:
             # cost a third of the split, once per evaluation
             return tuple(part if len(shape) == 1 else part.reshape(*lead, *shape)
                          for part, shape in zip(flat.split_with_sizes(self.sizes, dim=-1), self.shapes))
-        kept = [size for size, keep in zip(self.sizes, self.light) if keep]
-        parts = iter(flat.split(kept, dim=-1))
+        parts = iter(flat.split_with_sizes(self._light_sizes, dim=-1))
         return tuple(next(parts).reshape(*lead, *shape) if keep else None
                      for shape, keep in zip(self.shapes, self.light))
 

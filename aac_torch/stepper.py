@@ -17,6 +17,7 @@ is called as ``func(t, y, runs)`` with the rows of those runs only: times (R,), 
 from __future__ import annotations
 
 import bisect
+import functools
 import math
 from dataclasses import dataclass
 from typing import Callable, Sequence
@@ -303,23 +304,24 @@ class AdaptiveStepper:
         outputs are taken again), and which freeze, holding their state at the segment's start from then on
         (``start`` (B, D): the states at ``times``' start, for the first segment). When it is called, every earlier
         call's restarts and freezes are in the outputs: a segment every run has settled is final there."""
-        grid = torch.tensor(list(times), dtype=self.t1.dtype, device=self.y1.device)
-        count = len(grid)
+        count, device, alone = len(times), self.y1.device, self.batch == 1
         self.span(times[0], times[-1])
-        active = torch.ones(self.batch, dtype=torch.bool, device=grid.device) if active is None else active
-        end_index = torch.tensor(list(ends), dtype=torch.long, device=grid.device)
+        active = torch.ones(self.batch, dtype=torch.bool, device=device) if active is None else active
+        # a run alone steps through Python lists of its times and ends (_advance_alone), tensors of them unused
+        end_index = None if alone else torch.tensor(list(ends), dtype=torch.long, device=device)
         sink = _Outputs(self.y1.new_empty(count, self.batch, self.size if columns is None else len(columns)), columns,
                         end_index, self.y1.new_empty(len(ends), self.batch, self.size),
-                        torch.zeros(len(ends), self.batch, 3, dtype=self.t1.dtype, device=grid.device))
+                        torch.zeros(len(ends), self.batch, 3, dtype=self.t1.dtype, device=device))
         held = (~active).nonzero().flatten()
         if len(held):  # every active run writes each of its times
             sink.out[:, held] = self.y1[held] if columns is None else self.y1[held][:, columns]
             sink.kept[:, held] = self.y1[held]
             sink.kept_steps[:, held] = self._steps(held).to(sink.kept_steps)
-        if self.batch == 1:  # a run alone: the same loop in Python numbers
+        if alone:  # a run alone: the same loop in Python numbers
             if bool(active[0]):
-                self._advance_alone(sink, grid, list(times), list(ends))
+                self._advance_alone(sink, list(times), list(ends))
             return sink.out, sink.kept, sink.kept_steps
+        grid = torch.tensor(list(times), dtype=self.t1.dtype, device=device)
         done = torch.zeros(self.batch, dtype=torch.long, device=grid.device)  # times output per run
         attempts = torch.zeros(self.batch, dtype=torch.long, device=grid.device)  # in the run's current segment
         segment = torch.zeros(self.batch, dtype=torch.long, device=grid.device)  # ends each run has passed
@@ -384,11 +386,11 @@ class AdaptiveStepper:
                 ending.attempts[again], ending.segment[again] = 0, at + 1  # the next segment's budget, afresh
             runs = runs[~restart & ~freeze]  # those that went on may have passed further ends in the same step
 
-    def _advance_alone(self, sink: _Outputs, grid: torch.Tensor, times: list[float], ends: list[int]) -> None:
+    def _advance_alone(self, sink: _Outputs, times: list[float], ends: list[int]) -> None:
         """:meth:`advance_through`'s loop for a batch of one run, with its counts, times and the dense output's
         weights in Python numbers: the loop's tensor bookkeeping for a batch (masks, nonzero, per-run indexing)
         cost a run alone more per step than the step's own combinations of stages."""
-        run = torch.zeros(1, dtype=torch.long, device=grid.device)
+        run = torch.zeros(1, dtype=torch.long, device=self.y1.device)
         t0, t1, dt, floor = float(self.t0[0]), float(self.t1[0]), float(self.dt[0]), float(self._floor)
         done = self._emit_alone(sink, run, times, ends, 0, t0, t1)
         attempts = segment = 0
@@ -592,5 +594,10 @@ class _Outputs:
                  kept: torch.Tensor | None = None, kept_steps: torch.Tensor | None = None):
         self.out, self.columns, self.kept, self.kept_steps = out, columns, kept, kept_steps
         self.ends = torch.zeros(0, dtype=torch.long, device=out.device) if ends is None else ends
-        self.end_of = torch.full((len(out),), -1, dtype=torch.long, device=out.device)  # each time's end, or -1
-        self.end_of[self.ends] = torch.arange(len(self.ends), device=out.device)
+
+    @functools.cached_property
+    def end_of(self) -> torch.Tensor:
+        """Each time's segment end, or -1 (T,): made once a batch's step reaches an end (a run alone never asks)."""
+        end_of = torch.full((len(self.out),), -1, dtype=torch.long, device=self.out.device)
+        end_of[self.ends] = torch.arange(len(self.ends), device=self.out.device)
+        return end_of
