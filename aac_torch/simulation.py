@@ -479,9 +479,9 @@ class _SampleBuffer:
 # A window's outputs (every time's light parts, every segment end's whole state) stay under this many numbers
 # (512 MiB in float64) and this many segments: a 1024-run WMR batch's window then holds 242 segments, a 256-run
 # IBVS batch's 110. With runs that settle their own ends, fewer, longer windows are fewer waits for the slowest run:
-# the default spread batch took 8.5 s against 9.5 s with half the numbers, and 10.5 s with half of them and at most
-# 64 segments, for 50 MiB more peak RSS; a 256-run IBVS Monte Carlo, as fast either way, 280 MiB more
-# (docs/simulation.md, "Measured")
+# the default spread batch took 8.60 s against 10.22 s with half the numbers, and 10.99 s with half of them and at
+# most 64 segments, for 59 MiB more peak RSS; a 256-run IBVS Monte Carlo, as fast either way, 130 to 180 MiB more
+# (benchmarks/window_size.py; docs/simulation.md, "Windows of segments")
 _WINDOW_NUMBERS = 2 ** 26
 _WINDOW_SEGMENTS = 256
 # Whether a batch's runs settle their own segment ends in a window (_Simulation.own_ends); tests turn it off to
