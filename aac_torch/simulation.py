@@ -377,9 +377,9 @@ class _SegmentEnd(NamedTuple):
     checked: State  # the states at the segment's checked times (S, B, ...), without Gamma
     sampled: State  # the first ``samples`` of them, the ones on the sampling grid
     final: State  # the whole state at b (B, ...)
-    bad: torch.Tensor  # (B, S) divergence at the checked times
-    newly: torch.Tensor  # (B,) runs still integrated that diverged in the segment
-    any_newly: torch.Tensor  # 0-d bool
+    bad: torch.Tensor | None  # (B, S) divergence at the checked times (None: none, see :class:`_EndsAhead`)
+    newly: torch.Tensor | None  # (B,) runs still integrated that diverged in the segment
+    any_newly: torch.Tensor | bool  # 0-d bool
     candidate: tuple | None  # the stack's offer but its time: (regressor, target, best swap or None)
 
 
@@ -549,6 +549,65 @@ class _WindowTables(NamedTuple):
     recording: torch.Tensor  # (E,) bool
 
 
+class _EndsAhead:
+    """The work at the ends of a window's segments (:func:`_segment_end`: the divergence check of the checked times,
+    the stack's candidate and, for a full stack, the slot it would replace) for every segment from one on and every
+    run, as one evaluation of all their (segment, run) rows: a run alone's long window costs about one segment's end
+    instead of one per segment. The candidates' times are a vector of the rows' recording times, as for runs that
+    settle their own ends (:meth:`_Simulation.settle_runs`), so they may differ from a segment's own in the last bit.
+    It holds until a segment's end changes what the later ones read (a stack that took its point, runs frozen:
+    :meth:`stale`); the next segment asked for is then evaluated again, with those after it."""
+
+    def __init__(self, simulation: _Simulation, window: _Window, light: State, ends: State):
+        self.simulation, self.window, self.light, self.ends = simulation, window, light, ends
+        self.tables = window.tables(simulation.state.x.device)
+        self.first: int | None = None  # the first segment of the evaluation held; None: none held
+
+    def stale(self) -> None:
+        self.first = None
+
+    def end(self, j: int) -> _SegmentEnd:
+        """Segment j's :class:`_SegmentEnd`, as :func:`_segment_end` gives it."""
+        if self.first is None:
+            self._evaluate(j)
+        sim, segment, batch = self.simulation, self.window.segments[j], len(self.simulation.run.active)
+        rows, size = slice((j - self.first) * batch, (j - self.first + 1) * batch), len(segment.checked)
+        checked = State(*(None if part is None else part[:size, rows] for part in self.checked))
+        sampled = checked if segment.samples == size else _at(checked, slice(0, segment.samples))
+        bad = newly = None  # read only where some run diverged
+        if self.any_bad:
+            bad = self.bad[rows, :size]
+            newly = bad.any(dim=1) & sim.run.active
+        candidate = None
+        if segment.stencil_index is not None:
+            at = slice(self.candidate_rows[j - self.first], self.candidate_rows[j - self.first] + batch)
+            swap = None if self.swap is None else (self.swap[0][at], self.swap[1][at])
+            candidate = (self.regressor[at], self.target[at], swap)
+        return _SegmentEnd(checked, sampled, _at(self.ends, j), bad, newly, self.any_bad and bool(newly.any()),
+                           candidate)
+
+    def _evaluate(self, first: int) -> None:
+        sim, tables = self.simulation, self.tables
+        batch, count = len(sim.run.active), len(self.window.segments) - first
+        device = sim.run.active.device
+        segments = torch.arange(first, first + count, device=device).repeat_interleave(batch)  # row e B + b
+        runs = torch.arange(batch, device=device).repeat(count)
+        self.first, self.checked = first, _gathered(self.light, tables.checked[segments], runs)
+        self.bad = sim.limits.exceeded(state_samples(sim.system, self.checked), sim.initial_error[runs])
+        self.any_bad = bool(self.bad.any())
+        recording = [segment.stencil_index is not None for segment in self.window.segments[first:]]
+        self.candidate_rows = (np.cumsum([0, *recording[:-1]]) * batch).tolist()
+        self.regressor = self.target = self.swap = None
+        if any(recording):
+            rows = tables.recording[segments].nonzero().flatten()
+            at, of = segments[rows], runs[rows]
+            with sim.system.for_runs(of):
+                self.regressor, self.target = sim.system.candidate(
+                    tables.record_at[at].to(sim.state.x), _gathered(self.light, tables.stencil[at], of))
+            if sim.run.stack.full:
+                self.swap = sim.run.stack.best_swap(self.regressor, of)
+
+
 class _Resync(Exception):
     """A window whose runs settle their own segment ends must go one segment at a time instead (a stall, or no run
     left): the exact semantics of the synchronous loop there."""
@@ -631,15 +690,17 @@ class _Simulation:
     def run_through(self, segments: Iterator[_Segment]) -> None:
         """Window after window: integrate, then settle each segment (check, freeze, record, sample).
 
-        Windows serve batches, whose runs would otherwise wait at every segment's end for the slowest; a run alone
-        and the shared-step solvers take one segment at a time. Where a batch's runs settle their own ends inside
+        Windows serve batches, whose runs would otherwise wait at every segment's end for the slowest, and a run
+        alone, whose segment ends then cost one evaluation a window (:class:`_EndsAhead`); the shared-step solvers
+        and a sampled-data controller take one segment at a time. Where a batch's runs settle their own ends inside
         the window (:attr:`own_ends`, :meth:`integrate_settling`), a window is as long as memory allows
         (``_WINDOW_NUMBERS``, ``_WINDOW_SEGMENTS``), and one that meets a stall or would leave no run is taken
-        again one segment at a time. Otherwise (the stacks filling, a sampled-data controller) every run is settled
-        at each end together: a stack that changes mid-window restarts its runs there, and their later steps in the
-        window are taken again; so a window is one segment after a change and doubles after a window without one,
-        up to about one change in four windows (a running average of the segments with a change) and to the same
-        memory."""
+        again one segment at a time. Otherwise (the stacks filling, a run alone) every run is settled at each end
+        together: a stack that changes mid-window restarts its runs there, and their later steps in the window are
+        taken again (a run alone's: the rest of the window is left to the next windows); so a window is one segment
+        after a change and doubles after a window without one, up to about one change in four windows (a running
+        average of the segments with a change) and to the same memory. A run alone that stalls in a window takes it
+        again one segment at a time, so it ends where it would have."""
         window_state = self.window
         again: list[_Segment] = []  # a window's segments to go through one at a time (:class:`_Resync`)
         while True:
@@ -649,7 +710,8 @@ class _Simulation:
                 return
             window = _Window.of(batch)
             # the window's start: the per-run solver goes back there after a stall; a checkpoint saves it
-            snapshot = self.integrator.snapshot() if self.rewinds or self.on_checkpoint is not None else None
+            snapshot = (self.integrator.snapshot() if self.rewinds or self.on_checkpoint is not None or len(batch) > 1
+                        else None)
             if self.on_checkpoint is not None:
                 due = self.t_reached >= self.next_checkpoint - 1e-9
                 if due or time.perf_counter() - self.captured_at >= _CAPTURE_EVERY_S:
@@ -666,15 +728,24 @@ class _Simulation:
                 # no run waits for another's stack: the window as long as memory allows
                 window_state["size"] = self.window_cap(window_state, *settled, len(batch), 0.0)
                 continue
-            light, ends, steps = self.integrate(window, snapshot=snapshot)
+            try:
+                light, ends, steps = self.integrate(window, snapshot=snapshot)
+            except _Resync:  # a run alone stalled: this window one segment at a time, to the segment it stalled in
+                again = batch
+                continue
+            ahead = _EndsAhead(self, window, light, ends) if len(batch) > 1 and self.run.held is None else None
             changed = []
+            alone = len(self.run.active) == 1
             for j in range(len(batch)):
-                if not self.settle(window, j, light, ends, steps):
+                if not self.settle(window, j, light, ends, steps, ahead, integrate_on=not alone):
                     return
                 changed.append(self.took)
                 window_state["change_rate"] = 0.9 * window_state["change_rate"] + 0.1 * self.took
-            if not self.per_run or len(self.run.active) == 1 or self.system.sample_period is not None:
-                continue  # a run alone has no slower run to wait for; a sampled-data run restarts every segment
+                if self.took and alone:  # it restarted at this end: the rest of the window is the next windows'
+                    segments = itertools.chain(batch[j + 1:], segments)
+                    break
+            if not self.per_run or self.system.sample_period is not None:
+                continue  # a sampled-data run restarts every segment
             cap = self.window_cap(window_state, light, ends, len(batch), window_state["change_rate"])
             window_state["size"] = 1 if any(changed) else min(2 * window_state["size"], cap)
 
@@ -822,6 +893,9 @@ class _Simulation:
                 solution = State(*self.integrator.advance(times))
                 return solution, _at(solution, torch.tensor(ends)), None
             except SolverStalled as stall:
+                if not self.rewinds and len(window.segments) - first > 1 and snapshot is not None:
+                    self.integrator.restore(snapshot)  # a run alone: where it stalls, one segment at a time
+                    raise _Resync from None
                 stalled = torch.zeros_like(self.run.active)
                 stalled[stall.runs if stall.runs is not None else self.run.active.nonzero().flatten()] = True
                 stalled &= self.run.active if runs is None else self.run.active & runs
@@ -835,9 +909,12 @@ class _Simulation:
                 else:
                     self.integrator.restart(t, self.state)
 
-    def settle(self, window: _Window, j: int, light: State, ends: State, steps: torch.Tensor | None) -> bool:
+    def settle(self, window: _Window, j: int, light: State, ends: State, steps: torch.Tensor | None,
+               ahead: _EndsAhead | None = None, integrate_on: bool = True) -> bool:
         """The end of the window's segment j: freeze the runs that diverged in it, sample it, offer the stack its
-        point. False when no run is left."""
+        point. False when no run is left. ``ahead`` holds the segment-end work of the window's segments where it
+        was done for all of them at once; ``integrate_on``: runs whose stack took the point are integrated again to
+        the window's end (else the caller leaves the rest of the window to the next ones)."""
         segment, start = window.segments[j], window.starts[j]
         self.took = False
         emitted = self.emitted_ahead > 0  # its samples and progress are out already
@@ -849,8 +926,10 @@ class _Simulation:
                                     segment.checked_index, segment.samples, segment.stencil_index, t_record,
                                     self.initial_error, self.run.stack.full)
 
-        end = end_of_segment()
+        end = end_of_segment() if ahead is None else ahead.end(j)
         while end.any_newly:
+            if ahead is not None:
+                ahead.stale()  # the runs frozen hold their state in the later segments' outputs
             newly = end.newly
             _, reasons = self.limits.check(state_samples(self.system, end.checked), self.initial_error)
             first = end.bad.float().argmax(dim=1)
@@ -877,13 +956,15 @@ class _Simulation:
         if end.candidate is not None:
             took = self.run.stack.offer(*end.candidate[:2], segment.record_at, end.candidate[2], self.run.active)
             if took.any():
+                if ahead is not None:
+                    ahead.stale()
                 # their right-hand side changed at b; their steps beyond it saw the old stack and are taken again
                 if steps is None:
                     self.integrator.restart(segment.b, self.state, took)
                 else:
                     self.integrator.restart(segment.b, self.state, took, steps[j])
                 self.took = True
-                if j + 1 < len(window.segments):
+                if integrate_on and j + 1 < len(window.segments):
                     again, again_ends, again_steps = self.integrate(window, j + 1, took)
                     _overwrite(light, again, took, window.starts[j + 1])
                     _overwrite(ends, again_ends, took, j + 1)

@@ -323,3 +323,84 @@ def test_a_window_samples_each_segment_once_every_run_has_settled_it_and_an_inte
         torch.testing.assert_close(stopped.samples[key], whole.samples[key][:, kept], rtol=0, atol=0, msg=key)
     torch.testing.assert_close(stopped.final_state.x, whole.samples["x"][:, kept][:, -1], rtol=0, atol=0)
     assert [e for e in stopped.divergence] == [e for e in whole.divergence if e["time"] <= 6.0]
+
+
+class _KickAfter(aac.PaperProbe):
+    """The paper's probe, plus ``kick`` on every input from ``t_kick`` on: a run that goes wrong mid-run."""
+
+    def __init__(self, t_kick: float, kick: float):
+        super().__init__()
+        self.t_kick, self.kick = t_kick, kick
+
+    def forward(self, t, batch_size, m):
+        kicked = torch.where(t >= self.t_kick, self.kick, 0.0)
+        return super().forward(t, batch_size, m) + (kicked if t.ndim == 0 else kicked[:, None])
+
+
+def _alone_with_windows_noted(monkeypatch, probe=None, *overrides):
+    """A run alone (t_final 12), with the most segments a window held and the windows taken again one at a time."""
+    from aac_torch import simulation
+
+    noted = {"segments": 0, "resyncs": 0}
+    window_of = simulation._Window.of
+
+    def of(segments):
+        noted["segments"] = max(noted["segments"], len(segments))
+        return window_of(segments)
+
+    class Resync(simulation._Resync):
+        def __init__(self, *args):
+            noted["resyncs"] += 1
+            super().__init__(*args)
+
+    monkeypatch.setattr(simulation._Window, "of", staticmethod(of))
+    monkeypatch.setattr(simulation, "_Resync", Resync)
+    experiment = _experiment("t_final=12", *overrides)
+    if probe is not None:
+        experiment.system.probe = probe
+    return _simulate(experiment), noted
+
+
+def _same_run(windowed, one_at_a_time, atol=0.0):
+    assert (windowed.status, windowed.message, windowed.t_final) == (one_at_a_time.status, one_at_a_time.message,
+                                                                     one_at_a_time.t_final)
+    assert windowed.accepted_steps == one_at_a_time.accepted_steps
+    assert windowed.samples.keys() == one_at_a_time.samples.keys()
+    for key, value in windowed.samples.items():
+        torch.testing.assert_close(value, one_at_a_time.samples[key], rtol=0, atol=atol, msg=key)
+    torch.testing.assert_close(_final(windowed), _final(one_at_a_time), rtol=0, atol=atol)
+    assert torch.equal(windowed.stack.times, one_at_a_time.stack.times)
+
+
+@pytest.mark.parametrize("overrides, atol", [((), 0.0), (("experiment=ibvs_paper",), 1e-12)], ids=["wmr", "ibvs"])
+def test_a_run_alone_through_windows_of_segments_is_the_run_one_segment_at_a_time(monkeypatch, overrides, atol):
+    """Once its stack settles, a run alone integrates several segments at once and settles their ends in one
+    evaluation (_EndsAhead); where its stack takes a point, the rest of the window is left to the next windows.
+    The same steps, stacks, samples and state as one segment at a time (the WMR run exactly; the IBVS run to
+    rounding: its candidates' probe at a vector of times)."""
+    from aac_torch import simulation
+
+    windowed, noted = _alone_with_windows_noted(monkeypatch, None, *overrides)
+    assert noted["segments"] >= 16 and noted["resyncs"] == 0
+    monkeypatch.setattr(simulation, "_WINDOW_SEGMENTS", 1)
+    one_at_a_time, noted = _alone_with_windows_noted(monkeypatch, None, *overrides)
+    assert noted["segments"] == 1
+    assert windowed.status == "ok" and windowed.nfe >= one_at_a_time.nfe
+    _same_run(windowed, one_at_a_time, atol)
+
+
+@pytest.mark.parametrize("kick, resyncs, reason", [(math.nan, 1, "the solver stalled after t = 8."),
+                                                  (60.0, 0, "run 0 at t = ")], ids=["stall", "divergence"])
+def test_a_run_alone_that_goes_wrong_inside_a_window_ends_where_one_segment_at_a_time_ends(monkeypatch, kick,
+                                                                                          resyncs, reason):
+    """A stall inside a run alone's window takes the window again one segment at a time, and a divergence found
+    by the window's one evaluation of its segment ends freezes the run in its segment: either way the run ends
+    where, and with what, it ends one segment at a time."""
+    from aac_torch import simulation
+
+    windowed, noted = _alone_with_windows_noted(monkeypatch, _KickAfter(8.83, kick), "limits.state=20")
+    assert noted["segments"] >= 16 and noted["resyncs"] == resyncs
+    assert windowed.status == "diverged" and windowed.message.startswith(reason), windowed.message
+    monkeypatch.setattr(simulation, "_WINDOW_SEGMENTS", 1)
+    one_at_a_time, _ = _alone_with_windows_noted(monkeypatch, _KickAfter(8.83, kick), "limits.state=20")
+    _same_run(windowed, one_at_a_time)
