@@ -508,7 +508,21 @@ class AdaptiveStepper:
             self.dt, self.t0, self.t1, self.y1, self.f1, self.rows = next_dt, self.t1, t1, y1, f1, k
             self.accepted += 1
             return rows
+        if every:  # the step's rows become the batch's, the few runs that rejected theirs copied back into them
+            kept = (~accept).nonzero().flatten()  # (copying the accepted runs' rows instead: most of a big batch)
+            k[:, kept] = self.rows[:, kept]  # f1 is k[-1]: its rows of those runs then are the slopes they had
+            y1[kept], f1[kept] = self.y1[kept], self.f1[kept]
+            self.t0, self.t1 = torch.where(accept, self.t1, self.t0), torch.where(accept, t1, self.t1)
+            self.dt, self.y1, self.f1, self.rows = next_dt, y1, f1, k
+            self.accepted += accept
+            self.rejected += ~accept
+            return rows[accept]
         self.dt[rows] = next_dt
+        if accepted_all:  # some of the runs, every one accepted: no mask
+            self.t0[rows], self.t1[rows] = self.t1[rows], t1
+            self.y1[rows], self.f1[rows], self.rows[:, rows] = y1, f1, k
+            self.accepted[rows] += 1
+            return rows
         taken = rows[accept]
         self.rejected[rows[~accept]] += 1
         if len(taken):
