@@ -484,6 +484,9 @@ class _SampleBuffer:
 # (benchmarks/window_size.py; docs/simulation.md, "Windows of segments")
 _WINDOW_NUMBERS = 2 ** 26
 _WINDOW_SEGMENTS = 256
+# A run alone's windows: longer ones save little more (their segment ends are one evaluation a window either way)
+# and an interruption ends the run at its window's start, so a Ctrl-C loses at most 3.2 s of the paper runs' time
+_ALONE_WINDOW_SEGMENTS = 32
 # Whether a batch's runs settle their own segment ends in a window (_Simulation.own_ends); tests turn it off to
 # compare with the loop that settles every run at each end together
 _OWN_ENDS = True
@@ -747,6 +750,8 @@ class _Simulation:
             if not self.per_run or self.system.sample_period is not None:
                 continue  # a sampled-data run restarts every segment
             cap = self.window_cap(window_state, light, ends, len(batch), window_state["change_rate"])
+            if alone:
+                cap = min(cap, _ALONE_WINDOW_SEGMENTS)
             window_state["size"] = 1 if any(changed) else min(2 * window_state["size"], cap)
 
     def next_window(self, segments: Iterator[_Segment], size: int) -> list[_Segment]:
