@@ -263,8 +263,18 @@ class AdaptiveStepper:
         powers = x[..., None] ** torch.arange(5, device=x.device, dtype=x.dtype)
         weights = powers.to(self.rows.dtype) @ self._interpolant  # (R, K, 1 + stages)
         weights[..., 1:] *= h[..., None].to(weights.dtype)
-        rows = self.rows[:, runs] if columns is None else self.rows[:, runs[:, None], columns[None]]
-        dense = weights @ rows.transpose(0, 1)  # (R, K, 1 + stages) @ (R, 1 + stages, D)
+        if 2 * len(runs) >= self.batch:  # most runs: the product over every run's rows, the others' weights zero
+            # (gathering most runs' rows cost four times that product: a 256-run IBVS batch's whole states)
+            rows = self.rows if columns is None else self.rows.index_select(2, columns)
+            if len(runs) < self.batch:
+                every = weights.new_zeros(self.batch, *weights.shape[1:])
+                every[runs] = weights
+                dense = (every @ rows.transpose(0, 1))[runs]
+            else:  # every run, in order (runs come sorted and distinct)
+                dense = weights @ rows.transpose(0, 1)
+        else:
+            rows = self.rows[:, runs] if columns is None else self.rows[:, runs[:, None], columns[None]]
+            dense = weights @ rows.transpose(0, 1)  # (R, K, 1 + stages) @ (R, 1 + stages, D)
         if bool(stepped.all()):
             return dense
         held = self.y1[runs, None] if columns is None else self.y1[runs[:, None], columns[None]][:, None]
