@@ -341,11 +341,12 @@ def _alone_with_windows_noted(monkeypatch, probe=None, *overrides):
     """A run alone (t_final 12), with the most segments a window held and the windows taken again one at a time."""
     from aac_torch import simulation
 
-    noted = {"segments": 0, "resyncs": 0}
+    noted = {"segments": 0, "resyncs": 0, "windows": []}
     window_of = simulation._Window.of
 
     def of(segments):
         noted["segments"] = max(noted["segments"], len(segments))
+        noted["windows"].append((segments[0].a, segments[-1].b, len(segments)))
         return window_of(segments)
 
     class Resync(simulation._Resync):
@@ -389,18 +390,23 @@ def test_a_run_alone_through_windows_of_segments_is_the_run_one_segment_at_a_tim
     _same_run(windowed, one_at_a_time, atol)
 
 
-@pytest.mark.parametrize("kick, resyncs, reason", [(math.nan, 1, "the solver stalled after t = 8."),
-                                                  (60.0, 0, "run 0 at t = ")], ids=["stall", "divergence"])
+@pytest.mark.parametrize("kick, resyncs, reason, atol", [(math.nan, 1, "the solver stalled after t = 8.", 0.0),
+                                                        (10.0, 0, "run 0 at t = 9.05 s: |x| > 3.5", 1e-10)],
+                         ids=["stall", "divergence"])
 def test_a_run_alone_that_goes_wrong_inside_a_window_ends_where_one_segment_at_a_time_ends(monkeypatch, kick,
-                                                                                          resyncs, reason):
+                                                                                          resyncs, reason, atol):
     """A stall inside a run alone's window takes the window again one segment at a time, and a divergence found
     by the window's one evaluation of its segment ends freezes the run in its segment: either way the run ends
-    where, and with what, it ends one segment at a time."""
+    where it ends one segment at a time, with the same steps, message and samples (the stall's exactly; the
+    divergence's to rounding: after the kick the candidates' probe at a vector of times moves the stack's points
+    by about 1e-13)."""
     from aac_torch import simulation
 
-    windowed, noted = _alone_with_windows_noted(monkeypatch, _KickAfter(8.83, kick), "limits.state=20")
+    windowed, noted = _alone_with_windows_noted(monkeypatch, _KickAfter(8.83, kick), "limits.state=3.5")
     assert noted["segments"] >= 16 and noted["resyncs"] == resyncs
     assert windowed.status == "diverged" and windowed.message.startswith(reason), windowed.message
+    if not resyncs:  # the divergence was found in a window of several segments
+        assert any(a < 9.05 <= b and count > 1 for a, b, count in noted["windows"]), noted["windows"]
     monkeypatch.setattr(simulation, "_WINDOW_SEGMENTS", 1)
-    one_at_a_time, _ = _alone_with_windows_noted(monkeypatch, _KickAfter(8.83, kick), "limits.state=20")
-    _same_run(windowed, one_at_a_time)
+    one_at_a_time, _ = _alone_with_windows_noted(monkeypatch, _KickAfter(8.83, kick), "limits.state=3.5")
+    _same_run(windowed, one_at_a_time, atol)
