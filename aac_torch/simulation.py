@@ -595,8 +595,8 @@ class _EndsAhead:
         device = sim.run.active.device
         segments = torch.arange(first, first + count, device=device).repeat_interleave(batch)  # row e B + b
         runs = torch.arange(batch, device=device).repeat(count)
-        self.first, self.checked = first, _gathered(self.light, tables.checked[segments], runs)
-        self.bad = sim.limits.exceeded(state_samples(sim.system, self.checked), sim.initial_error[runs])
+        self.first = first
+        self.checked, self.bad = sim.checked_rows(tables, self.light, segments, runs)
         self.any_bad = bool(self.bad.any())
         recording = [segment.stencil_index is not None for segment in self.window.segments[first:]]
         self.candidate_rows = (np.cumsum([0, *recording[:-1]]) * batch).tolist()
@@ -604,9 +604,8 @@ class _EndsAhead:
         if any(recording):
             rows = tables.recording[segments].nonzero().flatten()
             at, of = segments[rows], runs[rows]
-            with sim.system.for_runs(of):
-                self.regressor, self.target = sim.system.candidate(
-                    tables.record_at[at].to(sim.state.x), _gathered(self.light, tables.stencil[at], of))
+            t = tables.record_at[at].to(sim.state.x)
+            self.regressor, self.target = sim.candidates(tables, self.light, at, of, t)
             if sim.run.stack.full:
                 self.swap = sim.run.stack.best_swap(self.regressor, of)
 
@@ -839,8 +838,7 @@ class _Simulation:
         segment's samples, and offer the stack the others' points. Returns (the runs whose stack took the point,
         the runs frozen), (R,) masks, for the stepper. What the synchronous loop does at a segment's end, for any
         mix of runs and segments."""
-        checked = _gathered(light, tables.checked[j], runs)
-        bad = self.limits.exceeded(state_samples(self.system, checked), self.initial_error[runs])
+        _, bad = self.checked_rows(tables, light, j, runs)
         newly = bad.any(dim=1)
         if bool(newly.any()):
             frozen = runs[newly]  # all of them integrated still
@@ -866,10 +864,25 @@ class _Simulation:
             same = bool((at == at[0]).all())
             t = tables.record_at[at].to(self.state.x)
             t = t[0] if same else t  # one time for all, as the synchronous loop gives it
-            with self.system.for_runs(rows) if len(rows) < len(self.run.active) else contextlib.nullcontext():
-                regressor, target = self.system.candidate(t, _gathered(light, tables.stencil[at], rows))
+            regressor, target = self.candidates(tables, light, at, rows, t)
             took[offered] = self.run.stack.offer_rows(rows, regressor, target, t)
         return took, newly
+
+    def checked_rows(self, tables: _WindowTables, light: State, j: torch.Tensor,
+                     runs: torch.Tensor) -> tuple[State, torch.Tensor]:
+        """The runs ``runs`` (R,) at the checked times of their segments ``j`` (R,) of the window: their states
+        there (S, R, ...), Gamma left out, and the divergence found there (R, S)."""
+        checked = _gathered(light, tables.checked[j], runs)
+        return checked, self.limits.exceeded(state_samples(self.system, checked), self.initial_error[runs])
+
+    def candidates(self, tables: _WindowTables, light: State, j: torch.Tensor, runs: torch.Tensor,
+                   t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The points the runs ``runs`` (R,) offer their stacks at the recording times ``t`` (one, or (R,)) of their
+        segments ``j`` (R,) of the window: (calY (R, n, p), xdot - drift (R, n)). A run may appear once per segment
+        (:class:`_EndsAhead`); ``runs`` as long as the batch is then every run once, in order."""
+        every = len(runs) == len(self.run.active)  # no per-run gathering
+        with contextlib.nullcontext() if every else self.system.for_runs(runs):
+            return self.system.candidate(t, _gathered(light, tables.stencil[j], runs))
 
     def sampled(self, window: _Window, j: int, light: State, ends: State, lambda_min: torch.Tensor) -> None:
         """The window's segment j, settled already by every run: its samples, the state and the time at its end."""
