@@ -48,7 +48,7 @@ class Signals(NamedTuple):
     u_hat: torch.Tensor
     u: torch.Tensor  # applied: u_hat + probe, through the actuator
     xdot: torch.Tensor
-    value: torch.Tensor
+    value: torch.Tensor | None  # V_hat = Wc^T phi; None where not asked for (the rates do not read it)
     delta: torch.Tensor
     w: torch.Tensor
     phi_gain: torch.Tensor
@@ -192,14 +192,15 @@ class ClosedLoop(nn.Module):
         return State(x0, wc, self.actor.initial_state(batch), gamma, self.estimator.initial_state(batch),
                      x0.new_zeros(batch), self.plant.initial_hidden(x0))
 
-    def signals(self, t: torch.Tensor, state: State, held: Held | None = None) -> Signals:
+    def signals(self, t: torch.Tensor, state: State, held: Held | None = None, value: bool = True) -> Signals:
         """The laws' quantities at time t: a 0-d tensor for every row, or one time per row (R,) where the rows are
         several instants of the runs (the vectorised sampling); nothing here reads the history stack. With ``held``
-        (a sampled-data controller) the laws see its measurement and the plant gets its control."""
+        (a sampled-data controller) the laws see its measurement and the plant gets its control. ``value``: V_hat
+        too, and so phi (only phi' otherwise)."""
         x, wc = state.x, state.Wc
         y = self.measured(t, x) if held is None else held.y
         xbar = y - self.x_desired
-        phi, jacobian = self.basis.features_and_jacobian(xbar)
+        phi, jacobian = self.basis.features_and_jacobian(xbar) if value else (None, self.basis.jacobian(xbar))
         regressor = self.plant.regressor(y)
         offset = self.plant.regressor_offset(y) if self._shares_offset else None
         policy = None if self.policy is None else self.policy(t, y, xbar, state.hidden, self.plant)
@@ -216,7 +217,8 @@ class ClosedLoop(nn.Module):
         # measurement, nor a sampled-data controller's held sample
         xdot, hidden_rate, d = self.plant_rate(t, x, u, state.hidden, regressor if y is x else None,
                                                offset if y is x else None)
-        return Signals(xbar=xbar, u_hat=u_hat, u=u, xdot=xdot, value=self.critic.value(wc, phi), delta=delta, w=w,
+        value = None if phi is None else self.critic.value(wc, phi)
+        return Signals(xbar=xbar, u_hat=u_hat, u=u, xdot=xdot, value=value, delta=delta, w=w,
                        phi_gain=phi_gain, regressor=regressor, value_gradient=value_gradient,
                        true_xbar=xbar if y is x else x - self.x_desired, measured=y, disturbance=d,
                        hidden_rate=hidden_rate, state_cost=state_cost if y is x else None)
@@ -247,7 +249,7 @@ class ClosedLoop(nn.Module):
         points = self.extrapolation.points(state.x, self.x_desired)  # (R, K, n)
         rows, count = points.shape[:2]
         x = points.reshape(rows * count, self.plant.n)
-        _, jacobian = self.basis.features_and_jacobian(x - self.x_desired)
+        jacobian = self.basis.jacobian(x - self.x_desired)
         per_point = [part.repeat_interleave(count, dim=0) for part in (state.Wc, state.Wa, state.theta_hat)]
         _, _, omega, delta, _ = self._bellman(x, x - self.x_desired, jacobian, *per_point)
         return PointSignals(omega.reshape(rows, count, -1), delta.reshape(rows, count))
@@ -273,7 +275,7 @@ class ClosedLoop(nn.Module):
 
     def hold(self, t: torch.Tensor, state: State) -> Held:
         """What a sampled-data controller measures and applies at the sampling instant t, for every row."""
-        s = self.signals(t, state)
+        s = self.signals(t, state, value=False)
         return Held(s.measured, s.u)
 
     def rates(self, t: torch.Tensor, state: State, stack: HistoryStack | StackRows,
@@ -281,7 +283,7 @@ class ClosedLoop(nn.Module):
         """d/dt of every State entry, for every row: a pure function of the time, the state and the history stack
         (its sums for these rows) and, for a sampled-data controller, what it holds; both change only between solver
         calls."""
-        s = self.signals(t, state, held)
+        s = self.signals(t, state, held, value=False)
         hidden_rate = s.hidden_rate
         if s.state_cost is None:
             cost_rate = self.cost(s.true_xbar, s.u, x=state.x, theta=self._true_theta(state.x))
@@ -313,7 +315,7 @@ class ClosedLoop(nn.Module):
         centre = State(*(None if part is None else part[at] for part in states))  # Gamma may be left out: unread
         parametrisation = None, None  # Y(y), y0(y) where the control's g built them at the sensor's sample y
         if self.estimator.stencil is None:  # the true derivative: an ideal sensor, noise-free
-            s = self.signals(t, centre, held)
+            s = self.signals(t, centre, held, value=False)
             xdot, measured_now, u = s.xdot, s.measured, s.u
         else:  # from the states as measured at the stencil's instants; of the laws only the control is needed
             measured_now, u, parametrisation = self._applied(t, centre, held)
@@ -341,7 +343,7 @@ class ClosedLoop(nn.Module):
         if self.policy is not None:
             u_hat = self.policy(t, y, xbar, state.hidden, self.plant)
         else:
-            _, jacobian = self.basis.features_and_jacobian(xbar)
+            jacobian = self.basis.jacobian(xbar)
             offset = self.plant.regressor_offset(y) if self.plant.has_offset else None
             parametrisation = self.plant.regressor(y), offset
             phi_gain = torch.bmm(jacobian, self.plant.gain(y, state.theta_hat, *parametrisation))  # _bellman's

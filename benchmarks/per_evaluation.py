@@ -70,6 +70,7 @@ def pieces(system) -> list[tuple[object, str, str]]:
         (type(plant), "true_derivative", "plant: g(x, theta) and g u"),
         (type(plant), "hidden_derivative", "plant: g(x, theta) and g u"),
         (type(basis), "features_and_jacobian", "basis: phi and Jacobian"),
+        (type(basis), "jacobian", "basis: phi and Jacobian"),  # the rates' phi' alone
         (type(system.probe), "forward", "probe"),
         (type(system.cost), "forward", "cost r(xbar, u)"),
         (cost.Cost, "state_cost", "cost r(xbar, u)"),  # the closed loop's split r: Q(xbar) once, u^T R u twice

@@ -14,7 +14,8 @@ class Basis(nn.Module):
     """Features phi(xbar) of the critic V_hat = Wc^T phi and of the actor.
 
     Subclasses set ``n_inputs`` and ``n_features`` and implement :meth:`forward` (B, N) and :meth:`jacobian`
-    (B, N, n), the latter analytically: the laws evaluate it at every solver stage.
+    (B, N, n), the latter analytically: the laws' rates evaluate it at every solver stage, and phi only where a
+    sample logs V_hat (:meth:`features_and_jacobian`, for a basis that shares work between the two).
     """
 
     n_inputs: int
@@ -50,8 +51,8 @@ class Basis(nn.Module):
     def check_contract(self, n_inputs: int, xbar: torch.Tensor | None = None) -> None:
         """Raise a ConfigError unless the basis takes ``n_inputs`` inputs and has a positive integer n_features,
         and, given errors ``xbar`` (B, n), unless phi(xbar) is (B, N), its Jacobian (B, N, n) and both finite (also
-        through :meth:`features_and_jacobian`, which the laws call). Each error is on the name of the attribute or
-        method that breaks the contract."""
+        through :meth:`features_and_jacobian`, which the samples call; the rates call :meth:`jacobian`). Each error
+        is on the name of the attribute or method that breaks the contract."""
         if getattr(self, "n_inputs", None) != n_inputs:
             raise ConfigError("n_inputs", f"the plant's n = {n_inputs} (the builder passes it)",
                               getattr(self, "n_inputs", None))
@@ -137,9 +138,12 @@ class CentredBasis(Basis):
         return self.features_and_jacobian(xbar)[0]
 
     def jacobian(self, xbar: torch.Tensor) -> torch.Tensor:
-        return self.features_and_jacobian(xbar)[1]
+        return self._centred_jacobian(self.raw_features_and_jacobian(xbar)[1])  # phi's centring not paid
 
     def features_and_jacobian(self, xbar: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         phi, jac = self.raw_features_and_jacobian(xbar)
         phi = phi - self.phi0 - xbar @ self.jac0.T
-        return phi * self.gains, (jac - self.jac0) * self.gains[:, None]
+        return phi * self.gains, self._centred_jacobian(jac)
+
+    def _centred_jacobian(self, raw: torch.Tensor) -> torch.Tensor:
+        return (raw - self.jac0) * self.gains[:, None]

@@ -147,11 +147,13 @@ class PolynomialBasis(Basis):
         return self._powers(xbar).prod(dim=-1)
 
     def jacobian(self, xbar: torch.Tensor) -> torch.Tensor:
+        if self.quadratic:  # phi' = H xbar, without phi (the laws' rates read phi' alone)
+            return (xbar @ self.hessians).view(xbar.shape[0], self.n_features, self.n_inputs)  # phi' (B, N, n)
         return self.features_and_jacobian(xbar)[1]
 
     def features_and_jacobian(self, xbar: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         if self.quadratic:
-            jacobian = (xbar @ self.hessians).view(xbar.shape[0], self.n_features, self.n_inputs)  # phi' (B, N, n)
+            jacobian = self.jacobian(xbar)
             return 0.5 * torch.bmm(jacobian, xbar.unsqueeze(2)).squeeze(2), jacobian  # phi = 1/2 phi' xbar
         powers = self._powers(xbar)
         # d/dx_i x_i^e = e x_i^(e-1); the clamp keeps 0 ** -1 out where e = 0 (the factor e is zero there anyway)
