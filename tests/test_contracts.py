@@ -116,6 +116,13 @@ class Features(Basis):
         return xbar.new_zeros(xbar.shape[0], self.n_features, self.n_inputs + self.jacobian_extra)
 
 
+class TwoJacobians(Features):
+    """A phi' from features_and_jacobian that is not the one jacobian gives."""
+
+    def features_and_jacobian(self, xbar):
+        return self(xbar), self.jacobian(xbar) + 1.0
+
+
 class WideProbe(Probe):
     def __init__(self, **options):
         super().__init__()
@@ -169,6 +176,7 @@ CONTRACTS = [
     (["basis._target_=usercontract.Features", "+basis.extra=1"], "basis._target_", "phi(xbar) of shape (B, N)"),
     (["basis._target_=usercontract.Features", "+basis.jacobian_extra=1"], "basis._target_", "(B, N, n)"),
     (["basis._target_=usercontract.Good"], "basis._target_", "Basis"),
+    (["basis._target_=usercontract.TwoJacobians"], "basis._target_", "second part of features_and_jacobian"),
     (["basis._target_=aac_torch.bases.Nope"], "basis._target_", "importable"),
     (["basis._target_=collections.OrderedDict"], "basis._target_", "Basis"),
     (["cost.Q={_target_:usercontract.vector_cost}"], "cost.Q", "(B,)"),

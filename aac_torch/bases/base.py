@@ -84,6 +84,12 @@ class Basis(nn.Module):
                     raise ConfigError(name, expected, shown if len(shown) > 1 else shown[0])
                 if not all(torch.isfinite(part).all() for part in parts):
                     raise ConfigError(name, expected, "non-finite values")
+            # the rates read phi' from the one, the samples from the other: they must be the same phi'
+            alone, shared = self.jacobian(xbar), self.features_and_jacobian(xbar)[1]
+            gap = (alone - shared).abs().max().item()
+            if not gap <= 1e-9 * max(1.0, shared.abs().max().item()):
+                raise ConfigError("jacobian", "phi'(xbar) equal to the second part of features_and_jacobian(xbar)",
+                                  f"max difference {gap:.3g}")
 
 
 class CentredBasis(Basis):
