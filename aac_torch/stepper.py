@@ -218,15 +218,15 @@ class AdaptiveStepper:
         k[0] = y0
         k[1] = f0
         rows_by_stage = k.view(len(k), -1)  # (1 + stages, R D): a combination of stages is one vector product
-        shape = y0.shape
+        shape = tuple(y0.shape)  # view(*ints): a torch.Size argument costs a run alone 2 us more a call
         for i, (alpha, beta) in enumerate(zip(self.method.alpha, self._beta)):
-            yi = y0 + h * (beta @ rows_by_stage[1:i + 2]).view(shape)
+            yi = y0 + h * (beta @ rows_by_stage[1:i + 2]).view(*shape)
             if self.writes_out:
                 self.func(stage_time(alpha).to(yi.dtype), yi, rows, out=k[i + 2])
             else:
                 k[i + 2] = self._evaluate(stage_time(alpha), yi, rows)
-        y1 = yi if self.method.fsal else y0 + h * (self._c_sol @ rows_by_stage[1:]).view(shape)
-        error = h * (self._c_error @ rows_by_stage[1:]).view(shape)
+        y1 = yi if self.method.fsal else y0 + h * (self._c_sol @ rows_by_stage[1:]).view(*shape)
+        error = h * (self._c_error @ rows_by_stage[1:]).view(*shape)
         return y1, k, self.norm(error / (self.atol + self.rtol * torch.maximum(y0.abs(), y1.abs())))
 
     def _attempt_and_rule(self, rows: torch.Tensor, every: bool) -> tuple[torch.Tensor, ...]:
