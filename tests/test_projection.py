@@ -1,6 +1,8 @@
+import pytest
 import torch
 from torchdiffeq import odeint
 
+from aac_torch.learning import projection
 from aac_torch.learning.projection import project_ball, project_box
 
 
@@ -48,3 +50,21 @@ def test_ball_projection_in_a_batch_acts_on_the_runs_in_the_shell_only():
     f = (1.1 * (w @ w) - 1.0) / 0.1
     torch.testing.assert_close(projected[1], r - w * (w @ r) / (w @ w) * f, rtol=1e-15, atol=0)
     torch.testing.assert_close(project_ball(weights[[0, 2]], rate[[0, 2]], radius=1.0), rate[[0, 2]], rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("rows", [1, 5])
+def test_the_early_return_gives_what_the_formula_gives(monkeypatch, rows):
+    """The test on ||W||^2 that returns the rate unchanged (one radius for every run, or one per run as a sweep
+    batched into one run has them) against the formula evaluated for every run: the same numbers, exactly."""
+    torch.manual_seed(1)
+    weights = torch.randn(rows, 4, dtype=torch.float64)
+    rate = torch.randn(rows, 4, dtype=torch.float64) + 3.0 * weights  # outward: what the shell scales down
+    norms = weights.norm(dim=-1, keepdim=True)
+    in_the_shell = float(norms.max()) * 1.02  # the largest in the shell radius / sqrt(1.1) < ||W|| <= radius
+    per_run = norms * torch.linspace(1.02, 5.0, rows, dtype=torch.float64)[:, None]  # the first run in its shell
+    radii = [in_the_shell, 10.0 * float(norms.max()), per_run, 10.0 * per_run]
+    early = [project_ball(weights, rate, radius) for radius in radii]
+    monkeypatch.setattr(projection, "eager", lambda: False)  # as traced: the formula for every run
+    for radius, got in zip(radii, early):
+        torch.testing.assert_close(got, project_ball(weights, rate, radius), rtol=0, atol=0)
+    assert not torch.equal(early[0], rate) and torch.equal(early[1], rate)  # the shell changes the rate

@@ -30,7 +30,7 @@ def project_ball(weights: torch.Tensor, rate: torch.Tensor, radius: float, toler
     squared_norm = (weights * weights).sum(dim=-1, keepdim=True)
     # every run well inside its ball, the usual case (aac_torch/eager.py): tested on ||W||^2 against a bound a hair
     # below where f turns positive, three ops fewer than on f and never wrong (between the two, f <= 0 below)
-    if eager() and not bool((squared_norm > (1.0 - 1e-9) * radius**2 / (1.0 + tolerance)).any()):
+    if eager() and _inside(squared_norm, (1.0 - 1e-9) * radius**2 / (1.0 + tolerance)):
         return rate
     f = ((1.0 + tolerance) * squared_norm - radius**2) / (tolerance * radius**2)
     radial = (weights * rate).sum(dim=-1, keepdim=True)
@@ -38,6 +38,15 @@ def project_ball(weights: torch.Tensor, rate: torch.Tensor, radius: float, toler
     # without a branch on values
     scale = f.clamp(min=0.0) * radial.clamp(min=0.0) / squared_norm.clamp(min=torch.finfo(weights.dtype).tiny)
     return rate - weights * scale
+
+
+def _inside(squared_norm: torch.Tensor, bound: float | torch.Tensor) -> bool:
+    """Whether no row's ||W||^2 (R, 1) exceeds its bound (a NaN exceeds none): one bound for every row is compared
+    in Python with the largest (for one row, with it: an op instead of three)."""
+    if isinstance(bound, torch.Tensor):  # per-run radii (a sweep batched into one run)
+        return not bool((squared_norm > bound).any())
+    largest = squared_norm if squared_norm.numel() == 1 else squared_norm.max()
+    return not float(largest) > bound
 
 
 def project_box(values: torch.Tensor, rate: torch.Tensor, lower: torch.Tensor, upper: torch.Tensor,

@@ -134,7 +134,9 @@ class DriftFreePlant(nn.Module):
                  offset: torch.Tensor | None = None) -> torch.Tensor:
         """vec(g(x, theta)): (B, n*m). Pass ``regressor`` = Y(x) and ``offset`` = y0(x) where already at hand."""
         regressor = self.regressor(x) if regressor is None else regressor
-        vec = torch.bmm(regressor, theta.expand(x.shape[0], self.p).unsqueeze(2)).squeeze(2)  # bmm: 3-d @ is slower
+        if theta.ndim == 1:  # one theta for every row ((B, p) already: an expand fewer per evaluation)
+            theta = theta.expand(x.shape[0], self.p)
+        vec = torch.bmm(regressor, theta.unsqueeze(2)).squeeze(2)  # bmm: a 3-d @ is slower
         if not self.has_offset:
             return vec
         return vec + (self.regressor_offset(x) if offset is None else offset)
@@ -177,7 +179,7 @@ class DriftFreePlant(nn.Module):
     def hidden_derivative(self, t: torch.Tensor, x: torch.Tensor, u: torch.Tensor,
                           hidden: torch.Tensor) -> torch.Tensor:
         """d/dt of the hidden true state: (B, hidden_dim)."""
-        return torch.zeros_like(hidden)
+        return hidden if not hidden.shape[-1] else torch.zeros_like(hidden)  # no hidden state: its empty rows
 
     def true_parameters(self, x: torch.Tensor, hidden: torch.Tensor) -> torch.Tensor:
         """The true theta at this instant, for logging: (B, p). Constant unless a truer model says otherwise."""
