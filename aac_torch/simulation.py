@@ -165,10 +165,10 @@ class _RowRates:
     def __call__(self, t: torch.Tensor, parts: tuple[torch.Tensor, ...],
                  runs: torch.Tensor) -> tuple[torch.Tensor, ...]:
         self.run.nfe += 1
-        state, held = State(*parts), self.run.held
-        if len(runs) == 1:  # one row: its time as the 0-d time of every row, which the probe takes in Python floats
+        state, held, rows = State(*parts), self.run.held, runs.shape[0]  # (Tensor.__len__ is a Python call)
+        if rows == 1:  # one row: its time as the 0-d time of every row, which the probe takes in Python floats
             t = t[0]
-        if len(runs) == len(self.run.active):  # every run: no gathering
+        if rows == self.run.active.shape[0]:  # every run: no gathering
             return self.system.rates(t, state, self.run.stack, held)
         with self.system.for_runs(runs):
             return self.system.rates(t, state, self.run.stack.rows(runs), None if held is None else held.rows(runs))

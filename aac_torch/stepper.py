@@ -222,7 +222,8 @@ class AdaptiveStepper:
         for i, (alpha, beta) in enumerate(zip(self.method.alpha, self._beta)):
             yi = y0 + h * (beta @ rows_by_stage[1:i + 2]).view(*shape)
             if self.writes_out:
-                self.func(stage_time(alpha).to(yi.dtype), yi, rows, out=k[i + 2])
+                t = stage_time(alpha)
+                self.func(t if t.dtype == yi.dtype else t.to(yi.dtype), yi, rows, out=k[i + 2])
             else:
                 k[i + 2] = self._evaluate(stage_time(alpha), yi, rows)
         y1 = yi if self.method.fsal else y0 + h * (self._c_sol @ rows_by_stage[1:]).view(*shape)
