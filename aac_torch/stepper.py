@@ -218,12 +218,13 @@ class AdaptiveStepper:
         k[0] = y0
         k[1] = f0
         rows_by_stage = k.view(len(k), -1)  # (1 + stages, R D): a combination of stages is one vector product
+        stage_rows = k.unbind(0)  # the stages' outputs, their views made in one op
         shape = tuple(y0.shape)  # view(*ints): a torch.Size argument costs a run alone 2 us more a call
         for i, (alpha, beta) in enumerate(zip(self.method.alpha, self._beta)):
             yi = y0 + h * (beta @ rows_by_stage[1:i + 2]).view(*shape)
             if self.writes_out:
                 t = stage_time(alpha)
-                self.func(t if t.dtype == yi.dtype else t.to(yi.dtype), yi, rows, out=k[i + 2])
+                self.func(t if t.dtype == yi.dtype else t.to(yi.dtype), yi, rows, out=stage_rows[i + 2])
             else:
                 k[i + 2] = self._evaluate(stage_time(alpha), yi, rows)
         y1 = yi if self.method.fsal else y0 + h * (self._c_sol @ rows_by_stage[1:]).view(*shape)
