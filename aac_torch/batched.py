@@ -137,7 +137,7 @@ ONE_FOR_THE_BATCH = {
     "limits": "the divergence limits are checked for the batch at once",
     "dtype": "one dtype for the batch",
     "x_desired": "the goal x_d is the batch's",
-    "Q": _MATRICES, "R": _MATRICES, "R_inv": _MATRICES,
+    "Q": _MATRICES, "R": _MATRICES, "R_inv": _MATRICES, "control_matrix": _MATRICES,
     "output.max_samples": "the samples kept are the batch's",
 }
 

@@ -46,6 +46,9 @@ class Actor(PerRunSettings, nn.Module):
         check_gains(positive={"gamma_a2": self.gamma_a2}, non_negative={"gamma_a": self.gamma_a})
         check_radius("weight_bound", self.weight_bound)
         self.register_buffer("R_inv", torch.linalg.inv(R))
+        # u_hat's -1/2 R^-1 as one matrix, laid out as R^-1.T is: one product a control instead of three ops, the
+        # same bits (a power of two scales exactly)
+        self.register_buffer("control_matrix", (-0.5 * self.R_inv).T)
         self.register_buffer("initial_weights", broadcast_weights(initial_weights, basis.n_features, "initial_weights"))
 
     def initial_state(self, batch_size: int) -> torch.Tensor:
@@ -53,7 +56,7 @@ class Actor(PerRunSettings, nn.Module):
 
     def control(self, weights: torch.Tensor, phi_gain: torch.Tensor) -> torch.Tensor:
         """u_hat = -1/2 R^-1 (phi' g)^T Wa (eq:ApproxValueControl); phi_gain = phi' g(x, theta_hat): (B, N, m)."""
-        return -0.5 * torch.bmm(weights.unsqueeze(1), phi_gain).squeeze(1) @ self.R_inv.T  # (phi' g)^T Wa, then R^-1
+        return torch.mm(torch.bmm(weights.unsqueeze(1), phi_gain).squeeze(1), self.control_matrix)  # (phi' g)^T Wa
 
     def rate(self, weights: torch.Tensor, critic_weights: torch.Tensor, phi_gain: torch.Tensor, w: torch.Tensor,
              delta: torch.Tensor) -> torch.Tensor:
