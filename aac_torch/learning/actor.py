@@ -63,11 +63,11 @@ class Actor(PerRunSettings, nn.Module):
         """Wa_dot = proj(-gamma_a g_phi (Wa - Wc) delta / sqrt(1 + w^T w) - gamma_a2 (Wa - Wc))     (eq:wAHatUpdate)
         with g_phi = phi' g R^-1 g^T phi'^T."""
         gap = weights - critic_weights
-        # g_phi (Wa - Wc) without forming the (N, N) matrix g_phi
-        pulled = torch.bmm(gap.unsqueeze(1), phi_gain).squeeze(1) @ self.R_inv.T  # R^-1 (phi' g)^T (Wa - Wc): (B, m)
-        g_phi_gap = torch.bmm(phi_gain, pulled.unsqueeze(2)).squeeze(2)
+        # g_phi (Wa - Wc) = -2 phi' g c, with c = -1/2 R^-1 (phi' g)^T (Wa - Wc) the control the weight gap would give:
+        # without forming the (N, N) matrix g_phi, and -2 taken into the scale (powers of two scale exactly)
+        half_g_phi_gap = torch.bmm(phi_gain, self.control(gap, phi_gain).unsqueeze(2)).squeeze(2)  # -g_phi gap / 2
         scale = self.per_row("gamma_a", delta) * delta / torch.sqrt(1.0 + (w * w).sum(dim=-1))
-        rate = -scale.unsqueeze(1) * g_phi_gap - self.per_row("gamma_a2", gap) * gap
+        rate = (2.0 * scale).unsqueeze(1) * half_g_phi_gap - self.per_row("gamma_a2", gap) * gap
         return project_ball(weights, rate, self.per_row("weight_bound", weights))
 
     def extra_repr(self) -> str:
