@@ -45,8 +45,8 @@ def _inside(squared_norm: torch.Tensor, bound: float | torch.Tensor) -> bool:
     in Python with the largest (for one row, with it: an op instead of three)."""
     if isinstance(bound, torch.Tensor):  # per-run radii (a sweep batched into one run)
         return not bool((squared_norm > bound).any())
-    largest = squared_norm if squared_norm.numel() == 1 else squared_norm.max()
-    return not float(largest) > bound
+    rows = squared_norm.numel()
+    return not rows or not float(squared_norm if rows == 1 else squared_norm.max()) > bound
 
 
 def project_box(values: torch.Tensor, rate: torch.Tensor, lower: torch.Tensor, upper: torch.Tensor,

@@ -134,7 +134,7 @@ class DriftFreePlant(nn.Module):
                  offset: torch.Tensor | None = None) -> torch.Tensor:
         """vec(g(x, theta)): (B, n*m). Pass ``regressor`` = Y(x) and ``offset`` = y0(x) where already at hand."""
         regressor = self.regressor(x) if regressor is None else regressor
-        if theta.ndim == 1:  # one theta for every row ((B, p) already: an expand fewer per evaluation)
+        if theta.ndim == 1 or theta.shape[0] != x.shape[0]:  # one theta for every row ((B, p): an expand fewer)
             theta = theta.expand(x.shape[0], self.p)
         vec = torch.bmm(regressor, theta.unsqueeze(2)).squeeze(2)  # bmm: a 3-d @ is slower
         if not self.has_offset:
