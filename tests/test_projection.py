@@ -68,3 +68,8 @@ def test_the_early_return_gives_what_the_formula_gives(monkeypatch, rows):
     for radius, got in zip(radii, early):
         torch.testing.assert_close(got, project_ball(weights, rate, radius), rtol=0, atol=0)
     assert not torch.equal(early[0], rate) and torch.equal(early[1], rate)  # the shell changes the rate
+
+
+def test_no_rows_project_to_no_rows():
+    empty = torch.zeros(0, 3)
+    assert project_ball(empty, empty, radius=1.0).shape == (0, 3)
