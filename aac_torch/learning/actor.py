@@ -45,10 +45,9 @@ class Actor(PerRunSettings, nn.Module):
         self.weight_bound = float(weight_bound)
         check_gains(positive={"gamma_a2": self.gamma_a2}, non_negative={"gamma_a": self.gamma_a})
         check_radius("weight_bound", self.weight_bound)
-        self.register_buffer("R_inv", torch.linalg.inv(R))
-        # u_hat's -1/2 R^-1 as one matrix, laid out as R^-1.T is: one product a control instead of three ops, the
-        # same bits (a power of two scales exactly)
-        self.register_buffer("control_matrix", (-0.5 * self.R_inv).T)
+        # u_hat's -1/2 R^-1, transposed, as one matrix (the only form the laws read R in), laid out as R^-1.T is:
+        # one product a control instead of three ops, the same bits (a power of two scales exactly)
+        self.register_buffer("control_matrix", (-0.5 * torch.linalg.inv(R)).T)
         self.register_buffer("initial_weights", broadcast_weights(initial_weights, basis.n_features, "initial_weights"))
 
     def initial_state(self, batch_size: int) -> torch.Tensor:
