@@ -125,7 +125,6 @@ def structure(experiment: Experiment) -> tuple:
 
 
 # why a setting keeps experiments that differ in it apart, by its name (the others: "not a per-run value")
-_MATRICES = "the cost's matrices are the batch's, R^-1 in the actor's control too"
 ONE_FOR_THE_BATCH = {
     "stack_size": "the history stack's size is the batch's",
     "dt_stack": "the stack's recording instants are the batch's",
@@ -137,7 +136,6 @@ ONE_FOR_THE_BATCH = {
     "limits": "the divergence limits are checked for the batch at once",
     "dtype": "one dtype for the batch",
     "x_desired": "the goal x_d is the batch's",
-    "Q": _MATRICES, "R": _MATRICES, "R_inv": _MATRICES, "control_matrix": _MATRICES,
     "output.max_samples": "the samples kept are the batch's",
 }
 

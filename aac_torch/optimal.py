@@ -283,7 +283,13 @@ def solve_optimal(plant: DriftFreePlant, cost: Cost, x_desired: torch.Tensor, x0
     opti.subject_to(X[:, 0] == casadi.DM(start))
     opti.subject_to(Xc == (X[:, :-1] + X[:, 1:]) / 2 + h / 8 * (f[:, :-1] - f[:, 1:]))  # Hermite-Simpson
     opti.subject_to(X[:, 1:] - X[:, :-1] == h / 6 * (f[:, :-1] + 4 * fc + f[:, 1:]))
-    R = casadi.DM(cost.R.detach().cpu().numpy())
+    weight = cost.R.detach().cpu()
+    if weight.ndim == 3:  # one R per run of a batch: this solve is one run's (inside system.for_runs([b]))
+        if weight.shape[0] != 1:
+            raise ValueError(f"solve_optimal: the cost holds one R per run {tuple(weight.shape)}; solve one run's, "
+                             "inside system.for_runs([b])")
+        weight = weight[0]
+    R = casadi.DM(weight.numpy())
     running = state_cost + casadi.sum1(inputs * casadi.mtimes(R, inputs))  # r at every point
     r, rc = running[:K + 1], running[K + 1:]
     opti.minimize(casadi.sum2(casadi.DM(lengths).T / 6 * (r[:-1] + 4 * rc + r[1:])))  # Simpson's rule

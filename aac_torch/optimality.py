@@ -121,11 +121,12 @@ def _optimal(experiment, starts: torch.Tensor, horizon: float, guesses: list, wa
 
     def solve(start: torch.Tensor, b: int, guess: Any, span: float) -> OptimalSolution:
         """From the guess; where IPOPT fails from it (its limited-memory Hessian can stall near a learned
-        trajectory), again from rest (x = x0, u = 0), the solve times added."""
-        first = solve_optimal(system.plant, system.cost, system.x_desired, start, theta[b], span, settings, guess)
-        if first.ok or guess is None:
-            return first
-        again = solve_optimal(system.plant, system.cost, system.x_desired, start, theta[b], span, settings)
+        trajectory), again from rest (x = x0, u = 0), the solve times added. The cost is run b's (its R and Q)."""
+        with system.for_runs(torch.tensor([b], device=start.device)):
+            first = solve_optimal(system.plant, system.cost, system.x_desired, start, theta[b], span, settings, guess)
+            if first.ok or guess is None:
+                return first
+            again = solve_optimal(system.plant, system.cost, system.x_desired, start, theta[b], span, settings)
         again.solve_time_s += first.solve_time_s
         again.iterations += first.iterations
         again.status = f"{again.status} (from rest, after {first.status} from the learned trajectory)"

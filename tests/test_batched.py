@@ -38,7 +38,8 @@ def built(*overrides):
 
 
 # one sweep per kind of per-run value, three jobs each: the laws' gains, bounds and initial values, the probe, the
-# plant's true parameters, the initial state, the noise level and realisation (a seed each); and an unused seed
+# plant's true parameters, the initial state, the cost's weights, the noise level and realisation (a seed each); and
+# an unused seed
 SWEEPS = {
     "critic and actor gains": [[], ["critic.gamma_c=5", "actor.gamma_a2=20"], ["critic.gamma_c=20", "seed=4"]],
     "critic bound and Gamma(0)": [[], ["critic.c2=50", "critic.c1=2"], ["critic.c2=200", "critic.weight_bound=1.5"]],
@@ -46,8 +47,10 @@ SWEEPS = {
                   ["estimator.gamma_theta=0.1", "estimator.sigma2=0.5", "estimator.theta_max=[5,5]"]],
     "probe": [[], ["probing.amplitude=0.1"], ["probing.amplitude=0.02", "probing.decay=0.2"]],
     "plant and start": [[], ["plant.a=1.2", "x0=[1.5,1.0,0.5]"], ["plant.b=0.7", "critic.initial_weights=0.5"]],
+    "cost weights": [[], ["cost.R=2.0"], ["cost.R=[[1.0,0.3],[0.3,0.5]]", "cost.Q=[1,2,3]"]],
     "extrapolation": [["learning=extrapolated"], ["learning=extrapolated", "learning.eta_c2=5", "learning.nu=2"],
-                      ["learning=extrapolated", "learning.eta_a1=5", "learning.beta=0.5", "learning.eta_c1=0.5"]],
+                      ["learning=extrapolated", "learning.eta_a1=5", "learning.beta=0.5", "learning.eta_c1=0.5",
+                       "cost.R=0.5"]],  # the points' controls at each run's R
     "noise": [["measurement=noise", "disturbance=noise"], ["measurement=noise", "disturbance=noise", "seed=2"],
               ["measurement=noise", "measurement.std=0.05", "disturbance=noise", "disturbance.signal.std=0.1"]],
 }

@@ -160,3 +160,43 @@ def test_a_cost_with_its_own_forward_gives_the_bellman_error_and_J():
     torch.testing.assert_close(doubled[0].delta - (state.Wc * doubled[0].w).sum(-1), 2 * running, rtol=0, atol=1e-12)
     torch.testing.assert_close(doubled[1][5], 2 * plain[1][5], rtol=0, atol=1e-12)
     assert doubled[0].state_cost is None
+
+
+def _spd(count: int, size: int, generator: torch.Generator) -> torch.Tensor:
+    factors = torch.randn(count, size, size, generator=generator)
+    return factors @ factors.transpose(-1, -2) + 0.5 * torch.eye(size)
+
+
+def test_per_run_cost_weights_give_each_row_its_run_s_quadratic_forms():
+    generator = torch.Generator().manual_seed(0)
+    cost = Cost(2, 2, Q=[1.0, 2.0], R=1.0)
+    R, Q = _spd(3, 2, generator), _spd(3, 2, generator)
+    cost.set_per_run("R", R)
+    cost.state_function.set_per_run("Q", Q)
+    # three runs at two instants each, run-major (row b * 2 + s is run b), as the vectorised sampling lays them out
+    u, xbar = torch.randn(6, 2, generator=generator), torch.randn(6, 2, generator=generator)
+    expected = (torch.einsum("ri,rij,rj->r", xbar, Q.repeat_interleave(2, dim=0), xbar)
+                + torch.einsum("ri,rij,rj->r", u, R.repeat_interleave(2, dim=0), u))
+    torch.testing.assert_close(cost(xbar, u), expected, rtol=1e-12, atol=0.0)
+    points = torch.randn(3, 4, 2, generator=generator)  # four points of each run (an extra axis)
+    torch.testing.assert_close(cost.control_cost(points), torch.einsum("rpi,rij,rpj->rp", points, R, points),
+                               rtol=1e-12, atol=0.0)
+    with cost.for_runs(torch.tensor([2, 0])):  # a per-run solver's subset of the runs
+        torch.testing.assert_close(cost.control_cost(u[:2]), torch.einsum("ri,rij,rj->r", u[:2], R[[2, 0]], u[:2]),
+                                   rtol=1e-12, atol=0.0)
+
+
+def test_per_run_control_matrices_give_each_run_the_control_of_its_own_r():
+    from aac_torch.bases import PolynomialBasis  # noqa: PLC0415
+    from aac_torch.learning import Actor  # noqa: PLC0415
+
+    generator = torch.Generator().manual_seed(1)
+    basis = PolynomialBasis(2)
+    R = _spd(3, 2, generator)
+    actor = Actor(basis, R=torch.eye(2))
+    actor.set_per_run("control_matrix", (-0.5 * torch.linalg.inv(R)).transpose(-1, -2))
+    weights = torch.randn(3, basis.n_features, generator=generator)
+    phi_gain = torch.randn(3, basis.n_features, 2, generator=generator)
+    # u_hat = -1/2 R^-1 (phi' g)^T Wa, each run with its R (eq:ApproxValueControl)
+    expected = -0.5 * torch.linalg.solve(R, torch.einsum("rnm,rn->rm", phi_gain, weights))
+    torch.testing.assert_close(actor.control(weights, phi_gain), expected, rtol=1e-12, atol=1e-15)

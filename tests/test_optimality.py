@@ -14,6 +14,7 @@ import torch
 from scipy.integrate import solve_ivp
 
 import aac_torch as aac
+from aac_torch import batched
 from aac_torch.evaluation import FrozenActor
 from aac_torch.learning.cost import broadcast_theta
 from aac_torch.optimal import OptimalSettings, graded_grid, solve_optimal
@@ -125,6 +126,7 @@ HJB equation Q - 1/4 dV^T g R^-1 g^T dV = 0 exactly."""
 import torch
 
 import aac_torch as aac
+from aac_torch import batched
 
 P = (1.0, 2.0)
 
@@ -307,3 +309,25 @@ def test_j_star_is_off_by_default_and_says_so():
     metrics = assess(experiment, result, warn=pytest.fail).metrics
     assert metrics["optimal"]["status"] == "disabled" and metrics["J_policy"] is None
     assert metrics["evaluate"]["status"] == "disabled"
+
+
+@needs_casadi
+def test_each_run_of_a_batch_of_cost_weights_has_its_own_riccati_weights_and_j_star():
+    jobs = [["cost.R=[1.0,2.0]"], ["cost.R=[[3.0,0.5],[0.5,0.5]]", "cost.Q=[1.0,4.0]"]]
+    alone = [aac.build(aac.compose("experiment=linear_optimal", "t_final=2", *job)) for job in jobs]
+    merged = batched.merge(alone)
+    assert merged.system.cost.R.shape == (2, 2, 2) and merged.system.actor.control_matrix.shape == (2, 2, 2)
+    result = aac.run(merged, progress=False)
+    for run, experiment in enumerate(alone):  # W* (P11, 2 P12, P22) of each run's own Q and R, from Riccati
+        p = experiment.system.plant.optimal_value_matrix(experiment.system.cost.Q, experiment.system.cost.R)
+        np.testing.assert_allclose(result.metrics["optimal_critic_weights"][run],
+                                   [p[0, 0].item(), 2 * p[0, 1].item(), p[1, 1].item()], rtol=1e-12)
+    merged.optimal = OptimalSettings(enabled=True, intervals=20)
+    batch_optimum = assess(merged, result.simulation, warn=pytest.fail).metrics["optimal_cost"]
+    for run, experiment in enumerate(alone):  # the solve sees each run's own R and Q
+        experiment.optimal = OptimalSettings(enabled=True, intervals=20)
+        single = aac.simulate(experiment.system, experiment.x0, experiment.t_final, experiment.dt_sample,
+                              experiment.solver)
+        assert batch_optimum[run] == pytest.approx(assess(experiment, single, warn=pytest.fail)
+                                                   .metrics["optimal_cost"][0], rel=1e-6)
+    assert abs(batch_optimum[0] / batch_optimum[1] - 1) > 0.05

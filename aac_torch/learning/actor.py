@@ -12,12 +12,14 @@ from aac_torch.errors import check_gains
 from aac_torch.learning.critic import broadcast_weights
 from aac_torch.learning.projection import check_radius, project_ball
 from aac_torch.per_run import PerRunSettings
+from aac_torch.plants.base import run_rows
 
 
 class Actor(PerRunSettings, nn.Module):
     """Control and the actor law, on the critic's basis.
 
-    Its gains, bound and initial weights may hold one value per run (:class:`~aac_torch.per_run.PerRunSettings`).
+    Its gains, bound and initial weights may hold one value per run (:class:`~aac_torch.per_run.PerRunSettings`), and
+    so may its -1/2 R^-1 (``control_matrix``, a batch of runs of different R).
 
     Parameters
     ----------
@@ -35,7 +37,7 @@ class Actor(PerRunSettings, nn.Module):
         Radius of the projection ball on Wa.
     """
 
-    per_run_settings = ("gamma_a", "gamma_a2", "initial_weights", "weight_bound")
+    per_run_settings = ("gamma_a", "gamma_a2", "initial_weights", "weight_bound", "control_matrix")
 
     def __init__(self, basis: Basis, R: torch.Tensor, gamma_a: float = 0.01, gamma_a2: float = 1.0,
                  initial_weights: float | Sequence[float] = 0.0, weight_bound: float = 1e4):
@@ -55,7 +57,11 @@ class Actor(PerRunSettings, nn.Module):
 
     def control(self, weights: torch.Tensor, phi_gain: torch.Tensor) -> torch.Tensor:
         """u_hat = -1/2 R^-1 (phi' g)^T Wa (eq:ApproxValueControl); phi_gain = phi' g(x, theta_hat): (B, N, m)."""
-        return torch.mm(torch.bmm(weights.unsqueeze(1), phi_gain).squeeze(1), self.control_matrix)  # (phi' g)^T Wa
+        gain_weights = torch.bmm(weights.unsqueeze(1), phi_gain)  # (phi' g)^T Wa, (B, 1, m)
+        matrix = self.control_matrix
+        if matrix.ndim == 2:  # one R for every run
+            return torch.mm(gain_weights.squeeze(1), matrix)
+        return torch.bmm(gain_weights, run_rows(matrix, weights.shape[0])).squeeze(1)  # each run's R
 
     def rate(self, weights: torch.Tensor, critic_weights: torch.Tensor, phi_gain: torch.Tensor, w: torch.Tensor,
              delta: torch.Tensor) -> torch.Tensor:

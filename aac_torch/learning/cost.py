@@ -23,6 +23,8 @@ import torch
 from torch import nn
 
 from aac_torch.errors import ConfigError
+from aac_torch.per_run import PerRunSettings
+from aac_torch.plants.base import run_rows
 
 StateCost = Callable[..., torch.Tensor]  # Q(xbar (B, n), *, x=None, theta=None) -> (B,)
 PLANT_KEYWORDS = ("x", "theta")  # what a state cost or an optimal value may take beside xbar
@@ -47,14 +49,24 @@ def as_matrix(value: MatrixForm, size: int, key: str) -> torch.Tensor:
     return matrix
 
 
+def quadratic_form(v: torch.Tensor, matrix: torch.Tensor) -> torch.Tensor:
+    """v^T M v over the last axis of v (..., k): M (k, k) shared by every row, or (B, k, k) one per run (a batch's
+    per-run setting), laid out for v's rows as per-run settings are (:func:`~aac_torch.plants.base.run_rows`)."""
+    if matrix.ndim == 2:
+        return torch.linalg.vecdot(v @ matrix, v)  # a product and a dot, two ops
+    rows = run_rows(matrix, v.shape[0])  # (R, k, k)
+    rows = rows.view(rows.shape[0], *(1,) * (v.ndim - 2), *rows.shape[1:])  # over v's other axes
+    return torch.linalg.vecdot((v.unsqueeze(-2) @ rows).squeeze(-2), v)
+
+
 def _check_symmetric(matrix: torch.Tensor, key: str, value: object) -> None:
     if not torch.allclose(matrix, matrix.T, rtol=1e-10, atol=1e-12):
         raise ConfigError(key, "a symmetric matrix", value)
 
 
-class QuadraticStateCost(nn.Module):
+class QuadraticStateCost(PerRunSettings, nn.Module):
     """Q(xbar) = xbar^T Q xbar with Q symmetric positive semidefinite (a number s means s I, a list the diagonal,
-    a nested list the matrix).
+    a nested list the matrix). Q may hold one matrix per run (:class:`~aac_torch.per_run.PerRunSettings`).
 
     Parameters
     ----------
@@ -65,6 +77,8 @@ class QuadraticStateCost(nn.Module):
         matrix.
     """
 
+    per_run_settings = ("Q",)
+
     def __init__(self, n: int, Q: MatrixForm = 1.0):
         super().__init__()
         matrix = as_matrix(Q, n, "Q")
@@ -74,7 +88,7 @@ class QuadraticStateCost(nn.Module):
         self.register_buffer("Q", matrix)
 
     def forward(self, xbar: torch.Tensor) -> torch.Tensor:
-        return torch.linalg.vecdot(xbar @ self.Q, xbar)  # xbar^T Q xbar: a product and a dot, two ops
+        return quadratic_form(xbar, self.Q)
 
 
 def plant_keywords(function: Callable) -> tuple[str, ...]:
@@ -149,8 +163,11 @@ def check_plant_function(function: Callable, n: int, p: int | None, key: str, wh
 OptimalValue = Union[StateCost, Sequence[float]]  # V*(xbar, *, x=None, theta=None) -> (B,), or its N weights
 
 
-class Cost(nn.Module):
+class Cost(PerRunSettings, nn.Module):
     """r(xbar, u) = Q(xbar) + u^T R u (eq:localCost).
+
+    R (and with it R^-1) may hold one matrix per run (:class:`~aac_torch.per_run.PerRunSettings`), and so may a
+    quadratic state cost's Q (:class:`QuadraticStateCost`): a sweep over the cost's weights is one batch.
 
     ``Q`` (the matrix) is None when the state cost is not quadratic; ``state_function`` is Q(xbar) in every case.
 
@@ -178,6 +195,8 @@ class Cost(nn.Module):
         the run's basis by least squares (:func:`aac_torch.metrics.projected_weights`), or its N weights in the
         run's basis, a list. None: unknown (a linear plant with a quadratic cost still knows it from Riccati).
     """
+
+    per_run_settings = ("R", "R_inv")
 
     def __init__(self, n: int, m: int, Q: MatrixForm | StateCost = 1.0, R: MatrixForm = 1.0, p: int | None = None,
                  optimal_value: OptimalValue | None = None):
@@ -213,7 +232,7 @@ class Cost(nn.Module):
 
     def control_cost(self, u: torch.Tensor) -> torch.Tensor:
         """u^T R u: (...,)."""
-        return torch.linalg.vecdot(u @ self.R, u)
+        return quadratic_form(u, self.R)
 
     def forward(self, xbar: torch.Tensor, u: torch.Tensor, x: torch.Tensor | None = None,
                 theta: torch.Tensor | None = None) -> torch.Tensor:

@@ -192,7 +192,8 @@ class DriftFreePlant(nn.Module):
     def optimal_value_matrix(self, Q: torch.Tensor, R: torch.Tensor) -> torch.Tensor | None:
         """P with V*(xbar) = xbar^T P xbar, the optimal value of the quadratic cost xbar^T Q xbar + u^T R u for the
         true theta, where a plant knows it (for validation: metrics.json's ``critic_error`` maps P onto a quadratic
-        polynomial basis): (n, n), or (B, n, n) for per-run true parameters; None otherwise."""
+        polynomial basis): (n, n), or (B, n, n) for per-run true parameters or per-run Q (B, n, n) or R (B, m, m) (a
+        batch of several costs); None otherwise."""
         return None
 
 

@@ -58,7 +58,7 @@ class LinearDriftFree(DriftFreePlant):
 
     def optimal_value_matrix(self, Q: torch.Tensor, R: torch.Tensor) -> torch.Tensor | None:
         """P (n, n) of V* = xbar^T P xbar for the true theta, or None where B0 lacks full row rank (no stabilising
-        solution: some direction of x cannot be moved)."""
+        solution: some direction of x cannot be moved); (B, n, n) for per-run parameters, Q (B, n, n) or R (B, m, m)."""
         b = self.theta_true.reshape(-1, 1, 1) * self.B0  # (1 or B, n, m)
         m_matrix = b @ torch.linalg.solve(R, b.transpose(-1, -2))
         m_matrix = (m_matrix + m_matrix.transpose(-1, -2)) / 2
@@ -69,4 +69,4 @@ class LinearDriftFree(DriftFreePlant):
         inverse_root = vectors @ torch.diag_embed(values.rsqrt()) @ vectors.transpose(-1, -2)
         p = inverse_root @ _symmetric_sqrt(root @ Q @ root) @ inverse_root
         p = (p + p.transpose(-1, -2)) / 2
-        return p[0] if self.theta_true.ndim == 1 else p
+        return p if self.theta_true.ndim == 2 or Q.ndim == 3 or R.ndim == 3 else p[0]
