@@ -104,13 +104,15 @@ def _table(value: float | Sequence[float] | Sequence[Sequence[float]], key: str)
     return table.reshape((1,) * (2 - table.ndim) + tuple(table.shape))  # (channels or 1, sines or 1)
 
 
-class SinesProbe(Probe):
+class SinesProbe(PerRunSettings, Probe):
     """A sum of sinusoids per input channel i, with an optional exponential decay and switch-off time:
 
         p_i(t) = e^(-decay t) sum_k a_ik sin(w_ik t + phi_ik)     for t < t_off,     0 for t >= t_off
 
     The three tables broadcast against each other (numpy rules) to (channels, sines), channels 1 or m. Distinct
     frequencies per channel keep the channels uncorrelated, which the critic regressor's excitation needs when m > 1.
+    The tables, the decay and t_off may hold one value per run (:class:`~aac_torch.per_run.PerRunSettings`; tables
+    of one shape, t_off set in every run or in none).
 
     Parameters
     ----------
@@ -127,6 +129,8 @@ class SinesProbe(Probe):
         The time in s from which the probe is 0; None keeps it on. Best a stack recording time (a multiple of the
         estimator's dt_stack), where the jump falls on a segment boundary, so no solver step straddles it.
     """
+
+    per_run_settings = ("amplitudes", "frequencies", "phases", "decay", "t_off")
 
     def __init__(self, amplitudes: float | Sequence[float] | Sequence[Sequence[float]] = 0.1,
                  frequencies: float | Sequence[float] | Sequence[Sequence[float]] = (1.0, 2.3, 3.7),
@@ -159,12 +163,25 @@ class SinesProbe(Probe):
         return value
 
     def forward(self, t: torch.Tensor, batch_size: int, m: int) -> torch.Tensor:
-        channels = self.amplitudes.shape[0]
+        channels = self.amplitudes.shape[-2]  # (channels, sines), or (B, channels, sines) per run
         if channels not in (1, m):
             raise ConfigError("amplitudes", f"one row of sines per input channel (the plant has {m})",
                               channels)
+        if self.per_run_values:  # each row with its run's tables
+            return self._rows(t.expand(batch_size) if t.ndim == 0 else t).expand(batch_size, m)
         return self.signal(t).expand(batch_size, m)  # (channels,) or (B, channels), channels 1 or m
 
+    def _rows(self, times: torch.Tensor) -> torch.Tensor:
+        """(R, channels) at the rows' times (R,), each row with its run's tables, decay and t_off: the formula of
+        :meth:`signal`, row by row."""
+        at = times[:, None, None]  # against each row's (channels, sines) tables
+        sines = self.per_row("amplitudes", at) * torch.sin(self.per_row("frequencies", at) * at
+                                                           + self.per_row("phases", at))
+        value = torch.exp(-self.per_row("decay", times) * times)[:, None] * sines.sum(dim=-1)
+        if self.t_off is not None:
+            value = torch.where((times < self.per_row("t_off", times))[:, None], value, torch.zeros_like(value))
+        return value
+
     def extra_repr(self) -> str:
-        return f"channels={self.amplitudes.shape[0]}, sines={self.amplitudes.shape[1]}, decay={self.decay}, " \
+        return f"channels={self.amplitudes.shape[-2]}, sines={self.amplitudes.shape[-1]}, decay={self.decay}, " \
                f"t_off={self.t_off}"

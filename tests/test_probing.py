@@ -35,6 +35,29 @@ def test_sines_per_channel_match_the_formula(t):
     torch.testing.assert_close(value, torch.tensor(expected(t)).expand(3, 2), rtol=0, atol=1e-15)
 
 
+def test_per_run_tables_give_each_row_its_run_s_formula():
+    # two runs of a batch, each with its own tables, decay and t_off; rows run-major at their own times
+    runs = [dict(decay=0.3, t_off=5.0), dict(amplitudes=[[0.1, 0.6], [0.2, 0.2]], frequencies=[[2.0, 0.5], [1.0, 4.0]],
+                                            phases=[[1.0, 0.0], [0.0, -0.5]], decay=0.0, t_off=2.0)]
+    probes = [SinesProbe(**{"amplitudes": AMPLITUDES, "frequencies": FREQUENCIES, "phases": PHASES, **run})
+              for run in runs]
+    batch = probes[0]
+    for name in ("amplitudes", "frequencies", "phases"):
+        batch.set_per_run(name, torch.stack([getattr(probe, name) for probe in probes]))
+    for name in ("decay", "t_off"):
+        batch.set_per_run(name, torch.tensor([getattr(probe, name) for probe in probes]))
+    times = [0.4, 3.0, 6.0]  # the second run is off at 3.0 s, the first at 6.0 s
+    rows = torch.tensor(times * 2)
+    value = batch(rows, 6, 2)
+    for index, t in enumerate(rows.tolist()):
+        run = {**dict(amplitudes=AMPLITUDES, frequencies=FREQUENCIES, phases=PHASES), **runs[index // 3]}
+        torch.testing.assert_close(value[index], torch.tensor(expected(t, **run)), rtol=0, atol=1e-15)
+    with batch.for_runs(torch.tensor([1])):  # a per-run solver's subset: run 1 alone, at a 0-d time
+        torch.testing.assert_close(batch(torch.tensor(0.4), 1, 2)[0],
+                                   torch.tensor(expected(0.4, **runs[1])),
+                                   rtol=0, atol=1e-15)
+
+
 def test_flat_lists_and_numbers_broadcast_to_every_channel():
     probe = SinesProbe(amplitudes=0.4, frequencies=[1.0, 2.0], phases=0.1)
     t = 0.8
