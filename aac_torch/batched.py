@@ -248,7 +248,7 @@ def merge(experiments: Sequence[Experiment]) -> Experiment:
     for name, module in merged.system.named_modules():
         for setting in sorted(_per_run_names(module)):
             values = [getattr(modules[name], setting) for modules in own]
-            if isinstance(module, Signal):  # per-run buffers of each experiment's single run: always its own draw
+            if isinstance(module, Signal) and setting in module.per_run:  # each single run's own draw, always
                 module._buffers[setting] = torch.cat(values)
             elif isinstance(module, DriftFreePlant) and setting == "theta_true":
                 if not _equal(values):

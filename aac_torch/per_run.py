@@ -61,6 +61,15 @@ class PerRunSettings:
             return rows.reshape(rows.shape[0], *(1,) * (like.ndim - 1))
         return rows
 
+    def per_rows(self, name: str, rows: int) -> float | torch.Tensor:
+        """The setting ``name`` for ``rows`` rows (the runs, or the runs at rows / B instants each): a shared value as
+        it is; per-run values (rows, ...) (a function of time and a row count, as a signal is, has no tensor of its
+        rows to lay them out against)."""
+        value = getattr(self, name)
+        if name not in self.__dict__.get("_per_run_values", ()):
+            return value
+        return run_rows(value, rows)
+
     @contextmanager
     def for_runs(self, runs: torch.Tensor) -> Iterator[PerRunSettings]:
         """Inside the block the per-run settings are those of the runs ``runs`` (R,) of the batch."""

@@ -25,6 +25,7 @@ from torch import nn
 
 from aac_torch.config_values import broadcast_vector
 from aac_torch.errors import ConfigError, check_count, check_finite, check_gains, check_seed
+from aac_torch.per_run import PerRunSettings
 from aac_torch.plants.base import evaluated, run_rows
 
 CHANNELS = ("input", "state")
@@ -36,8 +37,10 @@ class Signal(nn.Module):
 
     ``t`` is a 0-d tensor (one time for every row) or a (rows,) tensor (one time per row: the sampling evaluates many
     instants of the batch at once, run-major, row b * S + s being run b). Per-run parameters are buffers with a
-    leading batch axis, named in ``per_run``; :meth:`for_runs` narrows them to some runs, as a per-run solver that
-    steps only those rows needs. A user's signal takes ``size`` (the builder passes it), and ``batch_size`` and
+    leading batch axis, named in ``per_run`` (a noise's draws: each run its own, always); a signal that is also a
+    :class:`~aac_torch.per_run.PerRunSettings` holds settings shared by every run until a batch of sweep jobs gives
+    them one value per run. :meth:`for_runs` narrows both to some runs, as a per-run solver that steps only those
+    rows needs. A user's signal takes ``size`` (the builder passes it), and ``batch_size`` and
     ``stream`` where its constructor names them.
 
     Parameters
@@ -66,7 +69,11 @@ class Signal(nn.Module):
         for name, values in every.items():
             self._buffers[name] = values[runs]
         try:
-            yield self
+            if isinstance(self, PerRunSettings):
+                with PerRunSettings.for_runs(self, runs):
+                    yield self
+            else:
+                yield self
         finally:
             self._buffers.update(every)
 
@@ -81,8 +88,8 @@ def _times(t: torch.Tensor, rows: int) -> torch.Tensor:
     return t.reshape(-1, 1).expand(rows, 1) if t.ndim == 0 else t.reshape(rows, 1)
 
 
-class ConstantSignal(Signal):
-    """d(t) = value, for every run.
+class ConstantSignal(Signal, PerRunSettings):
+    """d(t) = value, for every run (or one value per run of a batch of sweep jobs).
 
     Parameters
     ----------
@@ -92,12 +99,14 @@ class ConstantSignal(Signal):
         The constant, a number for every component or a list of ``size``.
     """
 
+    per_run_settings = ("value",)
+
     def __init__(self, size: int, value: float | Sequence[float] = 0.1):
         super().__init__(size)
         self.register_buffer("value", broadcast_vector(value, size, "value", "components"))
 
     def forward(self, t: torch.Tensor, rows: int) -> torch.Tensor:
-        return self.value.expand(rows, self.size)
+        return self.per_rows("value", rows).expand(rows, self.size)
 
 
 class StepSignal(ConstantSignal):
@@ -114,17 +123,22 @@ class StepSignal(ConstantSignal):
         When it steps (s).
     """
 
+    per_run_settings = ("value", "time")
+
     def __init__(self, size: int, value: float | Sequence[float] = 0.1, time: float = 5.0):
         super().__init__(size, value)
         check_finite(time=time)
         self.time = float(time)
 
     def forward(self, t: torch.Tensor, rows: int) -> torch.Tensor:
-        return (_times(t, rows) >= self.time).to(self.value.dtype) * self.value
+        time = self.per_rows("time", rows)
+        time = time[:, None] if isinstance(time, torch.Tensor) else time  # per run: against the (rows, 1) times
+        return (_times(t, rows) >= time).to(self.value.dtype) * self.per_rows("value", rows)
 
 
-class SinesSignal(Signal):
-    """d_i(t) = sum_k amplitudes[i][k] sin(frequencies[i][k] t + phases[i][k]), the same for every run.
+class SinesSignal(Signal, PerRunSettings):
+    """d_i(t) = sum_k amplitudes[i][k] sin(frequencies[i][k] t + phases[i][k]), the same for every run (or tables
+    of one shape per run of a batch of sweep jobs).
 
     Parameters
     ----------
@@ -137,6 +151,8 @@ class SinesSignal(Signal):
     phases : float | Sequence[float]
         In rad, likewise.
     """
+
+    per_run_settings = ("amplitudes", "frequencies", "phases")
 
     def __init__(self, size: int, amplitudes: float | Sequence = 0.1, frequencies: float | Sequence = 1.0,
                  phases: float | Sequence = 0.0):
@@ -164,8 +180,8 @@ class SinesSignal(Signal):
             self.register_buffer(key, tensor.contiguous())
 
     def forward(self, t: torch.Tensor, rows: int) -> torch.Tensor:
-        angle = _times(t, rows)[:, :, None] * self.frequencies + self.phases  # (rows, size, K)
-        return (self.amplitudes * torch.sin(angle)).sum(dim=-1)
+        angle = _times(t, rows)[:, :, None] * self.per_rows("frequencies", rows) + self.per_rows("phases", rows)
+        return (self.per_rows("amplitudes", rows) * torch.sin(angle)).sum(dim=-1)  # (rows, size, K) summed
 
 
 def stream_seed(seed: int, stream: str) -> int:

@@ -55,6 +55,11 @@ SWEEPS = {
     "extrapolation": [["learning=extrapolated"], ["learning=extrapolated", "learning.eta_c2=5", "learning.nu=2"],
                       ["learning=extrapolated", "learning.eta_a1=5", "learning.beta=0.5", "learning.eta_c1=0.5",
                        "cost.R=0.5"]],  # the points' controls at each run's R
+    "disturbance sines": [["disturbance=sines"], ["disturbance=sines", "disturbance.signal.amplitudes=0.3"],
+                          ["disturbance=sines", "disturbance.signal.frequencies=2.0", "disturbance.signal.phases=0.5"]],
+    "disturbance step": [["disturbance=step", "disturbance.signal.time=0.3"],
+                         ["disturbance=step", "disturbance.signal.time=0.3", "disturbance.signal.value=0.3"],
+                         ["disturbance=step", "disturbance.signal.time=0.6"]],
     "noise": [["measurement=noise", "disturbance=noise"], ["measurement=noise", "disturbance=noise", "seed=2"],
               ["measurement=noise", "measurement.std=0.05", "disturbance=noise", "disturbance.signal.std=0.1"]],
 }
@@ -112,11 +117,13 @@ def test_per_run_settings_lay_out_for_the_rows_being_evaluated():
     module = Gains()
     rows = torch.zeros(6, 2)
     assert module.per_row("gain", rows) == 2.0  # shared: the float itself, the single run's arithmetic unchanged
+    assert module.per_rows("gain", 6) == 2.0 and module.per_rows("bounds", 6) is module.bounds
     module.set_per_run("gain", torch.tensor([1.0, 3.0]))
     module.set_per_run("bounds", torch.tensor([[1.0, 2.0], [3.0, 4.0]]))
     # six rows of two runs: run-major, three instants each
     assert module.per_row("gain", rows).flatten().tolist() == [1.0, 1.0, 1.0, 3.0, 3.0, 3.0]
     assert module.per_row("bounds", rows)[:, 1].tolist() == [2.0, 2.0, 2.0, 4.0, 4.0, 4.0]
+    assert module.per_rows("gain", 6).tolist() == [1.0, 1.0, 1.0, 3.0, 3.0, 3.0]  # by a count of rows (a signal's)
     with module.for_runs(torch.tensor([1])):
         assert module.per_row("gain", torch.zeros(1, 2)).flatten().tolist() == [3.0]
         assert module.bounds.tolist() == [[3.0, 4.0]]
