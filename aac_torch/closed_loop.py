@@ -152,7 +152,7 @@ class ClosedLoop(nn.Module):
         with ExitStack() as stack:
             stack.enter_context(self.plant.for_runs(runs))
             for module in (self.critic, self.actor, self.estimator, self.probe, self.extrapolation, self.cost,
-                           getattr(self.cost, "state_function", None)):
+                           getattr(self.cost, "state_function", None), self.actuator):
                 if isinstance(module, PerRunSettings):  # gains and bounds of a sweep batched into one run
                     stack.enter_context(module.for_runs(runs))
             for signal in (self.measurement, None if self.disturbance is None else self.disturbance.signal):

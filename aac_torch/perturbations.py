@@ -265,11 +265,13 @@ class Disturbance(nn.Module):
         return self.signal(t, rows)
 
 
-class Actuator(nn.Module):
+class Actuator(PerRunSettings, nn.Module):
     """Bounded inputs: what the plant, the cost J and the history stack get of the commanded u_hat + probe.
 
         clip:    u_i = min(max(v_i, -bound_i), bound_i)
         smooth:  u_i = bound_i tanh(v_i / bound_i)
+
+    The bounds may hold one value per run (:class:`~aac_torch.per_run.PerRunSettings`).
 
     Parameters
     ----------
@@ -280,6 +282,8 @@ class Actuator(nn.Module):
     saturation : str
         ``clip`` (hard) or ``smooth`` (tanh, slope 1 at zero).
     """
+
+    per_run_settings = ("bound",)
 
     def __init__(self, m: int, bound: float | Sequence[float] = 1.0, saturation: str = "clip"):
         super().__init__()
@@ -292,9 +296,10 @@ class Actuator(nn.Module):
         self.register_buffer("bound", bounds)
 
     def forward(self, command: torch.Tensor) -> torch.Tensor:
+        bound = self.per_row("bound", command)  # (m,), or (rows, m) per run
         if self.saturation == "clip":
-            return torch.minimum(torch.maximum(command, -self.bound), self.bound)
-        return self.bound * torch.tanh(command / self.bound)
+            return torch.minimum(torch.maximum(command, -bound), bound)
+        return bound * torch.tanh(command / bound)
 
     def extra_repr(self) -> str:
         return f"saturation={self.saturation}, bound={self.bound.tolist()}"

@@ -55,6 +55,8 @@ SWEEPS = {
     "extrapolation": [["learning=extrapolated"], ["learning=extrapolated", "learning.eta_c2=5", "learning.nu=2"],
                       ["learning=extrapolated", "learning.eta_a1=5", "learning.beta=0.5", "learning.eta_c1=0.5",
                        "cost.R=0.5"]],  # the points' controls at each run's R
+    "actuator bounds": [["actuator=clip", "actuator.bound=0.5"], ["actuator=clip", "actuator.bound=[0.3,2.0]"],
+                        ["actuator=clip", "actuator.bound=1.0"]],
     "disturbance sines": [["disturbance=sines"], ["disturbance=sines", "disturbance.signal.amplitudes=0.3"],
                           ["disturbance=sines", "disturbance.signal.frequencies=2.0", "disturbance.signal.phases=0.5"]],
     "disturbance step": [["disturbance=step", "disturbance.signal.time=0.3"],
