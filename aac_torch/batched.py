@@ -137,6 +137,10 @@ ONE_FOR_THE_BATCH = {
     "dtype": "one dtype for the batch",
     "x_desired": "the goal x_d is the batch's",
     "output.max_samples": "the samples kept are the batch's",
+    "components": "a noise's count of cosines is the batch's (it is the shape of each run's draws)",
+    # by the module's name and the setting's, where the setting's name alone says too little
+    "points.count": "the extrapolation's points are the batch's, one set for every run",
+    "points.offsets": "the extrapolation's points are the batch's, one set for every run",
 }
 
 
@@ -159,8 +163,9 @@ def differences(first: tuple, second: tuple) -> list[tuple[str, str]]:
         for key in sorted(set(keys_a) | set(keys_b)):
             if keys_a.get(key) != keys_b.get(key):
                 per_run = isinstance(keys_a.get(key), tuple) and keys_a[key][:1] == ("per-run",)
-                found.append((f"{where}.{key}", "a per-run value of another shape" if per_run
-                              else ONE_FOR_THE_BATCH.get(key, "not a per-run value")))
+                reason = ONE_FOR_THE_BATCH.get(f"{name.rsplit('.', 1)[-1]}.{key}",
+                                               ONE_FOR_THE_BATCH.get(key, "not a per-run value"))
+                found.append((f"{where}.{key}", "a per-run value of another shape" if per_run else reason))
     found += [(name, ONE_FOR_THE_BATCH.get(name, "not a per-run value"))
               for (name, value_a), (_, value_b) in zip(others_a + tuple(rest_a), others_b + tuple(rest_b))
               if value_a != value_b]

@@ -218,7 +218,7 @@ class BandLimitedNoise(Signal):
         The name of the stream of draws (the builder passes the config group's), mixed into the seed.
     """
 
-    per_run = ("std", "frequencies", "phases")
+    per_run = ("std", "bandwidth", "frequencies", "phases")  # the bandwidth made the frequencies: each run's own
 
     def __init__(self, size: int, batch_size: int = 1, std: float = 0.01, bandwidth: float = 10.0,
                  components: int = 64, seed: int = 0, stream: str = "noise"):
@@ -228,8 +228,9 @@ class BandLimitedNoise(Signal):
         count = check_count("components", components, 1, 4096)
         generator = torch.Generator().manual_seed(stream_seed(seed, stream))
         dtype = torch.get_default_dtype()
-        self.bandwidth, self.components = float(bandwidth), count
+        self.components = count
         self.register_buffer("std", torch.full((batch,), float(std), dtype=dtype))
+        self.register_buffer("bandwidth", torch.full((batch,), float(bandwidth), dtype=dtype))
         # run by run, frequencies then phases: run b's draws are the same in a batch of any size
         unit = torch.rand(batch, 2, size, count, generator=generator, dtype=dtype)
         self.register_buffer("frequencies", float(bandwidth) * unit[:, 0].contiguous())

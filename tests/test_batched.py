@@ -63,7 +63,8 @@ SWEEPS = {
                          ["disturbance=step", "disturbance.signal.time=0.3", "disturbance.signal.value=0.3"],
                          ["disturbance=step", "disturbance.signal.time=0.6"]],
     "noise": [["measurement=noise", "disturbance=noise"], ["measurement=noise", "disturbance=noise", "seed=2"],
-              ["measurement=noise", "measurement.std=0.05", "disturbance=noise", "disturbance.signal.std=0.1"]],
+              ["measurement=noise", "measurement.std=0.05", "disturbance=noise", "disturbance.signal.std=0.1",
+               "measurement.bandwidth=20"]],
 }
 
 
@@ -92,6 +93,17 @@ def test_what_splits_a_sweep_and_why():
     assert found[(2,)].apart.startswith("system.basis (PolynomialBasis against RBFBasis)")
     assert "solver.per_run" in found[(3,)].alone and "batch.size" in found[(4,)].alone
     assert found[(5,)].apart == "system.estimator.stack_size (the history stack's size is the batch's)"
+
+
+def test_what_keeps_the_extrapolation_s_points_and_a_noise_s_shape_apart_is_said():
+    experiments = [built("learning=extrapolated", "measurement=noise"),
+                   built("learning=extrapolated", "measurement=noise", "learning.points.seed=7"),
+                   built("learning=extrapolated", "measurement=noise", "measurement.components=8")]
+    found = {tuple(group.members): group for group in batched.groups(experiments)}
+    assert set(found) == {(0,), (1,), (2,)}
+    assert found[(1,)].apart == ("system.extrapolation.points.offsets (the extrapolation's points are the batch's, "
+                                 "one set for every run)")
+    assert found[(2,)].apart.startswith("system.measurement.components (a noise's count of cosines is the batch's")
 
 
 def test_a_run_that_diverges_in_a_batch_is_run_alone():
