@@ -16,7 +16,6 @@ from typing import Iterator
 
 import torch
 
-from aac_torch.plants.base import run_rows
 
 
 class PerRunSettings:
@@ -81,3 +80,14 @@ class PerRunSettings:
         finally:
             for name, values in every.items():
                 self._assign(name, values)
+
+
+def run_rows(values: torch.Tensor, rows: int) -> torch.Tensor:
+    """Per-run values (B, ...) for ``rows`` rows: the B runs, or the runs at rows / B instants each, run-major (row
+    b * S + s is run b), as the vectorised sampling lays them out."""
+    runs = values.shape[0]
+    if rows == runs:
+        return values
+    if rows % runs:
+        raise ValueError(f"{rows} rows for a batch of {runs} runs")
+    return values.repeat_interleave(rows // runs, dim=0)

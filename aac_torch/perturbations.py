@@ -25,8 +25,8 @@ from torch import nn
 
 from aac_torch.config_values import broadcast_vector
 from aac_torch.errors import ConfigError, check_count, check_finite, check_gains, check_seed
-from aac_torch.per_run import PerRunSettings
-from aac_torch.plants.base import evaluated, run_rows
+from aac_torch.per_run import PerRunSettings, run_rows
+from aac_torch.plants.base import evaluated
 
 CHANNELS = ("input", "state")
 SATURATIONS = ("clip", "smooth")

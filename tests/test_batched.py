@@ -51,6 +51,9 @@ SWEEPS = {
                     ["probing=sines", "probing.t_off=0.8", "probing.frequencies=[1.5,2.0,4.1]", "probing.decay=0.3",
                      "probing.phases=[0,1,2]"]],
     "plant and start": [[], ["plant.a=1.2", "x0=[1.5,1.0,0.5]"], ["plant.b=0.7", "critic.initial_weights=0.5"]],
+    "image depths": [["experiment=ibvs_paper", "t_final=0.5"], ["experiment=ibvs_paper", "t_final=0.5",
+                                                                "plant.inverse_depth=0.7"],
+                     ["experiment=ibvs_paper", "t_final=0.5", "plant.inverse_depth=0.3", "critic.gamma_c=5"]],
     "cost weights": [[], ["cost.R=2.0"], ["cost.R=[[1.0,0.3],[0.3,0.5]]", "cost.Q=[1,2,3]"]],
     "extrapolation": [["learning=extrapolated"], ["learning=extrapolated", "learning.eta_c2=5", "learning.nu=2"],
                       ["learning=extrapolated", "learning.eta_a1=5", "learning.beta=0.5", "learning.eta_c1=0.5",
@@ -104,6 +107,18 @@ def test_what_keeps_the_extrapolation_s_points_and_a_noise_s_shape_apart_is_said
     assert found[(1,)].apart == ("system.extrapolation.points.offsets (the extrapolation's points are the batch's, "
                                  "one set for every run)")
     assert found[(2,)].apart.startswith("system.measurement.components (a noise's count of cosines is the batch's")
+
+
+def test_a_batch_merged_under_another_default_dtype_keeps_each_run_s_numbers():
+    from aac_torch.torch_settings import default_dtype  # noqa: PLC0415
+
+    experiments = [built(), built("plant.a=1.2"), built("experiment=ibvs_paper"),
+                   built("experiment=ibvs_paper", "plant.inverse_depth=0.7")]
+    with default_dtype(torch.float32):  # a script's default, not the runs' float64
+        wmr, ibvs = batched.merge(experiments[:2]), batched.merge(experiments[2:])
+    assert wmr.system.plant.theta_true.dtype == torch.float64 and wmr.system.plant.theta_true[1, 0].item() == 1.2
+    depths = ibvs.system.plant.initial_inverse_depth
+    assert depths.dtype == torch.float64 and depths[1].tolist() == [0.7] * depths.shape[1]
 
 
 def test_a_run_that_diverges_in_a_batch_is_run_alone():

@@ -11,8 +11,7 @@ from aac_torch.bases.base import Basis
 from aac_torch.errors import check_gains
 from aac_torch.learning.critic import broadcast_weights
 from aac_torch.learning.projection import check_radius, project_ball
-from aac_torch.per_run import PerRunSettings
-from aac_torch.plants.base import run_rows
+from aac_torch.per_run import PerRunSettings, run_rows
 
 
 class Actor(PerRunSettings, nn.Module):

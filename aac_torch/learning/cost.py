@@ -23,8 +23,7 @@ import torch
 from torch import nn
 
 from aac_torch.errors import ConfigError
-from aac_torch.per_run import PerRunSettings
-from aac_torch.plants.base import run_rows
+from aac_torch.per_run import PerRunSettings, run_rows
 
 StateCost = Callable[..., torch.Tensor]  # Q(xbar (B, n), *, x=None, theta=None) -> (B,)
 PLANT_KEYWORDS = ("x", "theta")  # what a state cost or an optimal value may take beside xbar

@@ -18,6 +18,7 @@ import torch
 from torch import nn
 
 from aac_torch.errors import ConfigError
+from aac_torch.per_run import PerRunSettings, run_rows  # noqa: F401 - run_rows: its old home
 
 
 class DriftFreePlant(nn.Module):
@@ -94,8 +95,11 @@ class DriftFreePlant(nn.Module):
                        "the state derivative of shape (B, n)")
 
     def set_theta_true(self, theta: Sequence[float] | torch.Tensor) -> None:
-        """The true parameters: (p,) for every run, or (B, p), one vector per run of a batch (Monte Carlo)."""
-        theta = torch.as_tensor(theta, dtype=torch.get_default_dtype())
+        """The true parameters: (p,) for every run, or (B, p), one vector per run of a batch (Monte Carlo). A tensor
+        keeps its precision (its values in the buffer's dtype); numbers are read in torch's default dtype."""
+        # a float64 tensor read as the default float32 (a batch merged outside the run's dtype) lost 8 digits
+        if not (isinstance(theta, torch.Tensor) and theta.is_floating_point()):
+            theta = torch.as_tensor(theta, dtype=torch.get_default_dtype())
         if theta.ndim not in (1, 2) or theta.shape[-1:] != (self.p,):
             raise ValueError(f"theta_true must be ({self.p},) or (B, {self.p}), got shape {tuple(theta.shape)}")
         self.register_buffer("theta_true", theta.to(self.theta_true) if hasattr(self, "theta_true") else theta)
@@ -103,14 +107,18 @@ class DriftFreePlant(nn.Module):
     @contextmanager
     def for_runs(self, runs: torch.Tensor) -> Iterator[DriftFreePlant]:
         """Inside the block the plant is that of the runs ``runs`` (R,) of its batch: per-run true parameters are
-        theirs, so that a solver can evaluate only the rows of the runs that still step."""
-        if self.theta_true.ndim == 1:
-            yield self
-            return
+        theirs, and so are the per-run settings of a plant that is also a
+        :class:`~aac_torch.per_run.PerRunSettings`, so that a solver can evaluate only the rows of the runs that still
+        step."""
         every = self.theta_true
-        self._buffers["theta_true"] = every[runs]
+        if every.ndim == 2:
+            self._buffers["theta_true"] = every[runs]
         try:
-            yield self
+            if isinstance(self, PerRunSettings):
+                with PerRunSettings.for_runs(self, runs):
+                    yield self
+            else:
+                yield self
         finally:
             self._buffers["theta_true"] = every
 
@@ -195,17 +203,6 @@ class DriftFreePlant(nn.Module):
         polynomial basis): (n, n), or (B, n, n) for per-run true parameters or per-run Q (B, n, n) or R (B, m, m) (a
         batch of several costs); None otherwise."""
         return None
-
-
-def run_rows(values: torch.Tensor, rows: int) -> torch.Tensor:
-    """Per-run values (B, ...) for ``rows`` rows: the B runs, or the runs at rows / B instants each, run-major (row
-    b * S + s is run b), as the vectorised sampling lays them out."""
-    runs = values.shape[0]
-    if rows == runs:
-        return values
-    if rows % runs:
-        raise ValueError(f"{rows} rows for a batch of {runs} runs")
-    return values.repeat_interleave(rows // runs, dim=0)
 
 
 def evaluated(method: Callable[..., torch.Tensor], args: tuple, name: str, shape: tuple[int, ...],

@@ -21,6 +21,7 @@ from typing import Callable, Sequence
 import torch
 
 from aac_torch.errors import ConfigError, check_count
+from aac_torch.per_run import PerRunSettings, run_rows
 from aac_torch.plants.base import DriftFreePlant
 
 MAX_POINTS = 10_000  # image points; the state has two numbers per point and the regressor a column per point
@@ -28,7 +29,7 @@ MAX_POINTS = 10_000  # image points; the state has two numbers per point and the
 DEPTH_MODELS = ("constant", "rigid")
 
 
-class ImageBasedVisualServo(DriftFreePlant):
+class ImageBasedVisualServo(DriftFreePlant, PerRunSettings):
     """IBVS of N points with unknown inverse depth.
 
     The depth models: ``"constant"``: xdot = g(x, theta_true) u with theta fixed; no hidden state. ``"rigid"``: the
@@ -37,7 +38,9 @@ class ImageBasedVisualServo(DriftFreePlant):
     projection, xdot_i = (Pdot_xy - x_i Pdot_z) / Z_i.
 
     The true parameters reported for logging (:meth:`true_parameters`) are, with a scalar theta, the MEAN of the N
-    true inverse depths 1/Z_i at that instant, and with per-point theta the N inverse depths themselves.
+    true inverse depths 1/Z_i at that instant, and with per-point theta the N inverse depths themselves. The configured
+    depths may hold one set per run (:class:`~aac_torch.per_run.PerRunSettings`: a batch of sweep jobs over
+    ``plant.inverse_depth``, each run with its own true theta).
 
     Parameters
     ----------
@@ -55,6 +58,7 @@ class ImageBasedVisualServo(DriftFreePlant):
         theta_i). False: theta is one scalar shared by all points (p = 1, the paper).
     """
 
+    per_run_settings = ("initial_inverse_depth",)
     input_names = ("v_x", "v_y", "v_z", "w_x", "w_y", "w_z")
     input_units = ("m/s",) * 3 + ("rad/s",) * 3
 
@@ -178,7 +182,10 @@ class ImageBasedVisualServo(DriftFreePlant):
 
     def initial_inverse_depths(self, rows: int) -> torch.Tensor:
         """The true 1/Z_i at t = 0, (rows, N): the configured ones, or those of per-run true parameters (a scalar
-        theta scales the configured depths of all points by theta / their mean)."""
+        theta scales the configured depths of all points by theta / their mean). Per-run configured depths (a batch of
+        sweep jobs, each run's theta its own depths') are each run's."""
+        if self.initial_inverse_depth.ndim == 2:
+            return run_rows(self.initial_inverse_depth, rows)
         nominal = self.initial_inverse_depth.expand(rows, self.n_points)
         if self.theta_true.ndim == 1:
             return nominal
