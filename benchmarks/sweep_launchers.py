@@ -1,6 +1,7 @@
 """A gain sweep with hydra/launcher=batched beside the basic launcher and one job, end to end, in one run:
 
-    python benchmarks/sweep_launchers.py [--repeats 3] [--points 64] [--basic-points] [--against TREE] [overrides ...]
+    python benchmarks/sweep_launchers.py [--repeats 3] [--points 64] [--basic-points] [--against TREE]
+                                         [--sweep KEY=V1,V2,...] [overrides ...]
 
 Each case is a fresh ``python -m aac_torch`` process timed from start to exit (imports, composition, every job's
 integration and outputs), the cases interleaved repeat by repeat so that a noisy machine's load falls on all of
@@ -9,7 +10,8 @@ the 3 x 3 grid ``critic.gamma_c=5,10,20 actor.gamma_a2=5,10.9,20`` with the batc
 ``--points``-point grid (gamma_c x gamma_a2, evenly spaced, both axes sqrt(points) long) with the batched launcher
 (with the basic one too under ``--basic-points``: minutes). Extra overrides (``output.figures=false``) go to every
 case. ``--against TREE`` times every case also with another checkout of aac_torch first on PYTHONPATH (the tree
-before a change, say), interleaved with this one's, each tree's ratios over its own one job.
+before a change, say), interleaved with this one's, each tree's ratios over its own one job. ``--sweep`` (repeatable)
+adds a sweep of one's own, with both launchers (``--sweep cost.R=0.5,1,2,4``: a sweep over the cost's weights).
 """
 
 from __future__ import annotations
@@ -52,6 +54,8 @@ def main(argv=None) -> None:
     parser.add_argument("--points", type=int, default=64)
     parser.add_argument("--basic-points", action="store_true", help="the --points sweep with the basic launcher too")
     parser.add_argument("--against", metavar="TREE", help="another checkout, timed beside this one")
+    parser.add_argument("--sweep", action="append", default=[], metavar="KEY=V1,V2,...",
+                        help="a sweep of one's own, with both launchers (repeatable: its keys' grid)")
     parser.add_argument("overrides", nargs="*")
     args = parser.parse_args(argv)
     large = grid(args.points)
@@ -62,6 +66,9 @@ def main(argv=None) -> None:
              f"{jobs}-point sweep, batched": ["-m", "hydra/launcher=batched", *large]}
     if args.basic_points:
         cases[f"{jobs}-point sweep, basic"] = ["-m", *large]
+    if args.sweep:
+        cases[f"{' '.join(args.sweep)}, batched"] = ["-m", "hydra/launcher=batched", *args.sweep]
+        cases[f"{' '.join(args.sweep)}, basic"] = ["-m", *args.sweep]
     trees = {"this tree": None, **({args.against: str(Path(args.against).resolve())} if args.against else {})}
     times = {(tree, name): [] for tree in trees for name in cases}
     with tempfile.TemporaryDirectory() as scratch:
