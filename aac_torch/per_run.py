@@ -11,11 +11,10 @@ instants each (the vectorised sampling, run-major). A sweep over gains can then 
 
 from __future__ import annotations
 
-from contextlib import contextmanager
-from typing import Iterator
+from contextlib import contextmanager, nullcontext
+from typing import ContextManager, Iterator
 
 import torch
-
 
 
 class PerRunSettings:
@@ -80,6 +79,12 @@ class PerRunSettings:
         finally:
             for name, values in every.items():
                 self._assign(name, values)
+
+
+def settings_for_runs(module: object, runs: torch.Tensor) -> ContextManager:
+    """:meth:`PerRunSettings.for_runs` of a module that is also one (a plant or a signal with per-run settings beside
+    the per-run values of its own kind), else a block that changes nothing."""
+    return PerRunSettings.for_runs(module, runs) if isinstance(module, PerRunSettings) else nullcontext(module)
 
 
 def run_rows(values: torch.Tensor, rows: int) -> torch.Tensor:

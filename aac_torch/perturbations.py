@@ -25,7 +25,7 @@ from torch import nn
 
 from aac_torch.config_values import broadcast_vector
 from aac_torch.errors import ConfigError, check_count, check_finite, check_gains, check_seed
-from aac_torch.per_run import PerRunSettings, run_rows
+from aac_torch.per_run import PerRunSettings, run_rows, settings_for_runs
 from aac_torch.plants.base import evaluated
 
 CHANNELS = ("input", "state")
@@ -69,10 +69,7 @@ class Signal(nn.Module):
         for name, values in every.items():
             self._buffers[name] = values[runs]
         try:
-            if isinstance(self, PerRunSettings):
-                with PerRunSettings.for_runs(self, runs):
-                    yield self
-            else:
+            with settings_for_runs(self, runs):
                 yield self
         finally:
             self._buffers.update(every)

@@ -50,7 +50,7 @@ def as_matrix(value: MatrixForm, size: int, key: str) -> torch.Tensor:
 
 def quadratic_form(v: torch.Tensor, matrix: torch.Tensor) -> torch.Tensor:
     """v^T M v over the last axis of v (..., k): M (k, k) shared by every row, or (B, k, k) one per run (a batch's
-    per-run setting), laid out for v's rows as per-run settings are (:func:`~aac_torch.plants.base.run_rows`)."""
+    per-run setting), laid out for v's rows as per-run settings are (:func:`~aac_torch.per_run.run_rows`)."""
     if matrix.ndim == 2:
         return torch.linalg.vecdot(v @ matrix, v)  # a product and a dot, two ops
     rows = run_rows(matrix, v.shape[0])  # (R, k, k)

@@ -18,7 +18,7 @@ import torch
 from torch import nn
 
 from aac_torch.errors import ConfigError
-from aac_torch.per_run import PerRunSettings, run_rows  # noqa: F401 - run_rows: its old home
+from aac_torch.per_run import run_rows, settings_for_runs  # noqa: F401 - run_rows: its old home
 
 
 class DriftFreePlant(nn.Module):
@@ -114,10 +114,7 @@ class DriftFreePlant(nn.Module):
         if every.ndim == 2:
             self._buffers["theta_true"] = every[runs]
         try:
-            if isinstance(self, PerRunSettings):
-                with PerRunSettings.for_runs(self, runs):
-                    yield self
-            else:
+            with settings_for_runs(self, runs):
                 yield self
         finally:
             self._buffers["theta_true"] = every
