@@ -12,6 +12,12 @@ import torch
 REPO = Path(__file__).resolve().parent.parent
 
 
+def pytest_xdist_auto_num_workers(config):
+    """``-n auto`` (pyproject.toml): a worker per core, at most eight, as each worker imports torch and the suite's
+    longest tests (a minute each) bound it beyond a few workers anyway."""
+    return max(1, min(os.cpu_count() or 1, 8))
+
+
 @pytest.fixture(autouse=True)
 def float64():
     previous = torch.get_default_dtype()
