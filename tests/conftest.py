@@ -12,6 +12,13 @@ import torch
 REPO = Path(__file__).resolve().parent.parent
 
 
+def pytest_configure(config):
+    """``python -O -m pytest``: the xdist workers run optimised too (they start as plain ``python``, and inherit the
+    environment)."""
+    if sys.flags.optimize:
+        os.environ.setdefault("PYTHONOPTIMIZE", str(sys.flags.optimize))
+
+
 def pytest_xdist_auto_num_workers(config):
     """``-n auto`` (pyproject.toml): a worker per core, at most eight, as each worker imports torch and the suite's
     longest tests (a minute each) bound it beyond a few workers anyway."""
