@@ -37,9 +37,9 @@ def built(*overrides):
     return aac.build(aac.compose(HORIZON, "output.figures=false", *overrides))
 
 
-# one sweep per kind of per-run value, three jobs each: the laws' gains, bounds and initial values, the probe, the
-# plant's true parameters, the initial state, the cost's weights, the noise level and realisation (a seed each); and
-# an unused seed
+# one sweep per kind of per-run value, three jobs each: the laws' gains, bounds and initial values, the probes, the
+# plants' true parameters, the initial state, the cost's weights, the actuator's bounds, the disturbances, the noise
+# level, bandwidth and realisation (a seed each); and an unused seed
 SWEEPS = {
     "critic and actor gains": [[], ["critic.gamma_c=5", "actor.gamma_a2=20"], ["critic.gamma_c=20", "seed=4"]],
     "critic bound and Gamma(0)": [[], ["critic.c2=50", "critic.c1=2"], ["critic.c2=200", "critic.weight_bound=1.5"]],
