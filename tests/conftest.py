@@ -12,11 +12,19 @@ import torch
 REPO = Path(__file__).resolve().parent.parent
 
 
+_OPTIMISED_WORKERS = "AAC_TESTS_OPTIMISED_WORKERS"  # set with PYTHONOPTIMIZE by the controller, for its workers only
+
+
 def pytest_configure(config):
-    """``python -O -m pytest``: the xdist workers run optimised too (they start as plain ``python``, and inherit the
-    environment)."""
-    if sys.flags.optimize:
-        os.environ.setdefault("PYTHONOPTIMIZE", str(sys.flags.optimize))
+    """``python -O -m pytest``: the xdist workers run optimised too. They start as plain ``python`` and inherit the
+    environment, so the controller sets PYTHONOPTIMIZE for them; each worker then takes it out again, so that the
+    ``aac-run`` processes its tests start are what they are in a run on one process (Hydra's Optuna sweeper fails to
+    parse its search space under -O)."""
+    if os.environ.pop(_OPTIMISED_WORKERS, None):  # a worker, started optimised
+        os.environ.pop("PYTHONOPTIMIZE", None)
+    elif sys.flags.optimize and getattr(config.option, "numprocesses", None) and "PYTHONOPTIMIZE" not in os.environ:
+        os.environ["PYTHONOPTIMIZE"] = str(sys.flags.optimize)
+        os.environ[_OPTIMISED_WORKERS] = "1"
 
 
 def pytest_xdist_auto_num_workers(config):
