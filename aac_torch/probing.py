@@ -154,12 +154,13 @@ class SinesProbe(PerRunSettings, Probe):
 
     def signal(self, t: torch.Tensor) -> torch.Tensor:
         """(channels,) at a 0-d time t, (R, channels) at R times t (R,): one column per channel, or one column shared
-        by every channel."""
+        by every channel; each row with its run's tables, decay and t_off where they are per run (t then (R,))."""
         times = t[..., None, None]  # against the (channels, sines) tables
-        sines = self.amplitudes * torch.sin(self.frequencies * times + self.phases)
-        value = torch.exp(-self.decay * times[..., 0]) * sines.sum(dim=-1)
+        sines = self.per_row("amplitudes", times) * torch.sin(self.per_row("frequencies", times) * times
+                                                              + self.per_row("phases", times))
+        value = torch.exp(-self.per_row("decay", t) * t)[..., None] * sines.sum(dim=-1)
         if self.t_off is not None:
-            value = torch.where(times[..., 0] < self.t_off, value, torch.zeros_like(value))
+            value = torch.where((t < self.per_row("t_off", t))[..., None], value, torch.zeros_like(value))
         return value
 
     def forward(self, t: torch.Tensor, batch_size: int, m: int) -> torch.Tensor:
@@ -167,20 +168,9 @@ class SinesProbe(PerRunSettings, Probe):
         if channels not in (1, m):
             raise ConfigError("amplitudes", f"one row of sines per input channel (the plant has {m})",
                               channels)
-        if self.per_run_values:  # each row with its run's tables
-            return self._rows(t.expand(batch_size) if t.ndim == 0 else t).expand(batch_size, m)
+        if self.per_run_values and t.ndim == 0:  # each row with its run's tables: a time per row
+            t = t.expand(batch_size)
         return self.signal(t).expand(batch_size, m)  # (channels,) or (B, channels), channels 1 or m
-
-    def _rows(self, times: torch.Tensor) -> torch.Tensor:
-        """(R, channels) at the rows' times (R,), each row with its run's tables, decay and t_off: the formula of
-        :meth:`signal`, row by row."""
-        at = times[:, None, None]  # against each row's (channels, sines) tables
-        sines = self.per_row("amplitudes", at) * torch.sin(self.per_row("frequencies", at) * at
-                                                           + self.per_row("phases", at))
-        value = torch.exp(-self.per_row("decay", times) * times)[:, None] * sines.sum(dim=-1)
-        if self.t_off is not None:
-            value = torch.where((times < self.per_row("t_off", times))[:, None], value, torch.zeros_like(value))
-        return value
 
     def extra_repr(self) -> str:
         return f"channels={self.amplitudes.shape[-2]}, sines={self.amplitudes.shape[-1]}, decay={self.decay}, " \
