@@ -218,7 +218,7 @@ class AdaptiveStepper:
         k[0] = y0
         k[1] = f0
         rows_by_stage = k.view(len(k), -1)  # (1 + stages, R D): a combination of stages is one vector product
-        stage_rows = k.unbind(0)  # the stages' outputs, their views made in one op
+        stage_rows = k.unbind(0) if self.writes_out else ()  # the stages' outputs for func(out=), views in one op
         shape = tuple(y0.shape)  # view(*ints): a torch.Size argument costs a run alone 2 us more a call
         for i, (alpha, beta) in enumerate(zip(self.method.alpha, self._beta)):
             yi = y0 + h * (beta @ rows_by_stage[1:i + 2]).view(*shape)

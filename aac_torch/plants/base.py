@@ -18,7 +18,7 @@ import torch
 from torch import nn
 
 from aac_torch.errors import ConfigError
-from aac_torch.per_run import run_rows, settings_for_runs  # noqa: F401 - run_rows: its old home
+from aac_torch.per_run import run_rows, settings_for_runs
 
 
 class DriftFreePlant(nn.Module):
