@@ -36,7 +36,7 @@ import aac_torch as aac
 from aac_torch.composition import CONFIG_MODULE, composition_error, expose_launcher
 from aac_torch.errors import one_line
 from aac_torch.experiment import build_settings
-from aac_torch.launch import interrupt_on_sigterm
+from aac_torch.interrupts import interrupt_on_signals, interrupts_kept
 from aac_torch.outputs.records import write_metrics
 from aac_torch.timings import Timings, table
 from aac_torch.torch_settings import set_threads
@@ -153,19 +153,20 @@ def _app(cfg: DictConfig) -> float:
     hydra_config = HydraConfig.get()
     output_dir = Path(hydra_config.runtime.output_dir)
     in_sweep = hydra_config.mode == RunMode.MULTIRUN
-    interrupt_on_sigterm()  # a job of a launcher's own process, too
+    interrupt_on_signals()  # a job of a launcher's own process, too
     timings = _job_timings(single=not in_sweep)
     try:
-        with timings.phase("build"):
-            objective = build_settings(aac.Objective, cfg, "objective")  # a bad node fails before the run
-            experiment, simulated = _handed_over(hydra_config) or (aac.build(cfg), None)
-            set_threads(cfg.threads, experiment.state_numbers)  # a process setting: the CLI's, not the library's
-        result = aac.run(experiment, output_dir, hparams=_overrides(hydra_config.overrides.task), timings=timings,
-                         simulated=simulated, drawing=None if in_sweep else _DRAWING.pop("process", None))
-        try:
-            value = objective.value(result.metrics)
-        except aac.ConfigError as error:
-            raise error.within("objective") from None
+        with interrupts_kept():  # an interrupt that a library made an error of its own is one still
+            with timings.phase("build"):
+                objective = build_settings(aac.Objective, cfg, "objective")  # a bad node fails before the run
+                experiment, simulated = _handed_over(hydra_config) or (aac.build(cfg), None)
+                set_threads(cfg.threads, experiment.state_numbers)  # a process setting: the CLI's, not the library's
+            result = aac.run(experiment, output_dir, hparams=_overrides(hydra_config.overrides.task), timings=timings,
+                             simulated=simulated, drawing=None if in_sweep else _DRAWING.pop("process", None))
+            try:
+                value = objective.value(result.metrics)
+            except aac.ConfigError as error:
+                raise error.within("objective") from None
     except KeyboardInterrupt:  # before the integration started or while the outputs were written: recorded, then out
         if not (output_dir / "metrics.json").exists():
             _record_failure(output_dir, "interrupted before metrics.json was written", status="interrupted")
@@ -288,7 +289,7 @@ def _resume(arguments: list[str]) -> None:
     timings, _ = _TIMINGS["first"] or (Timings(), None)
     _TIMINGS["first"] = None
     try:
-        with timings.phase("build"):
+        with interrupts_kept(), timings.phase("build"):  # an interrupt that a library made an error is one still
             experiment, checkpoint, hparams = aac.resumable(folder)
     except (FileNotFoundError, ValueError) as error:
         _exit_config_error(f"resume: {error}")
@@ -296,7 +297,8 @@ def _resume(arguments: list[str]) -> None:
         _exit_config_error(f"resume: {folder / '.hydra' / 'config.yaml'}: {error}")
     set_threads(experiment.config.threads, experiment.state_numbers)
     try:
-        result = aac.run(experiment, folder, hparams=hparams, resume=checkpoint, timings=timings)
+        with interrupts_kept():
+            result = aac.run(experiment, folder, hparams=hparams, resume=checkpoint, timings=timings)
     except Exception as error:  # noqa: BLE001 - as in a run: one line, the traceback in the folder's cli.log
         _failed(experiment.config, folder, False, f"error: {one_line(error)} (traceback in {_log_traceback(folder)})",
                 EXIT_CODES["error"])
@@ -334,7 +336,8 @@ def main() -> None:
 
         drawing = _DRAWING["process"] = drawing_process()
     try:
-        with _composed_once(arguments), drawing or contextlib.nullcontext():  # ended, used or not
+        # the figures' process ended, used or not; an interrupt that Hydra or OmegaConf made an error is one still
+        with interrupts_kept(), _composed_once(arguments), drawing or contextlib.nullcontext():
             _app()
     except CompactHydraException as error:
         _exit_config_error(composition_error(error))

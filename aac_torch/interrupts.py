@@ -10,17 +10,37 @@ import threading
 from typing import Iterator
 
 _SIGNALS = (signal.SIGINT, signal.SIGTERM)
+_ARRIVED: list[int] = []  # every Ctrl-C and SIGTERM that the handlers here have seen, in order
 
 
 def _interrupt(signum, frame):
+    _ARRIVED.append(signum)
     raise KeyboardInterrupt
 
 
-def interrupt_on_sigterm() -> None:
-    """SIGTERM (a scheduler's kill, a timeout) ends a run like Ctrl-C: cleanly, with its partial outputs. Only in the
-    main thread (a launcher may run jobs in threads; signals reach the main one)."""
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, _interrupt)
+def interrupt_on_signals() -> None:
+    """SIGTERM (a scheduler's kill, a timeout) ends a run like Ctrl-C: cleanly, with its partial outputs; and both are
+    recorded as they arrive (:func:`interrupts_kept`). Only in the main thread (a launcher may run jobs in threads;
+    signals reach the main one); a Ctrl-C that is ignored (a shell's background job) stays ignored."""
+    if threading.current_thread() is not threading.main_thread():
+        return
+    signal.signal(signal.SIGTERM, _interrupt)
+    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        signal.signal(signal.SIGINT, _interrupt)
+
+
+@contextlib.contextmanager
+def interrupts_kept() -> Iterator[None]:
+    """An interrupt that a library turned into an error of its own comes out of the block as the KeyboardInterrupt it
+    was. Measured: a SIGTERM while Hydra composed the config left OmegaConf as an AttributeError ('NoneType' object
+    has no attribute '_invalidate_flags_cache'), which the CLI then reported as a config error, exit 2."""
+    mark = len(_ARRIVED)
+    try:
+        yield
+    except Exception as error:
+        if len(_ARRIVED) > mark:
+            raise KeyboardInterrupt from error
+        raise
 
 
 @contextlib.contextmanager
@@ -43,6 +63,7 @@ def held_interrupts() -> Iterator[None]:
         for number, handler in held.items():
             signal.signal(number, handler)
     if received:
+        _ARRIVED.extend(received)
         raise KeyboardInterrupt
 
 

@@ -12,7 +12,7 @@ STARTED = time.perf_counter()  # the start of the import phase (aac_torch/timing
 import os  # noqa: E402
 import sys  # noqa: E402
 
-from aac_torch.interrupts import exit_on_interrupt, interrupt_on_sigterm  # noqa: E402
+from aac_torch.interrupts import exit_on_interrupt, interrupt_on_signals  # noqa: E402
 
 
 def _exit_interrupted() -> None:
@@ -61,7 +61,7 @@ def _quick_exit(code: object) -> None:
 
 
 def main() -> None:
-    interrupt_on_sigterm()
+    interrupt_on_signals()
     try:
         with exit_on_interrupt(_interrupted_before_the_app):  # nothing is written yet: out at once
             from aac_torch.cli import main as app  # noqa: PLC0415 - after the handler: torch and Hydra import slowly

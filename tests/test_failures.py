@@ -116,6 +116,51 @@ def test_an_interrupt_before_the_integration_ends_cleanly(tmp_path, interrupt, d
         assert json.loads(metrics_file.read_text())["status"] == "interrupted"
 
 
+# aac-run with Hydra's composition held until a signal comes, which it turns into an error of its own, as OmegaConf did
+# once in CI (a SIGTERM 2.5 s into aac-run came out as "config error", exit 2)
+_COMPOSITION_TURNS_INTERRUPTS_INTO_ERRORS = """
+import sys, time
+from hydra._internal.config_loader_impl import ConfigLoaderImpl
+
+original = ConfigLoaderImpl.load_configuration
+
+def held(self, *args, **kwargs):
+    print("composing", file=sys.stderr, flush=True)
+    try:
+        time.sleep(60)
+    except KeyboardInterrupt:
+        raise AttributeError("'NoneType' object has no attribute '_invalidate_flags_cache'") from None
+    return original(self, *args, **kwargs)
+
+ConfigLoaderImpl.load_configuration = held
+sys.argv = ["aac-run", *sys.argv[1:]]
+from aac_torch.launch import main
+main()
+"""
+
+
+@pytest.mark.parametrize("interrupt", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_an_interrupt_that_the_composition_turns_into_an_error_still_ends_as_an_interrupt(tmp_path, interrupt):
+    process = subprocess.Popen([sys.executable, "-c", _COMPOSITION_TURNS_INTERRUPTS_INTO_ERRORS, "t_final=1"],
+                               cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                               preexec_fn=default_sigint)
+    stderr = ChildStderr(process)
+    stderr.wait_for("composing")
+    process.send_signal(interrupt)
+    process.wait(timeout=60)
+    stderr.thread.join(timeout=10)
+    assert process.returncode == 130, stderr.text
+    assert "aac-run: interrupted" in stderr.text and "config error" not in stderr.text, stderr.text
+    assert "Traceback" not in stderr.text, stderr.text
+
+
+def test_an_error_with_no_interrupt_behind_it_is_left_as_it_is():
+    from aac_torch.interrupts import interrupts_kept
+
+    with pytest.raises(AttributeError, match="a library's own"), interrupts_kept():
+        raise AttributeError("a library's own")
+
+
 def test_an_interrupt_while_the_outputs_are_written_says_so_and_keeps_what_was_written(tmp_path, monkeypatch):
     import aac_torch as aac
     from aac_torch.outputs import figures
