@@ -30,7 +30,7 @@ def test_jacobian_matches_autograd(kwargs):
 
 
 @pytest.mark.parametrize("n, kwargs", [(3, dict(terms=PAPER_WMR_TERMS)), (3, dict(degrees=[2])), (8, dict(degrees=[2])),
-                                       (2, dict(terms=["x2^2", "x1x2", "x1x2"])), (4, dict(terms=[[0, 1, 0, 1]]))])
+                                       (2, dict(terms=["x2^2", "x1x2"])), (4, dict(terms=[[0, 1, 0, 1]]))])
 def test_quadratic_basis_as_one_matrix_product_equals_the_products(n, kwargs):
     """A basis of quadratic terms is evaluated as phi' = xbar @ D, phi = 1/2 phi' xbar; the general route of
     powers and products gives the same features and Jacobian (to rounding), and so does autograd."""
@@ -78,6 +78,14 @@ def test_bad_terms_name_the_key(terms):
 def test_bad_degrees_name_the_key():
     with pytest.raises(ConfigError, match="^degrees: expected"):
         PolynomialBasis(3, degrees=[0])
+
+
+@pytest.mark.parametrize("kwargs, key", [(dict(degrees=[2, 2]), "degrees"), (dict(terms=["x1x2", "x2x1"]), "terms"),
+                                         (dict(terms=[[1, 1, 0], "x1x2"]), "terms")])
+def test_a_feature_twice_is_refused_on_its_key(kwargs, key):
+    """Two equal features: a basis whose Gamma and weights are not identifiable, a slip (degrees: [2, 2])."""
+    with pytest.raises(ConfigError, match=f"^{key}: expected distinct features"):
+        PolynomialBasis(3, **kwargs)
 
 
 # --- every basis: the goal, the Jacobian, the calibration --------------------------------------------------------

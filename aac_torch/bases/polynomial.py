@@ -95,6 +95,7 @@ class PolynomialBasis(Basis):
     def __init__(self, n_inputs: int, degrees: Sequence[int] | None = (2,),
                  terms: Sequence[str | Sequence[int]] | None = None):
         super().__init__()
+        n_inputs = check_count("n_inputs", n_inputs)
         if terms:
             rows = [parse_term(t, n_inputs) if isinstance(t, str) else _exponents(t, n_inputs) for t in _listed(terms)]
         elif degrees:
@@ -106,6 +107,9 @@ class PolynomialBasis(Basis):
             rows = monomial_exponents(n_inputs, degrees)
         else:
             raise ConfigError("degrees", "a list of total degrees or terms", degrees)
+        if len({tuple(row) for row in rows}) < len(rows):  # a feature twice: a basis that is not one (singular Gamma)
+            key, given = ("terms", list(_listed(terms))) if terms else ("degrees", degrees)
+            raise ConfigError(key, "distinct features (each term, or each total degree, once)", given)
         self.n_inputs = n_inputs
         self.n_features = len(rows)
         self.register_buffer("exponents", torch.tensor(rows, dtype=torch.get_default_dtype()))
