@@ -15,8 +15,8 @@ class ConfigError(ValueError):
         self.expected = expected
         self.got = got
         message = f"{key}: expected {expected}"
-        if got is not None:
-            message += f", got {got!r}"
+        if got is not None:  # a tensor or an array as its nested list: on one line
+            message += f", got {(got.tolist() if callable(getattr(got, 'tolist', None)) else got)!r}"
         super().__init__(message)
 
     def within(self, prefix: str) -> ConfigError:

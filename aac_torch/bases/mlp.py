@@ -72,7 +72,7 @@ class MLPBasis(CentredBasis):
                  scale: float | Sequence[float] = 3.0, weight_std: float = 1.0, bias_std: float = 1.0,
                  calibrate: bool = True):
         super().__init__()
-        self.n_inputs = n_inputs
+        self.n_inputs = n_inputs = check_count("n_inputs", n_inputs)
         if activation not in ACTIVATIONS:
             raise ConfigError("activation", f"one of {list(ACTIVATIONS)}", activation)
         if isinstance(hidden, (str, int, float)) or not hidden:

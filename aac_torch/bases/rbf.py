@@ -96,7 +96,7 @@ class RBFBasis(CentredBasis):
                  width: float | Sequence[float] = 1.0, symmetric: bool = True, seed: int = 0,
                  scale: float | Sequence[float] = 4.0, calibrate: bool = True):
         super().__init__()
-        self.n_inputs = n_inputs
+        self.n_inputs = n_inputs = check_count("n_inputs", n_inputs)
         if layout not in LAYOUTS:
             raise ConfigError("layout", f"one of {list(LAYOUTS)}", layout)
         for key, flag in [("symmetric", symmetric), ("calibrate", calibrate)]:

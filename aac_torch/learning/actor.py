@@ -8,10 +8,23 @@ import torch
 from torch import nn
 
 from aac_torch.bases.base import Basis
-from aac_torch.errors import check_gains
+from aac_torch.errors import ConfigError, check_gains
+from aac_torch.learning.cost import positive_definite
 from aac_torch.learning.critic import broadcast_weights
 from aac_torch.learning.projection import check_radius, project_ball
 from aac_torch.per_run import PerRunSettings, run_rows
+
+
+def _input_weight(R: object) -> torch.Tensor:
+    """R as the actor takes it: a symmetric positive-definite (m, m) matrix, m its own size (the actor does not know
+    the plant's), in the default dtype; a ConfigError on ``R`` otherwise."""
+    try:
+        shape = torch.as_tensor(R).shape
+    except (TypeError, ValueError, RuntimeError):
+        shape = None
+    if shape is None or len(shape) != 2:
+        raise ConfigError("R", "a symmetric positive-definite (m, m) matrix", R)
+    return positive_definite(R, shape[0], "R")
 
 
 class Actor(PerRunSettings, nn.Module):
@@ -42,13 +55,13 @@ class Actor(PerRunSettings, nn.Module):
                  initial_weights: float | Sequence[float] = 0.0, weight_bound: float = 1e4):
         super().__init__()
         self.basis = basis
+        check_gains(positive={"gamma_a2": gamma_a2}, non_negative={"gamma_a": gamma_a})
+        check_radius("weight_bound", weight_bound)
         self.gamma_a, self.gamma_a2 = float(gamma_a), float(gamma_a2)
         self.weight_bound = float(weight_bound)
-        check_gains(positive={"gamma_a2": self.gamma_a2}, non_negative={"gamma_a": self.gamma_a})
-        check_radius("weight_bound", self.weight_bound)
         # u_hat's -1/2 R^-1, transposed, as one matrix (the only form the laws read R in), laid out as R^-1.T is:
         # one product a control instead of three ops, the same bits (a power of two scales exactly)
-        self.register_buffer("control_matrix", (-0.5 * torch.linalg.inv(R)).T)
+        self.register_buffer("control_matrix", (-0.5 * torch.linalg.inv(_input_weight(R))).T)
         self.register_buffer("initial_weights", broadcast_weights(initial_weights, basis.n_features, "initial_weights"))
 
     def initial_state(self, batch_size: int) -> torch.Tensor:

@@ -22,7 +22,7 @@ from typing import Callable, Sequence, Union
 import torch
 from torch import nn
 
-from aac_torch.errors import ConfigError
+from aac_torch.errors import ConfigError, check_count
 from aac_torch.per_run import PerRunSettings, run_rows
 
 StateCost = Callable[..., torch.Tensor]  # Q(xbar (B, n), *, x=None, theta=None) -> (B,)
@@ -63,6 +63,16 @@ def _check_symmetric(matrix: torch.Tensor, key: str, value: object) -> None:
         raise ConfigError(key, "a symmetric matrix", value)
 
 
+def positive_definite(value: MatrixForm, size: int, key: str) -> torch.Tensor:
+    """An input weight R from config or code, in :func:`as_matrix`'s forms: symmetric and positive definite, or a
+    ConfigError on ``key``."""
+    matrix = as_matrix(value, size, key)
+    _check_symmetric(matrix, key, value)
+    if torch.linalg.eigvalsh(matrix).min() <= 0:
+        raise ConfigError(key, "a positive definite matrix", value)
+    return matrix
+
+
 class QuadraticStateCost(PerRunSettings, nn.Module):
     """Q(xbar) = xbar^T Q xbar with Q symmetric positive semidefinite (a number s means s I, a list the diagonal,
     a nested list the matrix). Q may hold one matrix per run (:class:`~aac_torch.per_run.PerRunSettings`).
@@ -80,7 +90,7 @@ class QuadraticStateCost(PerRunSettings, nn.Module):
 
     def __init__(self, n: int, Q: MatrixForm = 1.0):
         super().__init__()
-        matrix = as_matrix(Q, n, "Q")
+        matrix = as_matrix(Q, check_count("n", n), "Q")
         _check_symmetric(matrix, "Q", Q)
         if torch.linalg.eigvalsh(matrix).min() < -1e-12 * max(1.0, matrix.abs().max().item()):
             raise ConfigError("Q", "a positive semidefinite matrix", Q)
@@ -200,16 +210,14 @@ class Cost(PerRunSettings, nn.Module):
     def __init__(self, n: int, m: int, Q: MatrixForm | StateCost = 1.0, R: MatrixForm = 1.0, p: int | None = None,
                  optimal_value: OptimalValue | None = None):
         super().__init__()
+        n, m = check_count("n", n), check_count("m", m)
         if callable(Q):
             check_plant_function(Q, n, p, "Q")
             self.state_function = Q
         else:  # a number, a list or a nested list (lists may arrive as OmegaConf ListConfig)
             self.state_function = QuadraticStateCost(n, Q)
         self._state_call = PlantFunction(self.state_function)
-        r_matrix = as_matrix(R, m, "R")
-        _check_symmetric(r_matrix, "R", R)
-        if torch.linalg.eigvalsh(r_matrix).min() <= 0:
-            raise ConfigError("R", "a positive definite matrix", R)
+        r_matrix = positive_definite(R, m, "R")
         self.register_buffer("R", r_matrix)
         self.register_buffer("R_inv", torch.linalg.inv(r_matrix))
         self.optimal_value = _optimal_value(optimal_value, n, p)

@@ -66,12 +66,12 @@ class Critic(PerRunSettings, nn.Module):
                  weight_bound: float = 1e4):
         super().__init__()
         self.basis = basis
+        check_gains(positive={"gamma_c": gamma_c, "c2": c2, "gamma": gamma_c if gamma is None else gamma},
+                    non_negative={"c1": c1})
+        check_radius("weight_bound", weight_bound)
         self.gamma_c, self.c1, self.c2 = float(gamma_c), float(c1), float(c2)
         self.gamma = self.gamma_c if gamma is None else float(gamma)
         self.weight_bound = float(weight_bound)
-        check_gains(positive={"gamma_c": self.gamma_c, "c2": self.c2, "gamma": self.gamma},
-                    non_negative={"c1": self.c1})
-        check_radius("weight_bound", self.weight_bound)
         check_vanishes_at_goal(basis)
         self.register_buffer("initial_weights", broadcast_weights(initial_weights, basis.n_features, "initial_weights"))
 

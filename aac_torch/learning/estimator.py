@@ -77,7 +77,7 @@ class ConcurrentLearningEstimator(PerRunSettings, nn.Module):
         check_gains(positive={"gamma_theta": gamma_theta, "dt_stack": dt_stack, "derivative_step": derivative_step,
                               "projection_band": projection_band},
                     non_negative={"k_cl": k_cl, "sigma2": sigma2, "fe_threshold": fe_threshold})
-        self.p = n_params
+        self.p = n_params = check_count("n_params", n_params)
         self.gamma_theta, self.k_cl, self.sigma2 = float(gamma_theta), float(k_cl), float(sigma2)
         self.stack_size, self.dt_stack = check_count("stack_size", stack_size), float(dt_stack)
         self.derivative, self.derivative_step = derivative, float(derivative_step)
