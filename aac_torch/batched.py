@@ -29,6 +29,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from aac_torch.errors import ConfigError
 from aac_torch.experiment import Experiment
 from aac_torch.perturbations import Signal
 from aac_torch.plants.base import DriftFreePlant
@@ -301,6 +302,9 @@ def run_together(experiments: Sequence[Experiment], output_dirs: Iterable[str | 
     experiments = list(experiments)
     folders = list(output_dirs) if output_dirs is not None else [None] * len(experiments)
     hparams = list(hparams) if hparams is not None else [{}] * len(experiments)
+    for name, given in [("output_dirs", folders), ("hparams", hparams)]:
+        if len(given) != len(experiments):  # before any integration, not after the first group's
+            raise ConfigError(name, f"one entry per experiment ({len(experiments)})", f"{len(given)} entries")
     results: list[Any] = [None] * len(experiments)
     for group in groups(experiments):
         members = group.members

@@ -56,14 +56,14 @@ def expose_launcher() -> None:
             hydra_plugins.__path__.append(folder)
 
 
-def compose(*overrides: str, config_dirs: Iterable[str | Path] = ()) -> DictConfig:
+def compose(*overrides: str, config_dirs: str | Path | Iterable[str | Path] = ()) -> DictConfig:
     """The config of ``aac-run <overrides>``: conf/config.yaml with its groups and the overrides applied.
 
     Parameters
     ----------
     *overrides : str
         Command-line overrides, e.g. ``"experiment=ibvs_paper"``, ``"critic.gamma_c=5"``, ``"+plant.mass=3"``.
-    config_dirs : iterable of str or Path
+    config_dirs : str, Path or an iterable of them
         Folders of the user's own options, searched before the packaged ones (``aac-run --config-dir``).
 
     Raises
@@ -72,7 +72,11 @@ def compose(*overrides: str, config_dirs: Iterable[str | Path] = ()) -> DictConf
         A ConfigError, on a config that does not compose: an unknown key, a value of the wrong type, a missing option.
     """
     expose_launcher()
-    search = [f"file://{Path(folder).resolve()}" for folder in config_dirs]
+    folders = [config_dirs] if isinstance(config_dirs, (str, Path)) else list(config_dirs)  # one folder, or several
+    missing = [str(folder) for folder in folders if not Path(folder).is_dir()]
+    if missing:
+        raise ConfigError("config_dirs", "folders of configs that exist", missing)
+    search = [f"file://{Path(folder).resolve()}" for folder in folders]
     arguments = list(overrides) + ([f"hydra.searchpath=[{','.join(search)}]"] if search else [])
     try:
         with initialize_config_module(config_module=CONFIG_MODULE, version_base=None):

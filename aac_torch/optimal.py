@@ -235,6 +235,21 @@ def _guess(times: np.ndarray, guess: tuple[np.ndarray, np.ndarray, np.ndarray] |
     return along(x), along(u)
 
 
+def _check_problem(plant: DriftFreePlant, cost: Cost, x_desired: object, x0: object, theta: object,
+                   horizon: object) -> None:
+    """A ConfigError on the argument of :func:`solve_optimal` that does not fit the plant, before CasADi sees it."""
+    if not isinstance(plant, DriftFreePlant):
+        raise ConfigError("plant", "an aac_torch.plants.DriftFreePlant", type(plant).__name__)
+    for name, value, size in [("x_desired", x_desired, plant.n), ("x0", x0, plant.n), ("theta", theta, plant.p)]:
+        if not (isinstance(value, torch.Tensor) and value.shape == (size,) and bool(torch.isfinite(value).all())):
+            raise ConfigError(name, f"a tensor of {size} finite numbers",
+                              tuple(value.shape) if isinstance(value, torch.Tensor) else type(value).__name__)
+    if tuple(cost.R.shape[-2:]) != (plant.m, plant.m):
+        raise ConfigError("cost", f"a cost on the plant's m = {plant.m} inputs (R {plant.m}x{plant.m})",
+                          tuple(cost.R.shape))
+    check_gains(positive={"horizon": horizon})
+
+
 def solve_optimal(plant: DriftFreePlant, cost: Cost, x_desired: torch.Tensor, x0: torch.Tensor, theta: torch.Tensor,
                   horizon: float, settings: OptimalSettings | None = None,
                   guess: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> OptimalSolution:
@@ -260,6 +275,7 @@ def solve_optimal(plant: DriftFreePlant, cost: Cost, x_desired: torch.Tensor, x0
     SolverUnavailable
         Where CasADi is not installed.
     """
+    _check_problem(plant, cost, x_desired, x0, theta, horizon)
     casadi = casadi_module()
     settings = settings or OptimalSettings()
     n, m, K = plant.n, plant.m, settings.intervals
