@@ -83,6 +83,43 @@ def check_sample_period(period: object, dt_stack: float, stencil_span: float) ->
     return number
 
 
+def _check_parts(plant: DriftFreePlant, basis: Basis, cost: Cost, critic: Critic, actor: Actor,
+                 estimator: ConcurrentLearningEstimator, x_desired: object) -> torch.Tensor:
+    """That the loop's parts fit one another, by their sizes (nothing is evaluated): a ConfigError on the loop's
+    argument that does not, for a loop put together by hand (the builder has checked each part on its config key).
+    Returns ``x_desired`` as a tensor of the plant's n."""
+    for name, part, kind in [("plant", plant, DriftFreePlant), ("basis", basis, Basis), ("cost", cost, Cost),
+                             ("critic", critic, Critic), ("actor", actor, Actor),
+                             ("estimator", estimator, ConcurrentLearningEstimator)]:
+        if not isinstance(part, kind):
+            raise ConfigError(name, f"an instance of {kind.__module__}.{kind.__name__}", type(part).__name__)
+    try:
+        plant.check_sizes()
+        basis.check_contract(plant.n)
+    except ConfigError as error:
+        raise error.within("plant" if error.key in ("n", "m", "p", "hidden_dim", "theta_true") else "basis") from None
+    n, m, features = plant.n, plant.m, basis.n_features
+    for name, part in [("critic", critic), ("actor", actor)]:
+        if part.basis.n_features != features or part.basis.n_inputs != n:
+            raise ConfigError(f"{name}.basis", f"the loop's basis, {features} features of {n} inputs",
+                              f"{part.basis.n_features} features of {part.basis.n_inputs} inputs")
+    if estimator.p != plant.p:
+        raise ConfigError("estimator.n_params", f"the plant's p = {plant.p}", estimator.p)
+    sizes = [("cost.R", cost.R, "m", m), ("actor.R", actor.control_matrix, "m", m)]
+    if cost.Q is not None:
+        sizes.append(("cost.Q", cost.Q, "n", n))
+    for key, matrix, letter, size in sizes:
+        if tuple(matrix.shape[-2:]) != (size, size):
+            raise ConfigError(key, f"a {size}x{size} matrix (the plant's {letter} = {size})", tuple(matrix.shape[-2:]))
+    try:
+        goal = torch.as_tensor(x_desired, dtype=plant.theta_true.dtype)
+    except (TypeError, ValueError, RuntimeError):
+        goal = None
+    if goal is None or goal.shape != (n,) or not bool(torch.isfinite(goal).all()):
+        raise ConfigError("x_desired", f"a finite goal state of the plant's n = {n} numbers", x_desired)
+    return goal
+
+
 class Held(NamedTuple):
     """What a sampled-data controller holds between two sampling instants (zero-order hold), (R, ...) each."""
 
@@ -130,6 +167,7 @@ class ClosedLoop(nn.Module):
                  disturbance: Disturbance | None = None, measurement: Signal | None = None,
                  actuator: Actuator | None = None, sample_period: float | None = None):
         super().__init__()
+        x_desired = _check_parts(plant, basis, cost, critic, actor, estimator, x_desired)
         self.plant, self.basis, self.cost = plant, basis, cost
         self.critic, self.actor, self.estimator, self.probe = critic, actor, estimator, probe
         self.policy, self.extrapolation = policy, extrapolation
@@ -185,6 +223,34 @@ class ClosedLoop(nn.Module):
         """Numbers in one run's ODE state: x, Wc, Wa, Gamma, theta_hat, J and the plant's hidden state."""
         n_features = self.basis.n_features
         return self.plant.n + 2 * n_features + n_features ** 2 + self.plant.p + 1 + self.plant.hidden_dim
+
+    def check_initial_states(self, x0: object) -> None:
+        """A ConfigError on ``x0`` unless it is initial states (B, n), B >= 1, finite, in the loop's dtype and on its
+        device, and one per run of the plant's true parameters where those are per run; then the plant's and the
+        basis's contracts evaluated at (up to) two of its rows, on the part that breaks one: what
+        :func:`~aac_torch.simulate` checks before the first step."""
+        n, goal = self.plant.n, self.x_desired
+        if not isinstance(x0, torch.Tensor) or x0.ndim != 2 or x0.shape[0] < 1 or x0.shape[1] != n:
+            raise ConfigError("x0", f"a tensor of initial states (B, n = {n}), B >= 1",
+                              tuple(x0.shape) if isinstance(x0, torch.Tensor) else type(x0).__name__)
+        if x0.dtype != goal.dtype or x0.device != goal.device:
+            raise ConfigError("x0", f"initial states of the loop's dtype and device, {goal.dtype} on {goal.device}",
+                              f"{x0.dtype} on {x0.device}")
+        if not bool(torch.isfinite(x0).all()):
+            raise ConfigError("x0", "finite initial states", x0[~torch.isfinite(x0).all(dim=1)][:3])
+        theta = self.plant.theta_true
+        if theta.ndim == 2 and theta.shape[0] not in (1, x0.shape[0]):
+            raise ConfigError("plant.theta_true", f"(p,) or one row per run, (B = {x0.shape[0]}, p)",
+                              tuple(theta.shape))
+        rows = x0[:2] if x0.shape[0] > 1 else x0.expand(2, n)  # two rows: a method that drops the batch shows
+        try:
+            self.plant.check_contract(rows)
+        except ConfigError as error:
+            raise error.within("plant") from None
+        try:
+            self.basis.check_contract(n, rows - goal)
+        except ConfigError as error:
+            raise error.within("basis") from None
 
     def initial_state(self, x0: torch.Tensor) -> State:
         """The ODE state at t = 0 of runs starting at x0 (B, n)."""

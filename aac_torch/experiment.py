@@ -513,8 +513,8 @@ def _build(cfg: DictConfig, dtype: torch.dtype) -> Experiment:
         system = ClosedLoop(plant, basis, cost, critic, actor, estimator, probe, x_d, policy=policy,
                             extrapolation=extrapolation, **perturbations,
                             sample_period=cfg.controller.get("sample_period"))
-    except ConfigError as error:  # the loop checks only its sample_period
-        raise error.within("controller") from None
+    except ConfigError as error:  # its sample_period, the controller's; its parts' sizes are checked above already
+        raise (error.within("controller") if error.key == "sample_period" else error) from None
     _check_in_the_loop(system, rows)
     t_final, dt_sample = cfg.t_final, cfg.dt_sample
     check_horizon(t_final, dt_sample, estimator.dt_stack)

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import torch
 
+from aac_torch.errors import check_count
+
 Samples = dict[str, torch.Tensor]  # "t": (S,); every other entry (B, S, ...)
 
 
@@ -23,8 +25,8 @@ def _cat(chunks: list[Samples]) -> Samples:
 
 class SampleStore:
     def __init__(self, max_samples: int | None = None):
-        if max_samples is not None and max_samples < 3:
-            raise ValueError("max_samples must be at least 3")
+        if max_samples is not None:
+            max_samples = check_count("max_samples", max_samples, minimum=3)
         self.max_samples = max_samples
         self.stride = 1  # the store keeps the samples whose running index is a multiple of it
         self.seen = 0  # samples received

@@ -1051,12 +1051,13 @@ def _simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: f
     """:func:`simulate`'s work, under inference mode."""
     solver = solver or SolverSettings()
     limits = limits or Limits()
-    if not t_final > 0:
-        raise ConfigError("t_final", "a positive horizon in seconds", t_final)
+    if not 0 < t_final < math.inf:
+        raise ConfigError("t_final", "a positive, finite horizon in seconds", t_final)
     if not 0 < dt_sample <= t_final:
         raise ConfigError("dt_sample", f"a sampling interval in (0, t_final = {t_final}]", dt_sample)
     if checkpoint_every is not None and not checkpoint_every > 0:
         raise ConfigError("checkpoint_every", "a positive interval in simulated seconds, or null", checkpoint_every)
+    system.check_initial_states(x0)
     offsets = np.asarray(system.estimator.sample_offsets())
     t_end = round(float(t_final), _TIME_DECIMALS)
     store = SampleStore(max_samples)

@@ -70,9 +70,12 @@ class DriftFreePlant(nn.Module):
         if not isinstance(theta, torch.Tensor):
             raise ConfigError("theta_true", f"the true parameters, ({self.p},), set with set_theta_true(...)",
                               None if theta is None else type(theta).__name__)
-        if theta.ndim not in (1, 2) or theta.shape[-1:] != (self.p,) or not torch.isfinite(theta).all():
-            raise ConfigError("theta_true", f"({self.p},) or (B, {self.p}) finite true parameters (p = {self.p})",
+        if theta.ndim not in (1, 2) or theta.shape[-1:] != (self.p,):
+            raise ConfigError("theta_true", f"({self.p},) or (B, {self.p}) true parameters (p = {self.p})",
                               tuple(theta.shape))
+        if not bool(torch.isfinite(theta).all()):
+            raise ConfigError("theta_true", "finite true parameters", theta if theta.ndim == 1 else
+                              theta[~torch.isfinite(theta).all(dim=1)][:3])
 
     def check_contract(self, x0: torch.Tensor) -> None:
         """:meth:`check_sizes`, then the parametrisation evaluated once at the initial states ``x0`` (B, n):
@@ -101,7 +104,8 @@ class DriftFreePlant(nn.Module):
         if not (isinstance(theta, torch.Tensor) and theta.is_floating_point()):
             theta = torch.as_tensor(theta, dtype=torch.get_default_dtype())
         if theta.ndim not in (1, 2) or theta.shape[-1:] != (self.p,):
-            raise ValueError(f"theta_true must be ({self.p},) or (B, {self.p}), got shape {tuple(theta.shape)}")
+            raise ConfigError("theta", f"({self.p},) or (B, {self.p}) true parameters (p = {self.p})",
+                              tuple(theta.shape))
         self.register_buffer("theta_true", theta.to(self.theta_true) if hasattr(self, "theta_true") else theta)
 
     @contextmanager

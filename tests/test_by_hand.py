@@ -1,0 +1,158 @@
+"""A loop put together in Python, without a config, is checked as the builder checks one: a ConfigError on the
+argument that does not fit, raised where it is given (the loop, simulate, a constructor), never a shape error of
+torch at the first step."""
+
+import math
+
+import pytest
+import torch
+
+import aac_torch as aac
+
+
+@pytest.fixture(scope="module")
+def wmr():
+    """The default experiment's parts (the WMR: n = 3, m = 2, p = 2, six features)."""
+    experiment = aac.build(aac.compose("t_final=0.2", "output.figures=false", "output.tensorboard=false"))
+    system = experiment.system
+    parts = dict(plant=system.plant, basis=system.basis, cost=system.cost, critic=system.critic, actor=system.actor,
+                 estimator=system.estimator, probe=system.probe, x_desired=system.x_desired)
+    return experiment, parts
+
+
+def _loop(parts, **changed):
+    given = parts | changed
+    return aac.ClosedLoop(given["plant"], given["basis"], given["cost"], given["critic"], given["actor"],
+                          given["estimator"], given["probe"], given["x_desired"])
+
+
+MISFITS = {  # the part given instead -> the key of the error
+    "basis of 2 inputs": (lambda p: dict(basis=aac.PolynomialBasis(2)), "basis.n_inputs"),
+    "critic on another basis": (lambda p: dict(critic=aac.Critic(aac.PolynomialBasis(3, degrees=[2, 4]))),
+                                "critic.basis"),
+    "actor on another basis": (lambda p: dict(actor=aac.Actor(aac.PolynomialBasis(3, degrees=[3]), R=torch.eye(2))),
+                               "actor.basis"),
+    "estimator of 3 parameters": (lambda p: dict(estimator=aac.ConcurrentLearningEstimator(3)),
+                                  "estimator.n_params"),
+    "cost of 3 inputs": (lambda p: dict(cost=aac.Cost(3, 3)), "cost.R"),
+    "cost of 4 states": (lambda p: dict(cost=aac.Cost(4, 2)), "cost.Q"),
+    "actor of 3 inputs": (lambda p: dict(actor=aac.Actor(p["basis"], R=torch.eye(3))), "actor.R"),
+    "goal of 2 numbers": (lambda p: dict(x_desired=torch.zeros(2)), "x_desired"),
+    "goal not finite": (lambda p: dict(x_desired=torch.tensor([math.nan, 0.0, 0.0])), "x_desired"),
+    "no plant": (lambda p: dict(plant=None), "plant"),
+    "a basis that is not one": (lambda p: dict(basis=torch.nn.Identity()), "basis"),
+}
+
+
+@pytest.mark.parametrize("misfit", MISFITS)
+def test_a_part_that_does_not_fit_the_loop_is_refused_on_its_argument(wmr, misfit):
+    _, parts = wmr
+    change, key = MISFITS[misfit]
+    with pytest.raises(aac.ConfigError, match=f"^{key}: expected"):
+        _loop(parts, **change(parts))
+
+
+def test_a_goal_given_as_a_list_is_the_plant_s_tensor(wmr):
+    _, parts = wmr
+    system = _loop(parts, x_desired=[0.0, 0.0, 0.0])
+    assert system.x_desired.dtype == parts["plant"].theta_true.dtype and system.x_desired.shape == (3,)
+
+
+INITIAL_STATES = {  # x0 -> what the error says
+    "one number short": (lambda x0: x0[:, :2], "B, n = 3"),
+    "no batch axis": (lambda x0: x0[0], "B, n = 3"),
+    "no run": (lambda x0: x0[:0], "B >= 1"),
+    "a list": (lambda x0: x0.tolist(), "B, n = 3"),
+    "float32": (lambda x0: x0.float(), "dtype"),
+    "integers": (lambda x0: x0.long(), "dtype"),
+    "not finite": (lambda x0: torch.full_like(x0, math.inf), "finite"),
+}
+
+
+@pytest.mark.parametrize("case", INITIAL_STATES)
+def test_simulate_refuses_initial_states_that_do_not_fit_before_the_first_step(wmr, case):
+    experiment, _ = wmr
+    change, expected = INITIAL_STATES[case]
+    with pytest.raises(aac.ConfigError, match=f"^x0: expected .*{expected}"):
+        aac.simulate(experiment.system, change(experiment.x0), 0.2, 0.01)
+
+
+def test_true_parameters_of_another_batch_are_refused(wmr):
+    experiment, parts = wmr
+    plant = aac.WheeledMobileRobot()
+    plant.set_theta_true(torch.tensor([[1.5, 1.0], [1.4, 1.1]]))
+    system = _loop(parts, plant=plant)
+    with pytest.raises(aac.ConfigError, match=r"^plant.theta_true: expected .*\(B = 3, p\), got \(2, 2\)"):
+        aac.simulate(system, experiment.x0.expand(3, 3).clone(), 0.2, 0.01)
+
+
+class _TransposedRegressor(aac.WheeledMobileRobot):
+    def regressor(self, x):
+        return super().regressor(x).transpose(1, 2)
+
+
+def test_a_plant_that_breaks_its_contract_is_refused_by_simulate_on_its_method(wmr):
+    experiment, parts = wmr
+    system = _loop(parts, plant=_TransposedRegressor())
+    with pytest.raises(aac.ConfigError, match=r"^plant.regressor: expected Y\(x\) of shape"):
+        aac.simulate(system, experiment.x0, 0.2, 0.01)
+
+
+@pytest.mark.parametrize("R, expected", [(torch.tensor([[1.0, 2.0], [0.0, 1.0]]), "a symmetric matrix"),
+                                         (-torch.eye(2), "a positive definite matrix"),
+                                         (torch.full((2, 2), math.nan), "finite entries"),
+                                         (1.0, r"a symmetric positive-definite \(m, m\) matrix"),
+                                         ("R", r"a symmetric positive-definite \(m, m\) matrix")])
+def test_the_actor_refuses_an_input_weight_that_is_not_positive_definite(R, expected):
+    with pytest.raises(aac.ConfigError, match=f"^R: expected {expected}"):
+        aac.Actor(aac.PolynomialBasis(3), R=R)
+
+
+def test_the_actor_takes_r_in_the_default_dtype():
+    actor = aac.Actor(aac.PolynomialBasis(3), R=torch.eye(2, dtype=torch.float32) * 2)
+    assert actor.control_matrix.dtype == torch.get_default_dtype()
+    torch.testing.assert_close(actor.control_matrix, -0.25 * torch.eye(2), rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("make, key", [
+    (lambda: aac.Cost(0, 2), "n"), (lambda: aac.Cost(2, 2.5), "m"),
+    (lambda: aac.ConcurrentLearningEstimator(0), "n_params"), (lambda: aac.ConcurrentLearningEstimator(2.5), "n_params"),
+    (lambda: aac.PolynomialBasis(0), "n_inputs"), (lambda: aac.RBFBasis(-1), "n_inputs"),
+    (lambda: aac.MLPBasis(0), "n_inputs"), (lambda: aac.Critic(aac.PolynomialBasis(2), gamma_c="fast"), "gamma_c"),
+    (lambda: aac.Actor(aac.PolynomialBasis(2), R=torch.eye(2), gamma_a2=None), "gamma_a2"),
+])
+def test_sizes_and_gains_of_the_wrong_kind_are_refused_on_their_argument(make, key):
+    with pytest.raises(aac.ConfigError, match=f"^{key}: expected"):
+        make()
+
+
+def test_a_tensor_in_an_error_is_shown_on_one_line():
+    with pytest.raises(aac.ConfigError) as error:
+        aac.Actor(aac.PolynomialBasis(3), R=torch.tensor([[1.0, 2.0], [0.0, 1.0]]))
+    assert "\n" not in str(error.value) and str(error.value).endswith("got [[1.0, 2.0], [0.0, 1.0]]")
+
+
+def test_compose_takes_one_folder_and_refuses_one_that_does_not_exist(tmp_path):
+    (tmp_path / "plant").mkdir()
+    (tmp_path / "plant" / "heavy_wmr.yaml").write_text("_target_: aac_torch.WheeledMobileRobot\na: 2.5\n")
+    assert aac.compose("plant=heavy_wmr", config_dirs=str(tmp_path)).plant.a == 2.5
+    with pytest.raises(aac.ConfigError, match="^config_dirs: expected folders of configs that exist"):
+        aac.compose(config_dirs=[tmp_path / "missing"])
+
+
+def test_run_together_refuses_folders_that_do_not_match_its_experiments_before_it_integrates(wmr, tmp_path):
+    experiment, _ = wmr
+    with pytest.raises(aac.ConfigError, match=r"^output_dirs: expected one entry per experiment \(2\)"):
+        aac.run_together([experiment, experiment], output_dirs=[tmp_path / "one"])
+    assert not (tmp_path / "one").exists()
+
+
+@pytest.mark.parametrize("changed, key", [(dict(theta=torch.ones(3)), "theta"), (dict(x0=torch.zeros(2)), "x0"),
+                                          (dict(horizon=-1.0), "horizon"), (dict(horizon=math.inf), "horizon"),
+                                          (dict(cost=aac.Cost(3, 3)), "cost")])
+def test_the_optimal_control_problem_refuses_arguments_that_do_not_fit_the_plant(wmr, changed, key):
+    experiment, parts = wmr
+    arguments = dict(plant=parts["plant"], cost=parts["cost"], x_desired=parts["x_desired"], x0=experiment.x0[0],
+                     theta=parts["plant"].theta_true, horizon=5.0) | changed
+    with pytest.raises(aac.ConfigError, match=f"^{key}: expected"):
+        aac.solve_optimal(**arguments)
