@@ -123,6 +123,24 @@ class TwoJacobians(Features):
         return self(xbar), self.jacobian(xbar) + 1.0
 
 
+class Squares(Basis):
+    """phi = (x1^2, x2^2, x3^2, x1 x2, x1 x3, x2 x3) with its Jacobian written by hand; sign=-1 slips in one row."""
+
+    def __init__(self, n_inputs, sign=1.0, **options):
+        super().__init__()
+        self.n_inputs, self.n_features, self.sign = n_inputs, 6, sign
+
+    def forward(self, xbar):
+        x1, x2, x3 = xbar.unbind(1)
+        return torch.stack([x1 * x1, x2 * x2, x3 * x3, x1 * x2, x1 * x3, x2 * x3], dim=1)
+
+    def jacobian(self, xbar):
+        x1, x2, x3 = xbar.unbind(1)
+        z = torch.zeros_like(x1)
+        rows = [[2 * x1, z, z], [z, 2 * x2, z], [z, z, 2 * x3], [self.sign * x2, x1, z], [x3, z, x1], [z, x3, x2]]
+        return torch.stack([torch.stack(row, dim=1) for row in rows], dim=1)
+
+
 class WideProbe(Probe):
     def __init__(self, **options):
         super().__init__()
@@ -177,6 +195,7 @@ CONTRACTS = [
     (["basis._target_=usercontract.Features", "+basis.jacobian_extra=1"], "basis._target_", "(B, N, n)"),
     (["basis._target_=usercontract.Good"], "basis._target_", "Basis"),
     (["basis._target_=usercontract.TwoJacobians"], "basis._target_", "second part of features_and_jacobian"),
+    (["basis._target_=usercontract.Squares", "+basis.sign=-1"], "basis._target_", "derivative of forward(xbar)"),
     (["basis._target_=aac_torch.bases.Nope"], "basis._target_", "importable"),
     (["basis._target_=collections.OrderedDict"], "basis._target_", "Basis"),
     (["cost.Q={_target_:usercontract.vector_cost}"], "cost.Q", "(B,)"),
@@ -198,6 +217,10 @@ def test_a_broken_contract_is_a_config_error_on_its_key(user_module, overrides, 
     error = refused(*overrides)
     assert error.key == key, str(error)
     assert expected in str(error) and "\n" not in str(error), str(error)
+
+
+def test_a_user_basis_whose_jacobian_is_its_derivative_builds(user_module):
+    assert aac.build(aac.compose("basis._target_=usercontract.Squares")).system.basis.n_features == 6
 
 
 def test_a_good_user_plant_builds(user_module):

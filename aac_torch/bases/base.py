@@ -51,8 +51,9 @@ class Basis(nn.Module):
     def check_contract(self, n_inputs: int, xbar: torch.Tensor | None = None) -> None:
         """Raise a ConfigError unless the basis takes ``n_inputs`` inputs and has a positive integer n_features,
         and, given errors ``xbar`` (B, n), unless phi(xbar) is (B, N), its Jacobian (B, N, n) and both finite (also
-        through :meth:`features_and_jacobian`, which the samples call; the rates call :meth:`jacobian`). Each error
-        is on the name of the attribute or method that breaks the contract."""
+        through :meth:`features_and_jacobian`, which the samples call; the rates call :meth:`jacobian`), and unless
+        phi' is the derivative of phi (:meth:`_check_jacobian_by_autograd`: for a basis of one's own; the project's
+        set ``jacobian_tested``). Each error is on the name of the attribute or method that breaks the contract."""
         if getattr(self, "n_inputs", None) != n_inputs:
             raise ConfigError("n_inputs", f"the plant's n = {n_inputs} (the builder passes it)",
                               getattr(self, "n_inputs", None))
@@ -90,6 +91,28 @@ class Basis(nn.Module):
             if not gap <= 1e-9 * max(1.0, shared.abs().max().item()):
                 raise ConfigError("jacobian", "phi'(xbar) equal to the second part of features_and_jacobian(xbar)",
                                   f"max difference {gap:.3g}")
+        if not type(self).__dict__.get("jacobian_tested", False):  # the project's own are, in tests/test_bases.py
+            self._check_jacobian_by_autograd(xbar, alone)
+
+    def _check_jacobian_by_autograd(self, xbar: torch.Tensor, jacobian: torch.Tensor) -> None:
+        """phi'(xbar) against autograd's derivative of phi, projected on two fixed directions of the features:
+        d(v . phi)/dxbar = v . phi', two backward passes whatever N. A Jacobian written by hand with a wrong sign or
+        index would otherwise learn wrong without a word. A forward that autograd cannot follow is not compared."""
+        generator = torch.Generator().manual_seed(0)
+        directions = torch.randn(2, jacobian.shape[1], generator=generator).to(jacobian)
+        with torch.inference_mode(False), torch.enable_grad():  # simulate checks under inference mode
+            x = xbar.detach().clone().requires_grad_(True)
+            try:
+                phi = self(x)
+                derived = [torch.autograd.grad((phi * v).sum(), x, retain_graph=True)[0] for v in directions]
+            except RuntimeError:  # no graph to x (a forward in NumPy, detached): nothing to compare
+                return
+        written = torch.einsum("kf,bfn->kbn", directions, jacobian.detach())
+        gap = (torch.stack(derived) - written).abs().max().item()
+        tolerance = torch.finfo(jacobian.dtype).eps ** 0.5 * max(1.0, written.abs().max().item())
+        if not gap <= tolerance:
+            raise ConfigError("jacobian", "phi'(xbar), the derivative of forward(xbar) (as autograd finds it)",
+                              f"max difference {gap:.3g} along two directions of the features")
 
 
 class CentredBasis(Basis):

@@ -68,6 +68,8 @@ class MLPBasis(CentredBasis):
         CentredBasis); false keeps the raw centred features.
     """
 
+    jacobian_tested = True  # against autograd by tests/test_bases.py, so not again at every build
+
     def __init__(self, n_inputs: int, hidden: Sequence[int] = (64,), activation: str = "softplus", seed: int = 0,
                  scale: float | Sequence[float] = 3.0, weight_std: float = 1.0, bias_std: float = 1.0,
                  calibrate: bool = True):

@@ -92,6 +92,8 @@ class PolynomialBasis(Basis):
         ``degrees``.
     """
 
+    jacobian_tested = True  # against autograd by tests/test_bases.py, so not again at every build
+
     def __init__(self, n_inputs: int, degrees: Sequence[int] | None = (2,),
                  terms: Sequence[str | Sequence[int]] | None = None):
         super().__init__()

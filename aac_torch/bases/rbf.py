@@ -91,6 +91,8 @@ class RBFBasis(CentredBasis):
         goal. False keeps the raw centred Gaussians.
     """
 
+    jacobian_tested = True  # against autograd by tests/test_bases.py, so not again at every build
+
     def __init__(self, n_inputs: int, layout: str = "random", n_centres: int = 40, counts: int | Sequence[int] = 3,
                  low: float | Sequence[float] = -1.0, high: float | Sequence[float] = 1.0,
                  width: float | Sequence[float] = 1.0, symmetric: bool = True, seed: int = 0,
