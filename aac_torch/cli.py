@@ -30,10 +30,11 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.errors import CompactHydraException
 from hydra.types import RunMode
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
 
 import aac_torch as aac
-from aac_torch.composition import CONFIG_MODULE, composition_error, expose_launcher
+from aac_torch.composition import CONFIG_MODULE, composition_error, expose_launcher, hydra_reports_its_failures
 from aac_torch.errors import one_line
 from aac_torch.experiment import build_settings
 from aac_torch.interrupts import interrupt_on_signals, interrupts_kept
@@ -134,8 +135,8 @@ def _failed(cfg: DictConfig, output_dir: Path, in_sweep: bool, message: str, cod
 def _penalty(cfg: DictConfig) -> float:
     try:
         return build_settings(aac.Objective, cfg, "objective").penalty
-    except aac.ConfigError:
-        return float("nan")
+    except aac.ConfigError:  # the objective node is what failed: the default penalty (a sweeper cannot be told NaN)
+        return aac.Objective().penalty
 
 
 def _handed_over(hydra_config: Any) -> tuple[Any, Any] | None:
@@ -173,6 +174,9 @@ def _app(cfg: DictConfig) -> float:
         raise
     except aac.ConfigError as error:
         return _failed(cfg, output_dir, in_sweep, f"config error: {error}", EXIT_CODES["config error"])
+    except OmegaConfBaseException as error:  # a value read as the job is built, e.g. ${bogus}, that does not resolve
+        unresolved = aac.ConfigError(_unresolved_key(cfg, error), "a value that resolves", one_line(error))
+        return _failed(cfg, output_dir, in_sweep, f"config error: {unresolved}", EXIT_CODES["config error"])
     except Exception as error:  # noqa: BLE001 - a bug: one line here, the traceback in the job's log
         where = _log_traceback(output_dir)
         return _failed(cfg, output_dir, in_sweep, f"error: {one_line(error)} (traceback in {where})",
@@ -187,6 +191,18 @@ def _app(cfg: DictConfig) -> float:
     else:
         _finish(result.metrics, output_dir)
     return value
+
+
+def _unresolved_key(cfg: DictConfig, error: OmegaConfBaseException) -> str:
+    """The key of an OmegaConf error raised while the job was built; where it names none (an interpolation read
+    through Hydra's instantiate), the first key of the config that does not resolve."""
+    if error.full_key:
+        return error.full_key
+    try:
+        OmegaConf.to_container(cfg, resolve=True)
+    except OmegaConfBaseException as found:
+        return found.full_key or "config"
+    return "config"
 
 
 def _job_timings(single: bool) -> Timings:
@@ -291,14 +307,18 @@ def _resume(arguments: list[str]) -> None:
     try:
         with interrupts_kept(), timings.phase("build"):  # an interrupt that a library made an error is one still
             experiment, checkpoint, hparams = aac.resumable(folder)
-    except (FileNotFoundError, ValueError) as error:
-        _exit_config_error(f"resume: {error}")
-    except aac.ConfigError as error:
+    except aac.ConfigError as error:  # the run's config no longer builds
         _exit_config_error(f"resume: {folder / '.hydra' / 'config.yaml'}: {error}")
+    except (OSError, ValueError) as error:  # no run folder, no checkpoint, a file that is not one
+        _exit_config_error(f"resume: {error}")
+    except (yaml.YAMLError, OmegaConfBaseException) as error:  # a damaged .hydra/config.yaml or overrides.yaml
+        _exit_config_error(f"resume: {folder / '.hydra'}: {one_line(error)}")
     set_threads(experiment.config.threads, experiment.state_numbers)
     try:
         with interrupts_kept():
             result = aac.run(experiment, folder, hparams=hparams, resume=checkpoint, timings=timings)
+    except aac.ConfigError as error:  # a checkpoint that is not of this experiment (its sizes, its time)
+        _failed(experiment.config, folder, False, f"config error: {error}", EXIT_CODES["config error"])
     except Exception as error:  # noqa: BLE001 - as in a run: one line, the traceback in the folder's cli.log
         _failed(experiment.config, folder, False, f"error: {one_line(error)} (traceback in {_log_traceback(folder)})",
                 EXIT_CODES["error"])
@@ -337,7 +357,8 @@ def main() -> None:
         drawing = _DRAWING["process"] = drawing_process()
     try:
         # the figures' process ended, used or not; an interrupt that Hydra or OmegaConf made an error is one still
-        with interrupts_kept(), _composed_once(arguments), drawing or contextlib.nullcontext():
+        with interrupts_kept(), hydra_reports_its_failures(), _composed_once(arguments), \
+                drawing or contextlib.nullcontext():
             _app()
     except CompactHydraException as error:
         _exit_config_error(composition_error(error))

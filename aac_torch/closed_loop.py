@@ -74,7 +74,7 @@ def check_sample_period(period: object, dt_stack: float, stencil_span: float) ->
     if period is None:
         return None
     number = float(period) if isinstance(period, (int, float)) and not isinstance(period, bool) else math.nan
-    ratio = dt_stack / number if number > 0 else math.nan
+    ratio = dt_stack / number if 0 < number < math.inf else math.nan
     whole = math.isfinite(ratio) and (on_grid(ratio, 1.0) if ratio >= 1 else on_grid(1.0 / ratio, 1.0))
     if not (0 < number < math.inf and whole and number > stencil_span):
         raise ConfigError("sample_period", f"null or a period in s that divides estimator.dt_stack = {dt_stack:g} "

@@ -2,18 +2,22 @@
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import re
 from pathlib import Path
-from typing import Iterable
+from typing import Iterable, Iterator
+
+import yaml
 
 from hydra import compose as hydra_compose
 from hydra import initialize_config_module
-from hydra.errors import CompactHydraException, MissingConfigException, OverrideParseException
+from hydra.errors import (CompactHydraException, ConfigCompositionException, MissingConfigException,
+                          OverrideParseException)
 from omegaconf import DictConfig
 from omegaconf.errors import OmegaConfBaseException
 
-from aac_torch.errors import ConfigError
+from aac_torch.errors import ConfigError, one_line
 
 CONFIG_MODULE = "aac_torch.conf"  # the repository's conf/, mapped into the package at build time (pyproject.toml)
 
@@ -40,6 +44,32 @@ def composition_error(error: CompactHydraException) -> CompositionError:
         reason = str(cause).splitlines()[0]  # the lines below repeat the key and name the schema's class
         return CompositionError(cause.full_key, reason + (f" (in {where.group(1)}.yaml)" if where else ""))
     return CompositionError("config", " ".join(line.strip() for line in str(error).splitlines() if line.strip()))
+
+
+@contextlib.contextmanager
+def hydra_reports_its_failures() -> Iterator[None]:
+    """Within the block, an error that Hydra or OmegaConf raise while composing a config that is not one of Hydra's
+    reports (OmegaConf's AssertionError for ``+camera.focal_length=1`` where camera is null, a TypeError from
+    Hydra's defaults list for ``plant=[1]``) comes as Hydra's ConfigCompositionException with its first line, so
+    that it is reported as any config that does not compose. Hydra's own reports, and the ValueError, yaml and OS
+    errors that the CLI tells apart, pass as they are."""
+    from hydra._internal.config_loader_impl import ConfigLoaderImpl  # noqa: PLC0415 - Hydra's own, imported already
+
+    original = ConfigLoaderImpl.load_configuration
+
+    def load_configuration(self, *args, **kwargs):
+        try:
+            return original(self, *args, **kwargs)
+        except (CompactHydraException, ValueError, OSError, yaml.YAMLError):
+            raise
+        except Exception as error:  # noqa: BLE001 - the failure of a composition, whatever its type
+            raise ConfigCompositionException(f"the config does not compose: {one_line(error)}") from error
+
+    ConfigLoaderImpl.load_configuration = load_configuration
+    try:
+        yield
+    finally:
+        ConfigLoaderImpl.load_configuration = original
 
 
 def expose_launcher() -> None:
@@ -79,7 +109,7 @@ def compose(*overrides: str, config_dirs: str | Path | Iterable[str | Path] = ()
     search = [f"file://{Path(folder).resolve()}" for folder in folders]
     arguments = list(overrides) + ([f"hydra.searchpath=[{','.join(search)}]"] if search else [])
     try:
-        with initialize_config_module(config_module=CONFIG_MODULE, version_base=None):
+        with initialize_config_module(config_module=CONFIG_MODULE, version_base=None), hydra_reports_its_failures():
             return hydra_compose(config_name="config", overrides=arguments)
     except CompactHydraException as error:
         raise composition_error(error) from None

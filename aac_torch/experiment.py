@@ -165,8 +165,9 @@ def build_node(cfg: DictConfig, key: str, **kwargs: Any) -> Any:
     a module's own ConfigError on ``key.<argument>``, any other exception of the target's constructor on ``key``
     with its type and first line."""
     node = OmegaConf.select(cfg, key)
-    if node is None or "_target_" not in node:
-        raise ConfigError(key, "a config node with a _target_", None if node is None else OmegaConf.to_container(node))
+    if not OmegaConf.is_dict(node) or "_target_" not in node:  # null, a number, a string, or a node without one
+        raise ConfigError(key, "a config node with a _target_",
+                          OmegaConf.to_container(node) if OmegaConf.is_config(node) else node)
     try:
         return instantiate(node, **kwargs)
     except InstantiationException as error:

@@ -53,6 +53,12 @@ BAD_INPUTS = [
     (["cost.optimal_value=[1,2]"], "cost.optimal_value", "6 weights"),
     (["cost.optimal_value={_target_:math.nonexistent}"], "cost.optimal_value._target_", "importable"),
     (["cost.optimal_value={_target_:builtins.abs}"], "cost.optimal_value", "of shape (B,)"),
+    # found by a sweep of probes over every key: a ZeroDivisionError, a bare ValueError or TypeError, exit 1
+    (["controller.sample_period=inf"], "controller.sample_period", "null or a period"),
+    (["controller.policy=bogus"], "controller.policy", "a config node with a _target_"),
+    (["controller.policy=5"], "controller.policy", "a config node with a _target_"),
+    (["critic.gamma_c=${bogus}"], "critic.gamma_c", "InterpolationKeyError"),
+    (["critic.gamma_c=${critic.gamma_c}"], "critic.gamma_c", "Recursive interpolation"),
 ]
 
 
@@ -66,3 +72,11 @@ def test_bad_input_is_one_line_naming_the_key(request, overrides, key, expected)
     run = request.getfixturevalue("aac_run" if key in THROUGH_A_PROCESS else "aac_cli")
     line = run(*overrides).config_error_line()
     assert f"{key}: expected" in line and expected in line, line
+
+
+@pytest.mark.parametrize("overrides", [["+camera.focal_length=1"], ["plant=[1]"]], ids=["null node", "group as a list"])
+def test_overrides_that_hydra_cannot_apply_are_a_config_error_not_a_traceback(aac_cli, overrides):
+    """OmegaConf's AssertionError (a key added under a null node) and a TypeError of Hydra's defaults list came out
+    as tracebacks, exit 1."""
+    line = aac_cli(*overrides).config_error_line()
+    assert "the config does not compose" in line, line
