@@ -9,7 +9,7 @@ loop that a step reads is in it.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, fields
+from dataclasses import MISSING, dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -111,4 +111,8 @@ class Checkpoint:
             raise ValueError(f"{path}: not a checkpoint ({type(error).__name__})") from None
         if not isinstance(data, dict) or data.get("format") != FORMAT:
             raise ValueError(f"{path}: not a checkpoint of format {FORMAT}")
+        missing = [field.name for field in fields(cls) if field.name not in data and field.default is MISSING
+                   and field.default_factory is MISSING]
+        if missing:  # a file of the format that lacks parts (cut short, or written by something else)
+            raise ValueError(f"{path}: a checkpoint without {', '.join(missing)}")
         return cls(**{field.name: data[field.name] for field in fields(cls) if field.name in data})

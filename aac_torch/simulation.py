@@ -1093,7 +1093,7 @@ def _simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: f
             run.active &= ~bad[:, 0]
             t_start = 0.0
         else:
-            state, initial_error, t_start = _resumed(resume, state, run, store, buffer, divergence)
+            state, initial_error, t_start = _resumed(resume, state, run, store, buffer, divergence, t_end)
         if not run.active.any():
             raise _NothingLeft
         loop = _Simulation(system, limits, solver, run, state, buffer, store, segment_end, initial_error, progress,
@@ -1135,14 +1135,22 @@ def _simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: f
 
 
 def _resumed(checkpoint: Checkpoint, state: State, run: RunState, store: SampleStore, buffer: _SampleBuffer,
-             divergence: list[dict]) -> tuple[State, torch.Tensor, float]:
+             divergence: list[dict], t_end: float) -> tuple[State, torch.Tensor, float]:
     """Load a checkpoint's run state, samples and divergences into the new simulation's; (its ODE state, the
-    initial errors, its time). ``state`` is this experiment's initial state: the checkpoint must be of its shapes."""
+    initial errors, its time). ``state`` is this experiment's initial state: the checkpoint must be of its shapes,
+    and its time within the horizon ``t_end``; a ConfigError on ``resume`` otherwise."""
+    t = checkpoint.t
+    if isinstance(t, bool) or not isinstance(t, (int, float)) or not 0 <= t <= t_end:
+        raise ConfigError("resume", f"a checkpoint within this experiment's horizon, a time in [0, {t_end:g}] s", t)
+    if not isinstance(checkpoint.state, (tuple, list)) or len(checkpoint.state) != len(State._fields):
+        raise ConfigError("resume", f"a checkpoint whose state has the {len(State._fields)} parts of State",
+                          type(checkpoint.state).__name__)
     saved = State(*checkpoint.state)
     for name, part, mine in zip(State._fields, saved, state):
-        if part.shape != mine.shape:
-            raise ValueError(f"resume: the checkpoint's {name} is {tuple(part.shape)}, this experiment's "
-                             f"{tuple(mine.shape)} (another batch size, basis or plant)")
+        if not isinstance(part, torch.Tensor) or part.shape != mine.shape:
+            raise ConfigError("resume", f"a checkpoint of this experiment: its {name} {tuple(mine.shape)} (the same "
+                              "batch size, basis and plant)", tuple(part.shape) if isinstance(part, torch.Tensor)
+                              else type(part).__name__)
     run.stack.load_state_dict(checkpoint.stack)
     run.active.copy_(checkpoint.active)
     run.held = None if checkpoint.held is None else Held(*(part.to(state.x) for part in checkpoint.held))

@@ -11,6 +11,8 @@ import numpy as np
 import pytest
 import torch
 
+from aac_torch.checkpoint import FORMAT
+
 import aac_torch as aac
 from aac_torch.simulation import simulate
 
@@ -88,11 +90,16 @@ def test_checkpoints_fall_every_checkpoint_every_seconds_and_a_resume_refuses_an
     _simulation(("t_final=5", "batch=monte_carlo", "batch.size=8"), on_checkpoint=batched.append,
                 checkpoint_every=1.5)
     assert [round(checkpoint.t, 6) for checkpoint in batched] == [1.5, 3.0, 4.5]
-    with pytest.raises(ValueError, match="resume: the checkpoint's x is"):
+    with pytest.raises(aac.ConfigError, match=r"^resume: expected a checkpoint of this experiment: its x \(2, 3\)"):
         _simulation(("t_final=5", "batch.size=2"), resume=taken[0])
+    with pytest.raises(aac.ConfigError, match=r"^resume: expected a checkpoint within this experiment's horizon"):
+        _simulation(("t_final=2",), resume=taken[1])  # t = 3 s, beyond this run's end
     (tmp_path / "bad.pt").write_text("not a checkpoint")
     with pytest.raises(ValueError, match="not a checkpoint"):
         aac.Checkpoint.load(tmp_path / "bad.pt")
+    torch.save({"format": FORMAT, "t": 1.0}, tmp_path / "short.pt")  # the format, most parts missing
+    with pytest.raises(ValueError, match="a checkpoint without state, stack"):
+        aac.Checkpoint.load(tmp_path / "short.pt")
     with pytest.raises(aac.ConfigError, match="output.checkpoint_every"):
         aac.build(aac.compose("output.checkpoint_every=-1"))
 
@@ -108,6 +115,13 @@ def test_aac_run_resume_names_what_is_wrong(tmp_path):
     assert "resume: nowhere: not a run folder" in missing.stderr
     extra = _aac_run(tmp_path, "resume=nowhere", "t_final=3")
     assert extra.returncode == 2 and "no other argument" in extra.stderr
+    damaged = tmp_path / "damaged"
+    (damaged / ".hydra").mkdir(parents=True)
+    (damaged / ".hydra" / "config.yaml").write_text("a: [1, 2\n")  # cut short
+    (damaged / "checkpoint.pt").write_text("")
+    broken = _aac_run(tmp_path, "resume=damaged")
+    assert broken.returncode == 2 and broken.stderr.count("\n") == 1, broken.stderr
+    assert broken.stderr.startswith("aac-run: config error: resume: damaged/.hydra: ") and "Traceback" not in broken.stderr
 
 
 @pytest.mark.slow
