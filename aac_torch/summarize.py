@@ -151,10 +151,15 @@ def _read_job(folder: Path, sweep: Path) -> Job:
         job.message = "no metrics.json: the job is running, was killed, or could not start"
         return job
     try:
-        job.metrics = json.loads(path.read_text())
+        metrics = json.loads(path.read_text())
     except (OSError, ValueError) as error:
         job.status, job.message = "unreadable", f"metrics.json: {error}"
         return job
+    if not isinstance(metrics, dict):  # JSON, but not what a run writes
+        job.status = "unreadable"
+        job.message = f"metrics.json: an object of metrics expected, got a {type(metrics).__name__}"
+        return job
+    job.metrics = metrics
     job.status = str(job.metrics.get("status", "unknown"))
     job.message = job.metrics.get("message") or ""
     return job

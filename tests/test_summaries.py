@@ -72,6 +72,13 @@ def test_a_run_folder_and_a_folder_of_runs_are_summarized(tmp_path):
     assert job.name == "12-00-01" and job.run_values("cost") == [3.0]
 
 
+def test_a_metrics_file_that_is_json_but_not_an_object_is_an_unreadable_row(tmp_path):
+    folder = _job(tmp_path, "0_critic.gamma_c=5", ["critic.gamma_c=5"])
+    (folder / "metrics.json").write_text("[1, 2]")  # an AttributeError, before: 'list' object has no attribute 'get'
+    (job,) = summarize.find_jobs(tmp_path)
+    assert job.status == "unreadable" and job.message == "metrics.json: an object of metrics expected, got a list"
+
+
 @pytest.mark.parametrize("argv, says", [
     (["{A}", "{A}/../nowhere"], "nowhere: no such folder"),
     (["{A}", "--metrics", "cost,nope"], "--metrics: unknown metric 'nope'"),
