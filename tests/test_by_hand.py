@@ -116,7 +116,8 @@ def test_the_actor_takes_r_in_the_default_dtype():
 
 @pytest.mark.parametrize("make, key", [
     (lambda: aac.Cost(0, 2), "n"), (lambda: aac.Cost(2, 2.5), "m"),
-    (lambda: aac.ConcurrentLearningEstimator(0), "n_params"), (lambda: aac.ConcurrentLearningEstimator(2.5), "n_params"),
+    (lambda: aac.ConcurrentLearningEstimator(0), "n_params"),
+    (lambda: aac.ConcurrentLearningEstimator(2.5), "n_params"),
     (lambda: aac.PolynomialBasis(0), "n_inputs"), (lambda: aac.RBFBasis(-1), "n_inputs"),
     (lambda: aac.MLPBasis(0), "n_inputs"), (lambda: aac.Critic(aac.PolynomialBasis(2), gamma_c="fast"), "gamma_c"),
     (lambda: aac.Actor(aac.PolynomialBasis(2), R=torch.eye(2), gamma_a2=None), "gamma_a2"),
