@@ -227,7 +227,7 @@ class ClosedLoop(nn.Module):
     def check_initial_states(self, x0: object) -> None:
         """A ConfigError on ``x0`` unless it is initial states (B, n), B >= 1, finite, in the loop's dtype and on its
         device, and one per run of the plant's true parameters where those are per run; then the plant's and the
-        basis's contracts evaluated at (up to) two of its rows, on the part that breaks one: what
+        basis's contracts evaluated at two states near the goal, on the part that breaks one: what
         :func:`~aac_torch.simulate` checks before the first step."""
         n, goal = self.plant.n, self.x_desired
         if not isinstance(x0, torch.Tensor) or x0.ndim != 2 or x0.shape[0] < 1 or x0.shape[1] != n:
@@ -242,7 +242,9 @@ class ClosedLoop(nn.Module):
         if theta.ndim == 2 and theta.shape[0] not in (1, x0.shape[0]):
             raise ConfigError("plant.theta_true", f"(p,) or one row per run, (B = {x0.shape[0]}, p)",
                               tuple(theta.shape))
-        rows = x0[:2] if x0.shape[0] > 1 else x0.expand(2, n)  # two rows: a method that drops the batch shows
+        # near the goal (where any plant of the loop is defined), two rows: a method that drops the batch shows; at
+        # x0 itself a run that starts far out (a batch spread of 1e300) would fail here instead of diverging
+        rows = torch.stack([goal, goal + 1e-2])
         try:
             self.plant.check_contract(rows)
         except ConfigError as error:

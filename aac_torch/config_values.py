@@ -9,11 +9,19 @@ import torch
 from aac_torch.errors import ConfigError
 
 
+def holds_bool(value: object) -> bool:
+    """Whether ``value`` is a bool or a (nested) list holding one: torch would read true as 1.0, which a number in a
+    config never means."""
+    if isinstance(value, bool):
+        return True
+    return isinstance(value, Sequence) and not isinstance(value, str) and any(holds_bool(item) for item in value)
+
+
 def broadcast_vector(value: float | Sequence[float], size: int, key: str, what: str) -> torch.Tensor:
     """A scalar broadcast to ``size`` entries, or an explicit list of that length; ``key`` is the argument's name and
     ``what`` says what the entries are for the error message, e.g. "weights (the basis has 6 features)"."""
-    if isinstance(value, bool) or (isinstance(value, Sequence) and any(isinstance(item, bool) for item in value)):
-        raise ConfigError(key, f"a number or a list of {size} {what}", value)  # torch would take true as 1.0
+    if holds_bool(value):
+        raise ConfigError(key, f"a number or a list of {size} {what}", value)
     try:
         vector = torch.as_tensor(value, dtype=torch.get_default_dtype())
     except (TypeError, ValueError):

@@ -59,6 +59,9 @@ BAD_INPUTS = [
     (["controller.policy=5"], "controller.policy", "a config node with a _target_"),
     (["critic.gamma_c=${bogus}"], "critic.gamma_c", "InterpolationKeyError"),
     (["critic.gamma_c=${critic.gamma_c}"], "critic.gamma_c", "Recursive interpolation"),
+    (["x0=[true,false,true]"], "x0", "a list of 3 numbers"),  # torch reads true as 1.0
+    (["cost.Q=true"], "cost.Q", "a number, a list of 3"),
+    (["cost.R=[true,true]"], "cost.R", "a number, a list of 2"),
 ]
 
 

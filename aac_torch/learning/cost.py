@@ -22,6 +22,7 @@ from typing import Callable, Sequence, Union
 import torch
 from torch import nn
 
+from aac_torch.config_values import holds_bool
 from aac_torch.errors import ConfigError, check_count
 from aac_torch.per_run import PerRunSettings, run_rows
 
@@ -34,6 +35,8 @@ def as_matrix(value: MatrixForm, size: int, key: str) -> torch.Tensor:
     """A square matrix from config: a scalar s gives s I, a flat list its diagonal, a nested list the matrix; ``key``
     is the argument's name, for the error."""
     try:
+        if holds_bool(value):
+            raise TypeError("true and false are not numbers")
         matrix = torch.as_tensor(value, dtype=torch.get_default_dtype())
     except (TypeError, ValueError, RuntimeError):
         raise ConfigError(key, f"a number, a list of {size} or a {size}x{size} matrix", value) from None
