@@ -83,3 +83,12 @@ def test_overrides_that_hydra_cannot_apply_are_a_config_error_not_a_traceback(aa
     as tracebacks, exit 1."""
     line = aac_cli(*overrides).config_error_line()
     assert "the config does not compose" in line, line
+
+
+def test_a_later_job_whose_folder_cannot_be_made_is_a_config_error_not_a_traceback(aac_run):
+    """Job 1's folder name (its overrides) is longer than a file name may be: job 0 has run; the sweep stops with
+    one line on hydra.sweep.subdir (before, OSError's traceback, exit 1)."""
+    line = aac_run("-m", "+note=a," + "a" * 300, "t_final=0.1", "output.figures=false",
+                   "output.tensorboard=false").config_error_line()
+    assert line.startswith("aac-run: config error: hydra.sweep.subdir: expected a folder that can be made"), line
+    assert "File name too long" in line, line
