@@ -17,15 +17,23 @@ def holds_bool(value: object) -> bool:
     return isinstance(value, Sequence) and not isinstance(value, str) and any(holds_bool(item) for item in value)
 
 
+def as_numbers(value: object, dtype: torch.dtype | None = None) -> torch.Tensor | None:
+    """``value`` (a number, a (nested) list of numbers, a tensor) as a tensor of ``dtype`` (default: torch's), or None
+    where it is not numbers: a string, ragged lists, or a bool anywhere in it."""
+    if holds_bool(value):
+        return None
+    try:
+        return torch.as_tensor(value, dtype=dtype or torch.get_default_dtype())
+    except (TypeError, ValueError, RuntimeError):
+        return None
+
+
 def broadcast_vector(value: float | Sequence[float], size: int, key: str, what: str) -> torch.Tensor:
     """A scalar broadcast to ``size`` entries, or an explicit list of that length; ``key`` is the argument's name and
     ``what`` says what the entries are for the error message, e.g. "weights (the basis has 6 features)"."""
-    if holds_bool(value):
+    vector = as_numbers(value)
+    if vector is None:
         raise ConfigError(key, f"a number or a list of {size} {what}", value)
-    try:
-        vector = torch.as_tensor(value, dtype=torch.get_default_dtype())
-    except (TypeError, ValueError):
-        raise ConfigError(key, f"a number or a list of {size} {what}", value) from None
     if vector.ndim == 0:
         vector = vector.expand(size).clone()
     if vector.shape != (size,):

@@ -17,6 +17,7 @@ from typing import Sequence
 import torch
 
 from aac_torch.closed_loop import ClosedLoop, Policy
+from aac_torch.config_values import as_numbers
 from aac_torch.errors import ConfigError
 from aac_torch.plants.base import DriftFreePlant
 from aac_torch.probing import NoProbe
@@ -51,10 +52,8 @@ class EvaluateSettings:
         numbers."""
         if self.x0 is None:
             return torch.zeros(0, n)
-        try:
-            states = torch.as_tensor(self.x0, dtype=torch.get_default_dtype())
-        except (TypeError, ValueError, RuntimeError):
-            states = torch.full((0, 0), math.nan)
+        states = as_numbers(self.x0)
+        states = torch.full((0, 0), math.nan) if states is None else states
         if states.ndim != 2 or states.shape[1] != n or not states.shape[0] or not torch.isfinite(states).all():
             raise ConfigError("x0", f"a list of initial states, each a list of {n} finite numbers, or null",
                               self.x0)

@@ -21,7 +21,7 @@ from aac_torch import memory
 from aac_torch.bases.base import Basis
 from aac_torch.closed_loop import ClosedLoop
 from aac_torch.divergence import Limits
-from aac_torch.config_values import holds_bool
+from aac_torch.config_values import as_numbers
 from aac_torch.errors import ConfigError, check_seed
 from aac_torch.grid import Grid, apply_grid
 from aac_torch.learning.extrapolation import BellmanExtrapolation, ExtrapolationPoints
@@ -231,11 +231,8 @@ def _state(cfg: DictConfig, key: str, size: int, camera: PinholeCamera | None) -
         raise ConfigError(key, f"null when {key}_pixels is given (one of the two)", _container(cfg.get(key)))
     if camera is None:
         raise ConfigError("camera", f"a camera model to read {key}_pixels", None)
-    try:
-        points = torch.empty(0) if holds_bool(_container(pixels)) else torch.as_tensor(_container(pixels),
-                                                                                        dtype=torch.get_default_dtype())
-    except (TypeError, ValueError):
-        points = torch.empty(0)
+    points = as_numbers(_container(pixels))
+    points = torch.empty(0) if points is None else points
     if points.shape != (size // 2, 2):
         raise ConfigError(f"{key}_pixels", f"{size // 2} points as [u, v] pixel pairs", _container(pixels))
     outside = ~camera.inside_image(points)
@@ -261,12 +258,9 @@ def build_settings(cls: type, cfg: DictConfig, key: str) -> Any:
 
 def _vector(cfg: DictConfig, key: str, size: int) -> torch.Tensor:
     value = OmegaConf.select(cfg, key)
-    try:
-        if holds_bool(_container(value)):
-            raise TypeError("true and false are not numbers")
-        vector = torch.as_tensor(_container(value), dtype=torch.get_default_dtype())
-    except (TypeError, ValueError):
-        raise ConfigError(key, f"a list of {size} numbers", _container(value)) from None
+    vector = as_numbers(_container(value))
+    if vector is None:
+        raise ConfigError(key, f"a list of {size} numbers", _container(value))
     if vector.shape != (size,) or not torch.isfinite(vector).all():
         raise ConfigError(key, f"a list of {size} finite numbers (the plant has {size} states)", _container(value))
     return vector

@@ -13,6 +13,7 @@ from typing import Mapping, Sequence
 
 import torch
 
+from aac_torch.config_values import as_numbers
 from aac_torch.errors import ConfigError, check_count, check_gains, check_seed
 from aac_torch.grid import GridAxis, parse_axes
 
@@ -124,20 +125,14 @@ class BatchSpec:
         self.size = points
 
     def _spread(self, n: int, dtype: torch.dtype) -> torch.Tensor:
-        try:
-            spread = torch.as_tensor(self.spread, dtype=dtype)
-        except (TypeError, ValueError):
-            spread = torch.full((0,), float("nan"), dtype=dtype)
-        if spread.ndim > 1 or spread.numel() not in (1, n) or not (torch.isfinite(spread).all() and (spread >= 0).all()):
+        spread = as_numbers(self.spread, dtype)
+        if spread is None or spread.ndim > 1 or spread.numel() not in (1, n) or not (torch.isfinite(spread).all() and (spread >= 0).all()):
             raise ConfigError("spread", f"a non-negative number or a list of {n}", self.spread)
         return spread.expand(n)
 
     def _theta_ranges(self, p: int, dtype: torch.dtype) -> torch.Tensor:
-        try:
-            ranges = torch.as_tensor(self.theta, dtype=dtype)
-        except (TypeError, ValueError):
-            ranges = torch.empty(0, dtype=dtype)
-        if ranges.shape != (p, 2) or not torch.isfinite(ranges).all() or not (ranges[:, 0] <= ranges[:, 1]).all():
+        ranges = as_numbers(self.theta, dtype)
+        if ranges is None or ranges.shape != (p, 2) or not torch.isfinite(ranges).all() or not (ranges[:, 0] <= ranges[:, 1]).all():
             raise ConfigError("theta", f"{p} pairs [low, high] with low <= high (the plant has {p} parameters)",
                               self.theta)
         return ranges

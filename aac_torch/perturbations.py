@@ -23,7 +23,7 @@ from typing import Iterator, Sequence
 import torch
 from torch import nn
 
-from aac_torch.config_values import broadcast_vector
+from aac_torch.config_values import as_numbers, broadcast_vector
 from aac_torch.errors import ConfigError, check_count, check_finite, check_gains, check_seed
 from aac_torch.per_run import PerRunSettings, run_rows, settings_for_runs
 from aac_torch.plants.base import evaluated
@@ -156,10 +156,9 @@ class SinesSignal(Signal, PerRunSettings):
         super().__init__(size)
         values = {}
         for key, value in (("amplitudes", amplitudes), ("frequencies", frequencies), ("phases", phases)):
-            try:
-                tensor = torch.as_tensor(value, dtype=torch.get_default_dtype())
-            except (TypeError, ValueError):
-                raise ConfigError(key, f"a number, a list of {size} or a nested list ({size}, K)", value) from None
+            tensor = as_numbers(value)
+            if tensor is None:
+                raise ConfigError(key, f"a number, a list of {size} or a nested list ({size}, K)", value)
             if tensor.ndim == 0:
                 tensor = tensor.expand(size)
             if tensor.ndim == 1:

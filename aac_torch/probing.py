@@ -8,6 +8,7 @@ from typing import Sequence
 import torch
 from torch import nn
 
+from aac_torch.config_values import as_numbers
 from aac_torch.eager import eager
 from aac_torch.errors import ConfigError, check_finite, check_gains
 from aac_torch.per_run import PerRunSettings
@@ -94,11 +95,9 @@ class PaperProbe(PerRunSettings, Probe):
 def _table(value: float | Sequence[float] | Sequence[Sequence[float]], key: str) -> torch.Tensor:
     """A number, a flat list (one entry per sine, the same on every channel) or a nested list (a row per channel);
     ``key`` is the argument's name, for the error."""
-    try:
-        table = torch.as_tensor(value, dtype=torch.get_default_dtype())
-    except (TypeError, ValueError, RuntimeError):
-        raise ConfigError(key, "a number, a list (one per sine) or a nested list (a row of sines per input)",
-                          value) from None
+    table = as_numbers(value)
+    if table is None:
+        raise ConfigError(key, "a number, a list (one per sine) or a nested list (a row of sines per input)", value)
     if table.ndim > 2 or not torch.isfinite(table).all():
         raise ConfigError(key, "finite numbers in a number, a list or a nested list", value)
     return table.reshape((1,) * (2 - table.ndim) + tuple(table.shape))  # (channels or 1, sines or 1)

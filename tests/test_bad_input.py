@@ -62,6 +62,9 @@ BAD_INPUTS = [
     (["x0=[true,false,true]"], "x0", "a list of 3 numbers"),  # torch reads true as 1.0
     (["cost.Q=true"], "cost.Q", "a number, a list of 3"),
     (["cost.R=[true,true]"], "cost.R", "a number, a list of 2"),
+    (["batch.size=2", "batch.spread=true"], "batch.spread", "a non-negative number"),
+    (["probing=sines", "probing.amplitudes=true"], "probing.amplitudes", "a number, a list"),
+    (["experiment=linear_optimal", "plant.B0=[[true,false],[false,true]]"], "plant.B0", "an n x m matrix"),
 ]
 
 

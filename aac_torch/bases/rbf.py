@@ -9,6 +9,7 @@ import torch
 
 from aac_torch import memory
 from aac_torch.bases.base import CentredBasis
+from aac_torch.config_values import as_numbers
 from aac_torch.errors import ConfigError, check_count, check_seed
 
 LAYOUTS = ("random", "grid")
@@ -22,10 +23,8 @@ def per_dimension(value: float | Sequence[float], size: int, key: str, positive:
     """A number for every dimension or a list of ``size`` numbers, as a (size,) tensor; of magnitude at most
     :data:`MAGNITUDE` (and, with ``positive``, at least its inverse). ``key`` is the argument's name, for the
     error."""
-    try:
-        tensor = torch.as_tensor(value, dtype=torch.get_default_dtype())
-    except (TypeError, ValueError, RuntimeError):
-        tensor = torch.empty(0)
+    tensor = as_numbers(value)
+    tensor = torch.empty(0) if tensor is None else tensor
     if tensor.ndim == 0:
         tensor = tensor.expand(size).clone()
     what = f"positive numbers in [{1 / MAGNITUDE:g}, {MAGNITUDE:g}]" if positive else \

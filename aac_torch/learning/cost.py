@@ -22,7 +22,7 @@ from typing import Callable, Sequence, Union
 import torch
 from torch import nn
 
-from aac_torch.config_values import holds_bool
+from aac_torch.config_values import as_numbers
 from aac_torch.errors import ConfigError, check_count
 from aac_torch.per_run import PerRunSettings, run_rows
 
@@ -34,12 +34,9 @@ MatrixForm = Union[float, Sequence[float], Sequence[Sequence[float]], torch.Tens
 def as_matrix(value: MatrixForm, size: int, key: str) -> torch.Tensor:
     """A square matrix from config: a scalar s gives s I, a flat list its diagonal, a nested list the matrix; ``key``
     is the argument's name, for the error."""
-    try:
-        if holds_bool(value):
-            raise TypeError("true and false are not numbers")
-        matrix = torch.as_tensor(value, dtype=torch.get_default_dtype())
-    except (TypeError, ValueError, RuntimeError):
-        raise ConfigError(key, f"a number, a list of {size} or a {size}x{size} matrix", value) from None
+    matrix = as_numbers(value)
+    if matrix is None:
+        raise ConfigError(key, f"a number, a list of {size} or a {size}x{size} matrix", value)
     if matrix.ndim == 0:
         matrix = matrix * torch.eye(size)
     elif matrix.ndim == 1 and matrix.shape[0] == size:
@@ -259,10 +256,8 @@ def _optimal_value(value: OptimalValue | None, n: int, p: int | None) -> Callabl
     if callable(value):
         check_plant_function(value, n, p, "optimal_value", what="V*")
         return PlantFunction(value)
-    try:
-        weights = torch.as_tensor(value, dtype=torch.get_default_dtype())
-    except (TypeError, ValueError, RuntimeError):
-        weights = torch.full((0, 0), float("nan"))
+    weights = as_numbers(value)
+    weights = torch.full((0, 0), float("nan")) if weights is None else weights
     if weights.ndim != 1 or not weights.numel() or not torch.isfinite(weights).all():
         raise ConfigError("optimal_value", "a function V*(xbar) (a node with a _target_) or a list of the basis' "
                           "weights, finite", value)

@@ -7,6 +7,7 @@ from typing import Sequence
 
 import torch
 
+from aac_torch.config_values import as_numbers
 from aac_torch.errors import ConfigError, check_gains
 from aac_torch.plants.base import DriftFreePlant
 
@@ -38,10 +39,9 @@ class LinearDriftFree(DriftFreePlant):
     param_names = (r"\theta",)
 
     def __init__(self, B0: Sequence[Sequence[float]] = ((1.0, 0.0), (0.5, 1.0)), theta: float = 2.0):
-        try:
-            b0 = torch.as_tensor(B0, dtype=torch.get_default_dtype())
-        except (TypeError, ValueError, RuntimeError):
-            raise ConfigError("B0", "an n x m matrix (a nested list)", B0) from None
+        b0 = as_numbers(B0)
+        if b0 is None:
+            raise ConfigError("B0", "an n x m matrix (a nested list)", B0)
         if b0.ndim != 2 or 0 in b0.shape or not torch.isfinite(b0).all():
             raise ConfigError("B0", "an n x m matrix of finite numbers (a nested list)", B0)
         check_gains(positive={"theta": theta})
