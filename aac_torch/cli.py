@@ -368,12 +368,12 @@ def main() -> None:
         if _JOBS_STARTED:
             raise
         _exit_config_error(f"overrides: {str(error).splitlines()[0]}")
-    except OSError as error:  # Hydra could not make the run (or sweep) folder, or a later job's (a job's own errors
-        # are its metrics.json's): that job's name, e.g. one of its override values, too long for a file name
-        if _JOBS_STARTED and error.filename is None:
+    except OSError as error:  # Hydra could not make the run (or sweep) folder, or a later job's of a sweep (a job's
+        # own errors are its metrics.json's): that job's name, e.g. one of its override values, too long for a file
+        multirun = bool({"-m", "--multirun"} & set(arguments))
+        if _JOBS_STARTED and not (multirun and error.filename is not None):
             raise
-        key = "hydra.sweep.dir" if {"-m", "--multirun"} & set(arguments) else "hydra.run.dir"
-        key = "hydra.sweep.subdir" if _JOBS_STARTED else key
+        key = "hydra.sweep.subdir" if _JOBS_STARTED else "hydra.sweep.dir" if multirun else "hydra.run.dir"
         _exit_config_error(f"{key}: expected a folder that can be made and written, got {error.filename!r} "
                            f"({error.strerror or one_line(error)})")
     finally:
