@@ -11,6 +11,7 @@ import torch
 from torch import nn
 
 from aac_torch.bases.base import Basis
+from aac_torch.config_values import as_numbers
 from aac_torch.errors import ConfigError
 from aac_torch.learning.actor import Actor
 from aac_torch.learning.cost import Cost, QuadraticCost
@@ -111,10 +112,7 @@ def _check_parts(plant: DriftFreePlant, basis: Basis, cost: Cost, critic: Critic
     for key, matrix, letter, size in sizes:
         if tuple(matrix.shape[-2:]) != (size, size):
             raise ConfigError(key, f"a {size}x{size} matrix (the plant's {letter} = {size})", tuple(matrix.shape[-2:]))
-    try:
-        goal = torch.as_tensor(x_desired, dtype=plant.theta_true.dtype)
-    except (TypeError, ValueError, RuntimeError):
-        goal = None
+    goal = as_numbers(x_desired, plant.theta_true.dtype)
     if goal is None or goal.shape != (n,) or not bool(torch.isfinite(goal).all()):
         raise ConfigError("x_desired", f"a finite goal state of the plant's n = {n} numbers", x_desired)
     return goal

@@ -8,6 +8,7 @@ import torch
 from torch import nn
 
 from aac_torch.bases.base import Basis
+from aac_torch.config_values import as_numbers
 from aac_torch.errors import ConfigError, check_gains
 from aac_torch.learning.cost import positive_definite
 from aac_torch.learning.critic import broadcast_weights
@@ -18,13 +19,10 @@ from aac_torch.per_run import PerRunSettings, run_rows
 def _input_weight(R: object) -> torch.Tensor:
     """R as the actor takes it: a symmetric positive-definite (m, m) matrix, m its own size (the actor does not know
     the plant's), in the default dtype; a ConfigError on ``R`` otherwise."""
-    try:
-        shape = torch.as_tensor(R).shape
-    except (TypeError, ValueError, RuntimeError):
-        shape = None
-    if shape is None or len(shape) != 2:
+    given = as_numbers(R)
+    if given is None or given.ndim != 2:
         raise ConfigError("R", "a symmetric positive-definite (m, m) matrix", R)
-    return positive_definite(R, shape[0], "R")
+    return positive_definite(R, given.shape[0], "R")
 
 
 class Actor(PerRunSettings, nn.Module):
