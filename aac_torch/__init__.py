@@ -21,7 +21,8 @@ from typing import Any
 # launcher, which must answer Ctrl-C from its first instant) stays cheap until something is used
 _HOMES = {
     "compose": "composition", "CompositionError": "composition", "build": "experiment", "Experiment": "experiment",
-    "run": "runner", "load_run": "runner", "Result": "runner", "resume": "runner", "resumable": "runner",
+    "run": "runner", "load_run": "runner", "draw_figures": "redraw", "Result": "runner", "resume": "runner",
+    "resumable": "runner",
     "Checkpoint": "checkpoint", "ConfigError": "errors",
     "DriftFreePlant": "plants", "WheeledMobileRobot": "plants", "ImageBasedVisualServo": "plants",
     "LinearDriftFree": "plants", "PinholeCamera": "plants",
@@ -59,8 +60,8 @@ __version__ = "0.1.0"
 
 __all__ = [
     # configs and runs
-    "compose", "build", "run", "load_run", "resume", "resumable", "Checkpoint", "Experiment", "Result", "ConfigError",
-    "CompositionError",
+    "compose", "build", "run", "load_run", "draw_figures", "resume", "resumable", "Checkpoint", "Experiment", "Result",
+    "ConfigError", "CompositionError",
     # plants
     "DriftFreePlant", "WheeledMobileRobot", "ImageBasedVisualServo", "LinearDriftFree", "PinholeCamera",
     # bases

@@ -295,8 +295,9 @@ def simulate_together(experiments: Sequence[Experiment], progress: Any = None) -
 def run_together(experiments: Sequence[Experiment], output_dirs: Iterable[str | Path | None] | None = None,
                  hparams: Sequence[dict] | None = None) -> list[Any]:
     """Run each experiment as :func:`aac_torch.run` would, integrating those that can share an integration as one
-    batch (:func:`groups`); with ``output_dirs``, each writes its own folder. A run that diverged in a batch is
-    run again alone (:func:`simulate_together`). Returns the :class:`aac_torch.Result` of each, in order."""
+    batch (:func:`groups`); with ``output_dirs``, each writes its own folder, as a job of a sweep: without figures
+    where ``output.figures`` is auto (:func:`aac_torch.draw_figures` draws them later). A run that diverged in a
+    batch is run again alone (:func:`simulate_together`). Returns the :class:`aac_torch.Result` of each, in order."""
     from aac_torch.runner import run  # noqa: PLC0415 - the runner imports this module's neighbours
 
     experiments = list(experiments)
@@ -310,5 +311,6 @@ def run_together(experiments: Sequence[Experiment], output_dirs: Iterable[str | 
         members = group.members
         simulated = simulate_together([experiments[i] for i in members]) if len(members) > 1 else [None]
         for index, result in zip(members, simulated):
-            results[index] = run(experiments[index], folders[index], hparams=hparams[index], simulated=result)
+            job = dataclasses.replace(experiments[index], output=experiments[index].output.in_sweep())
+            results[index] = run(job, folders[index], hparams=hparams[index], simulated=result)
     return results

@@ -48,6 +48,7 @@ LOG_FILE = "cli.log"  # Hydra's job log (hydra.job.name is this module's), where
 _JOBS_STARTED: list[bool] = []  # a ValueError before the first job is Hydra's, composing the overrides
 TIMINGS_FLAG = "--timings"  # aac-run --timings: the phases' table on stderr at the end (taken out before Hydra)
 _TIMINGS: dict[str, Any] = {"show": False, "first": None, "mains": 0}  # the flag; the timings the first job takes
+_TOLD_FIGURES: list[bool] = []  # a sweep's jobs draw no figures: said once a process
 _DRAWING: dict[str, Any] = {}  # a single run's figures' process, forked before Hydra composes (runner.drawing_process)
 
 
@@ -161,6 +162,8 @@ def _app(cfg: DictConfig) -> float:
             with timings.phase("build"):
                 objective = build_settings(aac.Objective, cfg, "objective")  # a bad node fails before the run
                 experiment, simulated = _handed_over(hydra_config) or (aac.build(cfg), None)
+                if in_sweep:  # output.figures: auto draws none for a sweep's jobs (aac-figures draws them later)
+                    experiment.output = _sweep_output(experiment.output, output_dir)
                 set_threads(cfg.threads, experiment.state_numbers)  # a process setting: the CLI's, not the library's
             result = aac.run(experiment, output_dir, hparams=_overrides(hydra_config.overrides.task), timings=timings,
                              simulated=simulated, drawing=None if in_sweep else _DRAWING.pop("process", None))
@@ -191,6 +194,17 @@ def _app(cfg: DictConfig) -> float:
     else:
         _finish(result.metrics, output_dir)
     return value
+
+
+def _sweep_output(settings: aac.OutputSettings, output_dir: Path) -> aac.OutputSettings:
+    """A sweep job's output settings: ``figures: auto`` false. The first job of a process that leaves its figures
+    out says so, once, and how to draw them."""
+    resolved = settings.in_sweep()
+    if resolved.figures is not settings.figures and not _TOLD_FIGURES:
+        _TOLD_FIGURES.append(True)
+        log.info("figures: none drawn for the jobs of a sweep (output.figures=auto); aac-figures %s draws them, "
+                 "output.figures=true draws them as the jobs run", output_dir.parent)
+    return resolved
 
 
 def _unresolved_key(cfg: DictConfig, error: OmegaConfBaseException) -> str:

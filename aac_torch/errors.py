@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import argparse
 import math
+import sys
 from typing import Mapping
 
 
@@ -80,3 +82,11 @@ def check_seed(value: object, key: str = "seed") -> int:
     if isinstance(value, bool) or not isinstance(value, int) or not SEED_RANGE[0] <= value <= SEED_RANGE[1]:
         raise ConfigError(key, f"an integer from {SEED_RANGE[0]} to {SEED_RANGE[1]} (64 bits)", value)
     return value
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse with its errors on one line (no usage text), exit code 2: the project's commands but aac-run."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        print(f"{self.prog}: {message} (see {self.prog} --help)", file=sys.stderr)
+        sys.exit(2)

@@ -147,7 +147,7 @@ def resume(path: str | Path, *, progress: Any = None) -> Result:
 def _run(experiment: Experiment, output_dir: Path | None, progress: Any, hparams: Mapping[str, Any],
          resume: Checkpoint | None, simulated: SimulationResult | None, timings: Timings,
          drawing: forked.Prepared | None) -> Result:
-    if drawing is None and output_dir is not None and experiment.output.figures:
+    if drawing is None and output_dir is not None and experiment.output.draws_figures:
         drawing = drawing_process(experiment)
     with drawing if drawing is not None else contextlib.nullcontext():
         return _run_drawing(experiment, output_dir, progress, hparams, resume, simulated, timings, drawing)
@@ -312,27 +312,46 @@ def _write_outputs(experiment: Experiment, result: SimulationResult, metrics: di
         optimal = None if assessment is None else optimal_arrays(assessment)
         if optimal is not None:
             write_trajectory(output_dir / "optimal.npz", optimal)  # atomically, as trajectory.npz
+        policy = None if assessment is None else assessment.policy
+        if policy is not None:  # the final policy's rollouts, which figures/optimal.png draws (and aac-figures reads)
+            write_trajectory(output_dir / POLICY, policy)
         if result.samples:
             write_trajectory(output_dir / "trajectory.npz", result.samples)
     if not result.samples:
         return
-    if experiment.output.figures:
+    if experiment.grid is not None:  # grid.csv, from what metrics.json holds
+        with timings.phase("writing"):
+            write_table(output_dir / "grid.csv", grid_table(metrics))
+    if experiment.output.draws_figures:
         with timings.phase("figures"):
-            policy = None if assessment is None else assessment.policy
             if drawing is None:
-                _draw_figures(experiment, output_dir / "figures", result.samples, optimal, policy)
+                write_run_figures(experiment, output_dir, result.samples, metrics, optimal, policy)
             else:  # the process forked before the integration, matplotlib imported: the samples as arrays
                 config = None if experiment.config is None else OmegaConf.to_container(experiment.config,
                                                                                        resolve=True)
                 drawing.result(config, output_dir / "figures", trajectory, optimal, policy)
-    if experiment.grid is not None:  # grid.csv and its maps, from what metrics.json holds
-        with timings.phase("writing"):
-            write_table(output_dir / "grid.csv", grid_table(metrics))
-        if experiment.output.figures:
-            with timings.phase("figures"):
-                from aac_torch.outputs.grid_figures import write_grid_figures  # noqa: PLC0415 - matplotlib
+                if experiment.grid is not None:
+                    _draw_grid_figures(experiment, output_dir, metrics)
 
-                write_grid_figures(output_dir / "figures", metrics, settings=experiment.output)
+
+POLICY = "policy.npz"  # the learned policy's rollouts, beside optimal.npz
+
+
+def write_run_figures(experiment: Experiment, output_dir: Path, samples: Mapping[str, Any], metrics: Mapping[str, Any],
+                      optimal: Mapping[str, np.ndarray] | None = None,
+                      policy: Mapping[str, np.ndarray] | None = None) -> list[Path]:
+    """A run folder's figures/ in this process: the run's panels (:func:`aac_torch.outputs.figures.write_figures`)
+    and, for a grid run, its maps; the files written."""
+    written = _draw_figures(experiment, output_dir / "figures", samples, optimal, policy)
+    if experiment.grid is not None:
+        written += _draw_grid_figures(experiment, output_dir, metrics)
+    return written
+
+
+def _draw_grid_figures(experiment: Experiment, output_dir: Path, metrics: Mapping[str, Any]) -> list[Path]:
+    from aac_torch.outputs.grid_figures import write_grid_figures  # noqa: PLC0415 - matplotlib imports slowly
+
+    return write_grid_figures(output_dir / "figures", metrics, settings=experiment.output)
 
 
 def load_run(path: str | Path) -> Result:

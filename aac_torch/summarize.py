@@ -16,7 +16,6 @@ the mean of one metric against one key with that interval as error bars.
 
 from __future__ import annotations
 
-import argparse
 import csv
 import io
 import json
@@ -37,6 +36,8 @@ import matplotlib.ticker  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
+
+from aac_torch.errors import OneLineParser  # noqa: E402
 
 METRICS = ["final_state_error", "theta_error", "cost", "wall_time_s"]
 IBVS_METRICS = ["error_ratio"]
@@ -577,20 +578,12 @@ def summarize(folders: Path | Sequence[Path], group_by: Sequence[str] | None = N
             aggregate_columns, "aggregate_rows": aggregate_rows, "aggregate_markdown": aggregated, "paths": paths}
 
 
-class _Parser(argparse.ArgumentParser):
-    """argparse with its errors on one line (no usage text), exit code 2."""
-
-    def error(self, message: str) -> None:  # type: ignore[override]
-        print(f"{self.prog}: {message} (see {self.prog} --help)", file=sys.stderr)
-        sys.exit(2)
-
-
 def _names(text: str) -> list[str]:
     return [name.strip() for name in text.split(",") if name.strip()]
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = _Parser(prog="aac-summarize", description="Tables and figures of the jobs of sweeps (aac-run -m ...), "
+    parser = OneLineParser(prog="aac-summarize", description="Tables and figures of the jobs of sweeps (aac-run -m ...), "
                      "run folders and folders of runs: one row per job, and their metrics aggregated over seeds.")
     parser.add_argument("folders", type=Path, nargs="+", metavar="FOLDER",
                         help="a sweep's folder (runs/multirun/<date_time>), a run's, or a folder of runs (runs/)")

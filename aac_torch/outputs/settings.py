@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from aac_torch.errors import ConfigError, check_count
 from aac_torch.outputs.style import FORMATS
@@ -16,8 +16,10 @@ class OutputSettings:
     ----------
     tensorboard : bool
         Write TensorBoard events (tb/) while the run goes.
-    figures : bool
-        Draw figures (figures/*.png, or the ``figure_format``) at the end of a run.
+    figures : bool | str
+        Draw figures (figures/*.png, or the ``figure_format``) at the end of a run: true, false, or auto (the
+        default): a run of its own draws them, the jobs of a sweep do not (their figures are most of a sweep's
+        time, and ``aac-figures <sweep folder>`` draws them later from the job folders, the same pixels).
     figure_format : str
         The figures' file format: png (at 150 dpi), pdf or svg (vector graphics for a paper).
     figure_processes : int
@@ -43,7 +45,7 @@ class OutputSettings:
     """
 
     tensorboard: bool = True
-    figures: bool = True
+    figures: bool | str = "auto"
     figure_format: str = "png"
     figure_processes: int = 2
     figures_window: float | None = None
@@ -54,9 +56,10 @@ class OutputSettings:
     checkpoint_every: float | None = None
 
     def __post_init__(self):
-        for name in ("tensorboard", "figures"):
-            if not isinstance(getattr(self, name), bool):
-                raise ConfigError(name, "true or false", getattr(self, name))
+        if not isinstance(self.tensorboard, bool):
+            raise ConfigError("tensorboard", "true or false", self.tensorboard)
+        if not (isinstance(self.figures, bool) or self.figures == "auto"):
+            raise ConfigError("figures", "true, false or auto", self.figures)
         if self.figure_format not in FORMATS:
             raise ConfigError("figure_format", f"one of {', '.join(FORMATS)}", self.figure_format)
         window = self.figures_window
@@ -73,3 +76,13 @@ class OutputSettings:
         if every is not None and (isinstance(every, bool) or not isinstance(every, (int, float))
                                   or not 0 < every < float("inf")):
             raise ConfigError("checkpoint_every", "a positive, finite number of simulated seconds, or null", every)
+
+    def in_sweep(self) -> OutputSettings:
+        """These settings for a job of a sweep: ``figures: auto`` becomes false (a run of its own takes it as
+        true)."""
+        return replace(self, figures=False) if self.figures == "auto" else self
+
+    @property
+    def draws_figures(self) -> bool:
+        """Whether a run with these settings draws its figures (``auto``, left as it is, draws them)."""
+        return self.figures is not False

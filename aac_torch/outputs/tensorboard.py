@@ -184,25 +184,34 @@ class TensorBoardLogger:
         """Every ``*.png`` in ``folder`` (the run's figures/) as the image ``figures/<name>`` at ``step`` (by default
         the last step logged: t_final in ms), also after :meth:`close` (into a new event file of the same folder).
         A missing folder logs nothing. Returns the number of images logged."""
-        from tensorboard.compat.proto.summary_pb2 import Summary  # noqa: PLC0415 - see the imports
-        from torch.utils.tensorboard import SummaryWriter  # noqa: PLC0415
-
-        paths = sorted(Path(folder).glob("*.png")) if Path(folder).is_dir() else []
-        images = [(path.stem, image) for path in paths if (image := _png_image(path.read_bytes())) is not None]
-        if not images:
-            return 0
-        writer = SummaryWriter(log_dir=str(self.log_dir)) if self.closed else self.writer
-        values = [Summary.Value(tag=f"figures/{name}", image=image) for name, image in images]
-        writer.file_writer.add_summary(Summary(value=values), self.step if step is None else step)
-        writer.flush()
-        if writer is not self.writer:
-            writer.close()
-        return len(images)
+        return add_figure_images(self.log_dir, folder, self.step if step is None else step,
+                                 None if self.closed else self.writer)
 
     def close(self) -> None:
         self.writer.flush()
         self.writer.close()
         self.closed = True
+
+
+def add_figure_images(log_dir: Path, folder: Path, step: int, writer: Any = None) -> int:
+    """Every ``*.png`` in ``folder`` as the image ``figures/<name>`` at ``step`` of the events in ``log_dir``: with
+    ``writer`` (an open SummaryWriter of that folder), among its events, else in a new event file. A missing folder
+    logs nothing. Returns the number of images logged."""
+    from tensorboard.compat.proto.summary_pb2 import Summary  # noqa: PLC0415 - see the imports
+    from torch.utils.tensorboard import SummaryWriter  # noqa: PLC0415
+
+    paths = sorted(Path(folder).glob("*.png")) if Path(folder).is_dir() else []
+    images = [(path.stem, image) for path in paths if (image := _png_image(path.read_bytes())) is not None]
+    if not images:
+        return 0
+    own = writer is None
+    writer = SummaryWriter(log_dir=str(log_dir)) if own else writer
+    values = [Summary.Value(tag=f"figures/{name}", image=image) for name, image in images]
+    writer.file_writer.add_summary(Summary(value=values), step)
+    writer.flush()
+    if own:
+        writer.close()
+    return len(images)
 
 
 def scalar_records(tags: Sequence[str], values: np.ndarray, steps: Sequence[int], wall_time: float) -> list[bytes]:

@@ -1,7 +1,8 @@
 # @package _global_
 # A TPE search of the WMR gains (conf/experiment/wmr_paper.yaml) for the lowest objective, by default the cost J
 # over the paper's 20 s: aac-run -m hparams_search=wmr_optuna    (trials in parallel: add hydra/launcher=joblib)
-# Trial k runs in runs/multirun/<date_time>/k/; the best gains go to optimization_results.yaml beside them.
+# Trial k runs in runs/multirun/<date_time>/k/; the best gains go to optimization_results.yaml beside them. Its
+# figures are not drawn (output.figures: auto): aac-figures runs/multirun/<date_time>/k draws them from the folder.
 # The ranges bracket the paper's gains by about 5x each way (the slowest corner runs 20 s in about 20 s); far
 # stiffer gains (e.g. k_cl = 500 with gamma_theta = 0.1) make the adaptive solver crawl, so they are left out.
 defaults:
@@ -10,9 +11,6 @@ defaults:
 objective:
   metric: cost
   reduce: median
-
-output:
-  figures: false     # TensorBoard (with its HParams tab) and the arrays stay; rerun a trial's overrides for figures
 
 hydra:
   sweep:

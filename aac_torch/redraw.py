@@ -1,0 +1,95 @@
+"""A finished run's figures, drawn from its folder: :func:`draw_figures` and ``aac-figures FOLDER ...``.
+
+The jobs of a sweep draw no figures by default (``output.figures: auto``): eight PNGs a job cost several times the
+job's integration, and a sweep is compared by ``aac-summarize``. This draws them afterwards, from what the run folder
+holds (its recorded config, trajectory.npz, optimal.npz and policy.npz, metrics.json for a grid's maps): the same
+files, pixel for pixel, that the run would have drawn with ``output.figures=true``, and the same images in its
+TensorBoard events.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Sequence
+
+from aac_torch.errors import ConfigError, OneLineParser, one_line
+from aac_torch.experiment import build
+from aac_torch.outputs.records import read_trajectory
+from aac_torch.runner import POLICY, load_run, write_run_figures
+from aac_torch.summarize import NotASweep, find_jobs
+from aac_torch.torch_settings import default_dtype
+
+
+def draw_figures(path: str | Path, *, tensorboard: bool = True) -> list[Path]:
+    """Draw the figures of the run folder ``path`` into its figures/ (replacing any there), as the run would have
+    drawn them (in its ``output.figure_format``); with ``tensorboard``, also as images in its tb/ events, where it
+    has them. Returns the files written.
+
+    Raises
+    ------
+    FileNotFoundError
+        Where ``path`` is not a run folder, or lacks what the figures are drawn from: metrics.json, the recorded
+        config (.hydra/config.yaml) or trajectory.npz (a run that failed before its first sample has none).
+    ConfigError
+        Where the recorded config no longer builds (on its key).
+    """
+    folder = Path(path)
+    result = load_run(folder)
+    if result.config is None:
+        raise FileNotFoundError(f"{folder}: no .hydra/config.yaml, the run's config (its plant's names and units)")
+    if not result.trajectory:
+        raise FileNotFoundError(f"{folder}: no trajectory.npz to draw (the run stopped before its first sample)")
+    experiment = build(result.config)
+    optimal, policy = (read_trajectory(folder / name) if (folder / name).is_file() else None
+                       for name in ("optimal.npz", POLICY))
+    with default_dtype(experiment.dtype):
+        written = write_run_figures(experiment, folder, result.trajectory, result.metrics, optimal, policy)
+    if tensorboard and (folder / "tb").is_dir():
+        from aac_torch.outputs.tensorboard import add_figure_images  # noqa: PLC0415 - TensorBoard imports slowly
+
+        add_figure_images(folder / "tb", folder / "figures", round(float(result.metrics.get("t_final") or 0) * 1000))
+    return written
+
+
+def run_folders(path: str | Path) -> list[Path]:
+    """The run folders of ``path``: itself where it is one, else its jobs (a sweep's, or the runs under a folder
+    of runs), in job order, as :func:`aac_torch.summarize.find_jobs` finds them."""
+    folder = Path(path)
+    if (folder / "metrics.json").is_file():
+        return [folder]
+    return [job.folder for job in find_jobs(folder)]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = OneLineParser(prog="aac-figures", description="Draw the figures of finished runs from their folders "
+                           "(a sweep's jobs draw none by default: output.figures=auto).")
+    parser.add_argument("folders", type=Path, nargs="+", metavar="FOLDER",
+                        help="a run's folder, a sweep's (runs/multirun/<date_time>) or a folder of runs")
+    parser.add_argument("--no-tensorboard", action="store_true", help="leave tb/ as it is (no images added)")
+    args = parser.parse_args(argv)
+    try:
+        folders = [run for folder in args.folders for run in run_folders(folder)]
+    except NotASweep as error:
+        print(f"aac-figures: {error}", file=sys.stderr)
+        return 2
+    failed = 0
+    for folder in folders:
+        try:
+            written = draw_figures(folder, tensorboard=not args.no_tensorboard)
+        except FileNotFoundError as error:  # the folder lacks what the figures are drawn from; the message names it
+            message = str(error) if str(error).startswith(str(folder)) else f"{folder}: {one_line(error)}"
+        except ConfigError as error:
+            message = f"{folder}: config error: {error}"
+        except (OSError, ValueError) as error:
+            message = f"{folder}: {one_line(error)}"
+        else:
+            print(f"{folder}: {len(written)} figures")
+            continue
+        failed += 1
+        print(f"aac-figures: {message}", file=sys.stderr)
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

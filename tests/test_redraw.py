@@ -1,0 +1,129 @@
+"""output.figures: auto (a run of its own draws its figures, a sweep's jobs none) and aac-figures / aac.draw_figures,
+which draw a finished run's figures from its folder: the same files, pixel for pixel, as the run would have drawn."""
+
+from __future__ import annotations
+
+import importlib.util
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import matplotlib.image
+import numpy as np
+import pytest
+
+import aac_torch as aac
+from aac_torch import redraw
+
+QUICK = ("t_final=0.3", "output.progress=false")
+needs_casadi = pytest.mark.skipif(importlib.util.find_spec("casadi") is None, reason="needs aac_torch[optimal]")
+
+
+def _pngs(folder: Path) -> dict[str, np.ndarray]:
+    return {path.name: matplotlib.image.imread(path) for path in sorted((folder / "figures").glob("*.png"))}
+
+
+def _assert_same_pixels(drawn: Path, reference: Path) -> None:
+    expected, got = _pngs(reference), _pngs(drawn)
+    assert expected and got.keys() == expected.keys()
+    for name, image in expected.items():
+        assert got[name].shape == image.shape and np.array_equal(got[name], image), name
+
+
+def _image_tags(tb: Path) -> set[str]:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator  # noqa: PLC0415
+
+    tags = set()
+    for events in tb.glob("events.out.tfevents.*"):
+        accumulator = EventAccumulator(str(events), size_guidance={"images": 0})
+        accumulator.Reload()
+        tags |= set(accumulator.Tags()["images"])
+    return tags
+
+
+def _sweep(cwd: Path, *overrides: str) -> tuple[subprocess.CompletedProcess, list[Path]]:
+    process = subprocess.run([sys.executable, "-m", "aac_torch", "-m", "critic.gamma_c=5,10", *QUICK, *overrides],
+                             cwd=cwd, capture_output=True, text=True, timeout=600)
+    assert process.returncode == 0, process.stderr
+    jobs = sorted(path.parent for path in (cwd / "runs" / "multirun").glob("*/*/metrics.json"))
+    assert len(jobs) == 2, process.stderr
+    return process, jobs
+
+
+@pytest.mark.parametrize("launcher", ["basic", "batched"])
+def test_a_sweeps_jobs_draw_no_figures_by_default_and_aac_figures_draws_those_the_jobs_would_have(tmp_path, launcher):
+    (tmp_path / "auto").mkdir()
+    (tmp_path / "drawn").mkdir()
+    process, jobs = _sweep(tmp_path / "auto", f"hydra/launcher={launcher}")
+    _, references = _sweep(tmp_path / "drawn", f"hydra/launcher={launcher}", "output.figures=true")
+    assert not any((job / "figures").exists() for job in jobs)
+    assert "aac-figures" in process.stderr + process.stdout  # the log says how to draw them
+    assert all(_image_tags(job / "tb") == set() for job in jobs)
+    figures = subprocess.run([sys.executable, "-m", "aac_torch.redraw", str(jobs[0].parent)], capture_output=True,
+                             text=True, timeout=600)
+    assert figures.returncode == 0, figures.stderr
+    assert figures.stdout.count("figures") == 2
+    for job, reference in zip(jobs, references):
+        _assert_same_pixels(job, reference)
+        assert _image_tags(job / "tb") == _image_tags(reference / "tb") == {
+            f"figures/{name[:-4]}" for name in _pngs(reference)}
+
+
+def test_a_run_of_its_own_draws_its_figures_and_run_together_none_unless_asked(tmp_path):
+    experiment = aac.build(aac.compose(*QUICK))
+    assert experiment.output.figures == "auto"
+    aac.run(experiment, tmp_path / "alone")
+    assert _pngs(tmp_path / "alone")
+    experiments = [aac.build(aac.compose(*QUICK, f"critic.gamma_c={gain}")) for gain in (5, 10)]
+    aac.run_together(experiments, [tmp_path / "a", tmp_path / "b"])
+    assert not (tmp_path / "a" / "figures").exists() and not (tmp_path / "b" / "figures").exists()
+    assert experiments[0].output.figures == "auto"  # the caller's experiment is left as it was
+    asked = [aac.build(aac.compose(*QUICK, f"critic.gamma_c={gain}", "output.figures=true")) for gain in (5, 10)]
+    aac.run_together(asked, [tmp_path / "c", tmp_path / "d"])
+    written = aac.draw_figures(tmp_path / "a")
+    assert sorted(path.name for path in written) == sorted(_pngs(tmp_path / "c"))
+    _assert_same_pixels(tmp_path / "a", tmp_path / "c")
+
+
+def test_draw_figures_replaces_a_runs_figures_with_the_same_pixels_and_draws_a_grids_maps(tmp_path):
+    grid = ("batch=grid", "batch.grid=[{key:x0.0,values:[1.8,2.2]},{key:x0.1,values:[1.6,2.4]}]")
+    aac.run(aac.build(aac.compose(*QUICK, *grid)), tmp_path / "run")
+    shutil.copytree(tmp_path / "run" / "figures", tmp_path / "reference" / "figures")
+    assert any(name.startswith("grid_") for name in _pngs(tmp_path / "reference"))
+    shutil.rmtree(tmp_path / "run" / "figures")
+    aac.draw_figures(tmp_path / "run", tensorboard=False)
+    _assert_same_pixels(tmp_path / "run", tmp_path / "reference")
+
+
+@needs_casadi
+def test_the_optimal_figure_is_drawn_again_with_the_learned_policy_it_had(tmp_path):
+    aac.run(aac.build(aac.compose("experiment=linear_optimal", "t_final=1", "output.progress=false",
+                                  "optimal.enabled=true", "optimal.intervals=20", "evaluate.enabled=true")),
+            tmp_path / "run")
+    assert (tmp_path / "run" / "policy.npz").is_file() and (tmp_path / "run" / "optimal.npz").is_file()
+    reference = matplotlib.image.imread(tmp_path / "run" / "figures" / "optimal.png")
+    shutil.rmtree(tmp_path / "run" / "figures")
+    aac.draw_figures(tmp_path / "run")
+    assert np.array_equal(matplotlib.image.imread(tmp_path / "run" / "figures" / "optimal.png"), reference)
+
+
+def test_aac_figures_says_in_one_line_what_a_folder_lacks(tmp_path, capsys):
+    assert redraw.main([str(tmp_path / "missing")]) == 2
+    assert capsys.readouterr().err.strip() == f"aac-figures: {tmp_path / 'missing'}: no such folder"
+    run = tmp_path / "run"
+    aac.run(aac.build(aac.compose(*QUICK, "output.figures=false")), run)
+    (run / "trajectory.npz").unlink()
+    assert redraw.main([str(run)]) == 1
+    error = capsys.readouterr().err.strip()
+    assert error.startswith(f"aac-figures: {run}: no trajectory.npz to draw") and "\n" not in error
+    with pytest.raises(FileNotFoundError, match="no metrics.json"):
+        aac.draw_figures(tmp_path)
+
+
+def test_output_figures_takes_true_false_or_auto():
+    assert aac.OutputSettings(figures="auto").in_sweep().figures is False
+    assert aac.OutputSettings(figures=True).in_sweep().figures is True
+    assert not aac.OutputSettings(figures=False).draws_figures and aac.OutputSettings().draws_figures
+    with pytest.raises(aac.ConfigError, match=r"^figures: expected true, false or auto, got 'sometimes'$"):
+        aac.OutputSettings(figures="sometimes")
