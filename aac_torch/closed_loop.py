@@ -13,6 +13,7 @@ from torch import nn
 from aac_torch.bases.base import Basis
 from aac_torch.config_values import as_numbers
 from aac_torch.errors import ConfigError
+from aac_torch.module_parts import Part
 from aac_torch.learning.actor import Actor
 from aac_torch.learning.cost import Cost, QuadraticCost
 from aac_torch.learning.critic import Critic
@@ -158,6 +159,10 @@ class ClosedLoop(nn.Module):
     u_k = sat(u_hat(y_k) + probe(t_k)), held until t_{k+1} (:class:`Held`, which the run holds and passes to
     :meth:`rates`); the learning laws see y_k and u_k, the plant runs in continuous time.
     """
+
+    # the parts the right-hand side reads at every evaluation, found on the class (aac_torch/module_parts.py)
+    plant, basis, cost, critic, actor, estimator, probe = Part(), Part(), Part(), Part(), Part(), Part(), Part()
+    policy, extrapolation, disturbance, measurement, actuator, x_desired = Part(), Part(), Part(), Part(), Part(), Part()
 
     def __init__(self, plant: DriftFreePlant, basis: Basis, cost: QuadraticCost, critic: Critic, actor: Actor,
                  estimator: ConcurrentLearningEstimator, probe: Probe, x_desired: torch.Tensor,

@@ -12,6 +12,7 @@ import torch
 from aac_torch.bases.base import Basis
 from aac_torch import memory
 from aac_torch.errors import ConfigError, check_count
+from aac_torch.module_parts import Part
 
 _FACTOR = re.compile(r"x(\d+)(?:\^(\d+))?")
 
@@ -93,6 +94,7 @@ class PolynomialBasis(Basis):
     """
 
     jacobian_tested = True  # against autograd by tests/test_bases.py, so not again at every build
+    hessians = Part()  # read at every evaluation (aac_torch/module_parts.py)
 
     def __init__(self, n_inputs: int, degrees: Sequence[int] | None = (2,),
                  terms: Sequence[str | Sequence[int]] | None = None):

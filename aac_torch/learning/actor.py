@@ -13,6 +13,7 @@ from aac_torch.errors import ConfigError, check_gains
 from aac_torch.learning.cost import positive_definite
 from aac_torch.learning.critic import broadcast_weights
 from aac_torch.learning.projection import check_radius, project_ball
+from aac_torch.module_parts import Part
 from aac_torch.per_run import PerRunSettings, run_rows
 
 
@@ -48,6 +49,7 @@ class Actor(PerRunSettings, nn.Module):
     """
 
     per_run_settings = ("gamma_a", "gamma_a2", "initial_weights", "weight_bound", "control_matrix")
+    control_matrix = Part()  # read at every evaluation (aac_torch/module_parts.py)
 
     def __init__(self, basis: Basis, R: torch.Tensor, gamma_a: float = 0.01, gamma_a2: float = 1.0,
                  initial_weights: float | Sequence[float] = 0.0, weight_bound: float = 1e4):

@@ -24,6 +24,7 @@ from torch import nn
 
 from aac_torch.config_values import as_numbers
 from aac_torch.errors import ConfigError, check_count
+from aac_torch.module_parts import Part
 from aac_torch.per_run import PerRunSettings, run_rows
 
 StateCost = Callable[..., torch.Tensor]  # Q(xbar (B, n), *, x=None, theta=None) -> (B,)
@@ -87,6 +88,7 @@ class QuadraticStateCost(PerRunSettings, nn.Module):
     """
 
     per_run_settings = ("Q",)
+    Q = Part()  # read at every evaluation (aac_torch/module_parts.py)
 
     def __init__(self, n: int, Q: MatrixForm = 1.0):
         super().__init__()
@@ -206,6 +208,7 @@ class Cost(PerRunSettings, nn.Module):
     """
 
     per_run_settings = ("R", "R_inv")
+    R = Part()  # read at every evaluation (aac_torch/module_parts.py)
 
     def __init__(self, n: int, m: int, Q: MatrixForm | StateCost = 1.0, R: MatrixForm = 1.0, p: int | None = None,
                  optimal_value: OptimalValue | None = None):

@@ -9,6 +9,7 @@ from torch import nn
 
 from aac_torch.config_values import broadcast_vector
 from aac_torch.errors import ConfigError, check_count, check_gains
+from aac_torch.module_parts import Part
 from aac_torch.learning.derivatives import STENCILS
 from aac_torch.learning.history_stack import HistoryStack, StackRows
 from aac_torch.learning.projection import project_box
@@ -65,6 +66,7 @@ class ConcurrentLearningEstimator(PerRunSettings, nn.Module):
 
     per_run_settings = ("gamma_theta", "k_cl", "sigma2", "theta_hat0", "theta_min", "theta_max", "projection_band",
                         "fe_threshold")
+    theta_min, theta_max = Part(), Part()  # read at every evaluation (aac_torch/module_parts.py)
 
     def __init__(self, n_params: int, gamma_theta: float = 0.01, k_cl: float = 50.0, sigma2: float = 0.01,
                  theta_hat0: float | Sequence[float] = 1.0, theta_min: float | Sequence[float] = 0.1,

@@ -18,6 +18,7 @@ import torch
 from torch import nn
 
 from aac_torch.errors import ConfigError
+from aac_torch.module_parts import Part
 from aac_torch.per_run import run_rows, settings_for_runs
 
 
@@ -35,6 +36,7 @@ class DriftFreePlant(nn.Module):
     """
 
     hidden_dim: int = 0
+    theta_true = Part()  # read at every evaluation (aac_torch/module_parts.py)
 
     n: int
     m: int

@@ -21,6 +21,7 @@ from typing import Callable, Sequence
 import torch
 
 from aac_torch.errors import ConfigError, check_count
+from aac_torch.module_parts import Part
 from aac_torch.per_run import PerRunSettings, run_rows
 from aac_torch.plants.base import DriftFreePlant
 
@@ -59,6 +60,7 @@ class ImageBasedVisualServo(DriftFreePlant, PerRunSettings):
     """
 
     per_run_settings = ("initial_inverse_depth",)
+    _translation_map, _rotation_map = Part(), Part()  # read at every evaluation (aac_torch/module_parts.py)
     input_names = ("v_x", "v_y", "v_z", "w_x", "w_y", "w_z")
     input_units = ("m/s",) * 3 + ("rad/s",) * 3
 
