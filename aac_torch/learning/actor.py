@@ -83,7 +83,7 @@ class Actor(PerRunSettings, nn.Module):
         # g_phi (Wa - Wc) = -2 phi' g c, with c = -1/2 R^-1 (phi' g)^T (Wa - Wc) the control the weight gap would give:
         # without forming the (N, N) matrix g_phi, and -2 taken into the scale (powers of two scale exactly)
         half_g_phi_gap = torch.bmm(phi_gain, self.control(gap, phi_gain).unsqueeze(2)).squeeze(2)  # -g_phi gap / 2
-        scale = self.per_row("gamma_a", delta) * delta / torch.sqrt(1.0 + (w * w).sum(dim=-1))
+        scale = self.per_row("gamma_a", delta) * delta / torch.sqrt(1.0 + torch.linalg.vecdot(w, w))
         rate = (2.0 * scale).unsqueeze(1) * half_g_phi_gap - self.per_row("gamma_a2", gap) * gap
         return project_ball(weights, rate, self.per_row("weight_bound", weights))
 

@@ -90,14 +90,14 @@ class Critic(PerRunSettings, nn.Module):
     @staticmethod
     def bellman_error(weights: torch.Tensor, w: torch.Tensor, running_cost: torch.Tensor) -> torch.Tensor:
         """delta = Wc^T w + r(xbar, u_hat) with w = phi' g(x, theta_hat) u_hat (eq:tempDiff, eq:w): (B,)."""
-        return (weights * w).sum(dim=-1) + running_cost
+        return torch.linalg.vecdot(weights, w) + running_cost  # (B, N) rows: the product and sum in one call
 
     def rates(self, weights: torch.Tensor, gamma_matrix: torch.Tensor, w: torch.Tensor,
               delta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Wc_dot = proj(-gamma_c Gamma w delta / (1 + c1 w^T Gamma w))      (eq:wCHatUpdate)
         Gamma_dot = -gamma Gamma w w^T Gamma / (1 + c1 w^T Gamma w)           (eq:GammaUpdate)"""
         gamma_w = torch.bmm(gamma_matrix, w.unsqueeze(2)).squeeze(2)  # Gamma w (bmm: a 3-d @ costs twice as much)
-        normaliser = 1.0 + self.per_row("c1", delta) * (w * gamma_w).sum(dim=-1)
+        normaliser = 1.0 + self.per_row("c1", delta) * torch.linalg.vecdot(w, gamma_w)
         weights_rate = -self.per_row("gamma_c", gamma_w) * gamma_w * (delta / normaliser).unsqueeze(1)
         # the scale on Gamma w, (R, N), before the outer product: one operation on (R, N, N) instead of a product
         # and a division (timed inside a 256-run IBVS Monte Carlo: 233 against 116 us an evaluation)

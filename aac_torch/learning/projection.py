@@ -27,11 +27,12 @@ def project_ball(weights: torch.Tensor, rate: torch.Tensor, radius: float, toler
     With f(W) = ((1 + eps) ||W||^2 - radius^2) / (eps radius^2), an outward rate is scaled down by f along W/||W||,
     so at ||W|| = radius its outward component vanishes. weights, rate: (B, N).
     """
-    squared_norm = (weights * weights).sum(dim=-1, keepdim=True)
+    squared_norm = torch.linalg.vecdot(weights, weights)  # (B,): for (B, N) rows, the product and sum in one call
     # every run well inside its ball, the usual case (aac_torch/eager.py): tested on ||W||^2 against a bound a hair
     # below where f turns positive, three ops fewer than on f and never wrong (between the two, f <= 0 below)
     if eager() and _inside(squared_norm, (1.0 - 1e-9) * radius**2 / (1.0 + tolerance)):
         return rate
+    squared_norm = squared_norm.unsqueeze(-1)
     f = ((1.0 + tolerance) * squared_norm - radius**2) / (tolerance * radius**2)
     radial = (weights * rate).sum(dim=-1, keepdim=True)
     # the correction where f > 0 and the rate points outward (radial > 0), zero elsewhere: one route for every run,
@@ -41,10 +42,10 @@ def project_ball(weights: torch.Tensor, rate: torch.Tensor, radius: float, toler
 
 
 def _inside(squared_norm: torch.Tensor, bound: float | torch.Tensor) -> bool:
-    """Whether no row's ||W||^2 (R, 1) exceeds its bound (a NaN exceeds none): one bound for every row is compared
-    in Python with the largest (for one row, with it: an op instead of three)."""
-    if isinstance(bound, torch.Tensor):  # per-run radii (a sweep batched into one run)
-        return not bool((squared_norm > bound).any())
+    """Whether no row's ||W||^2 (R,) exceeds its bound (a NaN exceeds none): one bound for every row is compared in
+    Python with the largest (for one row, with it: an op instead of three)."""
+    if isinstance(bound, torch.Tensor):  # per-run radii (a sweep batched into one run), (R, 1)
+        return not bool((squared_norm.unsqueeze(-1) > bound).any())
     rows = squared_norm.numel()
     return not rows or not float(squared_norm if rows == 1 else squared_norm.max()) > bound
 
