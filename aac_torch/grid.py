@@ -222,17 +222,25 @@ def _noise(experiment: Experiment, prefix: str) -> Any:
 
 
 def _noise_target(prefix: str) -> GridTarget:
-    """The std of a band-limited noise as a grid axis: each run its own noise level."""
+    """The std of a band-limited noise as a grid axis: each run its own noise level (one for all its channels)."""
+
+    def checked(experiment: Experiment, component: str | None) -> Any:
+        if component is not None:
+            raise ConfigError("key", f"{prefix}.std (one noise level per run, for all its channels)",
+                              f"{prefix}.std.{component}")
+        return _noise(experiment, prefix)
 
     def nominal(experiment: Experiment, component: str | None) -> float:
-        return float(_noise(experiment, prefix).std[0])
+        return float(checked(experiment, component).std[0])
 
     def apply(experiment: Experiment, component: str | None, values: torch.Tensor) -> None:
-        noise = _noise(experiment, prefix)
+        noise = checked(experiment, component)
+        if not bool((values >= 0).all()):  # the noise's own check (std >= 0), on the axis's values
+            raise ConfigError("values", "noise levels (std) of at least 0", values[~(values >= 0)][:3])
         noise.std = values.to(noise.std).clone()
 
     def label(experiment: Experiment, component: str | None) -> tuple[str, str | None]:
-        _noise(experiment, prefix)
+        checked(experiment, component)
         return rf"\sigma_{{{prefix}}}", None
 
     return GridTarget(nominal=nominal, apply=apply, label=label)
@@ -310,7 +318,10 @@ def apply_grid(axes: Sequence[GridAxis], experiment: Experiment) -> Grid:
     if points.shape[0] != experiment.x0.shape[0]:
         raise ConfigError("grid", f"a grid of the batch's {experiment.x0.shape[0]} runs", f"{points.shape[0]} points")
     for k, (target, component, *_) in enumerate(targets):
-        target.apply(experiment, component, points[:, k])
+        try:
+            target.apply(experiment, component, points[:, k])
+        except ConfigError as error:
+            raise error.within(f"grid[{k}]") from None
     return grid
 
 

@@ -149,3 +149,18 @@ def test_a_noise_level_is_a_grid_axis():
     assert noise[0].abs().max() == 0 and noise[1].abs().max() > 0
     with pytest.raises(ConfigError, match="measurement=noise for a measurement.std axis"):
         aac.build(aac.compose("batch=grid", axis))
+
+
+NEGATIVE = r"^batch.grid\[0\].values: expected noise levels \(std\) of at least 0, got \[-"
+
+
+@pytest.mark.parametrize(("axis", "message"), [
+    ("{key: disturbance.std, values: [-0.1, 0.1]}", NEGATIVE + r"0.1\]$"),
+    ("{key: disturbance.std, low: -1, high: 1, points: 3}", NEGATIVE + r"1.0\]$"),
+    ("{key: disturbance.std.9, values: [0.1, 0.2]}",
+     r"^batch.grid\[0\].key: expected disturbance.std \(one noise level per run, for all its channels\), got "
+     r"'disturbance.std.9'$"),
+])
+def test_a_noise_level_axis_refuses_negative_levels_and_a_channel_of_its_own(axis, message):
+    with pytest.raises(ConfigError, match=message):
+        aac.build(aac.compose("disturbance=noise", "batch=grid", f"batch.grid=[{axis}]", *FAST))
