@@ -170,19 +170,23 @@ def _is_job(folder: Path) -> bool:
     return (folder / ".hydra" / "overrides.yaml").is_file()
 
 
+JOB_DEPTH = 6  # folder levels below the one given where jobs are looked for (runs/<date>/<time> is 2)
+
+
 def _job_folders(sweep: Path) -> list[Path]:
     """Folders under the sweep holding .hydra/overrides.yaml. A value with a "/" nests a job's folder, so the walk
-    goes down until it meets a job, never into one, nor into hidden folders (.submitit) or another sweep."""
-    found, pending = [], [sweep]
+    goes down until it meets a job, never into one, nor into hidden folders (.submitit) or another sweep, and at most
+    :data:`JOB_DEPTH` levels (a folder that is no sweep, /usr say, is not walked whole)."""
+    found, pending = [], [(sweep, 1)]
     while pending:
-        folder = pending.pop()
+        folder, depth = pending.pop()
         for child in folder.iterdir():
             if not child.is_dir() or child.name.startswith("."):
                 continue
             if _is_job(child):
                 found.append(child)
-            elif not (child / "multirun.yaml").exists():
-                pending.append(child)
+            elif depth < JOB_DEPTH and not (child / "multirun.yaml").exists():
+                pending.append((child, depth + 1))
     return sorted(found, key=lambda job: _natural(job.relative_to(sweep).as_posix()))
 
 
@@ -198,7 +202,7 @@ def find_jobs(sweep: Path) -> list[Job]:
     folders = _job_folders(sweep)
     if not (sweep / "multirun.yaml").exists() and not folders:
         raise NotASweep(f"{sweep}: not a sweep folder (expected Hydra's multirun.yaml, job folders with "
-                        ".hydra/overrides.yaml, or run folders under it)")
+                        f".hydra/overrides.yaml, or run folders under it, within {JOB_DEPTH} levels)")
     return [_read_job(folder, sweep) for folder in folders]
 
 

@@ -72,6 +72,18 @@ def test_a_run_folder_and_a_folder_of_runs_are_summarized(tmp_path):
     assert job.name == "12-00-01" and job.run_values("cost") == [3.0]
 
 
+def test_jobs_are_looked_for_at_most_job_depth_levels_down(tmp_path):
+    """A folder that is no sweep (/usr, say) is not walked whole: the jobs within JOB_DEPTH levels are found."""
+    deep = tmp_path.joinpath(*(f"level{i}" for i in range(1, summarize.JOB_DEPTH)))  # its children: the last level
+    _job(deep, "near", ["critic.gamma_c=5"], _ok([1.0]))
+    _job(deep / "level6", "far", ["critic.gamma_c=10"], _ok([2.0]))
+    assert [job.folder for job in summarize.find_jobs(tmp_path)] == [deep / "near"]
+    assert [job.folder for job in summarize.find_jobs(deep / "level6")] == [deep / "level6" / "far"]
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(summarize.NotASweep, match=r"or run folders under it, within 6 levels\)$"):
+        summarize.find_jobs(tmp_path / "empty")
+
+
 def test_a_metrics_file_that_is_json_but_not_an_object_is_an_unreadable_row(tmp_path):
     folder = _job(tmp_path, "0_critic.gamma_c=5", ["critic.gamma_c=5"])
     (folder / "metrics.json").write_text("[1, 2]")  # an AttributeError, before: 'list' object has no attribute 'get'
