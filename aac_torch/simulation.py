@@ -319,23 +319,27 @@ class _Segment:
     hold: bool = False  # whether b is a sampling instant of a sampled-data controller
 
 
-def _grid_between(a: float, b: float, step: float) -> np.ndarray:
+def _grid_between(a: float, b: float, step: float) -> list[float]:
     """The times k * step (rounded like :func:`_grid`) in (a, b]: a few index computations, whatever the horizon."""
     first, last = max(int(math.floor(a / step)) - 1, 0), int(math.floor(b / step + 1e-9)) + 1
-    times = np.round(step * np.arange(first, last + 1), _TIME_DECIMALS)
-    return times[(times > a) & (times <= b)]
+    return [time for time in np.round(step * np.arange(first, last + 1), _TIME_DECIMALS).tolist() if a < time <= b]
 
 
-def _segment(a: float, b: float, dt_sample: float, offsets: np.ndarray, recording: bool, hold: bool) -> _Segment:
-    """The segment (a, b]: its sample times, and the stencil around its recording time where b is one."""
-    record_at = b - offsets.max()  # the stencil ends at b, inside this segment
-    stencil_times = np.round(record_at + offsets, _TIME_DECIMALS) if recording else np.empty(0)
+def _segment(a: float, b: float, dt_sample: float, offsets: np.ndarray, recording: bool, hold: bool,
+             latest: float | None = None) -> _Segment:
+    """The segment (a, b]: its sample times, and the stencil around its recording time where b is one (``latest``:
+    the stencil's last offset, ``offsets.max()``, which :func:`_segments` reads once for all its segments). The few
+    times of a segment are sorted and found in Python: NumPy's unique, searchsorted and reductions cost several
+    microseconds each on such small arrays, a run alone's 200 segments 8 ms (3 % of the WMR paper run)."""
+    record_at = b - (float(offsets.max()) if latest is None else latest)  # the stencil ends at b, in this segment
+    stencil_times = np.round(record_at + offsets, _TIME_DECIMALS).tolist() if recording else []
     in_segment = _grid_between(a, b, dt_sample)
-    request = np.unique(np.concatenate([[b], in_segment, stencil_times]))
-    checked = np.append(in_segment, b) if b not in in_segment else in_segment
-    position = lambda times: torch.as_tensor(np.searchsorted(request, times), dtype=torch.long)  # noqa: E731
-    return _Segment(float(a), float(b), request.tolist(), checked, position(checked), in_segment.size,
-                    float(record_at) if recording else None, position(stencil_times) if recording else None, hold)
+    request = sorted({b, *in_segment, *stencil_times})
+    position = {time: index for index, time in enumerate(request)}.__getitem__
+    checked = in_segment if b in in_segment else [*in_segment, b]
+    return _Segment(float(a), float(b), request, np.array(checked), torch.tensor([position(t) for t in checked]),
+                    len(in_segment), float(record_at) if recording else None,
+                    torch.tensor([position(t) for t in stencil_times]) if recording else None, hold)
 
 
 def _segments(t_end: float, dt_stack: float, dt_sample: float, offsets: np.ndarray,
@@ -345,6 +349,7 @@ def _segments(t_end: float, dt_stack: float, dt_sample: float, offsets: np.ndarr
     grow with the horizon. With a sampled-data controller's ``period`` (which divides dt_stack or is a multiple of
     it: :func:`~aac_torch.closed_loop.check_sample_period`), its sampling instants end segments too (``hold``)."""
     recordings = int(math.floor(t_end / dt_stack + 1e-9))
+    latest = float(offsets.max())
     between = 1 if period is None or period >= dt_stack else int(round(dt_stack / period))
     for k in range(int(math.floor(t_start / dt_stack + 1e-9)), recordings + 1):
         a = 0.0 if k == 0 else round(k * dt_stack, _TIME_DECIMALS)
@@ -358,9 +363,10 @@ def _segments(t_end: float, dt_stack: float, dt_sample: float, offsets: np.ndarr
             if end >= b:
                 break
             if end > t_start:  # a resumed run starts at a sampling instant, maybe between two recordings
-                yield _segment(max(a, t_start), end, dt_sample, offsets, False, True)
+                yield _segment(max(a, t_start), end, dt_sample, offsets, False, True, latest)
             a = end
-        yield _segment(max(a, t_start), b, dt_sample, offsets, recording, period is not None and on_grid(b, period))
+        yield _segment(max(a, t_start), b, dt_sample, offsets, recording, period is not None and on_grid(b, period),
+                       latest)
 
 
 def _at(states: State, index: torch.Tensor | int | slice) -> State:
