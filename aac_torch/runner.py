@@ -130,9 +130,19 @@ def resumable(path: str | Path) -> tuple[Experiment, Checkpoint, dict[str, Any]]
         raise FileNotFoundError(f"{folder}: no {CHECKPOINT} to go on from (the run ended, or was stopped before "
                                 "its integration started)")
     experiment = build(OmegaConf.load(config_file))
+    if _sweep_job(folder):  # a sweep's job goes on as one (output.figures: auto draws none, as its siblings)
+        experiment.output = experiment.output.in_sweep()
     overrides = OmegaConf.to_container(OmegaConf.load(overrides_file)) if overrides_file.is_file() else []
     hparams = dict(str(item).split("=", 1) for item in overrides if "=" in str(item))
     return experiment, Checkpoint.load(folder / CHECKPOINT), hparams
+
+
+def _sweep_job(folder: Path) -> bool:
+    """Whether the run folder is a job of a sweep (``aac-run -m``), as its .hydra/hydra.yaml records."""
+    recorded = folder / ".hydra" / "hydra.yaml"
+    if not recorded.is_file():
+        return False
+    return str(OmegaConf.select(OmegaConf.load(recorded), "hydra.mode", default="")) == "MULTIRUN"
 
 
 def resume(path: str | Path, *, progress: Any = None) -> Result:

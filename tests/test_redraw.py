@@ -127,3 +127,20 @@ def test_output_figures_takes_true_false_or_auto():
     assert not aac.OutputSettings(figures=False).draws_figures and aac.OutputSettings().draws_figures
     with pytest.raises(aac.ConfigError, match=r"^figures: expected true, false or auto, got 'sometimes'$"):
         aac.OutputSettings(figures="sometimes")
+
+
+@pytest.mark.parametrize("mode", ["RUN", "MULTIRUN"])
+def test_a_sweeps_job_resumed_goes_on_without_figures_as_its_siblings(tmp_path, mode):
+    from omegaconf import OmegaConf  # noqa: PLC0415
+
+    cfg = aac.compose(*QUICK)
+    experiment = aac.build(cfg)
+    taken = []
+    aac.simulate(experiment.system, experiment.x0, experiment.t_final, experiment.dt_sample, experiment.solver,
+                 on_checkpoint=taken.append, checkpoint_every=0.1)
+    (tmp_path / ".hydra").mkdir()
+    OmegaConf.save(cfg, tmp_path / ".hydra" / "config.yaml")
+    OmegaConf.save(OmegaConf.create({"hydra": {"mode": mode}}), tmp_path / ".hydra" / "hydra.yaml")
+    taken[0].save(tmp_path / "checkpoint.pt")
+    resumed, _, _ = aac.resumable(tmp_path)
+    assert resumed.output.figures == ("auto" if mode == "RUN" else False)
