@@ -1153,9 +1153,10 @@ def _resumed(checkpoint: Checkpoint, state: State, run: RunState, store: SampleS
                           type(checkpoint.state).__name__)
     saved = State(*checkpoint.state)
     for name, part, mine in zip(State._fields, saved, state):
-        if not isinstance(part, torch.Tensor) or part.shape != mine.shape:
-            raise ConfigError("resume", f"a checkpoint of this experiment: its {name} {tuple(mine.shape)} (the same "
-                              "batch size, basis and plant)", tuple(part.shape) if isinstance(part, torch.Tensor)
+        if not isinstance(part, torch.Tensor) or part.shape != mine.shape or part.dtype != mine.dtype:
+            raise ConfigError("resume", f"a checkpoint of this experiment: its {name} {tuple(mine.shape)} in "
+                              f"{mine.dtype} (the same batch size, basis, plant and dtype)",
+                              f"{tuple(part.shape)} in {part.dtype}" if isinstance(part, torch.Tensor)
                               else type(part).__name__)
     run.stack.load_state_dict(checkpoint.stack)
     run.active.copy_(checkpoint.active)
