@@ -68,6 +68,7 @@ def progress_bar(setting: Any, t_final: float) -> Any:
 
 
 CHECKPOINT = "checkpoint.pt"  # in the run folder, while the run can go on
+POLICY = "policy.npz"  # the learned policy's rollouts (evaluate.enabled), beside optimal.npz
 
 
 def run(experiment: Experiment, output_dir: str | Path | None = None, *, progress: Any = None,
@@ -342,9 +343,6 @@ def _write_outputs(experiment: Experiment, result: SimulationResult, metrics: di
                 drawing.result(config, output_dir / "figures", trajectory, optimal, policy)
                 if experiment.grid is not None:
                     _draw_grid_figures(experiment, output_dir, metrics)
-
-
-POLICY = "policy.npz"  # the learned policy's rollouts, beside optimal.npz
 
 
 def write_run_figures(experiment: Experiment, output_dir: Path, samples: Mapping[str, Any], metrics: Mapping[str, Any],

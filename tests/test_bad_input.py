@@ -65,6 +65,8 @@ BAD_INPUTS = [
     (["batch.size=2", "batch.spread=true"], "batch.spread", "a non-negative number"),
     (["probing=sines", "probing.amplitudes=true"], "probing.amplitudes", "a number, a list"),
     (["experiment=linear_optimal", "plant.B0=[[true,false],[false,true]]"], "plant.B0", "an n x m matrix"),
+    (["output.figures=sometimes"], "output.figures", "true, false or auto"),
+    (["output.figures=1"], "output.figures", "true, false or auto"),
 ]
 
 
