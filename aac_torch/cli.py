@@ -360,6 +360,8 @@ def main() -> None:
         return
     # -m anywhere: Hydra's argparse takes overrides after it only (`aac-run t_final=1 -m seed=0,1` was a usage error)
     flags = [argument for argument in arguments if argument in ("-m", "--multirun")]
+    if flags:
+        _check_job_folders(arguments)
     sys.argv = [sys.argv[0], *flags, *(argument for argument in arguments if argument not in flags)]
     os.environ["HYDRA_FULL_ERROR"] = "1"  # Hydra then raises, instead of printing its report and exiting with 1
     drawing = None
@@ -421,6 +423,17 @@ def _composed_once(arguments: list[str]):
         yield
     finally:
         Hydra.get_mode = original
+
+
+def _check_job_folders(arguments: list[str]) -> None:
+    """A sweep's ``hydra.sweep.subdir`` given on the command line must differ per job: a constant name (no
+    interpolation) makes every job write the same folder, each overwriting the last's files (Hydra writes a job's
+    .hydra/ before the job runs, so the job cannot tell)."""
+    for argument in arguments:
+        key, _, value = argument.partition("=")
+        if key.lstrip("+~") == "hydra.sweep.subdir" and "${" not in value:
+            _exit_config_error(f"hydra.sweep.subdir: expected a folder name that differs per job, such as "
+                               f"${{hydra.job.num}}, got {value!r}: every job would write that one folder")
 
 
 def _exit_config_error(message: str) -> None:

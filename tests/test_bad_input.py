@@ -67,6 +67,7 @@ BAD_INPUTS = [
     (["experiment=linear_optimal", "plant.B0=[[true,false],[false,true]]"], "plant.B0", "an n x m matrix"),
     (["output.figures=sometimes"], "output.figures", "true, false or auto"),
     (["output.figures=1"], "output.figures", "true, false or auto"),
+    (["-m", "critic.gamma_c=5,10", "hydra.sweep.subdir=same"], "hydra.sweep.subdir", "differs per job"),
 ]
 
 
