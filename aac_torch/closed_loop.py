@@ -162,7 +162,8 @@ class ClosedLoop(nn.Module):
 
     # the parts the right-hand side reads at every evaluation, found on the class (aac_torch/module_parts.py)
     plant, basis, cost, critic, actor, estimator, probe = Part(), Part(), Part(), Part(), Part(), Part(), Part()
-    policy, extrapolation, disturbance, measurement, actuator, x_desired = Part(), Part(), Part(), Part(), Part(), Part()
+    policy, extrapolation, disturbance, measurement, actuator = Part(), Part(), Part(), Part(), Part()
+    x_desired = Part()
 
     def __init__(self, plant: DriftFreePlant, basis: Basis, cost: QuadraticCost, critic: Critic, actor: Actor,
                  estimator: ConcurrentLearningEstimator, probe: Probe, x_desired: torch.Tensor,

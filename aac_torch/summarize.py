@@ -587,8 +587,9 @@ def _names(text: str) -> list[str]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = OneLineParser(prog="aac-summarize", description="Tables and figures of the jobs of sweeps (aac-run -m ...), "
-                     "run folders and folders of runs: one row per job, and their metrics aggregated over seeds.")
+    parser = OneLineParser(prog="aac-summarize", description="Tables and figures of the jobs of sweeps (aac-run -m "
+                           "...), run folders and folders of runs: one row per job, and their metrics aggregated over "
+                           "seeds.")
     parser.add_argument("folders", type=Path, nargs="+", metavar="FOLDER",
                         help="a sweep's folder (runs/multirun/<date_time>), a run's, or a folder of runs (runs/)")
     parser.add_argument("--group-by", type=_names, metavar="KEYS", help="comma-separated override, config group "
