@@ -13,7 +13,6 @@ from torch import nn
 from aac_torch.bases.base import Basis
 from aac_torch.config_values import as_numbers
 from aac_torch.errors import ConfigError
-from aac_torch.module_parts import Part
 from aac_torch.learning.actor import Actor
 from aac_torch.learning.cost import Cost, QuadraticCost
 from aac_torch.learning.critic import Critic
@@ -21,6 +20,7 @@ from aac_torch.learning.estimator import ConcurrentLearningEstimator
 from aac_torch.learning.extrapolation import BellmanExtrapolation, PointSignals
 from aac_torch.learning.history_stack import HistoryStack, StackRows
 from aac_torch.learning.projection import project_ball
+from aac_torch.module_parts import Part
 from aac_torch.per_run import PerRunSettings
 from aac_torch.perturbations import Actuator, Disturbance, Signal
 from aac_torch.plants.base import DriftFreePlant

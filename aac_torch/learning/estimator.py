@@ -9,10 +9,10 @@ from torch import nn
 
 from aac_torch.config_values import broadcast_vector
 from aac_torch.errors import ConfigError, check_count, check_gains
-from aac_torch.module_parts import Part
 from aac_torch.learning.derivatives import STENCILS
 from aac_torch.learning.history_stack import HistoryStack, StackRows
 from aac_torch.learning.projection import project_box
+from aac_torch.module_parts import Part
 from aac_torch.per_run import PerRunSettings
 
 
