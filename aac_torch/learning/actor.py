@@ -81,10 +81,11 @@ class Actor(PerRunSettings, nn.Module):
         with g_phi = phi' g R^-1 g^T phi'^T."""
         gap = weights - critic_weights
         # g_phi (Wa - Wc) = -2 phi' g c, with c = -1/2 R^-1 (phi' g)^T (Wa - Wc) the control the weight gap would give:
-        # without forming the (N, N) matrix g_phi, and -2 taken into the scale (powers of two scale exactly)
+        # without forming the (N, N) matrix g_phi, and -2 taken into the scale (powers of two scale exactly, so 2
+        # times gamma_a, a number, is the same bits as 2 times the scale, a tensor op)
         half_g_phi_gap = torch.bmm(phi_gain, self.control(gap, phi_gain).unsqueeze(2)).squeeze(2)  # -g_phi gap / 2
-        scale = self.per_row("gamma_a", delta) * delta / torch.sqrt(1.0 + torch.linalg.vecdot(w, w))
-        rate = (2.0 * scale).unsqueeze(1) * half_g_phi_gap - self.per_row("gamma_a2", gap) * gap
+        scale = 2.0 * self.per_row("gamma_a", delta) * delta / torch.sqrt(1.0 + torch.linalg.vecdot(w, w))
+        rate = scale.unsqueeze(1) * half_g_phi_gap - self.per_row("gamma_a2", gap) * gap
         return project_ball(weights, rate, self.per_row("weight_bound", weights))
 
     def extra_repr(self) -> str:
