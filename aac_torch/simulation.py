@@ -326,12 +326,12 @@ def _grid_between(a: float, b: float, step: float) -> list[float]:
 
 
 def _segment(a: float, b: float, dt_sample: float, offsets: np.ndarray, recording: bool, hold: bool,
-             latest: float | None = None) -> _Segment:
+             latest: float) -> _Segment:
     """The segment (a, b]: its sample times, and the stencil around its recording time where b is one (``latest``:
     the stencil's last offset, ``offsets.max()``, which :func:`_segments` reads once for all its segments). The few
     times of a segment are sorted and found in Python: NumPy's unique, searchsorted and reductions cost several
     microseconds each on such small arrays, a run alone's 200 segments 8 ms (3 % of the WMR paper run)."""
-    record_at = b - (float(offsets.max()) if latest is None else latest)  # the stencil ends at b, in this segment
+    record_at = b - latest  # the stencil ends at b, inside this segment
     stencil_times = np.round(record_at + offsets, _TIME_DECIMALS).tolist() if recording else []
     in_segment = _grid_between(a, b, dt_sample)
     request = sorted({b, *in_segment, *stencil_times})
