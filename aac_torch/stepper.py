@@ -144,9 +144,11 @@ class AdaptiveStepper:
         self.safety, self.ifactor, self.dfactor = float(safety), float(ifactor), float(dfactor)
         dtype, device = y0.dtype, y0.device
         time = torch.promote_types(torch.float64, dtype)  # times in float64 whatever the state's dtype, as torchdiffeq
-        self._beta = [torch.tensor(row, dtype=dtype, device=device) for row in self.method.beta]
-        self._c_sol = torch.tensor(self.method.c_sol, dtype=dtype, device=device)
-        self._c_error = torch.tensor(self.method.c_error, dtype=dtype, device=device)
+        # the tableau's rows as (1, s) matrices: a combination of stages is one matrix product (fused with the
+        # step's scaling and y0 for a run alone, :meth:`_combination`)
+        self._beta = [torch.tensor([row], dtype=dtype, device=device) for row in self.method.beta]
+        self._c_sol = torch.tensor([self.method.c_sol], dtype=dtype, device=device)
+        self._c_error = torch.tensor([self.method.c_error], dtype=dtype, device=device)
         self._interpolant = interpolant(self.method, dtype, device)
         # the non-empty parts' sizes, one row per run, for the norm's one segment_reduce
         self._part_sizes = torch.tensor([size for size in parts if size > 0], device=device)[None]
@@ -206,13 +208,14 @@ class AdaptiveStepper:
         dt = dt.clamp(self.min_step, self.max_step)
         t1 = t0 + dt
         y1, k, ratio = self._stages(y0, f0, dt[:, None].to(y0.dtype),
-                                    lambda alpha: t1 if alpha == 1.0 else t0 + alpha * dt, rows)
+                                    [t1 if alpha == 1.0 else t0 + alpha * dt for alpha in self.method.alpha], rows)
         return t0, dt, t1, y1, k[-1], k, ratio.to(dt.dtype)
 
     def _stages(self, y0: torch.Tensor, f0: torch.Tensor, h: torch.Tensor | float,
-                stage_time: Callable[[float], torch.Tensor], rows: torch.Tensor) -> tuple[torch.Tensor, ...]:
+                stage_times: Sequence[torch.Tensor], rows: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """The stages of a step h ((R, 1), or a float for a run alone) from y0 (R, D) with slope f0, the rows at
-        ``stage_time(alpha)`` (R,): (y1, the interpolant rows (1 + stages, R, D), the error ratio (R,))."""
+        ``stage_times`` ((R,) each, one per stage): (y1, the interpolant rows (1 + stages, R, D), the error ratio
+        (R,))."""
         # stage-major (1 + stages, R, D): each combination of stages is one (stages) x (R D) product
         k = y0.new_empty(self.method.stages + 1, len(rows), self.size)
         k[0] = y0
@@ -220,16 +223,25 @@ class AdaptiveStepper:
         rows_by_stage = k.view(len(k), -1)  # (1 + stages, R D): a combination of stages is one vector product
         stage_rows = k.unbind(0) if self.writes_out else ()  # the stages' outputs for func(out=), views in one op
         shape = tuple(y0.shape)  # view(*ints): a torch.Size argument costs a run alone 2 us more a call
-        for i, (alpha, beta) in enumerate(zip(self.method.alpha, self._beta)):
-            yi = y0 + h * (beta @ rows_by_stage[1:i + 2]).view(*shape)
+        for i, (t, beta) in enumerate(zip(stage_times, self._beta)):
+            yi = self._combination(y0, h, beta, rows_by_stage[1:i + 2], shape)
             if self.writes_out:
-                t = stage_time(alpha)
                 self.func(t if t.dtype == yi.dtype else t.to(yi.dtype), yi, rows, out=stage_rows[i + 2])
             else:
-                k[i + 2] = self._evaluate(stage_time(alpha), yi, rows)
-        y1 = yi if self.method.fsal else y0 + h * (self._c_sol @ rows_by_stage[1:]).view(*shape)
-        error = h * (self._c_error @ rows_by_stage[1:]).view(*shape)
+                k[i + 2] = self._evaluate(t, yi, rows)
+        y1 = yi if self.method.fsal else self._combination(y0, h, self._c_sol, rows_by_stage[1:], shape)
+        error = self._combination(y0, h, self._c_error, rows_by_stage[1:], shape, with_start=False)
         return y1, k, self.norm(error / (self.atol + self.rtol * torch.maximum(y0.abs(), y1.abs())))
+
+    @staticmethod
+    def _combination(y0: torch.Tensor, h: torch.Tensor | float, weights: torch.Tensor, stages: torch.Tensor,
+                     shape: tuple[int, ...], with_start: bool = True) -> torch.Tensor:
+        """y0 + h (weights @ stages) (or h (weights @ stages) without y0), (R, D), from the tableau row ``weights``
+        (1, s) and the stages as rows (s, R D). The scaling and the sum stay two ops, each rounded once: a fused
+        one (addcmul, add's alpha) rounds alike only on some of its loops, and a run of a batch then steps
+        differently from the same run alone (measured: 1.7e-9 apart after 1 s of a sines-probe sweep)."""
+        combined = torch.mm(weights, stages).view(*shape)
+        return y0 + h * combined if with_start else h * combined
 
     def _attempt_and_rule(self, rows: torch.Tensor, every: bool) -> tuple[torch.Tensor, ...]:
         """:meth:`_attempt`, then the accept test and the next step: (t0, dt, t1, y1, f1, rows, accept (R,),
@@ -425,8 +437,10 @@ class AdaptiveStepper:
         dt = min(max(dt, self.min_step), self.max_step)
         t1 = t0 + dt
         time = self.t1.dtype
-        y1, k, ratio = self._stages(self.y1, self.f1, dt, lambda alpha: torch.full(
-            (1,), t1 if alpha == 1.0 else t0 + alpha * dt, dtype=time, device=self.y1.device), run)
+        # the stages' times as one tensor, (1,) rows of it: one op where a torch.full per stage was six
+        times = torch.tensor([[t1 if alpha == 1.0 else t0 + alpha * dt] for alpha in self.method.alpha], dtype=time,
+                             device=self.y1.device).unbind(0)
+        y1, k, ratio = self._stages(self.y1, self.f1, dt, times, run)
         ratio = float(ratio)  # the step's one synchronisation
         if not (t1 > t0 and dt >= floor):
             raise SolverStalled("a non-finite step (its error overflowed)" if math.isnan(dt)
