@@ -24,7 +24,7 @@ from aac_torch.module_parts import Part
 from aac_torch.per_run import PerRunSettings
 from aac_torch.perturbations import Actuator, Disturbance, Signal
 from aac_torch.plants.base import DriftFreePlant
-from aac_torch.probing import Probe
+from aac_torch.probing import Probe, probed
 
 
 # rows x points evaluated at once when the extrapolation's signals are sampled
@@ -282,7 +282,7 @@ class ClosedLoop(nn.Module):
         if held is not None:
             u = held.u
         else:
-            u = u_hat + self.probe(t, x.shape[0], self.plant.m)
+            u = probed(u_hat, self.probe, t)
             if self.actuator is not None:
                 u = self.actuator(u)
         value_gradient = torch.bmm(wc.unsqueeze(1), jacobian).squeeze(1)  # phi'^T Wc: (B, n)
@@ -421,5 +421,5 @@ class ClosedLoop(nn.Module):
             parametrisation = self.plant.regressor(y), offset
             phi_gain = torch.bmm(jacobian, self.plant.gain(y, state.theta_hat, *parametrisation))  # _bellman's
             u_hat = self.actor.control(state.Wa, phi_gain)
-        u = u_hat + self.probe(t, state.x.shape[0], self.plant.m)
+        u = probed(u_hat, self.probe, t)
         return y, u if self.actuator is None else self.actuator(u), parametrisation

@@ -25,6 +25,19 @@ class Probe(nn.Module):
     def forward(self, t: torch.Tensor, batch_size: int, m: int) -> torch.Tensor:
         raise NotImplementedError
 
+    def added_to(self, u_hat: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """u_hat (B, m) with the signal at t added: the control the closed loop applies. A subclass may add it in
+        fewer operations (the paper's probe at one time: a Python number)."""
+        return u_hat + self(t, u_hat.shape[0], u_hat.shape[1])
+
+
+def probed(u_hat: torch.Tensor, probe: nn.Module, t: torch.Tensor) -> torch.Tensor:
+    """u_hat (B, m) plus the probe's signal at t: :meth:`Probe.added_to`, or for any other module with a probe's
+    forward(t, batch_size, m), u_hat + its output."""
+    if isinstance(probe, Probe):
+        return probe.added_to(u_hat, t)
+    return u_hat + probe(t, u_hat.shape[0], u_hat.shape[1])
+
 
 class NoProbe(Probe):
     """No exploration signal: u = u_hat. It takes no parameters."""
@@ -76,6 +89,13 @@ class PaperProbe(PerRunSettings, Probe):
         """The signal at one time, in Python floats: at a shared solver's 0-d time, a dozen tensor operations fewer
         (aac_torch/eager.py)."""
         return self._formula(t, math)
+
+    def added_to(self, u_hat: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        # one number for every entry, an op instead of two; a subclass's own forward, or hooks on it, see every call
+        if (t.ndim == 0 and eager() and type(self).forward is PaperProbe.forward
+                and not (self.per_run_values or self._forward_hooks or self._forward_pre_hooks)):
+            return u_hat + self.value(float(t))
+        return super().added_to(u_hat, t)
 
     def forward(self, t: torch.Tensor, batch_size: int, m: int) -> torch.Tensor:
         if self.per_run_values:  # each row at its run's amplitude and decay

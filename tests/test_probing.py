@@ -11,7 +11,7 @@ from aac_torch import compose
 from aac_torch.errors import ConfigError
 from aac_torch.experiment import build
 from aac_torch.outputs.tensorboard import TensorBoardLogger
-from aac_torch.probing import NoProbe, PaperProbe, SinesProbe
+from aac_torch.probing import NoProbe, PaperProbe, SinesProbe, probed
 from aac_torch.simulation import simulate
 
 AMPLITUDES = [[0.5, 0.2], [0.3, 0.0]]
@@ -176,3 +176,34 @@ def test_the_paper_probe_in_python_floats_is_its_tensor_formula():
     floats = torch.tensor([probe.value(float(t)) for t in times], dtype=torch.float64)
     torch.testing.assert_close(floats, probe.signal(times), rtol=1e-13, atol=1e-16)
     assert torch.equal(probe(times[7], 3, 2), torch.full((3, 2), probe.value(float(times[7])), dtype=torch.float64))
+
+
+class _Doubled(PaperProbe):
+    """A subclass with a forward of its own: the closed loop must apply what it returns."""
+
+    def forward(self, t, batch_size, m):
+        return 2.0 * super().forward(t, batch_size, m)
+
+
+@pytest.mark.parametrize("name", [*PROBES, "subclass", "hooked", "module"])
+@pytest.mark.parametrize("t", [torch.tensor(0.37, dtype=torch.float64),
+                               torch.tensor([0.0, 0.37, 2.5], dtype=torch.float64)], ids=["one_time", "per_row"])
+def test_the_control_applied_is_u_hat_plus_the_probe_s_forward(name, t):
+    """probed(u_hat, probe, t) is u_hat + forward(t, B, m) exactly, whatever route it takes: the paper probe's one
+    Python number at a 0-d time, a subclass's own forward, forward hooks, a plain module with a probe's forward."""
+    if name == "subclass":
+        probe = _Doubled(amplitude=0.3)
+    elif name == "hooked":
+        probe = PaperProbe(amplitude=0.3)
+        probe.register_forward_hook(lambda module, args, output: output + 1.0)
+    elif name == "module":
+        probe = torch.nn.Module()
+        probe.forward = lambda t, batch_size, m: torch.full((batch_size, m), 0.25, dtype=torch.float64)
+    else:
+        probe = PROBES[name]()
+    u_hat = torch.tensor([[0.1, -0.2], [0.3, 0.4], [-0.5, 0.6]], dtype=torch.float64)
+    applied = probed(u_hat, probe, t)
+    assert applied.shape == u_hat.shape
+    assert torch.equal(applied, u_hat + probe(t, 3, 2))
+    if name in ("subclass", "hooked"):  # their forward changed the signal, and that is what was added
+        assert not torch.equal(applied, u_hat + PaperProbe(amplitude=0.3)(t, 3, 2))
