@@ -144,13 +144,18 @@ class DriftFreePlant(nn.Module):
     def vec_gain(self, x: torch.Tensor, theta: torch.Tensor, regressor: torch.Tensor | None = None,
                  offset: torch.Tensor | None = None) -> torch.Tensor:
         """vec(g(x, theta)): (B, n*m). Pass ``regressor`` = Y(x) and ``offset`` = y0(x) where already at hand."""
+        return self._vec_column(x, theta, regressor, offset).squeeze(2)
+
+    def _vec_column(self, x: torch.Tensor, theta: torch.Tensor, regressor: torch.Tensor | None,
+                    offset: torch.Tensor | None) -> torch.Tensor:
+        """vec(g(x, theta)) as a column, (B, n*m, 1): bmm's own shape, which :meth:`gain` views without a squeeze."""
         regressor = self.regressor(x) if regressor is None else regressor
         if theta.ndim == 1 or theta.shape[0] != x.shape[0]:  # one theta for every row ((B, p): an expand fewer)
             theta = theta.expand(x.shape[0], self.p)
-        vec = torch.bmm(regressor, theta.unsqueeze(2)).squeeze(2)  # bmm: a 3-d @ is slower
+        vec = torch.bmm(regressor, theta.unsqueeze(2))  # bmm: a 3-d @ is slower
         if not self.has_offset:
             return vec
-        return vec + (self.regressor_offset(x) if offset is None else offset)
+        return vec + (self.regressor_offset(x) if offset is None else offset).unsqueeze(2)
 
     @property
     def has_offset(self) -> bool:
@@ -160,7 +165,7 @@ class DriftFreePlant(nn.Module):
     def gain(self, x: torch.Tensor, theta: torch.Tensor, regressor: torch.Tensor | None = None,
              offset: torch.Tensor | None = None) -> torch.Tensor:
         """g(x, theta): (B, n, m), undoing the column-major vec (column j is entries j*n ... j*n + n - 1)."""
-        return self.vec_gain(x, theta, regressor, offset).reshape(x.shape[0], self.m, self.n).transpose(1, 2)
+        return self._vec_column(x, theta, regressor, offset).view(x.shape[0], self.m, self.n).transpose(1, 2)
 
     def lip_regressor(self, x: torch.Tensor, u: torch.Tensor, regressor: torch.Tensor | None = None,
                       offset: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
