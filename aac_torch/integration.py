@@ -201,22 +201,29 @@ class PerRunSolver:
         starts = torch.tensor([0, *self.sizes]).cumsum(0).tolist()
         self._columns = torch.cat([torch.arange(starts[i], starts[i + 1]) for i, keep in enumerate(self.light)
                                    if keep]).to(y0[0].device)
+        # the parts that are not rows already: Gamma (N, N) and J (), viewed and flattened once per evaluation each
+        self._shaped = [(i, tuple(shape)) for i, shape in enumerate(self.shapes) if len(shape) != 1]
         self.active = active
         self.stepper = AdaptiveStepper(lambda t, y, runs, out=None: self._flat(func(t, self._parts(y), runs), out),
                                        t0, self._flat(y0), self.sizes, method, rtol, atol, writes_out=True, **options)
 
     def _flat(self, parts: Sequence[torch.Tensor], out: torch.Tensor | None = None) -> torch.Tensor:
-        # rows already flat (x, Wc, Wa, theta_hat) go in as they are: a reshape is an op per part and evaluation
-        return torch.cat([part if part.ndim == 2 else part.reshape(part.shape[0], -1) for part in parts], dim=1,
-                         out=out)
+        # rows already flat (x, Wc, Wa, theta_hat) go in as they are: a reshape is an op per part and evaluation (and
+        # a loop over the others only, half the Python of a comprehension over every part)
+        parts = list(parts)
+        for i, _ in self._shaped:
+            parts[i] = parts[i].reshape(parts[i].shape[0], -1)
+        return torch.cat(parts, dim=1, out=out)
 
     def _parts(self, flat: torch.Tensor, light: bool = False) -> tuple[torch.Tensor | None, ...]:
         """The parts of flat states (..., D) (``light``: of their light columns, None for the others)."""
         lead = flat.shape[:-1]
         if not light:  # a part of one axis is its split already (``_flat`` above); Tensor.split's Python wrapper
             # cost a third of the split, once per evaluation
-            return tuple(part if len(shape) == 1 else part.reshape(*lead, *shape)
-                         for part, shape in zip(flat.split_with_sizes(self.sizes, dim=-1), self.shapes))
+            parts = list(flat.split_with_sizes(self.sizes, dim=-1))
+            for i, shape in self._shaped:
+                parts[i] = parts[i].view(*lead, *shape)  # a split of the last axis: always a view
+            return tuple(parts)
         parts = iter(flat.split_with_sizes(self._light_sizes, dim=-1))
         return tuple(next(parts).reshape(*lead, *shape) if keep else None
                      for shape, keep in zip(self.shapes, self.light))
