@@ -20,22 +20,25 @@ class Part:
     """A submodule or buffer of an nn.Module, read through the class (a non-data descriptor: a value the instance
     holds in its own ``__dict__``, such as a ``None`` assigned before any module, still comes first)."""
 
-    __slots__ = ("name",)
+    __slots__ = ("name", "where")
 
     def __set_name__(self, owner: type, name: str) -> None:
         self.name = name
+        self.where = "_modules"  # the dict the part was last found in: read first, one lookup where it is there
 
     def __get__(self, module: Any, owner: type | None = None) -> Any:
         if module is None:  # on the class: the descriptor itself
             return self
-        state, name = module.__dict__, self.name  # each dict absent before nn.Module.__init__
-        modules = state.get("_modules")
-        if modules is not None and name in modules:
-            return modules[name]
-        buffers = state.get("_buffers")
-        if buffers is not None and name in buffers:
-            return buffers[name]
-        parameters = state.get("_parameters")
-        if parameters is not None and name in parameters:
-            return parameters[name]
-        raise AttributeError(f"'{type(module).__name__}' object has no attribute '{name}'")
+        try:
+            return module.__dict__[self.where][self.name]
+        except KeyError:
+            return self._find(module)
+
+    def _find(self, module: Any) -> Any:
+        state = module.__dict__  # each dict absent before nn.Module.__init__
+        for where in ("_modules", "_buffers", "_parameters"):  # nn.Module keeps a name in one of them at most
+            found = state.get(where)
+            if found is not None and self.name in found:
+                self.where = where
+                return found[self.name]
+        raise AttributeError(f"'{type(module).__name__}' object has no attribute '{self.name}'")
