@@ -623,8 +623,13 @@ class _Resync(Exception):
 
 def _gathered(states: State, positions: torch.Tensor, runs: torch.Tensor) -> State:
     """The states (T, B, ...) of each run of ``runs`` (R,) at its own time positions (R, S): (S, R, ...), Gamma
-    left out."""
-    return State(*(None if part is None or name == "Gamma" else part[positions.T, runs[None]]
+    left out. One index_select of rows t B + b per part (advanced indexing by two index tensors took twice as
+    long: a 1024-run batch's segment ends gather its states thousands of times)."""
+    times, batch = states.x.shape[:2]
+    rows = (positions.T * batch + runs[None]).flatten()
+    return State(*(None if part is None or name == "Gamma"
+                   else part.reshape(times * batch, *part.shape[2:]).index_select(0, rows).view(*positions.T.shape,
+                                                                                               *part.shape[2:])
                    for name, part in zip(State._fields, states)))
 
 

@@ -576,12 +576,15 @@ class AdaptiveStepper:
         # a small batch's whole states cost less than a second call for the ends' (a run alone: 4 % of its time)
         whole_once = sink.columns is None or len(runs) * self.size <= 4096
         dense = self._dense(runs, grid[positions], None if whole_once else sink.columns)  # (R, K, D or D')
-        pairs = reached.nonzero()
-        values = dense[pairs[:, 0], pairs[:, 1]]
+        # the (run, time) pairs reached, as rows r K + k of (R K, ...) views: index_select and index_copy_ on rows
+        # where indexing by two index tensors took twice as long (a 1024-run batch emits at every step)
+        width = positions.shape[1]
+        flat = reached.flatten().nonzero().flatten()
+        values = dense.reshape(-1, dense.shape[-1]).index_select(0, flat)
         if whole_once and sink.columns is not None:
             values = values[:, sink.columns]
-        at = positions[pairs[:, 0], pairs[:, 1]]
-        sink.out[at, runs[pairs[:, 0]]] = values
+        at, of = positions.flatten().index_select(0, flat), runs.index_select(0, flat // width)
+        sink.out.view(-1, sink.out.shape[-1]).index_copy_(0, at * self.batch + of, values)
         if len(sink.ends):
             end = torch.where(reached, sink.end_of[positions], -1)  # (R, K): the segment end at each time, or -1
             at_ends = end >= 0
