@@ -71,7 +71,7 @@ def pieces(system) -> list[tuple[object, str, str]]:
         (type(plant), "hidden_derivative", "plant: g(x, theta) and g u"),
         (type(basis), "features_and_jacobian", "basis: phi and Jacobian"),
         (type(basis), "jacobian", "basis: phi and Jacobian"),  # the rates' phi' alone
-        (type(system.probe), "forward", "probe"),
+        (type(system.probe), "added_to", "probe"),  # u_hat + the probe: the closed loop calls no forward of its own
         (type(system.cost), "forward", "cost r(xbar, u)"),
         (cost.Cost, "state_cost", "cost r(xbar, u)"),  # the closed loop's split r: Q(xbar) once, u^T R u twice
         (cost.Cost, "control_cost", "cost r(xbar, u)"),
