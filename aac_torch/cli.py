@@ -362,6 +362,8 @@ def main() -> None:
     flags = [argument for argument in arguments if argument in ("-m", "--multirun")]
     if flags:
         _check_job_folders(arguments)
+    else:
+        _check_shown_package(arguments)
     sys.argv = [sys.argv[0], *flags, *(argument for argument in arguments if argument not in flags)]
     os.environ["HYDRA_FULL_ERROR"] = "1"  # Hydra then raises, instead of printing its report and exiting with 1
     drawing = None
@@ -434,6 +436,30 @@ def _check_job_folders(arguments: list[str]) -> None:
         if key.lstrip("+~") == "hydra.sweep.subdir" and "${" not in value:
             _exit_config_error(f"hydra.sweep.subdir: expected a folder name that differs per job, such as "
                                f"${{hydra.job.num}}, got {value!r}: every job would write that one folder")
+
+
+def _check_shown_package(arguments: list[str]) -> None:
+    """``aac-run --cfg job --package P``: P must be a node of the composed config (Hydra printed its own line for one
+    that is not, without our prefix). Other configs to show (hydra, all), configs of the user's own folders and a
+    config that does not compose are left to Hydra, which reports them."""
+    given, overrides, words = {}, [], iter(arguments)
+    for word in words:
+        flag, equals, value = word.partition("=")
+        if flag in ("--cfg", "-c", "--package", "-p", *CONFIG_FLAGS) and word.startswith("-"):
+            given[flag.lstrip("-")[0]] = value if equals else next(words, None)
+        elif not word.startswith("-"):
+            overrides.append(word)
+    package = given.get("p")
+    if given.get("c") != "job" or package in (None, "_global_") or set(given) - {"c", "p"}:
+        return
+    try:
+        cfg = aac.compose(*overrides)
+    except aac.ConfigError:
+        return
+    missing = object()
+    if OmegaConf.select(cfg, package, default=missing) is missing:
+        _exit_config_error(f"--package: expected a node of the composed config, such as {', '.join(sorted(cfg))}; "
+                           f"got {package!r}")
 
 
 def _exit_config_error(message: str) -> None:

@@ -68,6 +68,8 @@ BAD_INPUTS = [
     (["output.figures=sometimes"], "output.figures", "true, false or auto"),
     (["output.figures=1"], "output.figures", "true, false or auto"),
     (["-m", "critic.gamma_c=5,10", "hydra.sweep.subdir=same"], "hydra.sweep.subdir", "differs per job"),
+    (["--cfg", "job", "--package", "bogus"], "--package", "a node of the composed config"),  # Hydra's line, exit 1
+    (["-c", "job", "-p", "critic.bogus", "t_final=2"], "--package", "got 'critic.bogus'"),
 ]
 
 
@@ -98,3 +100,15 @@ def test_a_later_job_whose_folder_cannot_be_made_is_a_config_error_not_a_traceba
                    "output.tensorboard=false").config_error_line()
     assert line.startswith("aac-run: config error: hydra.sweep.subdir: expected a folder that can be made"), line
     assert "File name too long" in line, line
+
+
+@pytest.mark.parametrize("arguments, shown", [(["--cfg", "job", "--package", "critic"], "gamma_c: 10.0"),
+                                              (["--cfg=job", "-p", "actuator", "actuator=clip"], "bound:"),
+                                              (["-c", "job", "-p", "_global_"], "t_final:")],
+                         ids=["node", "node of an option", "global"])
+def test_a_package_that_exists_is_shown_as_hydra_shows_it(aac_cli, arguments, shown):
+    """The check of --package refuses only a key that the composed config lacks: a node that is there is printed as
+    Hydra prints it, exit 0."""
+    result = aac_cli(*arguments)
+    assert result.returncode == 0, result.stderr
+    assert shown in result.stdout and not result.stderr.strip(), result.stdout + result.stderr
