@@ -144,8 +144,7 @@ class AdaptiveStepper:
         self.safety, self.ifactor, self.dfactor = float(safety), float(ifactor), float(dfactor)
         dtype, device = y0.dtype, y0.device
         time = torch.promote_types(torch.float64, dtype)  # times in float64 whatever the state's dtype, as torchdiffeq
-        # the tableau's rows as (1, s) matrices: a combination of stages is one matrix product (fused with the
-        # step's scaling and y0 for a run alone, :meth:`_combination`)
+        # the tableau's rows as (1, s) matrices: a combination of stages is one matrix product (:meth:`_combination`)
         self._beta = [torch.tensor([row], dtype=dtype, device=device) for row in self.method.beta]
         self._c_sol = torch.tensor([self.method.c_sol], dtype=dtype, device=device)
         self._c_error = torch.tensor([self.method.c_error], dtype=dtype, device=device)
