@@ -8,6 +8,7 @@ from types import SimpleNamespace
 
 import pytest
 import torch
+from hydra.core.hydra_config import HydraConfig
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -99,6 +100,9 @@ def aac_cli(tmp_path, monkeypatch, capsys):
                     root.removeHandler(handler)
                     handler.close()
             root.setLevel(level)
+            # Hydra's config of the run, which --cfg leaves set (a job clears it): a later library run of this
+            # worker would read its group choices as its own (outputs.tensorboard.group_choices)
+            HydraConfig.instance().cfg = None
         captured = capsys.readouterr()
         return CliRun(SimpleNamespace(returncode=code, stdout=captured.out, stderr=captured.err), tmp_path)
 
