@@ -442,15 +442,16 @@ def _check_shown_package(arguments: list[str]) -> None:
     """``aac-run --cfg job --package P``: P must be a node of the composed config (Hydra printed its own line for one
     that is not, without our prefix). Other configs to show (hydra, all), configs of the user's own folders and a
     config that does not compose are left to Hydra, which reports them."""
+    names = {"--cfg": "cfg", "-c": "cfg", "--package": "package", "-p": "package", **dict.fromkeys(CONFIG_FLAGS, "own")}
     given, overrides, words = {}, [], iter(arguments)
     for word in words:
         flag, equals, value = word.partition("=")
-        if flag in ("--cfg", "-c", "--package", "-p", *CONFIG_FLAGS) and word.startswith("-"):
-            given[flag.lstrip("-")[0]] = value if equals else next(words, None)
+        if flag in names:
+            given[names[flag]] = value if equals else next(words, None)
         elif not word.startswith("-"):
             overrides.append(word)
-    package = given.get("p")
-    if given.get("c") != "job" or package in (None, "_global_") or set(given) - {"c", "p"}:
+    package = given.get("package")
+    if given.get("cfg") != "job" or package in (None, "_global_") or "own" in given:
         return
     try:
         cfg = aac.compose(*overrides)
