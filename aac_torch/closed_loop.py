@@ -49,17 +49,17 @@ class Signals(NamedTuple):
     xbar: torch.Tensor  # as the controller measures it: y - x_d
     u_hat: torch.Tensor
     u: torch.Tensor  # applied: u_hat + probe, through the actuator
-    xdot: torch.Tensor
+    xdot: torch.Tensor | None  # None where not asked for (``dynamics``; the samples do not read it)
     value: torch.Tensor | None  # V_hat = Wc^T phi; None where not asked for (the rates do not read it)
     delta: torch.Tensor
     w: torch.Tensor
     phi_gain: torch.Tensor
     regressor: torch.Tensor
-    value_gradient: torch.Tensor
+    value_gradient: torch.Tensor | None  # phi'^T Wc; None without ``dynamics``
     true_xbar: torch.Tensor  # x - x_d, the true regulation error (xbar without measurement noise)
     measured: torch.Tensor  # y = x + n(t), the state the controller sees
     disturbance: torch.Tensor | None  # d(t) on the plant's input or state, None without one
-    hidden_rate: torch.Tensor  # d/dt of the plant's hidden true state
+    hidden_rate: torch.Tensor | None  # d/dt of the plant's hidden true state; None without ``dynamics``
     state_cost: torch.Tensor | None = None  # Q(xbar) of the Bellman error where J's running cost may reuse it
 
 
@@ -265,11 +265,13 @@ class ClosedLoop(nn.Module):
         return State(x0, wc, self.actor.initial_state(batch), gamma, self.estimator.initial_state(batch),
                      x0.new_zeros(batch), self.plant.initial_hidden(x0))
 
-    def signals(self, t: torch.Tensor, state: State, held: Held | None = None, value: bool = True) -> Signals:
+    def signals(self, t: torch.Tensor, state: State, held: Held | None = None, value: bool = True,
+                dynamics: bool = True) -> Signals:
         """The laws' quantities at time t: a 0-d tensor for every row, or one time per row (R,) where the rows are
         several instants of the runs (the vectorised sampling); nothing here reads the history stack. With ``held``
         (a sampled-data controller) the laws see its measurement and the plant gets its control. ``value``: V_hat
-        too, and so phi (only phi' otherwise)."""
+        too, and so phi (only phi' otherwise). ``dynamics``: the true plant's rates and phi'^T Wc too, which only
+        the rates read (None otherwise: the samples, a fifth of a 256-run IBVS batch's time, need neither)."""
         x, wc = state.x, state.Wc
         y = self.measured(t, x) if held is None else held.y
         xbar = y - self.x_desired
@@ -285,11 +287,15 @@ class ClosedLoop(nn.Module):
             u = probed(u_hat, self.probe, t)
             if self.actuator is not None:
                 u = self.actuator(u)
-        value_gradient = torch.bmm(wc.unsqueeze(1), jacobian).squeeze(1)  # phi'^T Wc: (B, n)
-        # Y(y) and y0(y) are the true plant's only where the controller sees the state itself: not a noisy
-        # measurement, nor a sampled-data controller's held sample
-        xdot, hidden_rate, d = self.plant_rate(t, x, u, state.hidden, regressor if y is x else None,
-                                               offset if y is x else None)
+        if dynamics:
+            value_gradient = torch.bmm(wc.unsqueeze(1), jacobian).squeeze(1)  # phi'^T Wc: (B, n)
+            # Y(y) and y0(y) are the true plant's only where the controller sees the state itself: not a noisy
+            # measurement, nor a sampled-data controller's held sample
+            xdot, hidden_rate, d = self.plant_rate(t, x, u, state.hidden, regressor if y is x else None,
+                                                   offset if y is x else None)
+        else:
+            value_gradient = xdot = hidden_rate = None
+            d = None if self.disturbance is None else self.disturbance(t, x.shape[0])
         value = None if phi is None else self.critic.value(wc, phi)
         return Signals(xbar=xbar, u_hat=u_hat, u=u, xdot=xdot, value=value, delta=delta, w=w,
                        phi_gain=phi_gain, regressor=regressor, value_gradient=value_gradient,
@@ -348,7 +354,7 @@ class ClosedLoop(nn.Module):
 
     def hold(self, t: torch.Tensor, state: State) -> Held:
         """What a sampled-data controller measures and applies at the sampling instant t, for every row."""
-        s = self.signals(t, state, value=False)
+        s = self.signals(t, state, value=False, dynamics=False)
         return Held(s.measured, s.u)
 
     def rates(self, t: torch.Tensor, state: State, stack: HistoryStack | StackRows,

@@ -276,7 +276,7 @@ def sample(system: ClosedLoop, times: torch.Tensor, states: State, lambda_min: t
     lambda_min = lambda_min.expand(batch, steps)
     if held is not None:
         held = Held(*(part.transpose(0, 1).reshape(batch * steps, *part.shape[2:]) for part in held))
-    s = system.signals(times.repeat(batch), rows, held)
+    s = system.signals(times.repeat(batch), rows, held, dynamics=False)
     values = {"x": rows.x, "xbar": s.true_xbar, "u": s.u, "u_hat": s.u_hat, "probe": s.u - s.u_hat,  # as applied
               "Wc": rows.Wc, "Wa": rows.Wa, "theta_hat": rows.theta_hat, "value": s.value, "bellman_error": s.delta,
               "J": rows.J, "lambda_min": lambda_min.reshape(batch * steps),

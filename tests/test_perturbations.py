@@ -82,6 +82,25 @@ def test_a_disturbance_acts_on_its_channel(channel):
     torch.testing.assert_close(after.xdot[0], expected, rtol=0, atol=1e-14)
 
 
+@pytest.mark.parametrize("overrides", [[], ["disturbance=noise"], ["disturbance=sines", "disturbance.channel=state"],
+                                       ["measurement=noise", "actuator=clip"], ["experiment=ibvs_paper"]])
+def test_the_samples_signals_without_the_plant_s_rates_are_the_same(overrides):
+    """What the samples read of ``signals`` (dynamics=False: no plant rates, no phi'^T Wc) is the same, bit for bit,
+    as with them: the disturbance included, at a time per row as the vectorised sampling gives."""
+    experiment = aac.build(aac.compose(*overrides, "batch=monte_carlo", "batch.size=4", *QUICK))
+    system = experiment.system
+    state = system.initial_state(experiment.x0)
+    t = torch.tensor([0.0, 0.3, 1.1, 2.5], dtype=state.x.dtype)
+    full, light = system.signals(t, state), system.signals(t, state, dynamics=False)
+    assert light.xdot is None and light.hidden_rate is None and light.value_gradient is None
+    for name in ("xbar", "u_hat", "u", "value", "delta", "w", "true_xbar", "measured", "disturbance"):
+        first, second = getattr(full, name), getattr(light, name)
+        assert (first is None) == (second is None), name
+        if first is not None:
+            assert torch.equal(first, second), name
+    assert (full.disturbance is not None) == any(key.startswith("disturbance=") for key in overrides)
+
+
 def test_an_actuator_bounds_what_the_plant_the_cost_and_the_stack_get():
     command = torch.tensor([[3.0, -0.2], [-5.0, 4.0]], dtype=torch.float64)
     clip = Actuator(2, [1.0, 2.0], "clip")(command)
