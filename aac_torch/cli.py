@@ -439,9 +439,10 @@ def _check_job_folders(arguments: list[str]) -> None:
 
 
 def _check_shown_package(arguments: list[str]) -> None:
-    """``aac-run --cfg job --package P``: P must be a node of the composed config (Hydra printed its own line for one
-    that is not, without our prefix). Other configs to show (hydra, all), configs of the user's own folders and a
-    config that does not compose are left to Hydra, which reports them."""
+    """``aac-run --cfg job|hydra|all --package P``: P must be a node of the config shown (Hydra printed its own line
+    for one that is not, without our prefix, and exited 1): of the composed config, of Hydra's node ``hydra``, or of
+    both. Configs of the user's own folders and a config that does not compose are left to Hydra, which reports
+    them."""
     names = {"--cfg": "cfg", "-c": "cfg", "--package": "package", "-p": "package", **dict.fromkeys(CONFIG_FLAGS, "own")}
     given, overrides, words = {}, [], iter(arguments)
     for word in words:
@@ -450,16 +451,22 @@ def _check_shown_package(arguments: list[str]) -> None:
             given[names[flag]] = value if equals else next(words, None)
         elif not word.startswith("-"):
             overrides.append(word)
-    package = given.get("package")
-    if given.get("cfg") != "job" or package in (None, "_global_") or "own" in given:
+    package, shown = given.get("package"), given.get("cfg")
+    if shown not in ("job", "hydra", "all") or package in (None, "_global_") or "own" in given:
         return
     try:
-        cfg = aac.compose(*overrides)
+        cfg = aac.compose(*overrides, return_hydra_config=shown != "job")
     except aac.ConfigError:
         return
-    missing = object()
-    if OmegaConf.select(cfg, package, default=missing) is missing:
-        _exit_config_error(f"--package: expected a node of the composed config, such as {', '.join(sorted(cfg))}; "
+    if shown == "hydra":
+        cfg = OmegaConf.masked_copy(cfg, ["hydra"])
+    *path, last = package.split(".")
+    node = cfg
+    for key in path:  # by the keys alone: a value is never resolved (Hydra's run folder is claimed when it is)
+        node = node[key] if isinstance(node, DictConfig) and key in node.keys() else None
+    if not (isinstance(node, DictConfig) and last in node.keys()):
+        config = "Hydra's config" if shown == "hydra" else "the composed config"
+        _exit_config_error(f"--package: expected a node of {config}, such as {', '.join(sorted(cfg))}; "
                            f"got {package!r}")
 
 

@@ -86,7 +86,8 @@ def expose_launcher() -> None:
             hydra_plugins.__path__.append(folder)
 
 
-def compose(*overrides: str, config_dirs: str | Path | Iterable[str | Path] = ()) -> DictConfig:
+def compose(*overrides: str, config_dirs: str | Path | Iterable[str | Path] = (),
+            return_hydra_config: bool = False) -> DictConfig:
     """The config of ``aac-run <overrides>``: conf/config.yaml with its groups and the overrides applied.
 
     Parameters
@@ -95,6 +96,9 @@ def compose(*overrides: str, config_dirs: str | Path | Iterable[str | Path] = ()
         Command-line overrides, e.g. ``"experiment=ibvs_paper"``, ``"critic.gamma_c=5"``, ``"+plant.mass=3"``.
     config_dirs : str, Path or an iterable of them
         Folders of the user's own options, searched before the packaged ones (``aac-run --config-dir``).
+    return_hydra_config : bool
+        Whether the config holds Hydra's own node ``hydra`` too, its interpolations unresolved (what
+        ``aac-run --cfg all`` shows).
 
     Raises
     ------
@@ -110,7 +114,7 @@ def compose(*overrides: str, config_dirs: str | Path | Iterable[str | Path] = ()
     arguments = list(overrides) + ([f"hydra.searchpath=[{','.join(search)}]"] if search else [])
     try:
         with initialize_config_module(config_module=CONFIG_MODULE, version_base=None), hydra_reports_its_failures():
-            return hydra_compose(config_name="config", overrides=arguments)
+            return hydra_compose(config_name="config", overrides=arguments, return_hydra_config=return_hydra_config)
     except CompactHydraException as error:
         raise composition_error(error) from None
     except ValueError as error:  # e.g. experiment=null (~experiment removes a group)

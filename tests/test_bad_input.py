@@ -70,6 +70,9 @@ BAD_INPUTS = [
     (["-m", "critic.gamma_c=5,10", "hydra.sweep.subdir=same"], "hydra.sweep.subdir", "differs per job"),
     (["--cfg", "job", "--package", "bogus"], "--package", "a node of the composed config"),  # Hydra's line, exit 1
     (["-c", "job", "-p", "critic.bogus", "t_final=2"], "--package", "got 'critic.bogus'"),
+    (["--cfg", "hydra", "--package", "critic"], "--package", "a node of Hydra's config"),  # Hydra's line, exit 1
+    (["--cfg", "all", "-p", "hydra.bogus"], "--package", "got 'hydra.bogus'"),
+    (["--cfg", "job", "-p", "critic.gamma_c.x"], "--package", "got 'critic.gamma_c.x'"),  # under a leaf
 ]
 
 
@@ -104,11 +107,16 @@ def test_a_later_job_whose_folder_cannot_be_made_is_a_config_error_not_a_traceba
 
 @pytest.mark.parametrize("arguments, shown", [(["--cfg", "job", "--package", "critic"], "gamma_c: 10.0"),
                                               (["--cfg=job", "-p", "actuator", "actuator=clip"], "bound:"),
-                                              (["-c", "job", "-p", "_global_"], "t_final:")],
-                         ids=["node", "node of an option", "global"])
+                                              (["-c", "job", "-p", "_global_"], "t_final:"),
+                                              (["--cfg", "job", "-p", "critic.gamma_c"], "10.0"),
+                                              (["--cfg", "hydra", "-p", "hydra.job"], "chdir: false"),
+                                              (["--cfg", "all", "-p", "hydra.run.dir", "t_final=2"], "runs/"),
+                                              (["--cfg", "all", "-p", "actor"], "gamma_a:")],
+                         ids=["node", "node of an option", "global", "a value", "Hydra's node", "an unresolved value",
+                              "a node of all"])
 def test_a_package_that_exists_is_shown_as_hydra_shows_it(aac_cli, arguments, shown):
-    """The check of --package refuses only a key that the composed config lacks: a node that is there is printed as
-    Hydra prints it, exit 0."""
+    """The check of --package refuses only a key that the config shown lacks (the composed one, Hydra's or both): a
+    node that is there is printed as Hydra prints it, exit 0."""
     result = aac_cli(*arguments)
     assert result.returncode == 0, result.stderr
     assert shown in result.stdout and not result.stderr.strip(), result.stdout + result.stderr
