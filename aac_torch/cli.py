@@ -463,7 +463,10 @@ def _check_shown_package(arguments: list[str]) -> None:
     *path, last = package.split(".")
     node = cfg
     for key in path:  # by the keys alone: a value is never resolved (Hydra's run folder is claimed when it is)
-        node = node[key] if isinstance(node, DictConfig) and key in node.keys() else None
+        try:
+            node = node[key] if isinstance(node, DictConfig) and key in node.keys() else None
+        except OmegaConfBaseException:  # a node of its own that is missing (???) or does not resolve
+            node = None
     if not (isinstance(node, DictConfig) and last in node.keys()):
         config = "Hydra's config" if shown == "hydra" else "the composed config"
         _exit_config_error(f"--package: expected a node of {config}, such as {', '.join(sorted(cfg))}; "

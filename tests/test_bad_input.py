@@ -73,6 +73,7 @@ BAD_INPUTS = [
     (["--cfg", "hydra", "--package", "critic"], "--package", "a node of Hydra's config"),  # Hydra's line, exit 1
     (["--cfg", "all", "-p", "hydra.bogus"], "--package", "got 'hydra.bogus'"),
     (["--cfg", "job", "-p", "critic.gamma_c.x"], "--package", "got 'critic.gamma_c.x'"),  # under a leaf
+    (["--cfg", "job", "-p", "box.x", "+box=???"], "--package", "got 'box.x'"),  # under a missing value: a traceback
 ]
 
 
