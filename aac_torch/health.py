@@ -13,6 +13,8 @@ integrated (``valid``; a frozen run's held samples are left out):
   horizon, relative to their final norm, above WEIGHT_DRIFT.
 * ``theta_at_bound``: a component of theta_hat ended on its projection box (within the projection band of a face),
   where the projection, not the data, holds it.
+* ``theta_outside``: the plant's true theta left the projection box, so theta_hat cannot reach it. Not an error: a
+  robustness study may put theta there on purpose (``theta_range``, ``plant.theta_true``).
 
 And one note for the whole run: ``theta_not_drawn``, a batch of several runs that share the plant's true theta (no
 ``batch.theta``, i.e. no ``theta_range``): a Monte Carlo over the initial states only. None of these changes a run's
@@ -71,7 +73,8 @@ def run_health(samples: Mapping[str, torch.Tensor], error_ratio: list[float], fe
     fe_threshold : float
         The estimator's finite-excitation threshold.
     theta_min, theta_max : Tensor, optional
-        The estimator's projection box (p,); None skips ``theta_at_bound``.
+        The estimator's projection box (p,); None skips ``theta_at_bound`` and ``theta_outside`` (which reads the
+        samples' ``theta_true`` (B, T, p), where there is one).
     projection_band : float
         The fraction of the box's width within which theta_hat counts as on a face.
     """
@@ -86,6 +89,10 @@ def run_health(samples: Mapping[str, torch.Tensor], error_ratio: list[float], fe
     excitation = _masked(samples["lambda_min"].detach().cpu(), valid).nan_to_num(float("-inf")).amax(dim=1)
     drifts = {name: _drift(samples[name].detach().cpu().double(), t, last) for name in ("Wc", "Wa")}
     theta = samples["theta_hat"].detach().cpu().double()[rows, last]  # (B, p) at each run's end
+    true = samples.get("theta_true")
+    if true is not None:  # each run's smallest and largest true theta over its valid samples, (B, p) each
+        true = _masked(true.detach().cpu(), valid)
+        true_low, true_high = true.nan_to_num(float("inf")).amin(dim=1), true.nan_to_num(float("-inf")).amax(dim=1)
     health: list[list[str]] = []
     for run in range(valid.shape[0]):
         warnings = []
@@ -113,6 +120,15 @@ def run_health(samples: Mapping[str, torch.Tensor], error_ratio: list[float], fe
                        if value_i <= low + width or value_i >= high - width]
             if resting:
                 warnings.append(f"theta_at_bound: {', '.join(resting)} (within the projection band)")
+            if true is not None:
+                outside = [f"theta_true[{i}] = {low_i:.4g} below {low:g}" if low_i < low else
+                           f"theta_true[{i}] = {high_i:.4g} above {high:g}"
+                           for i, (low_i, high_i, low, high) in enumerate(zip(
+                               true_low[run].tolist(), true_high[run].tolist(), theta_min.tolist(), theta_max.tolist()))
+                           if low_i < low or high_i > high]
+                if outside:
+                    warnings.append(f"theta_outside: {', '.join(outside)}, outside the projection box: theta_hat "
+                                    "cannot reach it")
         health.append(warnings)
     return health
 

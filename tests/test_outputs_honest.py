@@ -113,6 +113,23 @@ def test_a_run_built_to_be_sick_gets_every_warning_and_stays_ok(tmp_path):
     assert "health: 5 warnings (value_negative, error_grew, fe_never, weights_moving, theta_at_bound)" in line
 
 
+def test_a_true_theta_outside_the_projection_box_is_a_warning_on_its_runs_only():
+    """theta_outside: the runs whose true theta leaves the estimator's box (theta_hat cannot reach it) get it, and
+    stay ok (a robustness study may want them there); the others do not."""
+    result = _run("t_final=1", "batch=monte_carlo", "batch.size=8", "theta_range=[[1.0,3.0],[0.5,1.5]]",
+                  "estimator.theta_max=[2.0,2.0]")
+    metrics = result.metrics
+    outside = [theta[0] > 2.0 for theta in metrics["theta_true"]]
+    assert any(outside) and not all(outside), metrics["theta_true"]  # the draw puts runs on both sides
+    assert metrics["run_status"] == ["ok"] * 8
+    flagged = [any(code(w) == "theta_outside" for w in warnings) for warnings in metrics["health"]]
+    assert flagged == outside
+    for warnings, theta in zip(metrics["health"], metrics["theta_true"]):
+        for warning in warnings:
+            if code(warning) == "theta_outside":
+                assert f"theta_true[0] = {theta[0]:.4g} above 2" in warning, warning
+
+
 def test_tensorboard_gets_the_health(tmp_path):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
