@@ -18,74 +18,41 @@ Each piece is also given in units of one run's wall time: what it adds to the ra
 from __future__ import annotations
 
 import argparse
-import collections
 import statistics
 import sys
 import time
+from pathlib import Path
 
 import torch
 
-import aac_torch as aac
-from aac_torch import simulation, stepper
-from aac_torch.torch_settings import set_threads
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from per_evaluation import Timers, patch  # noqa: E402 - the exclusive timers of a run alone's pieces
 
+import aac_torch as aac  # noqa: E402
+from aac_torch import simulation, stepper  # noqa: E402
+from aac_torch.torch_settings import set_threads  # noqa: E402
+
+REST = "the rest (windows, restarts, store)"
 # (label, owner, method): the pieces, timed exclusive of one another
 PIECES = [("evaluations", simulation._RowRates, "__call__"),
           ("stepper: step attempts", stepper.AdaptiveStepper, "step"),
           ("stepper: dense output", stepper.AdaptiveStepper, "emit"),
           ("stepper: segment ends", stepper.AdaptiveStepper, "_settle_ends"),
           ("segment ends: check, stack", simulation._Simulation, "settle_runs"),
-          ("samples", simulation._Simulation, "sampled"),
-          ("the rest (windows, restarts, store)", simulation, "simulate")]
+          ("samples", simulation._Simulation, "sampled")]
 
 
 def _buckets(batch: int) -> list[tuple[str, int]]:
     """Row-count classes of the evaluations: (name, the fewest rows in it), largest first."""
     most = max(2, (3 * batch) // 4)
-    return [(f">= {most} rows", most), (f"2 to {most - 1} rows", 2), ("1 row", 1)]
-
-
-class Timers:
-    """Exclusive wall time and calls per piece, and the evaluations' split by row count."""
-
-    def __init__(self, batch: int):
-        self.total, self.calls = collections.Counter(), collections.Counter()
-        self.buckets = _buckets(batch)
-        self.stack: list[str] = []
-        self.undo: list[tuple[object, str, object]] = []
-
-    def wrap(self, label: str, owner: object, name: str) -> None:
-        original = getattr(owner, name)
-
-        def timed(*args, **kwargs):
-            key = label
-            if label == "evaluations":  # _RowRates(t, parts, runs): by the rows it takes
-                rows = len(args[3])
-                key = f"evaluations, {next(name for name, fewest in self.buckets if rows >= fewest)}"
-            self.stack.append(key)
-            started = time.perf_counter()
-            try:
-                return original(*args, **kwargs)
-            finally:
-                spent = time.perf_counter() - started
-                self.stack.pop()
-                self.total[key] += spent
-                self.calls[key] += 1
-                if self.stack:
-                    self.total[self.stack[-1]] -= spent
-
-        self.undo.append((owner, name, original))
-        setattr(owner, name, timed)
-
-    def restore(self) -> None:
-        for owner, name, original in reversed(self.undo):
-            setattr(owner, name, original)
+    return [(f"evaluations, >= {most} rows", most), (f"evaluations, 2 to {most - 1} rows", 2),
+            ("evaluations, 1 row", 1)]
 
 
 def simulated(experiment: aac.Experiment) -> tuple[aac.SimulationResult, float]:
     started = time.perf_counter()
-    result = simulation.simulate(experiment.system, experiment.x0, experiment.t_final, experiment.dt_sample,
-                                 experiment.solver, limits=experiment.limits)  # looked up here: timed
+    result = aac.simulate(experiment.system, experiment.x0, experiment.t_final, experiment.dt_sample,
+                          experiment.solver, limits=experiment.limits)
     return result, time.perf_counter() - started
 
 
@@ -113,13 +80,25 @@ def main(argv: list[str] | None = None) -> None:
     batch_walls = [simulated(aac.build(cfg))[1] for _ in range(args.repeats)]
     one = statistics.median(one_run() for _ in range(max(3, args.repeats)))
     batch = len(built.x0)
-    timers = Timers(batch)
+    buckets = _buckets(batch)
+
+    def evaluation(rates, t, parts, runs) -> str:  # _RowRates(t, parts, runs): by the rows it takes
+        return next(label for label, fewest in buckets if len(runs) >= fewest)
+
+    timers, undo = Timers(), []
     for label, owner, name in PIECES:
-        timers.wrap(label, owner, name)
+        patch(owner, name, evaluation if label == "evaluations" else label, timers, undo)
     try:
-        result, instrumented = simulated(aac.build(cfg))
+        experiment = aac.build(cfg)
+        timers.stack.append(REST)
+        timers.last = time.perf_counter()
+        result, instrumented = simulated(experiment)
+        timers._charge()
+        timers.stack.pop()
+        timers.calls[REST] += 1
     finally:
-        timers.restore()
+        for owner, name, original in reversed(undo):
+            setattr(owner, name, original)
     wall = statistics.median(batch_walls)
     print(f"{' '.join(args.overrides)}: B = {batch}, nfe {result.nfe}, {result.run_status.count('diverged')} diverged"
           f" | threads {torch.get_num_threads()} | torch {torch.__version__}")
@@ -127,9 +106,8 @@ def main(argv: list[str] | None = None) -> None:
           f"{wall / one:.1f}x\n")
     print("| piece | calls | time (s) | share | ms a call | in one-run times |")
     print("|---|---|---|---|---|---|")
-    keys = [f"evaluations, {name}" for name, _ in timers.buckets] + [label for label, _, _ in PIECES[1:]]
-    for key in keys:
-        calls, spent = timers.calls[key], timers.total[key]
+    for key in [label for label, _ in buckets] + [label for label, _, _ in PIECES[1:]] + [REST]:
+        calls, spent = timers.calls[key], timers.total.get(key, 0.0)
         if not calls:
             continue
         print(f"| {key} | {calls} | {spent:.3f} | {spent / instrumented:.0%} | {spent / calls * 1e3:.3f} | "

@@ -16,10 +16,12 @@ run's (also printed: medians of ``--repeats`` plain runs).
 from __future__ import annotations
 
 import argparse
+import collections
 import statistics
 import sys
 import time
 from pathlib import Path
+from typing import Callable
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import numpy_reference as ref  # noqa: E402
@@ -30,10 +32,12 @@ from aac_torch.simulation import simulate  # noqa: E402
 
 
 class Timers:
-    """Exclusive wall time per label: the time since the last event goes to the label on top of the stack."""
+    """Exclusive wall time and calls per label: the time since the last event goes to the label on top of the stack.
+    A label may be a function of the call's arguments (benchmarks/batch_time.py: an evaluation by its rows)."""
 
     def __init__(self):
         self.total: dict[str, float] = {}
+        self.calls: collections.Counter[str] = collections.Counter()
         self.stack: list[str] = []
         self.last = time.perf_counter()
 
@@ -43,10 +47,12 @@ class Timers:
             self.total[self.stack[-1]] = self.total.get(self.stack[-1], 0.0) + now - self.last
         self.last = now
 
-    def wrap(self, label: str, function):
+    def wrap(self, label: str | Callable[..., str], function):
         def timed(*args, **kwargs):
             self._charge()
-            self.stack.append(label)
+            key = label(*args, **kwargs) if callable(label) else label
+            self.calls[key] += 1
+            self.stack.append(key)
             try:
                 return function(*args, **kwargs)
             finally:
@@ -55,7 +61,7 @@ class Timers:
         return timed
 
 
-def patch(owner, name: str, label: str, timers: Timers, undo: list) -> None:
+def patch(owner, name: str, label: str | Callable[..., str], timers: Timers, undo: list) -> None:
     original = getattr(owner, name)
     undo.append((owner, name, original))
     setattr(owner, name, timers.wrap(label, original))
