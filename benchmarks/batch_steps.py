@@ -47,15 +47,21 @@ def timed(overrides: list[str]) -> tuple[aac.Result, float, aac.Experiment]:
     return result, time.perf_counter() - started, experiment
 
 
-def member_alone(experiment: aac.Experiment, overrides: list[str], run: int) -> aac.Result:
-    """Run ``run`` of a batch alone: its initial state and true parameters, everything else as configured."""
-    cfg = aac.compose(*overrides, "output.progress=false")
-    alone = aac.build(cfg)
+def built_alone(experiment: aac.Experiment, overrides: list[str], run: int) -> aac.Experiment:
+    """Run ``run`` of a batch as an experiment of its own: its initial state and true parameters, everything else as
+    ``overrides`` configure it."""
+    alone = aac.build(aac.compose(*overrides, "output.progress=false"))
     alone.x0 = experiment.x0[run:run + 1].clone()
     theta = experiment.system.plant.theta_true
     if theta.ndim == 2:
         alone.system.plant.set_theta_true(theta[run])
-    set_threads(cfg.threads, alone.state_numbers)
+    return alone
+
+
+def member_alone(experiment: aac.Experiment, overrides: list[str], run: int) -> aac.Result:
+    """Run ``run`` of a batch alone (:func:`built_alone`), with the threads aac-run sets."""
+    alone = built_alone(experiment, overrides, run)
+    set_threads(alone.config.threads, alone.state_numbers)
     return aac.run(alone)
 
 

@@ -26,6 +26,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from batch_steps import built_alone  # noqa: E402 - a run of a batch as an experiment of its own
 from per_evaluation import Timers, patch  # noqa: E402 - the exclusive timers of a run alone's pieces
 
 import aac_torch as aac  # noqa: E402
@@ -65,20 +66,12 @@ def main(argv: list[str] | None = None) -> None:
     built = aac.build(cfg)
     set_threads(cfg.threads, built.state_numbers)
     # one run: the same config without its batch, from the batch's run 0 (its state and true parameters)
-    alone_cfg = aac.compose(*(o for o in args.overrides if not o.startswith("batch")), "output.progress=false")
+    alone_overrides = [o for o in args.overrides if not o.startswith("batch")]
     warm = aac.build(aac.compose(*args.overrides, "t_final=0.3", "output.progress=false"))
     simulated(warm)
 
-    def one_run() -> float:
-        alone = aac.build(alone_cfg)
-        alone.x0 = built.x0[:1].clone()
-        theta = built.system.plant.theta_true
-        if theta.ndim == 2:
-            alone.system.plant.set_theta_true(theta[0])
-        return simulated(alone)[1]
-
     batch_walls = [simulated(aac.build(cfg))[1] for _ in range(args.repeats)]
-    one = statistics.median(one_run() for _ in range(max(3, args.repeats)))
+    one = statistics.median(simulated(built_alone(built, alone_overrides, 0))[1] for _ in range(max(3, args.repeats)))
     batch = len(built.x0)
     buckets = _buckets(batch)
 
