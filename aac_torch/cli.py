@@ -45,7 +45,12 @@ from aac_torch.torch_settings import set_threads
 log = logging.getLogger("aac_torch")
 EXIT_CODES = {"ok": 0, "error": 1, "config error": 2, "diverged": 3, "interrupted": 130}  # docs/cli.md's table
 LOG_FILE = "cli.log"  # Hydra's job log (hydra.job.name is this module's), where an unexpected error's traceback goes
-_JOBS_STARTED: list[bool] = []  # a ValueError before the first job is Hydra's, composing the overrides
+# per job this process started (a ValueError before the first is Hydra's, composing the overrides): whether it ran
+# under Hydra's basic sweeper and a launcher that runs jobs here and leaves nothing at exit (nothing_left_at_exit)
+_JOBS_STARTED: list[bool] = []
+_BASIC_SWEEPER = "hydra._internal.core_plugins.basic_sweeper.BasicSweeper"
+_LAUNCHERS_HERE = ("hydra._internal.core_plugins.basic_launcher.BasicLauncher",  # one job after another
+                   "hydra_plugins.aac_batched_launcher.batched_launcher.BatchedLauncher")  # aac_torch.sweep_launch
 TIMINGS_FLAG = "--timings"  # aac-run --timings: the phases' table on stderr at the end (taken out before Hydra)
 _TIMINGS: dict[str, Any] = {"show": False, "first": None, "mains": 0}  # the flag; the timings the first job takes
 _TOLD_FIGURES: list[bool] = []  # a sweep's jobs draw no figures: said once a process
@@ -151,8 +156,9 @@ def _handed_over(hydra_config: Any) -> tuple[Any, Any] | None:
 def _app(cfg: DictConfig) -> float:
     """Run one experiment. Returns the objective (by default the median cost J over the batch) for a sweeper; a job
     that fails or diverges returns ``objective.penalty`` and, in a sweep, lets the others go on."""
-    _JOBS_STARTED.append(True)
     hydra_config = HydraConfig.get()
+    _JOBS_STARTED.append(hydra_config.launcher.get("_target_") in _LAUNCHERS_HERE
+                         and hydra_config.sweeper.get("_target_") == _BASIC_SWEEPER)
     output_dir = Path(hydra_config.runtime.output_dir)
     in_sweep = hydra_config.mode == RunMode.MULTIRUN
     interrupt_on_signals()  # a job of a launcher's own process, too
@@ -194,6 +200,16 @@ def _app(cfg: DictConfig) -> float:
     else:
         _finish(result.metrics, output_dir)
     return value
+
+
+def nothing_left_at_exit() -> bool:
+    """Whether the sweep of this process has nothing left to finish at the interpreter's exit, so that ``aac-run -m``
+    may skip that exit as a single run does: every job it started ran here under Hydra's basic sweeper and its basic
+    launcher or ours, and every batched launch ran its jobs here (:func:`aac_torch.sweep_launch.launched_here`: no
+    submitit executor). An optuna sweeper's storage, or joblib's and submitit's workers, may have something left."""
+    batched = sys.modules.get("aac_torch.sweep_launch")  # imported by the batched launcher only
+    launches = batched.launched_here() if batched is not None else []
+    return bool(_JOBS_STARTED or launches) and all(_JOBS_STARTED) and all(launches)
 
 
 def _sweep_output(settings: aac.OutputSettings, output_dir: Path) -> aac.OutputSettings:

@@ -67,22 +67,31 @@ def held_interrupts() -> Iterator[None]:
         raise KeyboardInterrupt
 
 
+def exit_on_signals(exit_now) -> dict:
+    """From now on, Ctrl-C and SIGTERM call ``exit_now()`` at once instead of raising a KeyboardInterrupt: for the
+    interpreter's own exit after the app has returned, where a KeyboardInterrupt would come out of an exit handler as
+    a traceback, and a SIGTERM once the interpreter has put back the default handlers killed the process (status
+    -15, measured: a sweep's slow exit takes 0.4 s). A signal that is ignored (a shell's background job) or handled
+    outside Python stays so. Returns the handlers they had; in a thread other than the main one it does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+    previous = {number: signal.getsignal(number) for number in _SIGNALS}
+    for number, handler in previous.items():
+        if handler not in (signal.SIG_IGN, None):
+            signal.signal(number, lambda signum, frame: exit_now())
+    return previous
+
+
 @contextlib.contextmanager
 def exit_on_interrupt(exit_now) -> Iterator[None]:
-    """Ctrl-C and SIGTERM call ``exit_now()`` at once while the block runs, instead of raising a KeyboardInterrupt
-    in it: for the imports before a run exists, where there is nothing to keep, and where an exception raised in the
-    middle of a library's import can be swallowed by it (numpy half imported: measured, 3 of 8 signals 0.34 to 0.36 s
-    into `aac-run`, which then failed or ran to its end). Handlers as before after the block; outside the main
-    thread it runs as it is."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = {number: signal.getsignal(number) for number in _SIGNALS}
-    handled = [number for number, handler in previous.items() if handler not in (signal.SIG_IGN, None)]
-    for number in handled:
-        signal.signal(number, lambda signum, frame: exit_now())
+    """:func:`exit_on_signals` while the block runs: for the imports before a run exists, where there is nothing to
+    keep, and where an exception raised in the middle of a library's import can be swallowed by it (numpy half
+    imported: measured, 3 of 8 signals 0.34 to 0.36 s into `aac-run`, which then failed or ran to its end).
+    Handlers as before after the block."""
+    previous = exit_on_signals(exit_now)
     try:
         yield
     finally:
-        for number in handled:
-            signal.signal(number, previous[number])
+        for number, handler in previous.items():
+            if handler not in (signal.SIG_IGN, None):
+                signal.signal(number, handler)

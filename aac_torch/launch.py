@@ -12,7 +12,7 @@ STARTED = time.perf_counter()  # the start of the import phase (aac_torch/timing
 import os  # noqa: E402
 import sys  # noqa: E402
 
-from aac_torch.interrupts import exit_on_interrupt, interrupt_on_signals  # noqa: E402
+from aac_torch.interrupts import exit_on_interrupt, exit_on_signals, interrupt_on_signals  # noqa: E402
 
 
 def _exit_interrupted() -> None:
@@ -24,22 +24,24 @@ def _exit_interrupted() -> None:
     os._exit(130)
 
 
-def _interrupted_before_the_app() -> None:
+def _interrupted_outside_the_app() -> None:
+    """Before the app (nothing written yet) or after it (everything written): one line, status 130."""
     print("aac-run: interrupted", file=sys.stderr)
     _exit_interrupted()
 
 
 def _quick_exit_allowed(arguments: list[str]) -> bool:
     """Whether the process may end with ``os._exit`` once the app has returned: a single run, or a sweep whose every
-    job the batched launcher ran in this process under Hydra's basic sweeper
-    (:func:`aac_torch.sweep_launch.nothing_left_at_exit`); not another sweep (a launcher's workers and a sweeper's
-    storage finish at the interpreter's exit), nor under a profiler or tracer (cProfile writes its report after the
-    app returns), nor where ``AAC_FULL_EXIT=1`` asks for the interpreter's full exit."""
+    job ran in this process under Hydra's basic sweeper (:func:`aac_torch.cli.nothing_left_at_exit`); not another
+    sweep (a launcher's workers and a sweeper's storage finish at the interpreter's exit), nor under a profiler or
+    tracer (cProfile writes its report after the app returns), nor where ``AAC_FULL_EXIT=1`` asks for the
+    interpreter's full exit."""
     if sys.getprofile() or sys.gettrace() or os.environ.get("AAC_FULL_EXIT") == "1":
         return False
     if {"-m", "--multirun"} & set(arguments):
-        launched = sys.modules.get("aac_torch.sweep_launch")  # imported by the batched launcher only
-        return launched is not None and launched.nothing_left_at_exit()
+        from aac_torch.cli import nothing_left_at_exit  # noqa: PLC0415 - the app's module, imported already
+
+        return nothing_left_at_exit()
     return True
 
 
@@ -63,7 +65,7 @@ def _quick_exit(code: object) -> None:
 def main() -> None:
     interrupt_on_signals()
     try:
-        with exit_on_interrupt(_interrupted_before_the_app):  # nothing is written yet: out at once
+        with exit_on_interrupt(_interrupted_outside_the_app):  # nothing is written yet: out at once
             from aac_torch.cli import main as app  # noqa: PLC0415 - after the handler: torch and Hydra import slowly
 
         app()
@@ -75,8 +77,15 @@ def main() -> None:
     except SystemExit as exit_:  # the app's own exit after an interrupted run: its outputs are written
         if exit_.code == 130:
             _exit_interrupted()
-        if _quick_exit_allowed(sys.argv[1:]):
-            _quick_exit(exit_.code)
+        _finishing(exit_.code)
         raise
+    _finishing(0)
+
+
+def _finishing(code: object) -> None:
+    """The app has returned with ``code``: its outputs are written. A Ctrl-C or SIGTERM from here on ends the process
+    at once with status 130 (the exit that follows has nothing of the run's to keep); a single run, or a sweep that
+    left nothing behind, ends now (:func:`_quick_exit`), the others through the interpreter's exit."""
+    exit_on_signals(_interrupted_outside_the_app)
     if _quick_exit_allowed(sys.argv[1:]):
-        _quick_exit(0)
+        _quick_exit(code)

@@ -86,11 +86,11 @@ _BASIC_SWEEPER = "hydra._internal.core_plugins.basic_sweeper.BasicSweeper"
 _launched_here: list[bool] = []  # per launch of this process: its jobs ran here, under Hydra's basic sweeper
 
 
-def nothing_left_at_exit() -> bool:
-    """Whether every launch of this process ran its jobs here (no submitit executor) under Hydra's basic sweeper,
-    so that nothing of the sweep is left to finish at the interpreter's exit (an optuna sweeper's storage or
-    submitit's workers may have): ``aac-run -m`` may then skip that exit, as a single run does."""
-    return bool(_launched_here) and all(_launched_here)
+def launched_here() -> list[bool]:
+    """Per launch of the batched launcher in this process: whether it ran its jobs here (no submitit executor)
+    under Hydra's basic sweeper, leaving nothing to finish at the interpreter's exit (an optuna sweeper's storage or
+    submitit's workers may have); :func:`aac_torch.cli.nothing_left_at_exit` reads it."""
+    return list(_launched_here)
 
 
 def launch(launcher: Any, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:

@@ -1,6 +1,7 @@
 """Divergence, interruption and repeatability through the real CLI: partial outputs are kept and complete."""
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -152,6 +153,37 @@ def test_an_interrupt_that_the_composition_turns_into_an_error_still_ends_as_an_
     assert process.returncode == 130, stderr.text
     assert "aac-run: interrupted" in stderr.text and "config error" not in stderr.text, stderr.text
     assert "Traceback" not in stderr.text, stderr.text
+
+
+_SIGNAL_IN_THE_EXIT = """
+import atexit, os, signal, sys, time
+from aac_torch.launch import main
+
+def signalled():
+    os.kill(os.getpid(), getattr(signal, os.environ["SIGNAL_IN_THE_EXIT"]))
+    time.sleep(5)  # the handler ends the process before this returns
+    print("not interrupted", file=sys.stderr)
+
+atexit.register(signalled)
+sys.argv[0] = "aac-run"
+main()
+"""
+
+
+@pytest.mark.parametrize("interrupt", ["SIGINT", "SIGTERM"])
+def test_an_interrupt_during_the_interpreter_s_exit_ends_with_130_and_every_job_written(tmp_path, interrupt):
+    """A sweep whose launcher leaves something to the interpreter's exit (AAC_FULL_EXIT=1 here, joblib's workers
+    in use) ends the slow way, after its jobs are written; a signal there ends it at once with 130, where a SIGTERM
+    killed it (status -15) and a Ctrl-C raised in an exit handler."""
+    arguments = ["-m", "seed=0,1", "t_final=0.05", "output.figures=false", "output.tensorboard=false",
+                 f"hydra.sweep.dir={tmp_path / 'sweep'}"]
+    process = subprocess.run([sys.executable, "-c", _SIGNAL_IN_THE_EXIT, *arguments], cwd=tmp_path,
+                             capture_output=True, text=True, timeout=300, preexec_fn=default_sigint,
+                             env={**os.environ, "AAC_FULL_EXIT": "1", "SIGNAL_IN_THE_EXIT": interrupt})
+    assert process.returncode == 130, process.stderr[-2000:]
+    assert process.stderr.endswith("aac-run: interrupted\n") and "Traceback" not in process.stderr, process.stderr
+    jobs = sorted((tmp_path / "sweep").glob("*seed=*"))
+    assert [json.loads((job / "metrics.json").read_text())["status"] for job in jobs] == ["ok", "ok"]
 
 
 def test_an_error_with_no_interrupt_behind_it_is_left_as_it_is():

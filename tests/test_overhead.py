@@ -15,29 +15,37 @@ REPO = Path(__file__).resolve().parent.parent
 @pytest.mark.parametrize("arguments, env, allowed", [
     (["t_final=1"], {}, True), (["-m", "seed=0,1"], {}, False), (["seed=0,1", "--multirun"], {}, False),
     (["t_final=1"], {"AAC_FULL_EXIT": "1"}, False)])
-def test_the_quick_exit_is_for_a_single_run_only(monkeypatch, arguments, env, allowed):
+def test_the_quick_exit_is_for_a_single_run_unless_a_sweep_ran_jobs_here(monkeypatch, arguments, env, allowed):
+    from aac_torch import cli  # noqa: PLC0415 - the app's side
+
     for key, value in env.items():
         monkeypatch.setenv(key, value)
-    monkeypatch.delitem(sys.modules, "aac_torch.sweep_launch", raising=False)  # no batched launch in this process
+    monkeypatch.setattr(cli, "_JOBS_STARTED", [])  # no job in this process
+    monkeypatch.delitem(sys.modules, "aac_torch.sweep_launch", raising=False)  # no batched launch either
     assert launch._quick_exit_allowed(arguments) is allowed
 
 
-@pytest.mark.parametrize("launches, allowed", [([], False), ([True], True), ([True, True], True),
-                                               ([True, False], False)])
-def test_a_sweep_exits_at_once_only_where_every_launch_ran_here_under_the_basic_sweeper(monkeypatch, launches,
-                                                                                       allowed):
-    from aac_torch import sweep_launch  # noqa: PLC0415 - the batched launcher's side
+@pytest.mark.parametrize("jobs, launches, allowed", [
+    ([], [], False), ([True], [], True), ([True, True], [True], True), ([True, False], [], False),
+    ([], [True], True), ([], [True, True], True), ([True], [True, False], False)])
+def test_a_sweep_exits_at_once_only_where_every_job_ran_here_under_the_basic_sweeper(monkeypatch, jobs, launches,
+                                                                                     allowed):
+    """``jobs``: per job of this process, whether its launcher runs jobs here (Hydra's basic one or the batched
+    one) and its sweeper is Hydra's basic one; ``launches``: per batched launch, whether it ran its jobs here (a
+    submitit executor's jobs run elsewhere, and are not this process's jobs)."""
+    from aac_torch import cli, sweep_launch  # noqa: PLC0415 - the app's and the batched launcher's side
 
+    monkeypatch.setattr(cli, "_JOBS_STARTED", jobs)
     monkeypatch.setattr(sweep_launch, "_launched_here", launches)
     assert launch._quick_exit_allowed(["-m", "seed=0,1"]) is allowed
     monkeypatch.setenv("AAC_FULL_EXIT", "1")
     assert not launch._quick_exit_allowed(["-m", "seed=0,1"])
 
 
-@pytest.mark.parametrize("launcher, quick", [("batched", True), ("basic", False)])
-def test_a_batched_sweep_skips_the_interpreter_s_exit_with_every_job_written(tmp_path, launcher, quick):
-    """The exit handlers (atexit) run only where the process ends the slow way; every job's outputs and the
-    sweep's log are there either way."""
+@pytest.mark.parametrize("launcher, quick", [("batched", True), ("basic", True), ("joblib", False)])
+def test_a_sweep_run_here_skips_the_interpreter_s_exit_with_every_job_written(tmp_path, launcher, quick):
+    """The exit handlers (atexit) run only where the process ends the slow way, as a sweep whose jobs ran in
+    joblib's workers does; every job's outputs and the sweep's log are there either way."""
     marker = tmp_path / "exited the slow way"
     script = ("import atexit, pathlib, sys\n"
               f"atexit.register(pathlib.Path({str(marker)!r}).touch)\n"
