@@ -39,6 +39,7 @@ from aac_torch.errors import one_line
 from aac_torch.experiment import build_settings
 from aac_torch.interrupts import interrupt_on_signals, interrupts_kept
 from aac_torch.outputs.records import write_metrics
+from aac_torch.runner import CHECKPOINT
 from aac_torch.timings import Timings, table
 from aac_torch.torch_settings import set_threads
 
@@ -179,7 +180,9 @@ def _app(cfg: DictConfig) -> float:
                 raise error.within("objective") from None
     except KeyboardInterrupt:  # before the integration started or while the outputs were written: recorded, then out
         if not (output_dir / "metrics.json").exists():
-            _record_failure(output_dir, "interrupted before metrics.json was written", status="interrupted")
+            how = "goes on" if (output_dir / CHECKPOINT).is_file() else "starts it over"  # (runner.resumable)
+            _record_failure(output_dir, f"interrupted before metrics.json was written; aac-run resume={output_dir} "
+                                        f"{how}", status="interrupted")
         raise
     except aac.ConfigError as error:
         return _failed(cfg, output_dir, in_sweep, f"config error: {error}", EXIT_CODES["config error"])

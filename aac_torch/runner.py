@@ -112,14 +112,17 @@ def run(experiment: Experiment, output_dir: str | Path | None = None, *, progres
                     simulated, Timings() if timings is None else timings, drawing)
 
 
-def resumable(path: str | Path) -> tuple[Experiment, Checkpoint, dict[str, Any]]:
-    """What :func:`resume` runs: the experiment built from the run folder's recorded config, its checkpoint, and
-    the overrides it was launched with (for TensorBoard's HParams).
+def resumable(path: str | Path) -> tuple[Experiment, Checkpoint | None, dict[str, Any]]:
+    """What :func:`resume` runs: the experiment built from the run folder's recorded config, its checkpoint (None
+    for a run interrupted before it had one: before its integration started, or a job of a batched sweep, whose
+    checkpoint would be the whole batch's; it starts over, to the same result), and the overrides it was launched
+    with (for TensorBoard's HParams).
 
     Raises
     ------
     FileNotFoundError
-        Where ``path`` has no recorded config or no checkpoint (the run ended, or stopped before its first window).
+        Where ``path`` has no recorded config, or no checkpoint and no ``metrics.json`` that says it was
+        interrupted (the run ended, or is running still, or was killed before its first checkpoint).
     ValueError
         Where the checkpoint file is not one.
     """
@@ -127,15 +130,30 @@ def resumable(path: str | Path) -> tuple[Experiment, Checkpoint, dict[str, Any]]
     config_file, overrides_file = folder / ".hydra" / "config.yaml", folder / ".hydra" / "overrides.yaml"
     if not config_file.is_file():
         raise FileNotFoundError(f"{folder}: not a run folder (no .hydra/config.yaml)")
-    if not (folder / CHECKPOINT).is_file():
-        raise FileNotFoundError(f"{folder}: no {CHECKPOINT} to go on from (the run ended, or was stopped before "
-                                "its integration started)")
+    saved = folder / CHECKPOINT
+    if not saved.is_file():
+        status = _recorded_status(folder)
+        if status is None:
+            raise FileNotFoundError(f"{folder}: no {CHECKPOINT} to go on from, nor a metrics.json (the run is running "
+                                    "still, or was killed before its first checkpoint: output.checkpoint_every "
+                                    "writes them as it goes)")
+        if status != "interrupted":
+            raise FileNotFoundError(f"{folder}: no {CHECKPOINT} to go on from (the run ended: its metrics.json says "
+                                    f"status {status!r})")
     experiment = build(OmegaConf.load(config_file))
     if _sweep_job(folder):  # a sweep's job goes on as one (output.figures: auto draws none, as its siblings)
         experiment.output = experiment.output.in_sweep()
     overrides = OmegaConf.to_container(OmegaConf.load(overrides_file)) if overrides_file.is_file() else []
     hparams = dict(str(item).split("=", 1) for item in overrides if "=" in str(item))
-    return experiment, Checkpoint.load(folder / CHECKPOINT), hparams
+    return experiment, Checkpoint.load(saved) if saved.is_file() else None, hparams
+
+
+def _recorded_status(folder: Path) -> str | None:
+    """The status the run folder's metrics.json records; None without one that reads."""
+    try:
+        return str(json.loads((folder / "metrics.json").read_text())["status"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
 
 def _sweep_job(folder: Path) -> bool:
@@ -150,7 +168,7 @@ def resume(path: str | Path, *, progress: Any = None) -> Result:
     """Go on with the interrupted (or checkpointed) run in folder ``path`` from its checkpoint.pt, as configured,
     writing into the same folder; the result, metrics.json and trajectory.npz are those of the run never stopped
     (the wall time adds up both parts). TensorBoard gets the samples from the checkpoint's time on, again for those
-    between it and the interruption."""
+    between it and the interruption. An interrupted run without a checkpoint starts over (:func:`resumable`)."""
     experiment, checkpoint, hparams = resumable(path)
     return run(experiment, path, progress=progress, hparams=hparams, resume=checkpoint)
 
@@ -217,6 +235,11 @@ def _run_drawing(experiment: Experiment, output_dir: Path | None, progress: Any,
     callbacks, tensorboard = [], None
     if output_dir is not None:
         output_dir.mkdir(parents=True, exist_ok=True)
+        recorded = output_dir / ".hydra" / "config.yaml"
+        if experiment.config is not None and not recorded.exists():  # aac-run's Hydra has written it already
+            with timings.phase("writing"):  # first: whatever stops the run later, aac.resume finds its config
+                recorded.parent.mkdir(exist_ok=True)
+                OmegaConf.save(experiment.config, recorded)
         if settings.tensorboard:
             with timings.phase("tensorboard"):
                 from aac_torch.outputs.tensorboard import TensorBoardLogger  # noqa: PLC0415 - imports slowly
@@ -232,6 +255,7 @@ def _run_drawing(experiment: Experiment, output_dir: Path | None, progress: Any,
         checkpoints = dict(on_checkpoint=lambda checkpoint: checkpoint.save(output_dir / CHECKPOINT),
                            checkpoint_every=settings.checkpoint_every)
     metrics: dict[str, Any] | None = None
+    result: SimulationResult | None = None
     try:
         try:
             logged = timings.seconds.get("tensorboard", 0.0)
@@ -246,10 +270,10 @@ def _run_drawing(experiment: Experiment, output_dir: Path | None, progress: Any,
                         callback(result.samples)
                 trajectory = {key: value.detach().cpu().numpy() for key, value in result.samples.items()}
                 if output_dir is not None:
-                    if result.checkpoint is not None:
-                        result.checkpoint.save(output_dir / CHECKPOINT)
-                    elif result.status != "interrupted":  # nothing to go on with
+                    if result.status != "interrupted":  # nothing to go on with (the end's checkpoint waits)
                         (output_dir / CHECKPOINT).unlink(missing_ok=True)
+                    elif result.checkpoint is not None:
+                        result.checkpoint.save(output_dir / CHECKPOINT)
             timings.add("simulate", -(timings.seconds.get("tensorboard", 0.0) - logged))  # the callback's is TB's
             with timings.phase("metrics"):
                 metrics = run_metrics(result, experiment.system, experiment.camera, experiment.batch,
@@ -279,13 +303,21 @@ def _run_drawing(experiment: Experiment, output_dir: Path | None, progress: Any,
         metrics["timings"] = timings.mapping()
         if output_dir is not None:  # again, now that every phase is timed (the only change to the file)
             write_metrics(output_dir / "metrics.json", metrics)
-    except KeyboardInterrupt:  # once metrics.json exists: what was written stays, and metrics.json says so
-        if output_dir is None or metrics is None:
+    except KeyboardInterrupt:  # after the integration: what was written stays, and metrics.json says so
+        if output_dir is None or result is None:
             raise
-        with held_interrupts():  # a second Ctrl-C waits until the record is written
-            metrics.update(status="interrupted", message="interrupted while the outputs were written, after the "
-                                                         f"integration reached t = {metrics['t_final']:.6g} s")
-            write_metrics(output_dir / "metrics.json", metrics)
+        with held_interrupts():  # a second Ctrl-C waits until the checkpoint and the record are written
+            ended = result.status != "interrupted" and result.checkpoint is not None  # (an interrupted one's is saved)
+            if ended:  # the integration's end: a resume goes on from it without a step and writes the outputs
+                result.checkpoint.save(output_dir / CHECKPOINT)
+            if metrics is not None:
+                message = (f"interrupted while the outputs were written, after the integration reached t = "
+                           f"{metrics['t_final']:.6g} s")
+                metrics.update(status="interrupted",
+                               message=message + (f"; aac-run resume={output_dir} writes them" if ended else ""))
+                write_metrics(output_dir / "metrics.json", metrics)
+        if metrics is None:  # no metrics.json yet: the caller records the interruption (aac-run does)
+            raise
     except Exception as error:  # a full disk, a figure that fails: metrics.json must not say ok
         if output_dir is None or metrics is None:
             raise
@@ -316,10 +348,6 @@ def _write_outputs(experiment: Experiment, result: SimulationResult, metrics: di
                    drawing: forked.Prepared | None = None, trajectory: Mapping[str, np.ndarray] | None = None) -> None:
     timings = Timings() if timings is None else timings
     with timings.phase("writing"):
-        recorded = output_dir / ".hydra" / "config.yaml"
-        if experiment.config is not None and not recorded.exists():  # aac-run's Hydra has written it already
-            recorded.parent.mkdir(exist_ok=True)
-            OmegaConf.save(experiment.config, recorded)
         optimal = None if assessment is None else optimal_arrays(assessment)
         if optimal is not None:
             write_trajectory(output_dir / "optimal.npz", optimal)  # atomically, as trajectory.npz

@@ -219,7 +219,9 @@ class SimulationResult:
     divergence: list[dict] = field(default_factory=list)  # per diverged run: run, time, quantities
     stack: HistoryStack | None = None  # the history stack at the end
     accepted_steps: list[int] | None = None  # per run, where each run has its own steps (the per-run solver)
-    checkpoint: Checkpoint | None = None  # where an interrupted run can go on from (when checkpoints were asked for)
+    # (when checkpoints were asked for) where an interrupted run can go on from; for a run that reached t_final, its
+    # end: a run whose outputs were interrupted while written is resumed from there, to write them again
+    checkpoint: Checkpoint | None = None
 
 
 def divergence_message(divergence: list[dict], most: int = 5) -> str:
@@ -1026,7 +1028,8 @@ def simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: fl
         resume: a :class:`~aac_torch.checkpoint.Checkpoint` of this system and x0 to go on from, instead of t = 0;
             the result is that of the run never stopped (its samples from t = 0 included).
         on_checkpoint: called with a checkpoint every ``checkpoint_every`` simulated seconds (None: never). With
-            it, an interrupted run's result carries the latest checkpoint (``SimulationResult.checkpoint``).
+            it, an interrupted run's result carries the latest checkpoint (``SimulationResult.checkpoint``), and
+            a run that reached ``t_final`` one at its end, which a resume goes on from without a step.
 
     The loop, segment by segment between the history stack's recording times: advance the solver to the segment's
     times, check them for divergence, freeze the runs that diverged (each run's own steps never saw them; the shared
@@ -1122,6 +1125,12 @@ def _simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: f
     except KeyboardInterrupt:
         interrupted = True
     buffer.flush()
+    checkpoint = None
+    if loop is not None and on_checkpoint is not None:
+        if interrupted:
+            checkpoint = loop.last_checkpoint
+        elif loop.t_reached == t_end and loop.status == "ok":  # its end, every sample in the store
+            checkpoint = loop.capture(loop.integrator.snapshot())
     state, t_reached = (state, 0.0) if loop is None else (loop.state, loop.t_reached)
     status, message = ("ok", "") if loop is None else (loop.status, loop.message)
     if interrupted:
@@ -1142,7 +1151,7 @@ def _simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: f
                             wall_time_s=wall, message=message, run_status=run_status,
                             divergence=divergence, stack=run.stack,
                             accepted_steps=None if steps is None else steps.tolist(),
-                            checkpoint=loop.last_checkpoint if interrupted and loop is not None else None)
+                            checkpoint=checkpoint)
 
 
 def _resumed(checkpoint: Checkpoint, state: State, run: RunState, store: SampleStore, buffer: _SampleBuffer,

@@ -53,6 +53,62 @@ def test_a_wmr_run_interrupted_at_7_s_and_resumed_is_the_run_never_interrupted(t
     assert not (tmp_path / "checkpoint.pt").exists()  # the run ended: nothing to go on with
 
 
+def _interrupted(*args, **kwargs):
+    raise KeyboardInterrupt
+
+
+@pytest.mark.parametrize("phase", ["metrics", "outputs", "figures"])
+def test_a_run_interrupted_after_its_integration_is_resumed_to_the_run_never_interrupted(tmp_path, monkeypatch,
+                                                                                        phase):
+    """Ctrl-C while the metrics are computed (before metrics.json), while trajectory.npz and the rest are written,
+    or while the figures are drawn: the integration's end is the checkpoint, and the resume writes every output
+    again without a step, to the run never interrupted, figures included."""
+    from aac_torch import runner  # noqa: PLC0415 - the phases' functions, interrupted here
+    from aac_torch.outputs import figures  # noqa: PLC0415
+
+    overrides = ("t_final=3", "batch.size=2", "output.tensorboard=false")
+    uninterrupted = aac.run(aac.build(aac.compose(*overrides)), tmp_path / "whole")
+    owner, name = {"metrics": (runner, "run_metrics"), "outputs": (runner, "_write_outputs"),
+                   "figures": (figures, "write_figures")}[phase]
+    with monkeypatch.context() as patched:
+        patched.setattr(owner, name, _interrupted)
+        if phase == "metrics":  # no metrics.json yet: the interruption comes out (aac-run records it)
+            with pytest.raises(KeyboardInterrupt):
+                aac.run(aac.build(aac.compose(*overrides)), tmp_path / "stopped")
+        else:
+            stopped = aac.run(aac.build(aac.compose(*overrides)), tmp_path / "stopped")
+            assert stopped.metrics["status"] == "interrupted"
+            assert stopped.metrics["message"].endswith(f"aac-run resume={tmp_path / 'stopped'} writes them")
+    assert (tmp_path / "stopped" / "checkpoint.pt").is_file()
+    resumed = aac.resume(tmp_path / "stopped")
+    assert resumed.metrics.pop("resumed_from_t") == pytest.approx(3.0)
+    assert resumed.simulation.nfe == uninterrupted.simulation.nfe  # not a step more
+    _same_run(resumed, uninterrupted)
+    assert not (tmp_path / "stopped" / "checkpoint.pt").exists()
+    assert sorted(path.name for path in (tmp_path / "stopped" / "figures").iterdir()) == sorted(
+        path.name for path in (tmp_path / "whole" / "figures").iterdir())
+
+
+def test_a_run_interrupted_before_its_first_checkpoint_starts_over_and_one_that_ended_is_refused(tmp_path):
+    """No checkpoint.pt: a run whose metrics.json says interrupted (stopped before its integration started, or a
+    job of a batched sweep) starts over, to the run never interrupted; one that ended, or that has no metrics.json
+    (running still, or killed before its first checkpoint), is refused with the reason."""
+    overrides = ("t_final=2", "batch.size=2", "output.figures=false", "output.tensorboard=false")
+    uninterrupted = aac.run(aac.build(aac.compose(*overrides)), tmp_path)
+    with pytest.raises(FileNotFoundError, match=r"no checkpoint.pt to go on from \(the run ended: its metrics.json "
+                                                r"says status 'ok'\)"):
+        aac.resume(tmp_path)
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    (tmp_path / "metrics.json").write_text(json.dumps({**metrics, "status": "interrupted", "t_final": 0.7}))
+    (tmp_path / "trajectory.npz").unlink()
+    again = aac.resume(tmp_path)
+    assert "resumed_from_t" not in again.metrics  # a run from the start, as the first was
+    _same_run(again, uninterrupted)
+    (tmp_path / "metrics.json").unlink()
+    with pytest.raises(FileNotFoundError, match="nor a metrics.json .the run is running still, or was killed"):
+        aac.resume(tmp_path)
+
+
 def _simulation(overrides, **kwargs):
     experiment = aac.build(aac.compose(*overrides))
     torch.set_default_dtype(experiment.dtype)
