@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import json
+import logging
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -68,6 +69,7 @@ def progress_bar(setting: Any, t_final: float) -> Any:
 
 
 CHECKPOINT = "checkpoint.pt"  # in the run folder, while the run can go on
+log = logging.getLogger("aac_torch")
 POLICY = "policy.npz"  # the learned policy's rollouts (evaluate.enabled), beside optimal.npz
 
 
@@ -146,6 +148,32 @@ def resumable(path: str | Path) -> tuple[Experiment, Checkpoint | None, dict[str
     overrides = OmegaConf.to_container(OmegaConf.load(overrides_file)) if overrides_file.is_file() else []
     hparams = dict(str(item).split("=", 1) for item in overrides if "=" in str(item))
     return experiment, Checkpoint.load(saved) if saved.is_file() else None, hparams
+
+
+class _CheckpointSaver:
+    """Writes a run's checkpoints to ``path``, and removes it when the run ends; one that cannot be written (a full disk, a folder in its place) is
+    logged, the first time, and the run goes on without it: a lost checkpoint must not cost the run itself.
+    ``failure`` says what went wrong, for the run's metrics.json message; a call returns whether it wrote."""
+
+    def __init__(self, path: Path):
+        self.path, self.failure = path, ""
+
+    def __call__(self, checkpoint: Checkpoint) -> bool:
+        try:
+            checkpoint.save(self.path)
+        except OSError as error:
+            if not self.failure:
+                log.warning("%s could not be written (%s): the run goes on without it", self.path, one_line(error))
+            self.failure = f"{self.path.name} could not be written: {one_line(error)}"
+            return False
+        return True
+
+    def remove(self) -> None:
+        """The run ended: its checkpoint goes (one that cannot be removed is logged, and stays)."""
+        try:
+            self.path.unlink(missing_ok=True)
+        except OSError as error:
+            log.warning("%s could not be removed (%s)", self.path, one_line(error))
 
 
 def _recorded_status(folder: Path) -> str | None:
@@ -250,10 +278,10 @@ def _run_drawing(experiment: Experiment, output_dir: Path | None, progress: Any,
                 if experiment.config is not None:
                     tensorboard.add_config(OmegaConf.to_yaml(experiment.config, resolve=True))
             callbacks.append(timings.timed("tensorboard", tensorboard))
-    checkpoints = {}
+    checkpoints, saver = {}, None
     if output_dir is not None:  # checkpoints go to the run folder
-        checkpoints = dict(on_checkpoint=lambda checkpoint: checkpoint.save(output_dir / CHECKPOINT),
-                           checkpoint_every=settings.checkpoint_every)
+        saver = _CheckpointSaver(output_dir / CHECKPOINT)
+        checkpoints = dict(on_checkpoint=saver, checkpoint_every=settings.checkpoint_every)
     metrics: dict[str, Any] | None = None
     result: SimulationResult | None = None
     try:
@@ -271,9 +299,9 @@ def _run_drawing(experiment: Experiment, output_dir: Path | None, progress: Any,
                 trajectory = {key: value.detach().cpu().numpy() for key, value in result.samples.items()}
                 if output_dir is not None:
                     if result.status != "interrupted":  # nothing to go on with (the end's checkpoint waits)
-                        (output_dir / CHECKPOINT).unlink(missing_ok=True)
+                        saver.remove()
                     elif result.checkpoint is not None:
-                        result.checkpoint.save(output_dir / CHECKPOINT)
+                        saver(result.checkpoint)
             timings.add("simulate", -(timings.seconds.get("tensorboard", 0.0) - logged))  # the callback's is TB's
             with timings.phase("metrics"):
                 metrics = run_metrics(result, experiment.system, experiment.camera, experiment.batch,
@@ -282,6 +310,8 @@ def _run_drawing(experiment: Experiment, output_dir: Path | None, progress: Any,
                 metrics.update(assessment.metrics)
                 if resume is not None:
                     metrics["resumed_from_t"] = float(resume.t)
+                if saver is not None and saver.failure:  # the run went on without it: said where it is read
+                    metrics["message"] = "; ".join(filter(None, [metrics["message"], saver.failure]))
             if output_dir is not None:
                 with timings.phase("writing"):
                     metrics["timings"] = timings.mapping()
@@ -307,9 +337,9 @@ def _run_drawing(experiment: Experiment, output_dir: Path | None, progress: Any,
         if output_dir is None or result is None:
             raise
         with held_interrupts():  # a second Ctrl-C waits until the checkpoint and the record are written
-            ended = result.status != "interrupted" and result.checkpoint is not None  # (an interrupted one's is saved)
-            if ended:  # the integration's end: a resume goes on from it without a step and writes the outputs
-                result.checkpoint.save(output_dir / CHECKPOINT)
+            # the integration's end: a resume goes on from it without a step and writes the outputs (an interrupted
+            # integration's checkpoint is saved already)
+            ended = result.status != "interrupted" and result.checkpoint is not None and saver(result.checkpoint)
             if metrics is not None:
                 message = (f"interrupted while the outputs were written, after the integration reached t = "
                            f"{metrics['t_final']:.6g} s")

@@ -109,6 +109,23 @@ def test_a_run_interrupted_before_its_first_checkpoint_starts_over_and_one_that_
         aac.resume(tmp_path)
 
 
+@pytest.mark.parametrize("stop_at", [None, 2.0], ids=["to-its-end", "interrupted"])
+def test_a_checkpoint_that_cannot_be_written_costs_the_checkpoint_and_not_the_run(tmp_path, stop_at, caplog):
+    """A full disk or a folder in checkpoint.pt's place: a warning, the run goes on and writes every output, and
+    its metrics.json message says which checkpoint was lost (before, the OSError ended the run with no trajectory)."""
+    (tmp_path / "checkpoint.pt").mkdir()  # neither written nor removed
+    overrides = ("t_final=3", "output.checkpoint_every=1", "output.figures=false", "output.tensorboard=false")
+    result = aac.run(aac.build(aac.compose(*overrides)), tmp_path,
+                     progress=None if stop_at is None else _StopAt(stop_at))
+    assert result.metrics["status"] == ("ok" if stop_at is None else "interrupted")
+    assert result.metrics["message"].endswith("checkpoint.pt could not be written: IsADirectoryError: [Errno 21] "
+                                              f"Is a directory: '{tmp_path / 'checkpoint.pt.tmp'}' -> "
+                                              f"'{tmp_path / 'checkpoint.pt'}'")
+    assert json.loads((tmp_path / "metrics.json").read_text())["message"] == result.metrics["message"]
+    assert np.load(tmp_path / "trajectory.npz")["t"][-1] == pytest.approx(result.metrics["t_final"])
+    assert sum("checkpoint.pt could not be written" in record.message for record in caplog.records) == 1  # once
+
+
 def _simulation(overrides, **kwargs):
     experiment = aac.build(aac.compose(*overrides))
     torch.set_default_dtype(experiment.dtype)
