@@ -10,7 +10,6 @@ from __future__ import annotations
 import contextlib
 import functools
 import json
-import logging
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +27,7 @@ from aac_torch.experiment import Experiment, build
 from aac_torch.metrics import run_metrics
 from aac_torch.grid import grid_table
 from aac_torch.optimality import Assessment, assess
+from aac_torch.outputs.best_effort import BestEffortLogger, CheckpointSaver
 from aac_torch.outputs.records import read_trajectory, write_metrics, write_table, write_trajectory
 from aac_torch.simulation import SimulationResult, simulate
 from aac_torch.timings import Timings
@@ -69,7 +69,6 @@ def progress_bar(setting: Any, t_final: float) -> Any:
 
 
 CHECKPOINT = "checkpoint.pt"  # in the run folder, while the run can go on
-log = logging.getLogger("aac_torch")
 POLICY = "policy.npz"  # the learned policy's rollouts (evaluate.enabled), beside optimal.npz
 
 
@@ -150,30 +149,9 @@ def resumable(path: str | Path) -> tuple[Experiment, Checkpoint | None, dict[str
     return experiment, Checkpoint.load(saved) if saved.is_file() else None, hparams
 
 
-class _CheckpointSaver:
-    """Writes a run's checkpoints to ``path``, and removes it when the run ends; one that cannot be written (a full disk, a folder in its place) is
-    logged, the first time, and the run goes on without it: a lost checkpoint must not cost the run itself.
-    ``failure`` says what went wrong, for the run's metrics.json message; a call returns whether it wrote."""
-
-    def __init__(self, path: Path):
-        self.path, self.failure = path, ""
-
-    def __call__(self, checkpoint: Checkpoint) -> bool:
-        try:
-            checkpoint.save(self.path)
-        except OSError as error:
-            if not self.failure:
-                log.warning("%s could not be written (%s): the run goes on without it", self.path, one_line(error))
-            self.failure = f"{self.path.name} could not be written: {one_line(error)}"
-            return False
-        return True
-
-    def remove(self) -> None:
-        """The run ended: its checkpoint goes (one that cannot be removed is logged, and stays)."""
-        try:
-            self.path.unlink(missing_ok=True)
-        except OSError as error:
-            log.warning("%s could not be removed (%s)", self.path, one_line(error))
+def _noted(message: str, *outputs: CheckpointSaver | BestEffortLogger | None) -> str:
+    """The run's message, with what went wrong with the outputs written as it went (the run went on without them)."""
+    return "; ".join(filter(None, [message, *(output.failure for output in outputs if output is not None)]))
 
 
 def _recorded_status(folder: Path) -> str | None:
@@ -272,15 +250,15 @@ def _run_drawing(experiment: Experiment, output_dir: Path | None, progress: Any,
             with timings.phase("tensorboard"):
                 from aac_torch.outputs.tensorboard import TensorBoardLogger  # noqa: PLC0415 - imports slowly
 
-                tensorboard = TensorBoardLogger(output_dir / "tb", every=settings.tb_every,
-                                                histogram_every=settings.histogram_every,
-                                                plant=experiment.system.plant)
+                tensorboard = BestEffortLogger(TensorBoardLogger(output_dir / "tb", every=settings.tb_every,
+                                                                 histogram_every=settings.histogram_every,
+                                                                 plant=experiment.system.plant))
                 if experiment.config is not None:
                     tensorboard.add_config(OmegaConf.to_yaml(experiment.config, resolve=True))
             callbacks.append(timings.timed("tensorboard", tensorboard))
     checkpoints, saver = {}, None
     if output_dir is not None:  # checkpoints go to the run folder
-        saver = _CheckpointSaver(output_dir / CHECKPOINT)
+        saver = CheckpointSaver(output_dir / CHECKPOINT)
         checkpoints = dict(on_checkpoint=saver, checkpoint_every=settings.checkpoint_every)
     metrics: dict[str, Any] | None = None
     result: SimulationResult | None = None
@@ -310,9 +288,9 @@ def _run_drawing(experiment: Experiment, output_dir: Path | None, progress: Any,
                 metrics.update(assessment.metrics)
                 if resume is not None:
                     metrics["resumed_from_t"] = float(resume.t)
-                if saver is not None and saver.failure:  # the run went on without it: said where it is read
-                    metrics["message"] = "; ".join(filter(None, [metrics["message"], saver.failure]))
+                message = metrics["message"]  # the run's own: what failed of the outputs is added at each write
             if output_dir is not None:
+                metrics["message"] = _noted(message, saver, tensorboard)
                 with timings.phase("writing"):
                     metrics["timings"] = timings.mapping()
                     write_metrics(output_dir / "metrics.json", metrics)
@@ -331,7 +309,8 @@ def _run_drawing(experiment: Experiment, output_dir: Path | None, progress: Any,
                 with timings.phase("tensorboard"):
                     tensorboard.add_figures(output_dir / "figures")
         metrics["timings"] = timings.mapping()
-        if output_dir is not None:  # again, now that every phase is timed (the only change to the file)
+        if output_dir is not None:  # again, now that every phase is timed (and TensorBoard's last calls made)
+            metrics["message"] = _noted(message, saver, tensorboard)
             write_metrics(output_dir / "metrics.json", metrics)
     except KeyboardInterrupt:  # after the integration: what was written stays, and metrics.json says so
         if output_dir is None or result is None:
@@ -343,8 +322,8 @@ def _run_drawing(experiment: Experiment, output_dir: Path | None, progress: Any,
             if metrics is not None:
                 message = (f"interrupted while the outputs were written, after the integration reached t = "
                            f"{metrics['t_final']:.6g} s")
-                metrics.update(status="interrupted",
-                               message=message + (f"; aac-run resume={output_dir} writes them" if ended else ""))
+                message += f"; aac-run resume={output_dir} writes them" if ended else ""
+                metrics.update(status="interrupted", message=_noted(message, saver, tensorboard))
                 write_metrics(output_dir / "metrics.json", metrics)
         if metrics is None:  # no metrics.json yet: the caller records the interruption (aac-run does)
             raise

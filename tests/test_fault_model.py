@@ -180,6 +180,33 @@ def test_a_full_disk_while_the_figures_are_written_is_an_error_in_metrics_json(t
     assert np.load(tmp_path / "trajectory.npz")["t"][-1] == pytest.approx(0.5)  # written before the figures
 
 
+@pytest.mark.parametrize("call", ["__call__", "add_hparams", "close", "add_figures"])
+def test_a_full_disk_under_tensorboard_costs_its_events_and_not_the_run(tmp_path, monkeypatch, call, caplog):
+    """TensorBoard's events are written as the run goes: a full disk there (in its second chunk of samples, the
+    HParams, the closing flush, the figures' images) is a warning, once; the run finishes ok with every other
+    output, and its message says that the events stopped."""
+    import aac_torch as aac
+    from aac_torch.outputs.tensorboard import TensorBoardLogger
+
+    method, calls = getattr(TensorBoardLogger, call), []
+
+    def full_from_the_second(self, *args, **kwargs):
+        calls.append(call)
+        if call != "__call__" or len(calls) > 1:
+            _full_disk()
+        return method(self, *args, **kwargs)
+
+    monkeypatch.setattr(TensorBoardLogger, call, full_from_the_second)
+    result = aac.run(aac.build(aac.compose("t_final=3")), tmp_path)
+    assert result.metrics["status"] == "ok"
+    assert result.metrics["message"] == "TensorBoard's events stopped: OSError: [Errno 28] No space left on device"
+    assert json.loads((tmp_path / "metrics.json").read_text())["message"] == result.metrics["message"]
+    assert np.load(tmp_path / "trajectory.npz")["t"][-1] == pytest.approx(3.0)
+    assert len(list((tmp_path / "figures").glob("*.png"))) == 8
+    assert [record.levelname for record in caplog.records if "TensorBoard" in record.message] == ["WARNING"]
+    assert not _temporaries(tmp_path), _temporaries(tmp_path)
+
+
 def test_a_trajectory_write_that_fails_midway_leaves_no_temporary_file(tmp_path, monkeypatch):
     import aac_torch as aac
 
