@@ -75,6 +75,11 @@ class Prepared:
         os.close(requests)
         os.close(replies)
 
+    @property
+    def pid(self) -> int | None:
+        """The forked process's id, until :meth:`result` or :meth:`close` (None: ``work`` runs here)."""
+        return self._pid
+
     @staticmethod
     def _serve(prepare: Callable[[], None], work: Callable[..., Result], requests: int) -> Result:
         prepare()
@@ -154,6 +159,17 @@ def _pickled_error(error: BaseException) -> bytes:
         return pickle.dumps(("error", RuntimeError(f"{type(error).__name__}: {error}")))
 
 
+class ProcessDied(RuntimeError):
+    """A forked process ended without its results, nor an exception of its own: killed (the kernel's OOM killer, a
+    user's kill) or exited from under its work. ``status`` is its wait status."""
+
+    def __init__(self, status: int):
+        how = (f"killed by signal {os.WTERMSIG(status)}" if os.WIFSIGNALED(status)
+               else f"exit status {os.WEXITSTATUS(status)}")
+        super().__init__(f"a forked process ended without its results ({how})")
+        self.status, self.how = status, how
+
+
 def _collected(pid: int, reading: int) -> list:
     """The results of the child ``pid`` (which it ends), or its exception raised; the pipe closed either way."""
     try:
@@ -164,7 +180,7 @@ def _collected(pid: int, reading: int) -> list:
         raise
     _, status = os.waitpid(pid, 0)
     if not message:
-        raise RuntimeError(f"a forked process ended without its results (wait status {status})")
+        raise ProcessDied(status)
     kind, value = pickle.loads(message)
     if kind == "error":
         raise value

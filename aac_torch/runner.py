@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import json
+import logging
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -69,6 +70,7 @@ def progress_bar(setting: Any, t_final: float) -> Any:
 
 
 CHECKPOINT = "checkpoint.pt"  # in the run folder, while the run can go on
+log = logging.getLogger("aac_torch")
 POLICY = "policy.npz"  # the learned policy's rollouts (evaluate.enabled), beside optimal.npz
 
 
@@ -377,7 +379,12 @@ def _write_outputs(experiment: Experiment, result: SimulationResult, metrics: di
             else:  # the process forked before the integration, matplotlib imported: the samples as arrays
                 config = None if experiment.config is None else OmegaConf.to_container(experiment.config,
                                                                                        resolve=True)
-                drawing.result(config, output_dir / "figures", trajectory, optimal, policy)
+                try:
+                    drawing.result(config, output_dir / "figures", trajectory, optimal, policy)
+                except forked.ProcessDied as died:  # killed from outside (an OOM kill): the figures drawn here
+                    log.warning("the figures' process ended without them (%s): drawn in the run's own process",
+                                died.how)
+                    _draw_figures(experiment, output_dir / "figures", result.samples, optimal, policy)
                 if experiment.grid is not None:
                     _draw_grid_figures(experiment, output_dir, metrics)
 

@@ -211,3 +211,29 @@ def test_aac_run_s_figures_process_draws_what_the_run_s_own_process_would(aac_ru
     assert {path.name for path in here} == {path.name for path in (folder / "figures").glob("*.png")}
     for path in here:
         assert np.array_equal(plt.imread(path), plt.imread(folder / "figures" / path.name)), path.name
+
+
+def test_a_figures_process_killed_from_outside_leaves_the_figures_to_the_run_s_own_process(tmp_path, caplog):
+    """The process forked to draw the figures is killed (an OOM kill) before the run ends: a warning, and the run's
+    own process draws them, the same PNGs as the forked process of a run not disturbed; the run ends ok."""
+    import os  # noqa: PLC0415
+    import signal  # noqa: PLC0415
+
+    from aac_torch import runner  # noqa: PLC0415 - its figures' process
+
+    overrides = ("t_final=1", "output.tensorboard=false")
+    whole = aac.run(aac.build(aac.compose(*overrides)), tmp_path / "whole")
+    experiment = aac.build(aac.compose(*overrides))
+    drawing = runner.drawing_process(experiment)
+    if drawing.pid is None:
+        pytest.skip("no fork here (one core, or not Linux): the figures are drawn in the run's process anyway")
+    os.kill(drawing.pid, signal.SIGKILL)
+    killed = aac.run(experiment, tmp_path / "killed", drawing=drawing)
+    assert killed.metrics["status"] == whole.metrics["status"] == "ok"
+    assert [record.message for record in caplog.records if "figures' process" in record.message] == [
+        "the figures' process ended without them (killed by signal 9): drawn in the run's own process"]
+    names = sorted(path.name for path in (tmp_path / "whole" / "figures").glob("*.png"))
+    assert len(names) == 8 and names == sorted(path.name for path in (tmp_path / "killed" / "figures").glob("*.png"))
+    for name in names:
+        assert np.array_equal(plt.imread(tmp_path / "whole" / "figures" / name),
+                              plt.imread(tmp_path / "killed" / "figures" / name)), name
