@@ -20,6 +20,7 @@ import os
 import sys
 import time
 import traceback
+import zlib
 from importlib.resources import files
 from pathlib import Path
 from typing import Any
@@ -163,6 +164,8 @@ def _app(cfg: DictConfig) -> float:
     output_dir = Path(hydra_config.runtime.output_dir)
     in_sweep = hydra_config.mode == RunMode.MULTIRUN
     interrupt_on_signals()  # a job of a launcher's own process, too
+    if in_sweep:
+        _claim_job_folder(hydra_config, output_dir)
     timings = _job_timings(single=not in_sweep)
     try:
         with interrupts_kept():  # an interrupt that a library made an error of its own is one still
@@ -203,6 +206,31 @@ def _app(cfg: DictConfig) -> float:
     else:
         _finish(result.metrics, output_dir)
     return value
+
+
+_JOB_FOLDERS: dict[Path, tuple[Any, dict[str, bytes]]] = {}  # a sweep's job folders: job number, its record (zlib)
+
+
+def _claim_job_folder(hydra_config: Any, output_dir: Path) -> None:
+    """A sweep's job needs a folder of its own. Where ``hydra.sweep.subdir`` resolves alike for two jobs of this
+    process (an interpolation of a value the sweep does not change, such as ``${seed}``), the later one stops the
+    sweep with a config error before it runs: the earlier job's outputs stay, and its record (``.hydra/``), which
+    Hydra has overwritten with the later job's before the job starts, is put back. (A constant subdir is refused
+    before the sweep starts: :func:`_check_job_folders`.)"""
+    folder = output_dir.resolve()
+    record = folder / hydra_config.output_subdir if hydra_config.output_subdir else None
+    number = hydra_config.job.get("num")
+    earlier = _JOB_FOLDERS.get(folder)
+    if earlier is not None:
+        first, files = earlier
+        for name, data in files.items():
+            (record / name).write_bytes(zlib.decompress(data))
+        _exit_config_error(f"hydra.sweep.subdir: expected a folder name that differs per job, such as "
+                           f"${{hydra.job.num}}, got {folder.name!r} for jobs {first} and {number}: the sweep stops "
+                           f"at job {number}, job {first}'s outputs kept")
+    files = {} if record is None or not record.is_dir() else {
+        path.name: zlib.compress(path.read_bytes()) for path in record.iterdir() if path.is_file()}
+    _JOB_FOLDERS[folder] = (number, files)
 
 
 def nothing_left_at_exit() -> bool:

@@ -281,6 +281,26 @@ def test_two_sweeps_started_in_the_same_second_get_folders_of_their_own(tmp_path
         assert len(list((tmp_path / "runs" / "multirun" / folder).glob("*/metrics.json"))) == 2
 
 
+@pytest.mark.parametrize("launcher", ["basic", "batched"])
+def test_a_subdir_that_two_jobs_resolve_alike_stops_the_sweep_and_keeps_the_first_job(aac_run, launcher):
+    """hydra.sweep.subdir=s${seed}, a value the sweep does not change: the second job would write the first's
+    folder. It stops the sweep with one line on hydra.sweep.subdir, exit 2, before it runs; the first job's outputs
+    stay, and its record (.hydra/), which Hydra overwrote with the second job's before the job started, is back."""
+    run = aac_run("-m", f"hydra/launcher={launcher}", "critic.gamma_c=5,10", "t_final=0.3", "output.figures=false",
+                  "output.tensorboard=false", "hydra.sweep.dir=sweep", "hydra.sweep.subdir=s${seed}")
+    assert run.returncode == 2, run.stderr[-2000:]
+    lines = run.stderr.strip().splitlines()
+    assert lines[-1] == ("aac-run: config error: hydra.sweep.subdir: expected a folder name that differs per job, "
+                         "such as ${hydra.job.num}, got 's0' for jobs 0 and 1: the sweep stops at job 1, job 0's "
+                         "outputs kept"), run.stderr[-2000:]
+    assert "Traceback" not in run.stderr
+    job = run.cwd / "sweep" / "s0"
+    assert [path.name for path in (run.cwd / "sweep").iterdir() if path.is_dir()] == ["s0"]
+    assert json.loads((job / "metrics.json").read_text())["status"] == "ok"
+    assert "critic.gamma_c=5" in (job / ".hydra" / "overrides.yaml").read_text()
+    assert OmegaConf.load(job / ".hydra" / "config.yaml").critic.gamma_c == 5
+
+
 def _files(folder: Path) -> set[str]:
     """A sweep's files, relative, with the names that hold a time or a host (TensorBoard's events) cut to their
     kind."""
