@@ -64,8 +64,10 @@ class Signals(NamedTuple):
 
 
 def on_grid(t: float, step: float) -> bool:
-    """Whether t is a whole multiple of step (to 1e-9 of a step)."""
-    return abs(t / step - round(t / step)) < 1e-9
+    """Whether t is a whole multiple of step, to 1e-9 of a step and at most 1e-9 in t's own units: relative to a
+    step of 1e300 every time of a run is within 1e-9 of zero, and a sampled-data controller with that period
+    sampled at every segment instead of once."""
+    return abs(t - round(t / step) * step) < 1e-9 * min(step, 1.0)
 
 
 def check_sample_period(period: object, dt_stack: float, stencil_span: float) -> float | None:

@@ -191,6 +191,18 @@ def test_between_sampling_instants_the_plant_moves_with_its_own_state_s_g():
     assert not torch.allclose(xdot, (plant.gain(held.y, plant.theta_rows(1)) @ held.u.unsqueeze(-1)).squeeze(-1))
 
 
+def test_a_sampling_period_longer_than_the_run_holds_the_first_control_to_the_end():
+    """Every period beyond t_final samples at t = 0 only, 1e300 s as 3.2 s (which sampled at every segment, since
+    relative to it each time of the run was within 1e-9 of zero)."""
+    runs = [aac.run(aac.build(aac.compose(f"controller.sample_period={period}", "t_final=3", *QUICK)))
+            for period in ("3.2", "1e300")]
+    assert runs[0].metrics["t_final"] == runs[1].metrics["t_final"]
+    for key, values in runs[0].trajectory.items():
+        assert np.array_equal(values, runs[1].trajectory[key], equal_nan=True), key
+    held = runs[1].trajectory["u"][0]
+    assert np.array_equal(held, np.broadcast_to(held[:1], held.shape))  # one control, held
+
+
 def test_a_sampling_period_off_the_stack_grid_is_refused_on_its_key():
     with pytest.raises(aac.ConfigError, match="divides estimator.dt_stack") as caught:
         aac.build(aac.compose("controller.sample_period=0.03"))

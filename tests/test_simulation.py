@@ -184,7 +184,7 @@ def test_a_sample_buffer_interrupted_while_evaluating_keeps_its_instants():
     assert emitted[0]["t"].tolist() == pytest.approx([0.1, 0.2, 0.3, 0.4])
 
 
-@pytest.mark.parametrize("period", [0.02, 0.1, 0.3])
+@pytest.mark.parametrize("period", [0.02, 0.1, 0.3, 2.0, 1e300])
 def test_a_sampled_data_controllers_instants_end_segments(period):
     """Segments end at every recording time and every sampling instant k T; the stencil belongs to recordings only,
     and a resumed run that starts at a sampling instant between two recordings starts there."""
@@ -196,8 +196,8 @@ def test_a_sampled_data_controllers_instants_end_segments(period):
                                                                     for k in range(1, int(1 / period + 1e-9) + 1)})
     assert ends == pytest.approx(expected, abs=1e-12)
     assert [segment.a for segment in segments[1:]] == ends[:-1]
-    for segment in segments:
-        assert segment.hold == (abs(segment.b / period - round(segment.b / period)) < 1e-9)
+    for segment in segments:  # (a period longer than the run: no instant but t = 0; 1e300 held at every segment)
+        assert segment.hold == (abs(segment.b / period - round(segment.b / period)) < 1e-9 and segment.b >= period)
         assert (segment.record_at is not None) == (abs(segment.b / 0.1 - round(segment.b / 0.1)) < 1e-9)
     if period < 0.1:
         resumed = list(_segments(1.0, 0.1, 0.01, np.array([-1e-3, 0.0, 1e-3]), t_start=0.44, period=period))
