@@ -13,6 +13,7 @@ import os
 import pickle
 import signal
 import sys
+import time
 import traceback
 import warnings
 from typing import Any, Callable, Sequence, TypeVar
@@ -54,7 +55,7 @@ def at_once(pieces: Sequence[Callable[[], Result]], processes: int) -> list[Resu
     finally:
         for pid, reading, _ in children:  # left only by an exception or an interrupt here
             os.close(reading)
-            _kill(pid)
+            _kill(pid, _GRACE_S)
 
 
 class Prepared:
@@ -135,8 +136,10 @@ def _forked(job: Callable[[], Any], closed: Sequence[int], writing: int) -> int:
         return pid
     for descriptor in closed:
         os.close(descriptor)
-    signal.signal(signal.SIGINT, signal.SIG_DFL)  # a Ctrl-C reaches the process group: the child just ends
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    # a Ctrl-C reaches the process group, and the parent ends its children (_kill): a KeyboardInterrupt here too, so
+    # that a file being written is removed as it is in the parent (records.write_whole), then the child ends
+    signal.signal(signal.SIGINT, _interrupted)
+    signal.signal(signal.SIGTERM, _interrupted)
     status = 0
     try:
         message = pickle.dumps(("ok", job()), protocol=pickle.HIGHEST_PROTOCOL)
@@ -176,7 +179,7 @@ def _collected(pid: int, reading: int) -> list:
         with os.fdopen(reading, "rb") as pipe:
             message = pipe.read()
     except BaseException:  # an interrupt while waiting for it
-        _kill(pid)
+        _kill(pid, _GRACE_S)
         raise
     _, status = os.waitpid(pid, 0)
     if not message:
@@ -187,8 +190,27 @@ def _collected(pid: int, reading: int) -> list:
     return value
 
 
-def _kill(pid: int) -> None:
+def _interrupted(signum, frame):
+    raise KeyboardInterrupt
+
+
+_GRACE_S = 1.0  # how long an interrupted child may take to remove the file it was writing
+
+
+def _kill(pid: int, grace_s: float = 0.0) -> None:
+    """End the child ``pid``: SIGKILL, or where it may be writing a file (an interruption of its work) first
+    SIGTERM, which it answers by removing that file and ending, and SIGKILL after ``grace_s`` (a child in a long
+    C call, or one that does not end)."""
     try:
+        if grace_s > 0:
+            os.kill(pid, signal.SIGTERM)
+            deadline = time.monotonic() + grace_s
+            while os.waitpid(pid, os.WNOHANG) == (0, 0):
+                if time.monotonic() > deadline:
+                    break
+                time.sleep(0.005)
+            else:
+                return
         os.kill(pid, signal.SIGKILL)
         os.waitpid(pid, 0)
     except (ProcessLookupError, ChildProcessError):  # it had ended and been reaped

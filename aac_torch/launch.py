@@ -9,6 +9,7 @@ import time
 
 STARTED = time.perf_counter()  # the start of the import phase (aac_torch/timings.py): before anything heavy
 
+import importlib  # noqa: E402
 import os  # noqa: E402
 import sys  # noqa: E402
 
@@ -24,10 +25,17 @@ def _exit_interrupted() -> None:
     os._exit(130)
 
 
+def _interrupted(program: str = "aac-run") -> None:
+    """One line, then status 130 (:func:`_exit_interrupted`), even if the line is cut short by a second signal."""
+    try:
+        print(f"{program}: interrupted", file=sys.stderr)
+    finally:
+        _exit_interrupted()
+
+
 def _interrupted_outside_the_app() -> None:
-    """Before the app (nothing written yet) or after it (everything written): one line, status 130."""
-    print("aac-run: interrupted", file=sys.stderr)
-    _exit_interrupted()
+    """Before the app (nothing written yet) or after it (everything written)."""
+    _interrupted()
 
 
 def _quick_exit_allowed(arguments: list[str]) -> bool:
@@ -70,10 +78,7 @@ def main() -> None:
 
         app()
     except KeyboardInterrupt:
-        try:
-            print("aac-run: interrupted", file=sys.stderr)
-        finally:
-            _exit_interrupted()
+        _interrupted()
     except SystemExit as exit_:  # the app's own exit after an interrupted run: its outputs are written
         if exit_.code == 130:
             _exit_interrupted()
@@ -89,3 +94,29 @@ def _finishing(code: object) -> None:
     exit_on_signals(_interrupted_outside_the_app)
     if _quick_exit_allowed(sys.argv[1:]):
         _quick_exit(code)
+
+
+def _tool(program: str, module: str) -> None:
+    """The entry point ``program``, ``module``'s ``main()`` (which returns the exit status), answering Ctrl-C and
+    SIGTERM as ``aac-run`` does, from its first instant: during its imports (torch, matplotlib) at once, then as
+    a KeyboardInterrupt that leaves each file it was writing whole or absent, and during the exit at once; one line
+    and status 130 each time, never a traceback (before: a traceback, status 1 or -2)."""
+    interrupt_on_signals()
+    try:
+        with exit_on_interrupt(lambda: _interrupted(program)):
+            tool = importlib.import_module(module).main
+        code = tool()
+    except KeyboardInterrupt:
+        _interrupted(program)
+    exit_on_signals(lambda: _interrupted(program))
+    sys.exit(code)
+
+
+def figures() -> None:
+    """``aac-figures`` (:func:`aac_torch.redraw.main`)."""
+    _tool("aac-figures", "aac_torch.redraw")
+
+
+def summarize() -> None:
+    """``aac-summarize`` (:func:`aac_torch.summarize.main`)."""
+    _tool("aac-summarize", "aac_torch.summarize")

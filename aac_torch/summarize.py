@@ -17,6 +17,7 @@ the mean of one metric against one key with that interval as error bars.
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import json
 import math
@@ -38,6 +39,7 @@ import numpy as np  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 
 from aac_torch.errors import OneLineParser  # noqa: E402
+from aac_torch.outputs.records import write_whole  # noqa: E402
 
 METRICS = ["final_state_error", "theta_error", "cost", "wall_time_s"]
 IBVS_METRICS = ["error_ratio"]
@@ -370,7 +372,7 @@ def plot_xbar_norms(jobs: Sequence[Job], path: Path) -> int:
         handles = [matplotlib.lines.Line2D([], [], color=colour, lw=1.2) for colour in colours.values()]
         axes.legend(handles, [f"{key}={_short(value)}" for value in colours], fontsize="small")
     figure.tight_layout()
-    figure.savefig(path, dpi=150)
+    write_whole(Path(path), functools.partial(figure.savefig, dpi=150))
     plt.close(figure)
     return len(lines)
 
@@ -530,7 +532,7 @@ def plot_metric(jobs: Sequence[Job], metric: str, key: str, others: Sequence[str
     if any(label for label in series):
         axes.legend(fontsize="small")
     figure.tight_layout()
-    figure.savefig(path, dpi=150)
+    write_whole(Path(path), functools.partial(figure.savefig, dpi=150))
     plt.close(figure)
     return points
 

@@ -394,3 +394,49 @@ def test_sigterm_stops_a_sweep_and_the_later_jobs_never_start(tmp_path):
     for later in jobs[1:]:  # jobs 1 and 2 never started: no folder, or at least none that says ok
         assert not (later / "metrics.json").exists() or _metrics(later)["status"] != "ok", later
     assert not _temporaries(sweep_dir)
+
+
+# aac-figures and aac-summarize as their entry points start them (aac_torch.launch), with their PNG's encoding made
+# slow: the signal sent on the marker lands while the file is written
+_SLOW_PNG = '''
+import sys, time
+import matplotlib.image
+imsave = matplotlib.image.imsave
+
+def slow(fname, *args, **kwargs):
+    with open(fname, "wb") as half:
+        half.write(b"half a PNG")
+    print("WRITING A PNG", file=sys.stderr, flush=True)
+    time.sleep(30)
+    imsave(fname, *args, **kwargs)
+
+matplotlib.image.imsave = slow
+sys.argv = ["{program}", *sys.argv[1:]]
+from aac_torch import launch
+launch.{entry}()
+'''
+
+
+@pytest.mark.parametrize("program, entry", [("aac-figures", "figures"), ("aac-summarize", "summarize")])
+@pytest.mark.parametrize("interrupt", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_the_other_tools_answer_an_interrupt_with_one_line_and_130_and_no_half_file(tmp_path, program, entry,
+                                                                                     interrupt):
+    """Before, a traceback (status -2 or 1), and the PNG being written left half written under its own name."""
+    import aac_torch as aac
+
+    folder = tmp_path / "runs" / "run"
+    aac.run(aac.build(aac.compose("t_final=0.3", "output.tensorboard=false", "output.figures=false")), folder)
+    (folder / ".hydra" / "overrides.yaml").write_text("[]\n")  # a run folder as aac-run leaves it, for aac-summarize
+    script = _SLOW_PNG.format(program=program, entry=entry)
+    given = folder if program == "aac-figures" else folder.parent
+    process = subprocess.Popen([sys.executable, "-c", script, str(given)], cwd=tmp_path, stdout=subprocess.DEVNULL,
+                               stderr=subprocess.PIPE, text=True, preexec_fn=default_sigint, env=_environment())
+    stderr = ChildStderr(process)
+    stderr.wait_for("WRITING A PNG")
+    process.send_signal(interrupt)
+    process.wait(timeout=60)
+    stderr.thread.join(timeout=10)
+    assert process.returncode == 130, stderr.text
+    assert stderr.text.endswith(f"{program}: interrupted\n") and "Traceback" not in stderr.text, stderr.text
+    assert not list(tmp_path.rglob("*.png")), list(tmp_path.rglob("*.png"))  # neither half a PNG nor its temporary
+    assert not _temporaries(tmp_path)

@@ -51,6 +51,7 @@ from matplotlib.lines import Line2D  # noqa: E402
 from aac_torch import forked  # noqa: E402
 from aac_torch.closed_loop import ClosedLoop  # noqa: E402
 from aac_torch.outputs import style  # noqa: E402
+from aac_torch.outputs.records import write_whole  # noqa: E402
 from aac_torch.outputs.settings import OutputSettings  # noqa: E402
 from aac_torch.plants.camera import PinholeCamera  # noqa: E402
 
@@ -679,9 +680,9 @@ def write_figures(directory: Path, samples: Mapping[str, torch.Tensor], system: 
         pixels = dict(zip(drawing, forked.at_once(pieces, settings.figure_processes)))
         combined = {name: np.concatenate([pixels[member] for member in _members(ctx, first)])
                     for name, first in FIGURES.items()}  # the panels share a width: each is drawn once
-        forked.at_once([functools.partial(matplotlib.image.imsave, directory / f"{name}.png", image, format="png",
-                                          origin="upper", dpi=dpi) for name, image in combined.items()],
-                       settings.figure_processes)
+        forked.at_once([functools.partial(write_whole, directory / f"{name}.png", functools.partial(
+            matplotlib.image.imsave, arr=image, format="png", origin="upper", dpi=dpi))
+            for name, image in combined.items()], settings.figure_processes)
     order = [*panels, *(name for name in drawing if name not in panels), *combined]
     return [directory / f"{name}.png" for name in order]
 
@@ -713,7 +714,7 @@ def save_figures(figures: Mapping[str, Figure], directory: str | Path, settings:
                 if settings.figure_format == "png":
                     _write_png(fig, written[-1], dpi or style.DPI)
                 else:
-                    fig.savefig(written[-1], dpi=dpi or style.DPI, bbox_inches=None)
+                    write_whole(written[-1], functools.partial(fig.savefig, dpi=dpi or style.DPI, bbox_inches=None))
     finally:
         for fig in figures.values():
             plt.close(fig)
@@ -730,7 +731,8 @@ def _write_png(fig: Figure, path: Path, dpi: float) -> np.ndarray:
     try:
         canvas.draw()
         pixels = np.asarray(canvas.buffer_rgba())
-        matplotlib.image.imsave(path, pixels, format="png", origin="upper", dpi=dpi)
+        write_whole(Path(path), functools.partial(matplotlib.image.imsave, arr=pixels, format="png", origin="upper",
+                                                  dpi=dpi))
         return pixels
     finally:
         fig.dpi = previous

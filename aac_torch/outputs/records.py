@@ -1,5 +1,5 @@
 """metrics.json, trajectory.npz, optimal.npz and a grid run's grid.csv, each written to a temporary file and renamed,
-so no reader sees half a file."""
+so no reader sees half a file; the figures go the same way (:func:`write_whole`)."""
 
 from __future__ import annotations
 
@@ -37,6 +37,13 @@ def _replace(temporary: Path, path: Path, write: Callable[[Path], None]) -> None
     except BaseException:
         temporary.unlink(missing_ok=True)
         raise
+
+
+def write_whole(path: Path, write: Callable[[Path], None]) -> None:
+    """``write(temporary)`` a file (a figure), then rename it to ``path``: an interruption or a full disk leaves the
+    previous file or none, never half of one. The temporary name ends as ``path`` does (``.tmp.png``), for the
+    writers that read the format from the suffix."""
+    _replace(path.with_name(f"{path.stem}.tmp{path.suffix}"), path, write)
 
 
 def write_metrics(path: Path, metrics: Mapping[str, Any]) -> None:
