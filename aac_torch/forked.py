@@ -129,17 +129,24 @@ def _forked(job: Callable[[], Any], closed: Sequence[int], writing: int) -> int:
     exception) to ``writing``, then ends without the parent's clean-up."""
     sys.stdout.flush()  # what this process printed is not printed again by a child that prints
     sys.stderr.flush()
+    # the signals wait while the child starts: the parent's handlers, which it has until it sets its own, would raise
+    # in the fork's own hooks (logging's), which print the exception and go on ("Exception ignored in ...")
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM, _STOP})
     with warnings.catch_warnings():  # python >= 3.12 warns of threads in the parent: the children use none of theirs
         warnings.simplefilter("ignore", DeprecationWarning)
         pid = os.fork()
     if pid:
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         return pid
     for descriptor in closed:
         os.close(descriptor)
-    # a Ctrl-C reaches the process group, and the parent ends its children (_kill): a KeyboardInterrupt here too, so
-    # that a file being written is removed as it is in the parent (records.write_whole), then the child ends
-    signal.signal(signal.SIGINT, _interrupted)
-    signal.signal(signal.SIGTERM, _interrupted)
+    # a Ctrl-C or a scheduler's SIGTERM reaches the whole process group: the parent decides what stops, and ends a
+    # child it no longer waits for with _STOP (_kill), a KeyboardInterrupt here, so that the file the child was
+    # writing is removed (records.write_whole)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    signal.signal(_STOP, _interrupted)
+    signal.pthread_sigmask(signal.SIG_SETMASK, mask)
     status = 0
     try:
         message = pickle.dumps(("ok", job()), protocol=pickle.HIGHEST_PROTOCOL)
@@ -194,16 +201,17 @@ def _interrupted(signum, frame):
     raise KeyboardInterrupt
 
 
-_GRACE_S = 1.0  # how long an interrupted child may take to remove the file it was writing
+_STOP = signal.SIGUSR1  # the parent's own signal to a child it no longer waits for (_kill)
+_GRACE_S = 1.0  # how long such a child may take to remove the file it was writing
 
 
 def _kill(pid: int, grace_s: float = 0.0) -> None:
     """End the child ``pid``: SIGKILL, or where it may be writing a file (an interruption of its work) first
-    SIGTERM, which it answers by removing that file and ending, and SIGKILL after ``grace_s`` (a child in a long
+    ``_STOP``, which it answers by removing that file and ending, and SIGKILL after ``grace_s`` (a child in a long
     C call, or one that does not end)."""
     try:
         if grace_s > 0:
-            os.kill(pid, signal.SIGTERM)
+            os.kill(pid, _STOP)
             deadline = time.monotonic() + grace_s
             while os.waitpid(pid, os.WNOHANG) == (0, 0):
                 if time.monotonic() > deadline:
