@@ -79,14 +79,23 @@ def _aac_run(tmp_path, *arguments):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("interrupt", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-def test_an_interrupt_during_the_integration_keeps_the_partial_outputs(tmp_path, interrupt):
-    process = _aac_run(tmp_path, "t_final=1000", "output.figures=true", "output.progress=true")
+@pytest.mark.parametrize("whom", ["process", "group"])
+def test_an_interrupt_during_the_integration_keeps_the_partial_outputs(tmp_path, interrupt, whom):
+    """To the process, or to its whole process group as a terminal's Ctrl-C and a scheduler's SIGTERM are sent,
+    the figures' process included: it leaves them to its parent and draws the partial run's figures (before, a
+    group SIGTERM ended it, and the run as an error without figures)."""
+    process = subprocess.Popen([sys.executable, "-m", "aac_torch", "t_final=1000", "output.figures=true",
+                                "output.progress=true"], cwd=tmp_path, stdout=subprocess.DEVNULL,
+                               stderr=subprocess.PIPE, text=True, preexec_fn=default_sigint, start_new_session=True)
     stderr = ChildStderr(process)
     deadline = time.monotonic() + 120
     while stderr.simulated() < 0.5 and time.monotonic() < deadline:  # the bar has moved: integrating
         time.sleep(0.05)
     assert stderr.simulated() >= 0.5, stderr.text
-    process.send_signal(interrupt)
+    if whom == "group":
+        os.killpg(process.pid, interrupt)
+    else:
+        process.send_signal(interrupt)
     process.wait(timeout=120)
     stderr.thread.join(timeout=10)
     assert process.returncode == 130, stderr.text
@@ -94,9 +103,11 @@ def test_an_interrupt_during_the_integration_keeps_the_partial_outputs(tmp_path,
     folder = next(tmp_path.glob("runs/*/*"))
     metrics = json.loads((folder / "metrics.json").read_text())
     assert metrics["status"] == "interrupted" and 0 < metrics["t_final"] < 1000
+    assert metrics["message"].startswith("interrupted after t = "), metrics["message"]
     trajectory = np.load(folder / "trajectory.npz")
     assert trajectory["t"][-1] == pytest.approx(metrics["t_final"])
-    assert (folder / "figures" / "parameters.png").exists()
+    assert len(list((folder / "figures").glob("*.png"))) == 8
+    assert not [path for path in folder.rglob("*") if ".tmp" in path.name]
 
 
 @pytest.mark.slow
