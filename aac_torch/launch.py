@@ -1,4 +1,5 @@
-"""The ``aac-run`` entry point: answers Ctrl-C and SIGTERM from its first instant, before the heavy imports.
+"""The entry points ``aac-run``, ``aac-figures`` and ``aac-summarize``: they answer Ctrl-C and SIGTERM from their
+first instant, before the heavy imports.
 
 An interruption before a run folder exists (imports, composition) ends with one line and exit status 130; once the
 run has started, the app records it in the run's metrics.json (status "interrupted") and exits 130 too."""
@@ -26,16 +27,12 @@ def _exit_interrupted() -> None:
 
 
 def _interrupted(program: str = "aac-run") -> None:
-    """One line, then status 130 (:func:`_exit_interrupted`), even if the line is cut short by a second signal."""
+    """One line, then status 130 (:func:`_exit_interrupted`), even if the line is cut short by a second signal: an
+    interruption before the app (nothing is written yet), after it (everything is) or that the app let through."""
     try:
         print(f"{program}: interrupted", file=sys.stderr)
     finally:
         _exit_interrupted()
-
-
-def _interrupted_outside_the_app() -> None:
-    """Before the app (nothing written yet) or after it (everything written)."""
-    _interrupted()
 
 
 def _quick_exit_allowed(arguments: list[str]) -> bool:
@@ -73,7 +70,7 @@ def _quick_exit(code: object) -> None:
 def main() -> None:
     interrupt_on_signals()
     try:
-        with exit_on_interrupt(_interrupted_outside_the_app):  # nothing is written yet: out at once
+        with exit_on_interrupt(_interrupted):  # nothing is written yet: out at once
             from aac_torch.cli import main as app  # noqa: PLC0415 - after the handler: torch and Hydra import slowly
 
         app()
@@ -91,7 +88,7 @@ def _finishing(code: object) -> None:
     """The app has returned with ``code``: its outputs are written. A Ctrl-C or SIGTERM from here on ends the process
     at once with status 130 (the exit that follows has nothing of the run's to keep); a single run, or a sweep that
     left nothing behind, ends now (:func:`_quick_exit`), the others through the interpreter's exit."""
-    exit_on_signals(_interrupted_outside_the_app)
+    exit_on_signals(_interrupted)
     if _quick_exit_allowed(sys.argv[1:]):
         _quick_exit(code)
 
