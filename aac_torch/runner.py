@@ -137,8 +137,8 @@ def resumable(path: str | Path) -> tuple[Experiment, Checkpoint | None, dict[str
     if not saved.is_file():
         status = _recorded_status(folder)
         if status is None:
-            raise FileNotFoundError(f"{folder}: no {CHECKPOINT} to go on from, nor a metrics.json that says how the run "
-                                    "ended (it is running still, or was killed before its first checkpoint: "
+            raise FileNotFoundError(f"{folder}: no {CHECKPOINT} to go on from, nor a metrics.json that says how the "
+                                    "run ended (it is running still, or was killed before its first checkpoint: "
                                     "output.checkpoint_every writes them as it goes)")
         if status != "interrupted":
             raise FileNotFoundError(f"{folder}: no {CHECKPOINT} to go on from (the run ended: its metrics.json says "

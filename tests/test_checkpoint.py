@@ -105,7 +105,8 @@ def test_a_run_interrupted_before_its_first_checkpoint_starts_over_and_one_that_
     assert "resumed_from_t" not in again.metrics  # a run from the start, as the first was
     _same_run(again, uninterrupted)
     (tmp_path / "metrics.json").unlink()
-    with pytest.raises(FileNotFoundError, match="nor a metrics.json that says how the run ended .it is running still, or was killed"):
+    with pytest.raises(FileNotFoundError, match="nor a metrics.json that says how the run ended .it is running "
+                                                "still, or was killed"):
         aac.resume(tmp_path)
 
 
