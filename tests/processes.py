@@ -37,3 +37,14 @@ class ChildStderr:
         while marker not in self.text and time.monotonic() < deadline:
             time.sleep(0.01)
         assert marker in self.text, self.text
+
+
+def interrupted_on(process, marker: str, signum: int, timeout: float = 60) -> ChildStderr:
+    """Send ``signum`` to the child ``process`` once ``marker`` shows on its stderr, and wait for its end: its
+    stderr, read to the end."""
+    stderr = ChildStderr(process)
+    stderr.wait_for(marker)
+    process.send_signal(signum)
+    process.wait(timeout=timeout)
+    stderr.thread.join(timeout=10)
+    return stderr

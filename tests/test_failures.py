@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 import pytest
-from processes import ChildStderr, default_sigint
+from processes import ChildStderr, default_sigint, interrupted_on
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 RUNAWAY = ["estimator.k_cl=0", "critic.initial_weights=-5", "actor.initial_weights=-10"]  # V_hat negative definite
@@ -156,11 +156,7 @@ def test_an_interrupt_that_the_composition_turns_into_an_error_still_ends_as_an_
     process = subprocess.Popen([sys.executable, "-c", _COMPOSITION_TURNS_INTERRUPTS_INTO_ERRORS, "t_final=1"],
                                cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                                preexec_fn=default_sigint)
-    stderr = ChildStderr(process)
-    stderr.wait_for("composing")
-    process.send_signal(interrupt)
-    process.wait(timeout=60)
-    stderr.thread.join(timeout=10)
+    stderr = interrupted_on(process, "composing", interrupt)
     assert process.returncode == 130, stderr.text
     assert "aac-run: interrupted" in stderr.text and "config error" not in stderr.text, stderr.text
     assert "Traceback" not in stderr.text, stderr.text

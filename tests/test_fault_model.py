@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from processes import ChildStderr, default_sigint
+from processes import ChildStderr, default_sigint, interrupted_on
 
 FAST = ["t_final=1", "output.figures=false", "output.tensorboard=false"]
 
@@ -431,11 +431,7 @@ def test_the_other_tools_answer_an_interrupt_with_one_line_and_130_and_no_half_f
     given = folder if program == "aac-figures" else folder.parent
     process = subprocess.Popen([sys.executable, "-c", script, str(given)], cwd=tmp_path, stdout=subprocess.DEVNULL,
                                stderr=subprocess.PIPE, text=True, preexec_fn=default_sigint, env=_environment())
-    stderr = ChildStderr(process)
-    stderr.wait_for("WRITING A PNG")
-    process.send_signal(interrupt)
-    process.wait(timeout=60)
-    stderr.thread.join(timeout=10)
+    stderr = interrupted_on(process, "WRITING A PNG", interrupt)
     assert process.returncode == 130, stderr.text
     assert stderr.text.endswith(f"{program}: interrupted\n") and "Traceback" not in stderr.text, stderr.text
     assert not list(tmp_path.rglob("*.png")), list(tmp_path.rglob("*.png"))  # neither half a PNG nor its temporary
