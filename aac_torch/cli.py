@@ -50,7 +50,7 @@ LOG_FILE = "cli.log"  # Hydra's job log (hydra.job.name is this module's), where
 # per job this process started (a ValueError before the first is Hydra's, composing the overrides): whether it ran
 # under Hydra's basic sweeper and a launcher that runs jobs here and leaves nothing at exit (nothing_left_at_exit)
 _JOBS_STARTED: list[bool] = []
-_BASIC_SWEEPER = "hydra._internal.core_plugins.basic_sweeper.BasicSweeper"
+BASIC_SWEEPER = "hydra._internal.core_plugins.basic_sweeper.BasicSweeper"  # a sweeper that leaves nothing at exit
 _LAUNCHERS_HERE = ("hydra._internal.core_plugins.basic_launcher.BasicLauncher",  # one job after another
                    "hydra_plugins.aac_batched_launcher.batched_launcher.BatchedLauncher")  # aac_torch.sweep_launch
 TIMINGS_FLAG = "--timings"  # aac-run --timings: the phases' table on stderr at the end (taken out before Hydra)
@@ -160,7 +160,7 @@ def _app(cfg: DictConfig) -> float:
     that fails or diverges returns ``objective.penalty`` and, in a sweep, lets the others go on."""
     hydra_config = HydraConfig.get()
     _JOBS_STARTED.append(hydra_config.launcher.get("_target_") in _LAUNCHERS_HERE
-                         and hydra_config.sweeper.get("_target_") == _BASIC_SWEEPER)
+                         and hydra_config.sweeper.get("_target_") == BASIC_SWEEPER)
     output_dir = Path(hydra_config.runtime.output_dir)
     in_sweep = hydra_config.mode == RunMode.MULTIRUN
     interrupt_on_signals()  # a job of a launcher's own process, too

@@ -25,6 +25,7 @@ from hydra.core.utils import JobReturn, configure_log, filter_overrides, run_job
 from omegaconf import DictConfig, open_dict, read_write
 
 from aac_torch import batched
+from aac_torch.cli import BASIC_SWEEPER
 from aac_torch.experiment import Experiment, build
 from aac_torch.runner import progress_bar
 from aac_torch.simulation import SimulationResult
@@ -82,7 +83,6 @@ def _plan(found: list[batched.Group], numbers: list[int], overrides: list[list[s
                      " ".join(filter_overrides(overrides[group.members[0]])), group.apart)
 
 
-_BASIC_SWEEPER = "hydra._internal.core_plugins.basic_sweeper.BasicSweeper"
 _launched_here: list[bool] = []  # per launch of this process: its jobs ran here, under Hydra's basic sweeper
 
 
@@ -98,7 +98,7 @@ def launch(launcher: Any, job_overrides: Sequence[Sequence[str]], initial_job_id
     With ``hydra.launcher.executor`` each group (or part of one) is a submitit job, on SLURM or local processes."""
     setup_globals()
     config, context = launcher.config, launcher.hydra_context
-    _launched_here.append(launcher.executor is None and config.hydra.sweeper.get("_target_") == _BASIC_SWEEPER)
+    _launched_here.append(launcher.executor is None and config.hydra.sweeper.get("_target_") == BASIC_SWEEPER)
     configure_log(config.hydra.hydra_logging, config.hydra.verbose)
     sweep_dir = Path(str(config.hydra.sweep.dir))
     sweep_dir.mkdir(parents=True, exist_ok=True)
