@@ -145,7 +145,7 @@ def _forked(job: Callable[[], Any], closed: Sequence[int], writing: int) -> int:
     # writing is removed (records.write_whole)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    signal.signal(_STOP, _interrupted)
+    signal.signal(_STOP, signal.default_int_handler)  # raises KeyboardInterrupt, whatever the signal
     signal.pthread_sigmask(signal.SIG_SETMASK, mask)
     status = 0
     try:
@@ -195,10 +195,6 @@ def _collected(pid: int, reading: int) -> list:
     if kind == "error":
         raise value
     return value
-
-
-def _interrupted(signum, frame):
-    raise KeyboardInterrupt
 
 
 _STOP = signal.SIGUSR1  # the parent's own signal to a child it no longer waits for (_kill)
