@@ -41,6 +41,7 @@ from aac_torch.experiment import build_settings
 from aac_torch.interrupts import interrupt_on_signals, interrupts_kept
 from aac_torch.outputs.records import write_metrics
 from aac_torch.runner import CHECKPOINT
+from aac_torch.sweep_folders import subdir_collision
 from aac_torch.timings import Timings, table
 from aac_torch.torch_settings import set_threads
 
@@ -475,14 +476,55 @@ def _composed_once(arguments: list[str]):
 
 
 def _check_job_folders(arguments: list[str]) -> None:
-    """A sweep's ``hydra.sweep.subdir`` given on the command line must differ per job: a constant name (no
-    interpolation) makes every job write the same folder, each overwriting the last's files (Hydra writes a job's
-    .hydra/ before the job runs, so the job cannot tell)."""
+    """A sweep's ``hydra.sweep.subdir`` must differ per job, or jobs overwrite one another's files (Hydra writes a
+    job's .hydra/ before the job runs, so the job cannot tell): a constant name given on the command line, and a
+    subdir that does not depend on every key the sweep varies (:mod:`aac_torch.sweep_folders`), stop the sweep
+    before its first job, whichever launcher it has."""
     for argument in arguments:
         key, _, value = argument.partition("=")
         if key.lstrip("+~") == "hydra.sweep.subdir" and "${" not in value:
             _exit_config_error(f"hydra.sweep.subdir: expected a folder name that differs per job, such as "
                                f"${{hydra.job.num}}, got {value!r}: every job would write that one folder")
+    # every packaged subdir is of hydra.job.num (tests/test_overhead.py checks): the sweep's config is composed here
+    # (about 0.13 s) only where the command line may set another
+    if not any("hydra.sweep.subdir" in argument or argument.split("=", 1)[0] in CONFIG_FLAGS
+               for argument in arguments):
+        return
+    config = _sweep_config(arguments)
+    collision = None if config is None else subdir_collision(config, _overrides_given(arguments))
+    if collision is not None:
+        _exit_config_error(f"hydra.sweep.subdir: {collision}")
+
+
+def _overrides_given(arguments: list[str]) -> list[str]:
+    """The command line's overrides, without its flags (-m, --config-dir DIR and the like)."""
+    overrides, words = [], iter(arguments)
+    for word in words:
+        if word in CONFIG_FLAGS:
+            next(words, None)
+        elif not word.startswith("-"):
+            overrides.append(word)
+    return overrides
+
+
+def _sweep_config(arguments: list[str]) -> dict[str, Any] | None:
+    """The config of a sweep's first job, with Hydra's node and its interpolations unresolved; None where it does
+    not compose here (Hydra then reports why) or comes from a primary config of the user's (--config-name)."""
+    config_dirs, words = [], iter(arguments)
+    for word in words:
+        flag, equals, value = word.partition("=")
+        if flag in ("--config-dir", "-cd"):
+            config_dirs.append(value if equals else next(words, ""))
+        elif flag in CONFIG_FLAGS:
+            return None
+    try:
+        first = [override.get_key_element() + "=" + next(iter(override.sweep_string_iterator()))
+                 if override.is_sweep_override() else override.input_line
+                 for override in OverridesParser.create().parse_overrides(_overrides_given(arguments))]
+        return OmegaConf.to_container(aac.compose(*first, config_dirs=config_dirs, return_hydra_config=True),
+                                      resolve=False)
+    except Exception:  # noqa: BLE001 - an override or a config that Hydra, running the sweep, reports itself
+        return None
 
 
 def _check_shown_package(arguments: list[str]) -> None:

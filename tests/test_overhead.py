@@ -120,19 +120,28 @@ def test_a_run_or_sweep_is_composed_once_unless_the_command_line_may_set_the_mod
     assert single_composition(arguments) is once
 
 
-def test_no_packaged_config_sets_hydra_mode():
-    """What lets a single run skip Hydra's first composition (aac_torch/cli.py, single_composition)."""
+def test_no_packaged_config_sets_hydra_mode_or_a_sweep_subdir_of_its_own():
+    """What lets a single run skip Hydra's first composition (aac_torch/cli.py, single_composition), and a sweep the
+    composition of its subdir's check (cli._check_job_folders) where the command line sets no subdir: every
+    packaged subdir is of hydra.job.num."""
     import yaml
 
-    def sets_mode(node) -> bool:
-        if isinstance(node, dict):
-            hydra = node.get("hydra")
-            return (isinstance(hydra, dict) and "mode" in hydra) or any(sets_mode(value) for value in node.values())
-        return False
+    def holds(node, path) -> bool:
+        for part in path:
+            if not isinstance(node, dict) or part not in node:
+                return False
+            node = node[part]
+        return True
+
+    def sets(node, path) -> bool:  # at any depth (a config of a group may nest its hydra node)
+        return isinstance(node, dict) and (holds(node, path) or any(sets(value, path) for value in node.values()))
 
     files = sorted((REPO / "conf").rglob("*.yaml"))
     assert files
-    assert [path for path in files if sets_mode(yaml.safe_load(path.read_text()))] == []
+    assert [path for path in files if sets(yaml.safe_load(path.read_text()), ("hydra", "mode"))] == []
+    subdirs = {path.name: yaml.safe_load(path.read_text())["hydra"]["sweep"]["subdir"] for path in files
+               if sets(yaml.safe_load(path.read_text()), ("hydra", "sweep", "subdir"))}
+    assert "config.yaml" in subdirs and all("${hydra.job.num}" in subdir for subdir in subdirs.values()), subdirs
 
 
 def test_a_run_or_sweep_composes_its_config_once_and_hydra_mode_on_the_command_line_still_sweeps(aac_cli, monkeypatch):

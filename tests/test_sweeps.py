@@ -283,11 +283,12 @@ def test_two_sweeps_started_in_the_same_second_get_folders_of_their_own(tmp_path
 
 @pytest.mark.parametrize("launcher", ["basic", "batched"])
 def test_a_subdir_that_two_jobs_resolve_alike_stops_the_sweep_and_keeps_the_first_job(aac_run, launcher):
-    """hydra.sweep.subdir=s${seed}, a value the sweep does not change: the second job would write the first's
-    folder. It stops the sweep with one line on hydra.sweep.subdir, exit 2, before it runs; the first job's outputs
-    stay, and its record (.hydra/), which Hydra overwrote with the second job's before the job started, is back."""
+    """hydra.sweep.subdir=s${oc.select:seed}, a value the sweep does not change, through a resolver that the check
+    before the sweep does not follow (aac_torch/sweep_folders.py): the second job would write the first's folder.
+    It stops the sweep with one line on hydra.sweep.subdir, exit 2, before it runs; the first job's outputs stay,
+    and its record (.hydra/), which Hydra overwrote with the second job's before the job started, is back."""
     run = aac_run("-m", f"hydra/launcher={launcher}", "critic.gamma_c=5,10", "t_final=0.3", "output.figures=false",
-                  "output.tensorboard=false", "hydra.sweep.dir=sweep", "hydra.sweep.subdir=s${seed}")
+                  "output.tensorboard=false", "hydra.sweep.dir=sweep", "hydra.sweep.subdir=s${oc.select:seed}")
     assert run.returncode == 2, run.stderr[-2000:]
     lines = run.stderr.strip().splitlines()
     assert lines[-1] == ("aac-run: config error: hydra.sweep.subdir: expected a folder name that differs per job, "
@@ -391,3 +392,17 @@ def test_a_plain_gain_sweep_s_jobs_are_made_from_the_sweep_s_config_and_a_bad_va
         lines = [aac_cli("-m", *quick[:3], *launcher, bad).config_error_line()
                  for launcher in ([], ["hydra/launcher=batched"])]
         assert lines[0] == lines[1] and bad.split("=")[0] in lines[0], lines
+
+
+@pytest.mark.parametrize("launcher", ["basic", "joblib", "batched"])
+def test_a_subdir_that_ignores_a_swept_key_stops_the_sweep_before_any_job_whichever_launcher(aac_run, launcher):
+    """hydra.sweep.subdir=s${seed} in a sweep over critic.gamma_c: every job would write one folder, joblib's
+    workers at the same time. The sweep stops before its first job, one line and exit 2, and writes nothing."""
+    run = aac_run("-m", f"hydra/launcher={launcher}", "critic.gamma_c=5,10", "t_final=0.3", "output.figures=false",
+                  "hydra.sweep.dir=sweep", "hydra.sweep.subdir=s${seed}")
+    assert run.returncode == 2, run.stderr[-2000:]
+    assert run.stderr.strip().splitlines() == [
+        "aac-run: config error: hydra.sweep.subdir: expected a folder name that differs per job, such as "
+        "${hydra.job.num}, got 's${seed}', which depends on none of the swept keys (critic.gamma_c): every job would "
+        "write one folder"]
+    assert not (run.cwd / "sweep").exists()
