@@ -45,6 +45,8 @@ class ClassicIBVS(Policy):
         super().__init__()
         if not float(gain) > 0:
             raise ConfigError("gain", "a positive gain lambda", gain)
+        if depth is True or depth == "True":  # a bare true (command line, YAML) is a boolean: a str field has "True"
+            depth = "true"
         if depth not in IBVS_DEPTHS:
             raise ConfigError("depth", f"one of {list(IBVS_DEPTHS)}", depth)
         value = torch.as_tensor(inverse_depth, dtype=torch.get_default_dtype()).reshape(-1)

@@ -248,6 +248,16 @@ def test_classic_ibvs_desired_and_fixed_use_the_given_inverse_depth(generator):
         torch.testing.assert_close(u, expected, rtol=0, atol=1e-10)
 
 
+@pytest.mark.parametrize("given", ["true", "'true'", "desired"])
+def test_classic_ibvs_takes_its_depth_as_the_command_line_writes_it(given):
+    """A bare true on the command line is a boolean to Hydra, which the str field records as "True": it is the
+    depth "true" (it was refused), as the quoted 'true' is."""
+    import aac_torch as aac
+
+    cfg = aac.compose("experiment=ibvs_paper", "controller=classic_ibvs", f"controller.policy.depth={given}")
+    assert aac.build(cfg).system.policy.depth == given.strip("'")
+
+
 # --- (g) config errors ----------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("kwargs, key", [
     (dict(depth_model="elastic"), "depth_model"),
