@@ -306,6 +306,10 @@ def run_together(experiments: Sequence[Experiment], output_dirs: Iterable[str | 
     for name, given in [("output_dirs", folders), ("hparams", hparams)]:
         if len(given) != len(experiments):  # before any integration, not after the first group's
             raise ConfigError(name, f"one entry per experiment ({len(experiments)})", f"{len(given)} entries")
+    resolved = [Path(folder).resolve() for folder in folders if folder is not None]
+    twice = next((folder for folder in resolved if resolved.count(folder) > 1), None)
+    if twice is not None:  # the later run would overwrite the earlier's files, its .hydra/ record left mixed
+        raise ConfigError("output_dirs", "a folder of its own for each experiment (one is given twice)", str(twice))
     results: list[Any] = [None] * len(experiments)
     for group in groups(experiments):
         members = group.members

@@ -148,6 +148,17 @@ def test_run_together_refuses_folders_that_do_not_match_its_experiments_before_i
     assert not (tmp_path / "one").exists()
 
 
+def test_run_together_refuses_one_folder_for_two_experiments_before_it_integrates(wmr, tmp_path):
+    """The later run would overwrite the earlier's outputs and leave its .hydra/ record mixed: the same folder
+    twice, by any spelling of it, is refused before any integration."""
+    experiment, _ = wmr
+    expected = r"^output_dirs: expected a folder of its own for each experiment \(one is given twice\), got '.*/same'$"
+    with pytest.raises(aac.ConfigError, match=expected):
+        aac.run_together([experiment, experiment, experiment],
+                         output_dirs=[tmp_path / "same", tmp_path / "other", tmp_path / "x" / ".." / "same"])
+    assert list(tmp_path.iterdir()) == []
+
+
 @pytest.mark.parametrize("changed, key", [(dict(theta=torch.ones(3)), "theta"), (dict(x0=torch.zeros(2)), "x0"),
                                           (dict(horizon=-1.0), "horizon"), (dict(horizon=math.inf), "horizon"),
                                           (dict(cost=aac.Cost(3, 3)), "cost")])
