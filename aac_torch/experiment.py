@@ -33,7 +33,7 @@ from aac_torch.outputs.settings import OutputSettings
 from aac_torch.perturbations import Actuator, Signal
 from aac_torch.plants.base import DriftFreePlant
 from aac_torch.plants.camera import PinholeCamera
-from aac_torch.simulation import FIXED_STEP_SOLVERS, SolverSettings
+from aac_torch.simulation import FIXED_STEP_SOLVERS, SolverSettings, is_adaptive
 from aac_torch.torch_settings import default_dtype
 
 DTYPES = {"float64": torch.float64, "float32": torch.float32}
@@ -103,6 +103,15 @@ class Experiment:
         if self.solver.method in FIXED_STEP_SOLVERS and not self.t_final / MAX_SAMPLE_TIMES <= step <= self.t_final:
             raise ConfigError("solver.options.step_size", f"a step in [t_final / {MAX_SAMPLE_TIMES:.0e}, t_final] = "
                               f"[{self.t_final / MAX_SAMPLE_TIMES:.3g}, {self.t_final:g}] s", step)
+        # below a tenth of the dtype's resolution the error estimates are rounding, and the steps shrink with the
+        # tolerance instead: dopri8's 1e-9 in float32 took 157k evaluations for 0.3 s of WMR, 1e-7 took 2137
+        # and dopri5's 1e-7 311 (float64: 343)
+        resolution = torch.finfo(self.dtype).eps
+        if is_adaptive(self.solver.method) and self.solver.rtol < resolution / 10:
+            name = str(self.dtype).removeprefix("torch.")
+            wider = ", or dtype=float64" if self.dtype != torch.float64 else ""
+            raise ConfigError("solver.rtol", f"a relative tolerance of at least {resolution / 10:.2g} (a tenth of "
+                              f"{name}'s resolution, {resolution:.2g}){wider}", self.solver.rtol)
 
     @property
     def state_numbers(self) -> int:

@@ -21,6 +21,8 @@ BAD_INPUTS = [
     (["estimator.stack_size=0"], "estimator.stack_size", "an integer in [1,"),
     (["estimator.derivative_step=-1e-3"], "estimator.derivative_step", "positive"),
     (["solver.rtol=0"], "solver.rtol", "positive"),
+    (["dtype=float32", "solver=dopri8"], "solver.rtol", "at least 1.2e-08 (a tenth of float32's resolution"),
+    (["solver.rtol=1e-18"], "solver.rtol", "at least 2.2e-17 (a tenth of float64's resolution"),
     (["solver.method=leapfrog"], "solver.method", "one of"),
     (["solver=rk4", "solver.compile=true"], "solver.compile", "adaptive method"),
     (["solver.continued=false", "solver.compile=true"], "solver.compile", "continued: true"),

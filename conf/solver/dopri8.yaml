@@ -1,4 +1,5 @@
-# The adaptive Dormand-Prince 8 method, at tighter tolerances.
+# The adaptive Dormand-Prince 8 method, at tighter tolerances. With dtype=float32, an rtol of at least 1.2e-8 (a tenth
+# of float32's resolution; below it the steps shrink with the tolerance): solver.rtol=1e-7 solver.atol=1e-9.
 defaults:
   - /schema/solver/torchdiffeq@_here_
   - _self_
