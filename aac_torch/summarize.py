@@ -36,7 +36,10 @@ import matplotlib.lines  # noqa: E402
 import matplotlib.ticker  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from hydra.core.override_parser.overrides_parser import OverridesParser  # noqa: E402
+from hydra.errors import OverrideParseException  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
+from omegaconf.errors import OmegaConfBaseException  # noqa: E402
 
 from aac_torch.errors import OneLineParser  # noqa: E402
 from aac_torch.outputs.records import write_whole  # noqa: E402
@@ -93,10 +96,11 @@ class Job:
 
     def value(self, key: str) -> str | None:
         """The job's value of ``key`` as text: its override, else the config group option Hydra picked
-        (``basis``: ``rbf``), else the setting in its composed config (``critic.gamma_c``); None where it has none.
-        Numbers read the same however they were written (``5`` and ``5.0`` are ``5``)."""
+        (``basis``: ``rbf``), else the setting in its composed config (``critic.gamma_c``, ``x0``); None where it has
+        none. Numbers read the same however they were written (``5`` and ``5.0`` are ``5``), and so do lists and dicts
+        (``[1,0.5]`` on the command line and ``[1.0, 0.5]`` in the config are ``[1, 0.5]``: :func:`_same_value`)."""
         if key in self.values:
-            return _same_number(self.values[key])
+            return _same_value(_parsed(self.values[key]))
         hydra = self._recorded("hydra.yaml")
         choice = OmegaConf.select(hydra, f"hydra.runtime.choices.{key}", default=None) if hydra is not None else None
         if choice is not None:
@@ -104,9 +108,9 @@ class Job:
         config = self._recorded("config.yaml")
         setting = OmegaConf.select(config, key, default=None, throw_on_resolution_failure=False) \
             if config is not None else None
-        if setting is None or OmegaConf.is_config(setting):
+        if setting is None:
             return None
-        return _same_number(str(setting))
+        return _same_value(_container(setting) if OmegaConf.is_config(setting) else setting)
 
     def run_values(self, metric: str) -> list[float]:
         """The finite values of ``metric`` of the job's runs that ended ok (one for a per-job number such as
@@ -137,15 +141,48 @@ def _same_number(text: str) -> str:
     return str(int(number)) if number.is_integer() and abs(number) < 1e16 else repr(number)
 
 
+def _same_value(value: Any) -> str:
+    """A setting as text, one way for one value: a number as :func:`_same_number` writes it, a list as ``[1, 0.5]``
+    and a dict as ``{a: 1, b: 2}`` (its keys sorted: two dicts that are equal read the same), their items alike."""
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{key}: {_same_value(value[key])}" for key in sorted(value, key=str)) + "}"
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_same_value(item) for item in value) + "]"
+    return "null" if value is None else _same_number(str(value))
+
+
+def _parsed(text: str) -> Any:
+    """An override's value: a list or a dict (``[1,0.5]``, ``{a:1}``) as Hydra reads it, anything else (or what does
+    not parse) the text itself, as it was given."""
+    if not text.startswith(("[", "{")):
+        return text
+    try:
+        return OverridesParser.create().parse_override(f"key={text}").value()
+    except OverrideParseException:
+        return text
+
+
+def _container(setting: Any) -> Any:
+    """A list or dict of the config as Python's, its interpolations resolved (as they are where it is read; left as
+    written where one does not resolve)."""
+    try:
+        return OmegaConf.to_container(setting, resolve=True)
+    except OmegaConfBaseException:
+        return OmegaConf.to_container(setting, resolve=False)
+
+
 def _natural(text: str) -> list:
     """Sort key that puts job 2 before job 10."""
     return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", text)]
 
 
 def _read_job(folder: Path, sweep: Path) -> Job:
+    """The job of ``folder``: its overrides (none for a run of aac.run, which records no overrides.yaml), status,
+    metrics and message."""
     job = Job(folder=folder, name=folder.relative_to(sweep).as_posix(), overrides=[])
+    overrides = folder / ".hydra" / "overrides.yaml"
     try:
-        job.overrides = [str(item) for item in OmegaConf.load(folder / ".hydra" / "overrides.yaml") or []]
+        job.overrides = [str(item) for item in OmegaConf.load(overrides) or []] if overrides.exists() else []
     except Exception as error:  # noqa: BLE001 - any damage to the file: the row says so
         job.status, job.message = "unreadable", f".hydra/overrides.yaml: {error}".splitlines()[0]
         return job
@@ -169,14 +206,18 @@ def _read_job(folder: Path, sweep: Path) -> Job:
 
 
 def _is_job(folder: Path) -> bool:
-    return (folder / ".hydra" / "overrides.yaml").is_file()
+    """A job of a sweep or a run of aac-run (.hydra/overrides.yaml, written as it starts), or a run of the Python
+    API's aac.run, which records .hydra/config.yaml alone (and metrics.json when it ends)."""
+    hydra = folder / ".hydra"
+    return (hydra / "overrides.yaml").is_file() or ((hydra / "config.yaml").is_file()
+                                                    and (folder / "metrics.json").is_file())
 
 
 JOB_DEPTH = 6  # folder levels below the one given where jobs are looked for (runs/<date>/<time> is 2)
 
 
 def _job_folders(sweep: Path) -> list[Path]:
-    """Folders under the sweep holding .hydra/overrides.yaml. A value with a "/" nests a job's folder, so the walk
+    """Folders under the sweep that are jobs (:func:`_is_job`). A value with a "/" nests a job's folder, so the walk
     goes down until it meets a job, never into one, nor into hidden folders (.submitit) or another sweep, and at most
     :data:`JOB_DEPTH` levels (a folder that is no sweep, /usr say, is not walked whole)."""
     found, pending = [], [(sweep, 1)]
@@ -194,9 +235,9 @@ def _job_folders(sweep: Path) -> list[Path]:
 
 def find_jobs(sweep: Path) -> list[Job]:
     """Every job of a folder, in job order: a sweep's (it holds Hydra's multirun.yaml or job folders), a single
-    run's (it holds .hydra/overrides.yaml: one job, named after the folder), or any folder with run folders under
-    it (``runs/`` or ``runs/<date>``: aac-run's single runs; sweeps inside it are not entered). Raises NotASweep for
-    a folder that is none of these."""
+    run's (aac-run's or aac.run's, :func:`_is_job`: one job, named after the folder), or any folder with run folders
+    under it (``runs/`` or ``runs/<date>``: single runs; sweeps inside it are not entered). Raises NotASweep for a
+    folder that is none of these."""
     if not sweep.is_dir():
         raise NotASweep(f"{sweep}: no such folder")
     if _is_job(sweep):
@@ -413,17 +454,37 @@ def known_metrics(jobs: Sequence[Job]) -> list[str]:
     return found
 
 
-def check_names(jobs: Sequence[Job], metrics: Sequence[str], keys: Sequence[str]) -> None:
-    """Raise UnknownName for a metric no job can have or a key (override, group or config setting) no job has."""
+def check_names(jobs: Sequence[Job], metrics: Sequence[str], keys: Sequence[str],
+                plot: tuple[str, str] | None = None) -> None:
+    """Raise UnknownName for a metric no job can have or a key (override, group or config setting) no job has,
+    naming the option it came from: ``--metrics``, ``--group-by``, or ``--plot`` for ``plot`` = (metric, key)."""
     known = known_metrics(jobs)
-    for metric in metrics:
-        if metric not in known:
-            raise UnknownName(f"--metrics: unknown metric {metric!r} (known: {', '.join(known)})")
     readable = [job for job in jobs if job.overrides or job.metrics]
+    for metric in metrics:
+        _check_metric(jobs, known, metric, "--metrics")
     for key in keys:
-        if readable and all(job.value(key) is None for job in readable):
-            raise UnknownName(f"--group-by: unknown key {key!r}: no job has it as an override, a config group or "
-                              "a setting (e.g. basis, seed, critic.gamma_c)")
+        _check_key(readable, key, "--group-by")
+    if plot is not None:
+        _check_metric(jobs, known, plot[0], "--plot")
+        _check_key(readable, plot[1], "--plot")
+
+
+def _check_metric(jobs: Sequence[Job], known: Sequence[str], metric: str, option: str) -> None:
+    """Raise UnknownName for a metric not in ``known``, saying so where it is in metrics.json but has no number per
+    run to aggregate (theta_hat and Wc: a list per run; summary: a dict)."""
+    if metric in known:
+        return
+    if any(metric in job.metrics for job in jobs):
+        raise UnknownName(f"{option}: metric {metric!r} is not a number per run in any job's metrics.json (expected "
+                          f"a number or a list of numbers, one per run; known: {', '.join(known)})")
+    raise UnknownName(f"{option}: unknown metric {metric!r} (known: {', '.join(known)})")
+
+
+def _check_key(readable: Sequence[Job], key: str, option: str) -> None:
+    """Raise UnknownName for a key none of the jobs ``readable`` has."""
+    if readable and all(job.value(key) is None for job in readable):
+        raise UnknownName(f"{option}: unknown key {key!r}: no job has it as an override, a config group or "
+                          "a setting (e.g. basis, seed, critic.gamma_c)")
 
 
 def default_group_by(jobs: Sequence[Job]) -> list[str]:
@@ -561,7 +622,7 @@ def summarize(folders: Path | Sequence[Path], group_by: Sequence[str] | None = N
     keys = list(default_group_by(jobs) if group_by is None else group_by)
     chosen = list(metrics or METRICS + (IBVS_METRICS if any(job.is_ibvs for job in jobs) else []))
     plot = plot or ((chosen[0], keys[0]) if keys else None)
-    check_names(jobs, [*chosen, *([plot[0]] if plot else [])], [*keys, *([plot[1]] if plot else [])])
+    check_names(jobs, chosen, keys, plot)
     title = ", ".join(str(folder) for folder in folders)
     columns, rows = table(jobs)
     markdown = to_markdown(title, jobs, columns, rows)

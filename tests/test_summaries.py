@@ -13,18 +13,20 @@ import torch
 from omegaconf import OmegaConf
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
+import aac_torch as aac
 from aac_torch import summarize
 from aac_torch.outputs.tensorboard import TensorBoardLogger, config_hparams, tag_names
 from test_sweeps import _hparams, _job, _ok
 
 
 def _seeds(folder: Path, basis: str, costs: list[float], errors: list[float]) -> Path:
-    """A synthetic sweep over seeds of one basis (one run per job), its config recorded as Hydra does."""
+    """A synthetic sweep over seeds of one basis (one run per job), its config recorded as Hydra does; theta_hat is a
+    list per run, as metrics.json has it."""
     folder.mkdir(parents=True)
     (folder / "multirun.yaml").write_text("hydra: {}\n")
     for seed, (cost, error) in enumerate(zip(costs, errors)):
         job = _job(folder, f"{seed}_seed={seed}", ["experiment=wmr_paper", f"seed={seed}"],
-                   _ok([cost], final_state_error=[error], run_status=["ok"]))
+                   _ok([cost], final_state_error=[error], run_status=["ok"], theta_hat=[[1.25, 0.5]]))
         OmegaConf.save(OmegaConf.create({"seed": seed, "critic": {"gamma_c": 10.0}}), job / ".hydra" / "config.yaml")
         OmegaConf.save(OmegaConf.create({"hydra": {"runtime": {"choices": {"basis": basis}}}}),
                        job / ".hydra" / "hydra.yaml")
@@ -72,6 +74,38 @@ def test_a_run_folder_and_a_folder_of_runs_are_summarized(tmp_path):
     assert job.name == "12-00-01" and job.run_values("cost") == [3.0]
 
 
+def test_a_run_folder_of_the_python_api_is_a_run_with_no_overrides(tmp_path, capsys):
+    """aac.run writes .hydra/config.yaml but no overrides.yaml: its folder, alone or in a folder of runs, is a run."""
+    written = aac.run(aac.build(aac.compose("t_final=0.3", "output.figures=false", "output.tensorboard=false")),
+                      output_dir=tmp_path / "runs" / "api_run")
+    _job(tmp_path / "runs", "cli_run", ["critic.gamma_c=5"], _ok([1.0]))
+    (job,) = summarize.find_jobs(tmp_path / "runs" / "api_run")
+    assert (job.name, job.overrides, job.status) == ("api_run", [], "ok")
+    assert job.run_values("cost") == pytest.approx(written.metrics["cost"])
+    assert [job.name for job in summarize.find_jobs(tmp_path / "runs")] == ["api_run", "cli_run"]
+    assert summarize.main([str(tmp_path / "runs" / "api_run")]) == 0
+    assert "| api_run | ok | 1 |" in capsys.readouterr().out
+
+
+def test_list_and_dict_settings_group_by_their_value_from_an_override_or_the_config(tmp_path):
+    """[1,0.5] on the command line and [1.0, 0.5] in the config are one value; a dict's keys in any order too."""
+    settings = [(["estimator.theta_hat0=[1,0.5]"], [1.0, 0.5], {"a": 1.0, "b": [2, 3]}, 2.0),
+                ([], [1.0, 0.5], {"b": [2.0, 3.0], "a": 1}, 4.0),  # theta_hat0 from the config alone
+                (["estimator.theta_hat0=[2, 1]"], [2.0, 1.0], {"a": 2.0, "b": [2, 3]}, 6.0)]
+    for i, (overrides, theta_hat0, probe, cost) in enumerate(settings):
+        job = _job(tmp_path, f"{i}_job", overrides, _ok([cost]))
+        OmegaConf.save(OmegaConf.create({"x0": [float(i > 1), 0.5], "probe": probe,
+                                         "estimator": {"theta_hat0": theta_hat0}}), job / ".hydra" / "config.yaml")
+    expected = summarize.describe([2.0, 4.0])["mean"], summarize.describe([6.0])["mean"]  # jobs 0 and 1, job 2
+    for key in ["estimator.theta_hat0", "x0", "probe"]:
+        rows = summarize.summarize([tmp_path], [key], ["cost"])["aggregate_rows"]
+        assert [(row["jobs"], row["cost_mean"]) for row in rows] == [(2, expected[0]), (1, expected[1])], key
+        assert rows[0][key] != rows[1][key] and None not in (rows[0][key], rows[1][key]), key
+    jobs = summarize.find_jobs(tmp_path)
+    assert jobs[0].value("estimator.theta_hat0") == jobs[1].value("estimator.theta_hat0") == "[1, 0.5]"
+    assert jobs[0].value("probe") == jobs[1].value("probe") == "{a: 1, b: [2, 3]}"
+
+
 def test_jobs_are_looked_for_at_most_job_depth_levels_down(tmp_path):
     """A folder that is no sweep (/usr, say) is not walked whole: the jobs within JOB_DEPTH levels are found."""
     deep = tmp_path.joinpath(*(f"level{i}" for i in range(1, summarize.JOB_DEPTH)))  # its children: the last level
@@ -96,7 +130,10 @@ def test_a_metrics_file_that_is_json_but_not_an_object_is_an_unreadable_row(tmp_
     (["{A}", "--metrics", "cost,nope"], "--metrics: unknown metric 'nope'"),
     (["{A}", "--group-by", "basis,critic.nope"], "--group-by: unknown key 'critic.nope'"),
     (["{A}", "--plot", "cost"], "--plot: expected METRIC:KEY"),
-    (["{A}", "--plot", "cost:nope"], "--group-by: unknown key 'nope'"),
+    (["{A}", "--plot", "cost:nope"], "--plot: unknown key 'nope'"),
+    (["{A}", "--plot", "nope:seed"], "--plot: unknown metric 'nope'"),
+    (["{A}", "--metrics", "theta_hat"], "--metrics: metric 'theta_hat' is not a number per run"),
+    (["{A}", "--plot", "theta_hat:seed"], "--plot: metric 'theta_hat' is not a number per run"),
     (["{A}", "--bogus"], "unrecognized arguments: --bogus"),
 ])
 def test_bad_arguments_are_one_line_and_exit_2(tmp_path, capsys, argv, says):
