@@ -138,26 +138,33 @@ def _forked(job: Callable[[], Any], closed: Sequence[int], writing: int) -> int:
     if pid:
         signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         return pid
-    for descriptor in closed:
-        os.close(descriptor)
-    # a Ctrl-C or a scheduler's SIGTERM reaches the whole process group: the parent decides what stops, and ends a
-    # child it no longer waits for with _STOP (_kill), a KeyboardInterrupt here, so that the file the child was
-    # writing is removed (records.write_whole)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    signal.signal(_STOP, signal.default_int_handler)  # raises KeyboardInterrupt, whatever the signal
-    signal.pthread_sigmask(signal.SIG_SETMASK, mask)
-    status = 0
+    # whatever happens from here on (a _STOP while the child reports its own error, measured: aac-figures printed
+    # "interrupted" for a figure's error), the child ends here: nothing of it runs the parent's code after the fork
+    status = 1
     try:
-        message = pickle.dumps(("ok", job()), protocol=pickle.HIGHEST_PROTOCOL)
-    except BaseException as error:  # noqa: BLE001 - every failure goes back to the parent, which raises it
-        status = 1
-        message = _pickled_error(error)
-    try:
+        for descriptor in closed:
+            os.close(descriptor)
+        # a Ctrl-C or a scheduler's SIGTERM reaches the whole process group: the parent decides what stops, and ends
+        # a child it no longer waits for with _STOP (_kill), a KeyboardInterrupt here, so that the file the child
+        # was writing is removed (records.write_whole)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        signal.signal(_STOP, signal.default_int_handler)  # raises KeyboardInterrupt, whatever the signal
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)  # a _STOP sent meanwhile arrives here, in the try
+        status, message = _outcome(job)
         with os.fdopen(writing, "wb") as pipe:
             pipe.write(message)
     finally:
-        os._exit(status)  # the parent's atexit handlers, buffers and files are the parent's
+        os._exit(status)  # the parent's atexit handlers, buffers and files are the parent's; a _STOP prints nothing
+
+
+def _outcome(job: Callable[[], Any]) -> tuple[int, bytes]:
+    """A child's exit status and what it sends back: ``job``'s result pickled (0), or its exception (1). A _STOP
+    while the exception is pickled comes out of here, to the child's end (:func:`_forked`): nobody waits for it."""
+    try:
+        return 0, pickle.dumps(("ok", job()), protocol=pickle.HIGHEST_PROTOCOL)
+    except BaseException as error:  # noqa: BLE001 - every failure goes back to the parent, which raises it
+        return 1, _pickled_error(error)
 
 
 def _pickled_error(error: BaseException) -> bytes:

@@ -31,6 +31,9 @@ def draw_figures(path: str | Path, *, tensorboard: bool = True) -> list[Path]:
     FileNotFoundError
         Where ``path`` is not a run folder, or lacks what the figures are drawn from: metrics.json, the recorded
         config (.hydra/config.yaml) or trajectory.npz (a run that failed before its first sample has none).
+    ValueError
+        Where trajectory.npz, optimal.npz or policy.npz does not read (empty, cut short, damaged) or lacks an array
+        the figures draw: on the file.
     ConfigError
         Where the recorded config no longer builds (on its key).
     """
@@ -44,12 +47,27 @@ def draw_figures(path: str | Path, *, tensorboard: bool = True) -> list[Path]:
     optimal, policy = (read_trajectory(folder / name) if (folder / name).is_file() else None
                        for name in ("optimal.npz", POLICY))
     with default_dtype(experiment.dtype):
-        written = write_run_figures(experiment, folder, result.trajectory, result.metrics, optimal, policy)
+        try:
+            written = write_run_figures(experiment, folder, result.trajectory, result.metrics, optimal, policy)
+        except KeyError as error:  # an npz that reads but lacks an array the figures draw (cut down by hand)
+            lacking = _lacking(error, {"trajectory.npz": result.trajectory, "optimal.npz": optimal, POLICY: policy})
+            if lacking is None:
+                raise
+            raise ValueError(f"{folder / lacking}: no array {error.args[0]!r}, which the figures draw") from error
     if tensorboard and (folder / "tb").is_dir():
         from aac_torch.outputs.tensorboard import add_figure_images  # noqa: PLC0415 - TensorBoard imports slowly
 
         add_figure_images(folder / "tb", folder / "figures", round(float(result.metrics.get("t_final") or 0) * 1000))
     return written
+
+
+def _lacking(error: KeyError, files: dict[str, dict | None]) -> str | None:
+    """The first of ``files`` (name: its arrays, None where the folder has none) without the array that ``error``
+    looked up: the file to name, rather than a bare ``KeyError: 'xbar'``; None where each of them has it."""
+    key = error.args[0] if len(error.args) == 1 else None
+    if not isinstance(key, str):
+        return None
+    return next((name for name, arrays in files.items() if arrays is not None and key not in arrays), None)
 
 
 def run_folders(path: str | Path) -> list[Path]:
@@ -59,6 +77,14 @@ def run_folders(path: str | Path) -> list[Path]:
     if (folder / "metrics.json").is_file():
         return [folder]
     return [job.folder for job in find_jobs(folder)]
+
+
+def _message(folder: Path, error: Exception) -> str:
+    """What went wrong in ``folder``, on one line: the error's own text where it names the folder or its file (what
+    the folder lacks, an npz that does not read: :func:`aac_torch.outputs.records.read_trajectory`), else the folder
+    and the error's type and first line."""
+    text = str(error).strip()
+    return text.splitlines()[0] if text.startswith(str(folder)) else f"{folder}: {one_line(error)}"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -77,12 +103,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     for folder in folders:
         try:
             written = draw_figures(folder, tensorboard=not args.no_tensorboard)
-        except FileNotFoundError as error:  # the folder lacks what the figures are drawn from; the message names it
-            message = str(error) if str(error).startswith(str(folder)) else f"{folder}: {one_line(error)}"
         except ConfigError as error:
             message = f"{folder}: config error: {error}"
-        except (OSError, ValueError) as error:
-            message = f"{folder}: {one_line(error)}"
+        except (OSError, ValueError) as error:  # a file missing or unreadable (damaged npz, metrics.json), a figure
+            message = _message(folder, error)
         else:
             print(f"{folder}: {len(written)} figures")
             continue

@@ -42,7 +42,7 @@ from omegaconf import OmegaConf  # noqa: E402
 from omegaconf.errors import OmegaConfBaseException  # noqa: E402
 
 from aac_torch.errors import OneLineParser  # noqa: E402
-from aac_torch.outputs.records import write_whole  # noqa: E402
+from aac_torch.outputs.records import read_trajectory, write_whole  # noqa: E402
 
 METRICS = ["final_state_error", "theta_error", "cost", "wall_time_s"]
 IBVS_METRICS = ["error_ratio"]
@@ -382,11 +382,11 @@ def plot_xbar_norms(jobs: Sequence[Job], path: Path) -> int:
     lines = []
     for job in jobs:
         try:
-            with np.load(job.folder / "trajectory.npz") as data:
-                norm = np.linalg.norm(data["xbar"][0], axis=-1)
-                if "valid" in data.files:  # a frozen run 0 stops where it froze
-                    norm = np.where(data["valid"][0], norm, np.nan)
-                lines.append((job, data["t"], norm))
+            data = read_trajectory(job.folder / "trajectory.npz", names=("t", "xbar", "valid"))
+            norm = np.linalg.norm(data["xbar"][0], axis=-1)
+            if "valid" in data:  # a frozen run 0 stops where it froze
+                norm = np.where(data["valid"][0], norm, np.nan)
+            lines.append((job, data["t"], norm))
         except (OSError, KeyError, ValueError, IndexError):
             continue  # missing or unreadable: the table says what happened to the job
     value_of = {job.name: job.values.get(key, "") if key else "" for job, _, _ in lines}

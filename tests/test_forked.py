@@ -127,3 +127,33 @@ def test_without_fork_a_prepared_piece_runs_here(monkeypatch):
     monkeypatch.setattr(forked, "usable_processes", lambda wanted: 1)
     prepared = forked.Prepared(lambda: pytest.fail("nothing to prepare ahead"), lambda x: (os.getpid(), x))
     assert prepared.result(5) == (os.getpid(), 5)
+
+
+@needs_fork
+def test_a_child_stopped_while_it_reports_its_error_ends_there_and_runs_none_of_the_parent_s_code(tmp_path):
+    """Before, the parent's stop (a KeyboardInterrupt) while the child pickled its own exception got out of the
+    child's work into the code after the fork, the parent's: aac-figures printed "interrupted" for a figure's error."""
+    parent = os.getpid()
+
+    class SlowToPickle(Exception):
+        def __reduce__(self):  # the child reports its error: the parent fails meanwhile, and stops the child
+            (tmp_path / "reporting").touch()
+            time.sleep(30)
+            return super().__reduce__()
+
+    def failing_here():
+        while not (tmp_path / "reporting").exists():
+            time.sleep(0.01)
+        raise ValueError("failed here")
+
+    def failing_there():
+        raise SlowToPickle("failed there")
+
+    try:
+        with pytest.raises(ValueError, match="failed here"):
+            forked.at_once([failing_here, failing_there], 2)
+    finally:
+        if os.getpid() != parent:  # the child got out of at_once, into what the parent does next
+            (tmp_path / "the child ran on").touch()
+            os._exit(0)
+    assert not (tmp_path / "the child ran on").exists()

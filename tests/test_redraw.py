@@ -4,6 +4,7 @@ which draw a finished run's figures from its folder: the same files, pixel for p
 from __future__ import annotations
 
 import importlib.util
+import re
 import shutil
 import subprocess
 import sys
@@ -144,3 +145,75 @@ def test_a_sweeps_job_resumed_goes_on_without_figures_as_its_siblings(tmp_path, 
     taken[0].save(tmp_path / "checkpoint.pt")
     resumed, _, _ = aac.resumable(tmp_path)
     assert resumed.output.figures == ("auto" if mode == "RUN" else False)
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    """A finished run's folder, without figures, to copy and damage."""
+    folder = tmp_path_factory.mktemp("finished") / "run"
+    aac.run(aac.build(aac.compose(*QUICK, "output.figures=false", "output.tensorboard=false")), folder)
+    return folder
+
+
+def _damaged(data: bytes, how: str) -> bytes:
+    """An npz's bytes as a disk, a copy or a hand leaves them."""
+    if how == "empty":
+        return b""
+    if how == "cut short":
+        return data[:len(data) // 2]
+    if how == "not a zip":
+        return b"junk\n"
+    corrupt = bytearray(data)  # a byte of the first member's compressed data flipped: its CRC no longer matches
+    corrupt[100] ^= 0xFF
+    return bytes(corrupt)
+
+
+@pytest.mark.parametrize("how", ["empty", "cut short", "not a zip", "a member corrupt"])
+@pytest.mark.parametrize("name", ["trajectory.npz", "optimal.npz", "policy.npz"])
+def test_aac_figures_says_in_one_line_which_npz_does_not_read(finished, tmp_path, capsys, name, how):
+    """Before, a traceback ending in EOFError or zipfile.BadZipFile, naming no file (an empty optimal.npz or
+    policy.npz beside a good run as well)."""
+    run = tmp_path / "run"
+    shutil.copytree(finished, run)
+    (run / name).write_bytes(_damaged((finished / "trajectory.npz").read_bytes(), how))
+    assert redraw.main([str(run)]) == 1
+    error = capsys.readouterr().err
+    assert error.startswith(f"aac-figures: {run / name}: not a readable npz file (") and error.count("\n") == 1
+    assert not (run / "figures").exists()
+
+
+def test_load_run_names_the_trajectory_that_does_not_read(finished, tmp_path):
+    run = tmp_path / "run"
+    shutil.copytree(finished, run)
+    (run / "trajectory.npz").write_bytes(b"")
+    with pytest.raises(ValueError, match=rf"^{re.escape(str(run / 'trajectory.npz'))}: not a readable npz file "
+                                         r"\(not a zip archive: 0 bytes\)$"):
+        aac.load_run(run)
+
+
+def test_an_npz_without_an_array_the_figures_draw_is_named_with_the_array(finished, tmp_path, capsys):
+    run = tmp_path / "run"
+    shutil.copytree(finished, run)
+    arrays = dict(np.load(finished / "trajectory.npz"))
+    del arrays["xbar"]
+    np.savez(run / "trajectory.npz", **arrays)
+    assert redraw.main([str(run)]) == 1
+    assert capsys.readouterr().err == f"aac-figures: {run / 'trajectory.npz'}: no array 'xbar', which the figures " \
+                                      "draw\n"
+
+
+def test_a_figure_that_fails_is_one_line_of_aac_figures_and_no_interruption(finished, tmp_path):
+    """Every figure fails (a trajectory cut to one sample but its t): before, the forked drawing process, stopped by
+    its parent while it reported its own error, went on as aac-figures and printed "aac-figures: interrupted"."""
+    run = tmp_path / "run"
+    shutil.copytree(finished, run)
+    arrays = dict(np.load(finished / "trajectory.npz"))
+    np.savez(run / "trajectory.npz", **{key: value[:, :1] if value.ndim >= 2 else value for key, value in
+                                        arrays.items()})
+    script = "import sys; sys.argv = ['aac-figures', *sys.argv[1:]]; from aac_torch import launch; launch.figures()"
+    for _ in range(3):  # the child's report and its parent's stop race: before, 3 of 3 printed the line
+        process = subprocess.run([sys.executable, "-c", script, str(run)], capture_output=True, text=True,
+                                 timeout=300)
+        assert process.returncode == 1, process.stderr
+        assert process.stderr.startswith(f"aac-figures: {run}: ValueError: ") and process.stderr.count("\n") == 1, \
+            process.stderr

@@ -118,6 +118,15 @@ def test_jobs_are_looked_for_at_most_job_depth_levels_down(tmp_path):
         summarize.find_jobs(tmp_path / "empty")
 
 
+@pytest.mark.parametrize("damage", [b"", b"PK\x03\x04 cut short", b"not a zip at all"])
+def test_a_trajectory_that_does_not_read_leaves_its_job_out_of_the_figure_and_nothing_else(tmp_path, capsys, damage):
+    """An empty or truncated trajectory.npz was an EOFError or BadZipFile traceback; junk was skipped already."""
+    a = _seeds(tmp_path / "A", "polynomial", [20.0, 22.0], [0.1, 0.2])
+    (a / "0_seed=0" / "trajectory.npz").write_bytes(damage)
+    assert summarize.main([str(a), "--group-by", "basis"]) == 0
+    assert "| polynomial | 2 | 0 | 2 |" in capsys.readouterr().out
+
+
 def test_a_metrics_file_that_is_json_but_not_an_object_is_an_unreadable_row(tmp_path):
     folder = _job(tmp_path, "0_critic.gamma_c=5", ["critic.gamma_c=5"])
     (folder / "metrics.json").write_text("[1, 2]")  # an AttributeError, before: 'list' object has no attribute 'get'

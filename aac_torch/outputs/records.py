@@ -8,12 +8,14 @@ import io
 import json
 import math
 import os
+import zipfile
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 import torch
 
+from aac_torch.errors import one_line
 from aac_torch.interrupts import held_interrupts
 
 
@@ -77,8 +79,47 @@ def write_table(path: Path, rows: Sequence[Mapping[str, Any]]) -> None:
         _replace(path.with_name(path.name + ".tmp"), path, lambda temporary: temporary.write_text(text.getvalue()))
 
 
-def read_trajectory(path: Path) -> dict[str, np.ndarray]:
+def read_trajectory(path: Path, names: Sequence[str] | None = None) -> dict[str, np.ndarray]:
     """Every array of a trajectory.npz, ``valid`` (bool) included; a file written before there was a mask has no
-    ``valid`` (then nothing says which samples are a frozen run's held state)."""
-    with np.load(path) as data:
-        return {key: data[key] for key in data.files}
+    ``valid`` (then nothing says which samples are a frozen run's held state). Also optimal.npz and policy.npz.
+    With ``names``, only those of them the file holds: each array is decompressed as it is read, and aac-summarize's
+    figure needs three of a dozen.
+
+    Raises
+    ------
+    ValueError
+        Where ``path`` is no readable npz, whatever the damage (empty, cut short, not a zip, a member missing or
+        corrupt): numpy and zipfile raise a dozen types (EOFError, zipfile.BadZipFile, zlib.error, KeyError, ...),
+        none naming the file; this one names it, on one line, for the tools' one-line errors. A missing file is
+        the FileNotFoundError it is: what its absence means is the caller's to say.
+    """
+    try:
+        arrays = _npz_arrays(path, names)
+    except FileNotFoundError:  # not damage: the callers say what a missing file means
+        raise
+    except Exception as error:  # noqa: BLE001 - any damage to the file, as the tools report a junk one
+        raise ValueError(f"{path}: not a readable npz file ({_damage(error)})") from error
+    if arrays is None:
+        raise ValueError(f"{path}: not a readable npz file (not a zip archive: {os.path.getsize(path)} bytes)")
+    return arrays
+
+
+def _npz_arrays(path: Path, names: Sequence[str] | None) -> dict[str, np.ndarray] | None:
+    """The arrays of :func:`read_trajectory`, or None where the file is no zip at all (empty, cut short before its
+    directory, another file), which numpy would take for a pickle it refuses to load: no help to the reader."""
+    with open(path, "rb") as handle:
+        if not zipfile.is_zipfile(handle):
+            return None
+        handle.seek(0)
+        with np.load(handle) as data:
+            arrays = {key: data[key] for key in data.files if names is None or key in names}
+    strays = [key for key, value in arrays.items() if not isinstance(value, np.ndarray)]  # numpy hands back bytes
+    if strays:
+        raise ValueError(f"{strays[0]!r} is not an .npy array")
+    return arrays
+
+
+def _damage(error: Exception) -> str:
+    """``one_line(error)``, its type named with its module where it is not a builtin: zlib's is ``error`` alone."""
+    module = type(error).__module__
+    return one_line(error) if module == "builtins" else f"{module}.{one_line(error)}"
