@@ -237,3 +237,23 @@ def test_a_figures_process_killed_from_outside_leaves_the_figures_to_the_run_s_o
     for name in names:
         assert np.array_equal(plt.imread(tmp_path / "whole" / "figures" / name),
                               plt.imread(tmp_path / "killed" / "figures" / name)), name
+
+
+def test_a_one_axis_grid_map_with_nothing_to_label_draws_no_legend_and_warns_nothing():
+    """Every run ok and the nominal point outside the grid: the line of final_state_error labels nothing. Before,
+    matplotlib's "No artists with labels found to put in legend" on stderr of every such aac-run."""
+    import warnings  # noqa: PLC0415
+
+    from aac_torch.outputs.grid_figures import build_grid_figures  # noqa: PLC0415 - matplotlib
+
+    metrics = {"run_status": ["ok", "ok"], "final_state_error": [0.01, 0.2],
+               "summary": {"success_metric": "final_state_error", "success_tolerance": 0.1},
+               "grid": {"shape": [2], "axes": [{"key": "x0.0", "label": "X(0)", "unit": "m", "values": [-1, 1],
+                                                "nominal": 2.0}]}}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        built = build_grid_figures(metrics)
+    for fig in built.values():
+        plt.close(fig)
+    assert _legend_texts(built["grid_final_state_error"]) == []
+    assert _legend_texts(built["grid_success"]) == ["success", "failure"]  # what is labelled keeps its legend

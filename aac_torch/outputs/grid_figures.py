@@ -132,7 +132,8 @@ def _line(metrics: Mapping[str, Any], rows: list[dict[str, Any]], metric: str) -
     if _nominal_inside([axis]):
         ax.axvline(axis["nominal"], color="black", linestyle="--", linewidth=style.FAINT_WIDTH, label="nominal")
     ax.set(xlabel=_axis_label(axis), title=title)
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.3), ncol=3)
+    if ax.get_legend_handles_labels()[0]:  # every run ok, the nominal point outside: nothing to name, no legend
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.3), ncol=3)  # (matplotlib would warn on stderr)
     return fig
 
 
