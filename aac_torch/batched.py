@@ -284,6 +284,8 @@ def simulate_together(experiments: Sequence[Experiment], progress: Any = None) -
     """Integrate experiments of equal :func:`structure` as one batch (:func:`merge`) and return each one's result
     (:func:`split`); None for a run that diverged, which must be run alone to give what it gives alone (a single run
     stops where it diverges; a batch holds its state and goes on)."""
+    if len(experiments) == 0:
+        raise ConfigError("experiments", "at least one experiment to integrate", [])
     merged = merge(experiments)
     with default_dtype(merged.dtype), torch.random.fork_rng(devices=[]):
         result = simulate(merged.system, merged.x0, merged.t_final, merged.dt_sample, merged.solver,

@@ -106,6 +106,10 @@ def compose(*overrides: str, config_dirs: str | Path | Iterable[str | Path] = ()
         A ConfigError, on a config that does not compose: an unknown key, a value of the wrong type, a missing option.
     """
     expose_launcher()
+    wrong = next((override for override in overrides if not isinstance(override, str)), None)
+    if wrong is not None:  # compose(["t_final=2"]): a list where its strings go
+        raise ConfigError("overrides", "strings such as 't_final=2', each its own argument (compose(*overrides))",
+                          wrong)
     folders = [config_dirs] if isinstance(config_dirs, (str, Path)) else list(config_dirs)  # one folder, or several
     missing = [str(folder) for folder in folders if not Path(folder).is_dir()]
     if missing:

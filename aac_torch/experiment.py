@@ -16,6 +16,7 @@ import torch
 from hydra.errors import InstantiationException
 from hydra.utils import get_object, instantiate
 from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import ConfigAttributeError, ConfigKeyError
 
 from aac_torch import memory
 from aac_torch.bases.base import Basis
@@ -472,11 +473,17 @@ def build(cfg: DictConfig) -> Experiment:
     draw uses a generator of its own (seeded from ``seed`` and ``batch.seed``), and the thread count is the CLI's.
     A value that cannot be used raises a :class:`ConfigError` on its config key.
     """
-    if cfg.dtype not in DTYPES:
-        raise ConfigError("dtype", f"one of {list(DTYPES)}", cfg.dtype)
-    dtype = DTYPES[cfg.dtype]
-    with default_dtype(dtype):
-        return _build(cfg, dtype)
+    if not isinstance(cfg, DictConfig):
+        raise ConfigError("cfg", "a composed config (aac.compose(...))", type(cfg).__name__)
+    try:
+        if cfg.dtype not in DTYPES:
+            raise ConfigError("dtype", f"one of {list(DTYPES)}", cfg.dtype)
+        dtype = DTYPES[cfg.dtype]
+        with default_dtype(dtype):
+            return _build(cfg, dtype)
+    except (ConfigAttributeError, ConfigKeyError) as error:  # a key taken out of a composed config by hand
+        raise ConfigError(error.full_key or str(error.key), "a value: the config has none (aac.compose gives every "
+                          "key)") from None
 
 
 def _build(cfg: DictConfig, dtype: torch.dtype) -> Experiment:
@@ -514,13 +521,17 @@ def _build(cfg: DictConfig, dtype: torch.dtype) -> Experiment:
     actor = build_node(cfg, "actor", basis=basis, R=cost.R)
     estimator = build_node(cfg, "estimator", n_params=plant.p)
     probe = build_node(cfg, "probing")
-    policy = build_node(cfg, "controller.policy") if cfg.controller.get("policy") is not None else None
+    controller = OmegaConf.select(cfg, "controller")
+    if not OmegaConf.is_dict(controller):  # a node of controller/'s options, or one edited by hand to something else
+        raise ConfigError("controller", "a config node with policy and sample_period (controller=aac, e.g.)",
+                          _container(controller))
+    policy = build_node(cfg, "controller.policy") if controller.get("policy") is not None else None
     extrapolation = _extrapolation(cfg, plant, basis, critic, x0, x_d)
     perturbations = _perturbations(cfg, plant, batch.size)
     try:
         system = ClosedLoop(plant, basis, cost, critic, actor, estimator, probe, x_d, policy=policy,
                             extrapolation=extrapolation, **perturbations,
-                            sample_period=cfg.controller.get("sample_period"))
+                            sample_period=controller.get("sample_period"))
     except ConfigError as error:  # its sample_period, the controller's; its parts' sizes are checked above already
         raise (error.within("controller") if error.key == "sample_period" else error) from None
     _check_in_the_loop(system, rows)

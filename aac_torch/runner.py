@@ -22,7 +22,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from aac_torch import forked
 from aac_torch.checkpoint import Checkpoint
-from aac_torch.errors import one_line
+from aac_torch.errors import ConfigError, one_line
 from aac_torch.interrupts import held_interrupts
 from aac_torch.experiment import Experiment, build
 from aac_torch.metrics import run_metrics
@@ -110,6 +110,9 @@ def run(experiment: Experiment, output_dir: str | Path | None = None, *, progres
     one as the run goes); a run that ends removes it. Torch's thread count, default dtype and global random state
     are as they were when it returns.
     """
+    if not isinstance(experiment, Experiment):
+        raise ConfigError("experiment", "an Experiment (aac.build(cfg) makes one from a composed config)",
+                          type(experiment).__name__)
     with default_dtype(experiment.dtype), torch.random.fork_rng(devices=[]):
         return _run(experiment, None if output_dir is None else Path(output_dir), progress, hparams or {}, resume,
                     simulated, Timings() if timings is None else timings, drawing)
@@ -413,6 +416,9 @@ def load_run(path: str | Path) -> Result:
     ------
     FileNotFoundError
         Where ``path`` holds no metrics.json.
+    ValueError
+        Where its trajectory.npz does not read (empty, cut short, damaged): on the file
+        (:func:`aac_torch.outputs.records.read_trajectory`).
     """
     folder = Path(path)
     metrics_file = folder / "metrics.json"

@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import itertools
 import math
+import numbers
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterator, Mapping, NamedTuple
@@ -1058,18 +1059,28 @@ def _ordinary(value: torch.Tensor) -> torch.Tensor:
     return value.clone() if value.is_inference() else value
 
 
+def _seconds(value: object) -> bool:
+    """Whether ``value`` is a positive real number of seconds (not a bool, a string or a tensor)."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and value > 0
+
+
 def _simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: float, solver: SolverSettings | None,
               callbacks: list[Callback], progress: Any, limits: Limits | None, max_samples: int | None,
               resume: Checkpoint | None, on_checkpoint: Callable[[Checkpoint], None] | None,
               checkpoint_every: float | None) -> SimulationResult:
     """:func:`simulate`'s work, under inference mode."""
-    solver = solver or SolverSettings()
-    limits = limits or Limits()
-    if not 0 < t_final < math.inf:
+    solver = SolverSettings() if solver is None else solver
+    limits = Limits() if limits is None else limits
+    for name, value, kind in [("solver", solver, SolverSettings), ("limits", limits, Limits)]:
+        if not isinstance(value, kind):
+            raise ConfigError(name, f"a {kind.__name__} (aac.{kind.__name__}(...)) or None", value)
+    if progress is not None and not callable(getattr(progress, "update", None)):
+        raise ConfigError("progress", "a tqdm-like object with update(seconds), or None (aac.run takes true)", progress)
+    if not (_seconds(t_final) and t_final < math.inf):
         raise ConfigError("t_final", "a positive, finite horizon in seconds", t_final)
-    if not 0 < dt_sample <= t_final:
+    if not (_seconds(dt_sample) and dt_sample <= t_final):
         raise ConfigError("dt_sample", f"a sampling interval in (0, t_final = {t_final}]", dt_sample)
-    if checkpoint_every is not None and not checkpoint_every > 0:
+    if checkpoint_every is not None and not _seconds(checkpoint_every):
         raise ConfigError("checkpoint_every", "a positive interval in simulated seconds, or null", checkpoint_every)
     system.check_initial_states(x0)
     offsets = np.asarray(system.estimator.sample_offsets())

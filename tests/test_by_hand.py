@@ -6,6 +6,7 @@ import math
 
 import pytest
 import torch
+from omegaconf import open_dict
 
 import aac_torch as aac
 
@@ -168,3 +169,42 @@ def test_the_optimal_control_problem_refuses_arguments_that_do_not_fit_the_plant
                      theta=parts["plant"].theta_true, horizon=5.0) | changed
     with pytest.raises(aac.ConfigError, match=f"^{key}: expected"):
         aac.solve_optimal(**arguments)
+
+
+def _without(key: str):
+    cfg = aac.compose("t_final=0.2")
+    with open_dict(cfg):
+        del cfg[key]
+    return cfg
+
+
+def _controller_none():
+    cfg = aac.compose("t_final=0.2")
+    with open_dict(cfg):
+        cfg.controller = None
+    return cfg
+
+
+@pytest.mark.parametrize("call, key", [
+    (lambda experiment: aac.run(experiment.config), "experiment"),  # the config, not what build made of it
+    (lambda experiment: aac.run(None), "experiment"),
+    (lambda experiment: aac.build({}), "cfg"),
+    (lambda experiment: aac.build(_without("t_final")), "t_final"),  # taken out of a composed config by hand
+    (lambda experiment: aac.build(_without("dtype")), "dtype"),
+    (lambda experiment: aac.build(_without("controller")), "controller"),
+    (lambda experiment: aac.build(_controller_none()), "controller"),
+    (lambda experiment: aac.simulate(experiment.system, experiment.x0, "1", 0.01), "t_final"),
+    (lambda experiment: aac.simulate(experiment.system, experiment.x0, 0.2, "0.01"), "dt_sample"),
+    (lambda experiment: aac.simulate(experiment.system, experiment.x0, 0.2, 0.01, solver="dopri5"), "solver"),
+    (lambda experiment: aac.simulate(experiment.system, experiment.x0, 0.2, 0.01, limits=3), "limits"),
+    (lambda experiment: aac.simulate(experiment.system, experiment.x0, 0.2, 0.01, progress=True), "progress"),
+    (lambda experiment: aac.simulate(experiment.system, experiment.x0, 0.2, 0.01, checkpoint_every="1"),
+     "checkpoint_every"),
+    (lambda experiment: aac.simulate_together([]), "experiments"),
+    (lambda experiment: aac.compose(["t_final=2"]), "overrides"),
+])
+def test_the_library_s_entry_points_name_the_argument_they_cannot_use(wmr, call, key):
+    """Each was a bare TypeError, AttributeError, IndexError or OmegaConf error from deep inside."""
+    experiment, _ = wmr
+    with pytest.raises(aac.ConfigError, match=f"^{key}: expected "):
+        call(experiment)
