@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from aac_torch import launch  # first: its start is the import phase's, where the launcher did not start earlier
 
+import argparse
 import contextlib
 import json
 import logging
@@ -36,7 +37,7 @@ from omegaconf.errors import OmegaConfBaseException
 
 import aac_torch as aac
 from aac_torch.composition import CONFIG_MODULE, composition_error, expose_launcher, hydra_reports_its_failures
-from aac_torch.errors import one_line
+from aac_torch.errors import OneLineParser, one_line
 from aac_torch.experiment import build_settings
 from aac_torch.interrupts import interrupt_on_signals, interrupts_kept
 from aac_torch.outputs.records import write_metrics
@@ -423,7 +424,7 @@ def main() -> None:
         drawing = _DRAWING["process"] = drawing_process()
     try:
         # the figures' process ended, used or not; an interrupt that Hydra or OmegaConf made an error is one still
-        with interrupts_kept(), hydra_reports_its_failures(), _composed_once(arguments), \
+        with interrupts_kept(), hydra_reports_its_failures(), _composed_once(arguments), _one_line_usage(), \
                 drawing or contextlib.nullcontext():
             _app()
     except CompactHydraException as error:
@@ -456,6 +457,19 @@ def single_composition(arguments: list[str]) -> bool:
     line does not set ``hydra.mode`` or bring configs of its own (--config-dir and the like), which might. With or
     without -m, Hydra then goes on as it does for a config that sets no mode."""
     return not any("hydra.mode" in argument or argument.split("=", 1)[0] in CONFIG_FLAGS for argument in arguments)
+
+
+@contextlib.contextmanager
+def _one_line_usage():
+    """Within the block, a flag that Hydra's own parser refuses (``--bogus``, ``--cfg bogus``) is one line and exit
+    2, as the other tools' are (:class:`~aac_torch.errors.OneLineParser`): Hydra's argparse printed its usage first,
+    eight lines."""
+    original = argparse.ArgumentParser.error
+    argparse.ArgumentParser.error = OneLineParser.error
+    try:
+        yield
+    finally:
+        argparse.ArgumentParser.error = original
 
 
 @contextlib.contextmanager

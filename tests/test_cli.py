@@ -55,3 +55,19 @@ def test_batch_run_reports_one_value_per_run(aac_run):
 def test_config_error_is_one_line_and_exit_code_2(aac_run, override, key):
     line = aac_run(override).config_error_line()
     assert f"{key}: expected" in line, line
+
+
+@pytest.mark.parametrize("arguments, says", [
+    (["--bogus", "t_final=0.3"], "unrecognized arguments: --bogus"),
+    (["--cfg", "bogus"], "argument --cfg/-c: invalid choice: 'bogus'"),
+])
+def test_a_flag_hydra_refuses_is_one_line_and_exit_2(aac_cli, arguments, says):
+    """Hydra's own parser printed its eight lines of usage first; the other tools' errors are one line already."""
+    import argparse
+
+    before = argparse.ArgumentParser.error
+    run = aac_cli(*arguments)
+    assert run.returncode == 2
+    (line,) = run.stderr.strip().splitlines()
+    assert line.startswith(f"aac-run: {says}") and line.endswith("(see aac-run --help)")
+    assert argparse.ArgumentParser.error is before  # argparse itself is as it was
