@@ -140,11 +140,14 @@ class GridTarget:
         Give run r the value ``values[r]`` ((B,), on the experiment's device).
     label : callable (experiment, component) -> (str, str or None)
         The quantity's name (mathtext without $) and unit (None: none) for the maps' axes.
+    indexed : bool
+        Whether its keys name a component, ``<prefix>.<i>`` (x0, theta), or are the prefix alone (a noise's std).
     """
 
     nominal: Callable[[Experiment, str | None], float]
     apply: Callable[[Experiment, str | None, torch.Tensor], None]
     label: Callable[[Experiment, str | None], tuple[str, str | None]]
+    indexed: bool = True
 
 
 GRID_TARGETS: dict[str, GridTarget] = {}
@@ -243,7 +246,7 @@ def _noise_target(prefix: str) -> GridTarget:
         checked(experiment, component)
         return rf"\sigma_{{{prefix}}}", None
 
-    return GridTarget(nominal=nominal, apply=apply, label=label)
+    return GridTarget(nominal=nominal, apply=apply, label=label, indexed=False)
 
 
 for _prefix in ("measurement", "disturbance"):  # the noise level: measurement.std, disturbance.std
@@ -255,7 +258,7 @@ def _target(key: str, config: Any) -> tuple[GridTarget, str | None]:
     for prefix, target in GRID_TARGETS.items():
         if key == prefix or key.startswith(prefix + "."):
             return target, key[len(prefix) + 1:] or None
-    batchable = ", ".join(f"{prefix}.<i>" for prefix in GRID_TARGETS)
+    batchable = ", ".join(f"{prefix}.<i>" if target.indexed else prefix for prefix, target in GRID_TARGETS.items())
     try:
         in_config = config is not None and OmegaConf.select(config, key, default=None) is not None
     except Exception:  # noqa: BLE001 - not even a key's syntax (a.., a[): no key of the config
@@ -321,6 +324,10 @@ def apply_grid(axes: Sequence[GridAxis], experiment: Experiment) -> Grid:
         try:
             target.apply(experiment, component, points[:, k])
         except ConfigError as error:
+            # an even axis has no values of its own: a target's check of them is a lower bound (a std of at least
+            # 0), which the smallest, low, fails first
+            if error.key == "values" and axes[k].values is None:
+                error = ConfigError("low", error.expected, axes[k].low)
             raise error.within(f"grid[{k}]") from None
     return grid
 

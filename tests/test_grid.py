@@ -88,6 +88,9 @@ BAD_GRIDS = [
     ("[{key: theta.2, low: 0, high: 1, points: 3}]", "batch.grid[0].key", "from 0 to 1"),
     ("[{key: critic.gamma_c, low: 1, high: 10, points: 3}]", "batch.grid[0].key", "critic.gamma_c is one value"),
     ("[{key: x1.0, low: 0, high: 1, points: 3}]", "batch.grid[0].key", "a per-run quantity"),
+    # the noise levels are keys of their own, no component (they were listed as measurement.std.<i>)
+    ("[{key: probing.amplitude, low: 0, high: 1, points: 2}]", "batch.grid[0].key",
+     "(x0.<i>, theta.<i>, measurement.std, disturbance.std)"),
     ("[{key: plant.a, low: 1, high: 2, points: 3}]", "batch.grid[0].key", "true parameters are theta.<j> axes"),
     ("[{key: 'a..b', low: 1, high: 2, points: 3}]", "batch.grid[0].key", "a per-run quantity"),
     ("[{key: x0.0, low: 1, high: 0, points: 3}]", "batch.grid[0].high", "above low"),
@@ -156,7 +159,9 @@ NEGATIVE = r"^batch.grid\[0\].values: expected noise levels \(std\) of at least 
 
 @pytest.mark.parametrize(("axis", "message"), [
     ("{key: disturbance.std, values: [-0.1, 0.1]}", NEGATIVE + r"0.1\]$"),
-    ("{key: disturbance.std, low: -1, high: 1, points: 3}", NEGATIVE + r"1.0\]$"),
+    # an even axis's values are not the user's to name: its low is (it named batch.grid[0].values)
+    ("{key: disturbance.std, low: -1, high: 1, points: 3}",
+     r"^batch.grid\[0\].low: expected noise levels \(std\) of at least 0, got -1$"),
     ("{key: disturbance.std.9, values: [0.1, 0.2]}",
      r"^batch.grid\[0\].key: expected disturbance.std \(one noise level per run, for all its channels\), got "
      r"'disturbance.std.9'$"),
