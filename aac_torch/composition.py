@@ -42,6 +42,8 @@ def composition_error(error: CompactHydraException) -> CompositionError:
     if isinstance(cause, OmegaConfBaseException) and cause.full_key:
         where = re.match(r"In '([^']+)'", str(error))  # the yaml file that brought the key, if it was one
         reason = str(cause).splitlines()[0]  # the lines below repeat the key and name the schema's class
+        if "is not in struct" in reason:  # a free-form node (solver.options) that does not hold the key yet
+            reason += f": add it with +{cause.full_key}=..."
         return CompositionError(cause.full_key, reason + (f" (in {where.group(1)}.yaml)" if where else ""))
     return CompositionError("config", " ".join(line.strip() for line in str(error).splitlines() if line.strip()))
 

@@ -232,9 +232,9 @@ def _container(value: Any) -> Any:
     return OmegaConf.to_container(value, resolve=True) if OmegaConf.is_config(value) else value
 
 
-def _state(cfg: DictConfig, key: str, size: int, camera: PinholeCamera | None) -> torch.Tensor:
+def _state(cfg: DictConfig, key: str, plant: DriftFreePlant, camera: PinholeCamera | None) -> torch.Tensor:
     """x0 or x_d: given directly, or as image points in pixels (``<key>_pixels``) through the camera."""
-    pixels = cfg.get(f"{key}_pixels")
+    pixels, size = cfg.get(f"{key}_pixels"), plant.n
     if pixels is None:
         return _vector(cfg, key, size)
     if cfg.get(key) is not None:
@@ -244,6 +244,9 @@ def _state(cfg: DictConfig, key: str, size: int, camera: PinholeCamera | None) -
     points = as_numbers(_container(pixels))
     points = torch.empty(0) if points is None else points
     if points.shape != (size // 2, 2):
+        if not hasattr(plant, "interaction"):  # experiment=ibvs_paper plant=wmr, say: no image points for its states
+            raise ConfigError(f"{key}_pixels", f"null for a plant that is not an image-based visual servo (give "
+                              f"{key}, its {size} states)", _container(pixels))
         raise ConfigError(f"{key}_pixels", f"{size // 2} points as [u, v] pixel pairs", _container(pixels))
     outside = ~camera.inside_image(points)
     if outside.any():
@@ -497,8 +500,8 @@ def _build(cfg: DictConfig, dtype: torch.dtype) -> Experiment:
     plant = build_node(cfg, "plant")
     _instance_of(plant, DriftFreePlant, "plant", "a plant")
     _contract("plant", cfg.plant, plant.check_sizes)
-    x0 = _state(cfg, "x0", plant.n, camera)
-    x_d = _state(cfg, "x_d", plant.n, camera)
+    x0 = _state(cfg, "x0", plant, camera)
+    x_d = _state(cfg, "x_d", plant, camera)
     try:
         evaluate.starts(plant.n)
     except ConfigError as error:

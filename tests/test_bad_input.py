@@ -23,6 +23,7 @@ BAD_INPUTS = [
     (["solver.rtol=0"], "solver.rtol", "positive"),
     (["dtype=float32", "solver=dopri8"], "solver.rtol", "at least 1.2e-08 (a tenth of float32's resolution"),
     (["solver.rtol=1e-18"], "solver.rtol", "at least 2.2e-17 (a tenth of float64's resolution"),
+    (["experiment=ibvs_paper", "plant=wmr"], "x0_pixels", "null for a plant that is not an image-based visual servo"),
     (["solver.method=leapfrog"], "solver.method", "one of"),
     (["solver=rk4", "solver.compile=true"], "solver.compile", "adaptive method"),
     (["solver.continued=false", "solver.compile=true"], "solver.compile", "continued: true"),

@@ -90,3 +90,13 @@ def test_ibvs_paper_config_reads_pixels_through_the_camera():
 def test_bad_ibvs_config_names_the_key(overrides, key):
     with pytest.raises(ConfigError, match=f"^{key}: expected"):
         build(composed(*overrides))
+
+
+def test_a_key_that_a_free_form_node_does_not_hold_yet_says_how_to_add_it():
+    """solver.options takes torchdiffeq's options, most of them not in the packaged config: a plain override of one
+    was refused as "not in struct", with nothing said of the + that adds it."""
+    import aac_torch as aac
+
+    with pytest.raises(ConfigError, match=r"^solver.options.first_step: .* add it with \+solver.options.first_step="):
+        aac.compose("solver.options.first_step=0.01")
+    assert aac.compose("+solver.options.first_step=0.01").solver.options.first_step == 0.01
