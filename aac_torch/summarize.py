@@ -131,7 +131,10 @@ def _is_number(value: Any) -> bool:
 
 
 def _same_number(text: str) -> str:
-    """``text``, with a number written once way: 5, 5.0 and 5e0 are ``5``, 0.10 is ``0.1``."""
+    """``text``, with a number written once way: 5, 5.0 and 5e0 are ``5``, 0.10 is ``0.1``; and a boolean so,
+    ``False`` (a config's, as text) and ``false`` (the command line's) are ``false``."""
+    if text.lower() in ("true", "false"):
+        return text.lower()
     try:
         number = float(text)
     except (TypeError, ValueError):
@@ -148,6 +151,8 @@ def _same_value(value: Any) -> str:
         return "{" + ", ".join(f"{key}: {_same_value(value[key])}" for key in sorted(value, key=str)) + "}"
     if isinstance(value, (list, tuple)):
         return "[" + ", ".join(_same_value(item) for item in value) + "]"
+    if isinstance(value, bool):  # the config's False and the command line's false
+        return "true" if value else "false"
     return "null" if value is None else _same_number(str(value))
 
 

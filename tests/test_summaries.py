@@ -106,6 +106,16 @@ def test_list_and_dict_settings_group_by_their_value_from_an_override_or_the_con
     assert jobs[0].value("probe") == jobs[1].value("probe") == "{a: 1, b: [2, 3]}"
 
 
+def test_a_boolean_setting_groups_as_one_value_from_an_override_or_the_config(tmp_path):
+    """false on the command line and False in a config (as text) were two groups."""
+    for i, (overrides, recorded) in enumerate([(["solver.per_run=false"], False), ([], False),
+                                               (["solver.per_run=False"], False), (["solver.per_run=true"], True)]):
+        job = _job(tmp_path, f"{i}_job", overrides, _ok([float(i)]))
+        OmegaConf.save(OmegaConf.create({"solver": {"per_run": recorded}}), job / ".hydra" / "config.yaml")
+    rows = summarize.summarize([tmp_path], ["solver.per_run"], ["cost"])["aggregate_rows"]
+    assert [(row["solver.per_run"], row["jobs"]) for row in rows] == [("false", 3), ("true", 1)]
+
+
 def test_jobs_are_looked_for_at_most_job_depth_levels_down(tmp_path):
     """A folder that is no sweep (/usr, say) is not walked whole: the jobs within JOB_DEPTH levels are found."""
     deep = tmp_path.joinpath(*(f"level{i}" for i in range(1, summarize.JOB_DEPTH)))  # its children: the last level
