@@ -262,6 +262,19 @@ def test_optuna_search_minimizes_the_objective_over_trials(tmp_path):
 
 
 @pytest.mark.slow
+def test_optuna_rounds_after_the_first_run_under_the_batched_launcher(tmp_path):
+    """Two rounds of two trials: the second round's jobs are made from the first's configs, whose hydra node Hydra
+    had made read-only when they ran (a ReadonlyConfigError traceback, exit 1, before)."""
+    _, folder = _sweep(tmp_path, "hparams_search=wmr_optuna", "hydra/launcher=batched", "hydra.sweeper.n_trials=4",
+                       "hydra.sweeper.n_jobs=2", t_final=0.3)
+    rows = _summary([sys.executable, "-m", "aac_torch.summarize"], folder)
+    assert [row["job"] for row in rows] == ["0", "1", "2", "3"] and {row["status"] for row in rows} == {"ok"}
+    assert len({row["critic.gamma_c"] for row in rows}) == 4  # each trial its own gains, as optuna drew them
+    results = OmegaConf.load(folder / "optimization_results.yaml")
+    assert results.best_value == pytest.approx(min(float(row["cost"]) for row in rows))
+
+
+@pytest.mark.slow
 def test_two_sweeps_started_in_the_same_second_get_folders_of_their_own(tmp_path):
     """The sweep folder is claimed like a run folder (conf/config.yaml's hydra.sweep.dir): here both sweeps ask for
     the same name at once, as two sweeps started in the same second do; the second one's jobs, run by joblib's

@@ -165,6 +165,9 @@ def _from_neighbour(neighbour: DictConfig, master_config: DictConfig, values: li
     from omegaconf.errors import OmegaConfBaseException  # noqa: PLC0415
 
     composed = copy.deepcopy(neighbour)
+    # a neighbour that ran as a job (in an optuna sweep's earlier round) has its hydra node read-only
+    # (HydraConfig.set_config): the copy's is writable, as Hydra's loader leaves a config it composes
+    OmegaConf.set_readonly(composed.hydra, False)
     try:
         for override in values:  # as Hydra's ConfigLoaderImpl._apply_overrides_to_config sets a changed key
             OmegaConf.update(composed, override.key_or_group, override.value(), merge=True)
