@@ -87,8 +87,9 @@ class Checkpoint:
         path = Path(path)
         temporary = path.with_name(path.name + ".tmp")
         try:
-            torch.save({"format": FORMAT, **{field.name: getattr(self, field.name) for field in fields(self)}},
-                       temporary)
+            with open(temporary, "wb") as file:  # opened here: a folder gone is the OSError it is, not torch's
+                torch.save({"format": FORMAT, **{field.name: getattr(self, field.name) for field in fields(self)}},
+                           file)  # RuntimeError "Parent directory ... does not exist"
             os.replace(temporary, path)
         finally:
             temporary.unlink(missing_ok=True)

@@ -245,12 +245,8 @@ def _run_drawing(experiment: Experiment, output_dir: Path | None, progress: Any,
         settings.progress if progress is None else progress, experiment.t_final)
     callbacks, tensorboard = [], None
     if output_dir is not None:
-        output_dir.mkdir(parents=True, exist_ok=True)
-        recorded = output_dir / ".hydra" / "config.yaml"
-        if experiment.config is not None and not recorded.exists():  # aac-run's Hydra has written it already
-            with timings.phase("writing"):  # first: whatever stops the run later, aac.resume finds its config
-                recorded.parent.mkdir(exist_ok=True)
-                OmegaConf.save(experiment.config, recorded)
+        with timings.phase("writing"):  # first: whatever stops the run later, aac.resume finds its config
+            _record_folder(output_dir, experiment.config)
         if settings.tensorboard:
             with timings.phase("tensorboard"):
                 from aac_torch.outputs.tensorboard import TensorBoardLogger  # noqa: PLC0415 - imports slowly
@@ -297,6 +293,9 @@ def _run_drawing(experiment: Experiment, output_dir: Path | None, progress: Any,
             if output_dir is not None:
                 metrics["message"] = _noted(message, saver, tensorboard)
                 with timings.phase("writing"):
+                    if not output_dir.is_dir():  # removed while the run went: its results are not lost with it
+                        log.warning("%s was removed while the run went: made again for its outputs", output_dir)
+                        _record_folder(output_dir, experiment.config)
                     metrics["timings"] = timings.mapping()
                     write_metrics(output_dir / "metrics.json", metrics)
             if tensorboard is not None:
@@ -355,6 +354,16 @@ def optimal_arrays(assessment: Assessment) -> dict[str, np.ndarray] | None:
     return {"t": shaped.t,
             "x": np.stack([s.x if s is not None and s.ok else blank(shaped.x) for s in solutions]),
             "u": np.stack([s.u if s is not None and s.ok else blank(shaped.u) for s in solutions])}
+
+
+def _record_folder(output_dir: Path, config: DictConfig | None) -> None:
+    """The run folder, with the run's config recorded in ``.hydra/config.yaml`` where nothing is (aac-run's Hydra
+    has written it already)."""
+    output_dir.mkdir(parents=True, exist_ok=True)
+    recorded = output_dir / ".hydra" / "config.yaml"
+    if config is not None and not recorded.exists():
+        recorded.parent.mkdir(exist_ok=True)
+        OmegaConf.save(config, recorded)
 
 
 def _write_outputs(experiment: Experiment, result: SimulationResult, metrics: dict[str, Any], output_dir: Path,

@@ -2,6 +2,7 @@
 bit, through every solver kind; from the library (aac.resume) and from the CLI (aac-run resume=<run folder>)."""
 
 import json
+import shutil
 import signal
 import subprocess
 import sys
@@ -125,6 +126,44 @@ def test_a_checkpoint_that_cannot_be_written_costs_the_checkpoint_and_not_the_ru
     assert json.loads((tmp_path / "metrics.json").read_text())["message"] == result.metrics["message"]
     assert np.load(tmp_path / "trajectory.npz")["t"][-1] == pytest.approx(result.metrics["t_final"])
     assert sum("checkpoint.pt could not be written" in record.message for record in caplog.records) == 1  # once
+
+
+def test_a_run_whose_folder_is_removed_as_it_goes_writes_its_outputs_into_the_folder_made_again(
+        tmp_path, monkeypatch, caplog):
+    """The folder removed at the first checkpoint (torch.save's RuntimeError, "Parent directory ... does not exist",
+    then ended the run as an error, with a metrics.json alone in a folder made again)."""
+    from aac_torch.checkpoint import Checkpoint
+
+    folder, save = tmp_path / "run", Checkpoint.save
+
+    def removed_first(checkpoint, path):
+        if folder.exists():
+            shutil.rmtree(folder)
+        save(checkpoint, path)
+
+    monkeypatch.setattr(Checkpoint, "save", removed_first)
+    overrides = ("t_final=3", "output.checkpoint_every=1", "output.figures=false", "output.tensorboard=false")
+    result = aac.run(aac.build(aac.compose(*overrides)), folder)
+    assert result.metrics["status"] == "ok"
+    assert "checkpoint.pt could not be written: FileNotFoundError" in result.metrics["message"]
+    assert json.loads((folder / "metrics.json").read_text())["status"] == "ok"
+    assert np.load(folder / "trajectory.npz")["t"][-1] == pytest.approx(3.0)
+    assert (folder / ".hydra" / "config.yaml").is_file()  # recorded again: aac-run resume= and aac-figures read it
+    assert any("was removed while the run went" in record.message for record in caplog.records)
+
+
+def test_a_checkpoint_that_torch_fails_to_write_costs_the_checkpoint_alone(tmp_path, monkeypatch):
+    """torch's zip writer reports a failed write (a full disk) as a RuntimeError, which ended the run."""
+    def failing(*args, **kwargs):
+        raise RuntimeError("[enforce fail at inline_container.cc:778] . PytorchStreamWriter failed writing file")
+
+    monkeypatch.setattr(torch, "save", failing)
+    overrides = ("t_final=2", "output.checkpoint_every=1", "output.figures=false", "output.tensorboard=false")
+    result = aac.run(aac.build(aac.compose(*overrides)), tmp_path)
+    assert result.metrics["status"] == "ok"
+    assert result.metrics["message"].endswith("checkpoint.pt could not be written: RuntimeError: [enforce fail at "
+                                              "inline_container.cc:778] . PytorchStreamWriter failed writing file")
+    assert not list(tmp_path.glob("checkpoint*"))  # nor a temporary file left
 
 
 def _simulation(overrides, **kwargs):

@@ -25,7 +25,7 @@ class CheckpointSaver:
     def __call__(self, checkpoint: Checkpoint) -> bool:
         try:
             checkpoint.save(self.path)
-        except OSError as error:
+        except (OSError, RuntimeError) as error:  # torch's writer reports a failed write (ENOSPC) as a RuntimeError
             if not self.failure:
                 log.warning("%s could not be written (%s): the run goes on without it", self.path, one_line(error))
             self.failure = f"{self.path.name} could not be written: {one_line(error)}"
