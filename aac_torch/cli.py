@@ -41,6 +41,7 @@ from aac_torch.errors import OneLineParser, one_line
 from aac_torch.experiment import build_settings
 from aac_torch.interrupts import interrupt_on_signals, interrupts_kept
 from aac_torch.outputs.records import write_metrics
+from aac_torch.run_dir import FolderInUse
 from aac_torch.runner import CHECKPOINT
 from aac_torch.sweep_folders import subdir_collision
 from aac_torch.timings import Timings, table
@@ -142,6 +143,24 @@ def _failed(cfg: DictConfig, output_dir: Path, in_sweep: bool, message: str, cod
     return _penalty(cfg)
 
 
+class _Record:
+    """Hydra's record of a job (``.hydra/``'s files) as Hydra wrote it when the job started, put back where a run
+    refused the folder (:class:`~aac_torch.run_dir.FolderInUse`) overwrote it meanwhile: its Hydra writes the
+    record before the job can tell that another run has the folder."""
+
+    def __init__(self, folder: Path | None):
+        self.folder = folder
+        self.files = {} if folder is None or not folder.is_dir() else {
+            path.name: path.read_bytes() for path in folder.iterdir() if path.is_file()}
+
+    def put_back(self) -> None:
+        for name, data in self.files.items():
+            path = self.folder / name
+            with contextlib.suppress(OSError):  # a folder removed meanwhile: nothing to put back into
+                if path.read_bytes() != data:
+                    path.write_bytes(data)
+
+
 def _penalty(cfg: DictConfig) -> float:
     try:
         return build_settings(aac.Objective, cfg, "objective").penalty
@@ -168,6 +187,7 @@ def _app(cfg: DictConfig) -> float:
     interrupt_on_signals()  # a job of a launcher's own process, too
     if in_sweep:
         _claim_job_folder(hydra_config, output_dir)
+    record = _Record(output_dir / hydra_config.output_subdir if hydra_config.output_subdir else None)
     timings = _job_timings(single=not in_sweep)
     try:
         with interrupts_kept():  # an interrupt that a library made an error of its own is one still
@@ -177,8 +197,12 @@ def _app(cfg: DictConfig) -> float:
                 if in_sweep:  # output.figures: auto draws none for a sweep's jobs (aac-figures draws them later)
                     experiment.output = _sweep_output(experiment.output, output_dir)
                 set_threads(cfg.threads, experiment.state_numbers)  # a process setting: the CLI's, not the library's
-            result = aac.run(experiment, output_dir, hparams=_overrides(hydra_config.overrides.task), timings=timings,
-                             simulated=simulated, drawing=None if in_sweep else _DRAWING.pop("process", None))
+            try:
+                result = aac.run(experiment, output_dir, hparams=_overrides(hydra_config.overrides.task),
+                                 timings=timings, simulated=simulated,
+                                 drawing=None if in_sweep else _DRAWING.pop("process", None))
+            finally:  # a run that had the folder: Hydra's record of it is its own (not a refused run's, below)
+                record.put_back()
             try:
                 value = objective.value(result.metrics)
             except aac.ConfigError as error:
@@ -189,6 +213,14 @@ def _app(cfg: DictConfig) -> float:
             _record_failure(output_dir, f"interrupted before metrics.json was written; aac-run resume={output_dir} "
                                         f"{how}", status="interrupted")
         raise
+    except FolderInUse as error:  # another run writes the folder: nothing of this one goes there
+        key = "hydra.sweep.subdir" if in_sweep else "hydra.run.dir"
+        message = f"config error: {aac.ConfigError(key, error.expected, error.got)}"
+        if not in_sweep:
+            print(f"aac-run: {message}", file=sys.stderr)
+            sys.exit(EXIT_CODES["config error"])
+        log.error("job failed: %s", message)
+        return _penalty(cfg)
     except aac.ConfigError as error:
         return _failed(cfg, output_dir, in_sweep, f"config error: {error}", EXIT_CODES["config error"])
     except OmegaConfBaseException as error:  # a value read as the job is built, e.g. ${bogus}, that does not resolve
@@ -380,6 +412,8 @@ def _resume(arguments: list[str]) -> None:
     try:
         with interrupts_kept():
             result = aac.run(experiment, folder, hparams=hparams, resume=checkpoint, timings=timings)
+    except FolderInUse as error:  # the run goes on still, in another process: nothing of this one goes there
+        _exit_config_error(str(aac.ConfigError("resume", error.expected, error.got)))
     except aac.ConfigError as error:  # a checkpoint that is not of this experiment (its sizes, its time)
         _failed(experiment.config, folder, False, f"config error: {error}", EXIT_CODES["config error"])
     except Exception as error:  # noqa: BLE001 - as in a run: one line, the traceback in the folder's cli.log

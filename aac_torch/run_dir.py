@@ -1,9 +1,15 @@
-"""A folder of its own for every run and every sweep, even for two started within the same second."""
+"""A folder of its own for every run and every sweep, even for two started within the same second; and a folder
+that one run at a time writes."""
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import os
 from pathlib import Path
+from typing import Iterator
+
+from aac_torch.errors import ConfigError
 
 from omegaconf import OmegaConf
 
@@ -32,3 +38,28 @@ def unique_run_dir(path: str) -> str:
 def register() -> None:
     if not OmegaConf.has_resolver("aac_unique_dir"):
         OmegaConf.register_new_resolver("aac_unique_dir", unique_run_dir, use_cache=True)
+
+
+class FolderInUse(ConfigError):
+    """A run folder that another run is writing now (:func:`written_by_this_run`): the one who asked writes
+    nothing there, not even its failure."""
+
+
+@contextlib.contextmanager
+def written_by_this_run(folder: Path) -> Iterator[None]:
+    """Within the block, ``folder`` (made if need be) is this run's alone: a second run, or a resume, of another
+    process that asks for it while this one writes it is refused (:class:`FolderInUse`, on ``output_dir``). Two runs in
+    one folder at once left a folder mixed from both (one's metrics, the other's record), or one's files half
+    written. The lock is the folder's own (flock on it, no file of its own), released when the block ends or the
+    process dies."""
+    folder.mkdir(parents=True, exist_ok=True)
+    descriptor = os.open(folder, os.O_RDONLY)
+    try:
+        try:
+            fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise FolderInUse("output_dir", "a folder that no other run is writing now (one is: wait for it, or "
+                              "give another folder)", str(folder)) from None
+        yield
+    finally:
+        os.close(descriptor)  # the lock goes with it

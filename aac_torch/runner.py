@@ -11,6 +11,7 @@ import contextlib
 import functools
 import json
 import logging
+import shutil
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +31,7 @@ from aac_torch.grid import grid_table
 from aac_torch.optimality import Assessment, assess
 from aac_torch.outputs.best_effort import BestEffortLogger, CheckpointSaver
 from aac_torch.outputs.records import read_trajectory, write_metrics, write_table, write_trajectory
+from aac_torch.run_dir import written_by_this_run
 from aac_torch.simulation import SimulationResult, simulate
 from aac_torch.timings import Timings
 from aac_torch.torch_settings import default_dtype
@@ -187,10 +189,33 @@ def resume(path: str | Path, *, progress: Any = None) -> Result:
 def _run(experiment: Experiment, output_dir: Path | None, progress: Any, hparams: Mapping[str, Any],
          resume: Checkpoint | None, simulated: SimulationResult | None, timings: Timings,
          drawing: forked.Prepared | None) -> Result:
-    if drawing is None and output_dir is not None and experiment.output.draws_figures:
-        drawing = drawing_process(experiment)
-    with drawing if drawing is not None else contextlib.nullcontext():
-        return _run_drawing(experiment, output_dir, progress, hparams, resume, simulated, timings, drawing)
+    with written_by_this_run(output_dir) if output_dir is not None else contextlib.nullcontext():
+        if output_dir is not None and resume is None:
+            _clear_earlier_run(output_dir)
+        if drawing is None and output_dir is not None and experiment.output.draws_figures:
+            drawing = drawing_process(experiment)
+        with drawing if drawing is not None else contextlib.nullcontext():
+            return _run_drawing(experiment, output_dir, progress, hparams, resume, simulated, timings, drawing)
+
+
+# what a run writes into its folder (README "What a run writes"), but Hydra's record (.hydra/) and log
+RUN_OUTPUTS = ("metrics.json", "trajectory.npz", "optimal.npz", POLICY, "grid.csv", CHECKPOINT, "figures", "tb")
+
+
+def _clear_earlier_run(folder: Path) -> None:
+    """A run started afresh in a folder where another run wrote: that run's outputs go, so that the folder
+    describes this run alone (its figures, policy.npz and TensorBoard events had stayed beside this run's metrics,
+    and its figures went into this run's events)."""
+    found = [name for name in RUN_OUTPUTS if (folder / name).exists()]
+    if not found:
+        return
+    log.warning("%s held the outputs of an earlier run (%s): this run's replace them", folder, ", ".join(found))
+    for name in found:
+        path = folder / name
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path)
+        else:
+            path.unlink()
 
 
 def drawing_process(experiment: Experiment | None = None) -> forked.Prepared:
