@@ -60,6 +60,8 @@ def written_by_this_run(folder: Path) -> Iterator[None]:
         except BlockingIOError:
             raise FolderInUse("output_dir", "a folder that no other run is writing now (one is: wait for it, or "
                               "give another folder)", str(folder)) from None
+        except OSError:  # a file system without locks (some FUSE mounts): the run goes on, unguarded
+            pass
         yield
     finally:
         os.close(descriptor)  # the lock goes with it
