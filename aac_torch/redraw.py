@@ -9,6 +9,7 @@ TensorBoard events.
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 from typing import Sequence
@@ -87,6 +88,20 @@ def _message(folder: Path, error: Exception) -> str:
     return text.splitlines()[0] if text.startswith(str(folder)) else f"{folder}: {one_line(error)}"
 
 
+def _failed_before_samples(folder: Path) -> str | None:
+    """The message of a run whose metrics.json says it failed (``status: error``) and that has no trajectory.npz;
+    None for any other folder (whatever it lacks is :func:`draw_figures`'s to report)."""
+    if (folder / "trajectory.npz").exists():
+        return None
+    try:
+        metrics = json.loads((folder / "metrics.json").read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(metrics, dict) or metrics.get("status") != "error":
+        return None
+    return str(metrics.get("message") or "no message")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = OneLineParser(prog="aac-figures", description="Draw the figures of finished runs from their folders "
                            "(a sweep's jobs draw none by default: output.figures=auto).")
@@ -101,6 +116,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     failed = 0
     for folder in folders:
+        failure = _failed_before_samples(folder)
+        if failure is not None:  # a sweep's job that failed (a config error, say): nothing to draw, and no fault
+            print(f"{folder}: no figures, the run failed before its first sample: {failure}")
+            continue
         try:
             written = draw_figures(folder, tensorboard=not args.no_tensorboard)
         except ConfigError as error:

@@ -217,3 +217,17 @@ def test_a_figure_that_fails_is_one_line_of_aac_figures_and_no_interruption(fini
         assert process.returncode == 1, process.stderr
         assert process.stderr.startswith(f"aac-figures: {run}: ValueError: ") and process.stderr.count("\n") == 1, \
             process.stderr
+
+
+def test_a_sweep_s_job_that_failed_before_its_first_sample_is_noted_and_the_others_drawn(tmp_path, capsys):
+    """A config error in one job of a sweep made aac-figures exit 1 ("the run stopped before its first sample",
+    though it never built): a failed job is no fault of the drawing."""
+    process = subprocess.run([sys.executable, "-m", "aac_torch", "-m", "critic.gamma_c=5,-1", *QUICK,
+                              "hydra.sweep.dir=sweep"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert process.returncode == 0, process.stderr
+    assert redraw.main([str(tmp_path / "sweep")]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    ok, failed = sorted(path.parent for path in (tmp_path / "sweep").glob("*/metrics.json"))
+    assert lines[0] == f"{ok}: 8 figures" and len(list((ok / "figures").iterdir())) == 8
+    assert lines[1] == (f"{failed}: no figures, the run failed before its first sample: config error: "
+                        "critic.gamma_c: expected a positive, finite number, got -1.0")
