@@ -466,19 +466,28 @@ def main() -> None:
     except yaml.YAMLError as error:  # a malformed yaml file of --config-dir
         _exit_config_error(f"a yaml file: {' '.join(str(error).split())}")
     except ValueError as error:  # e.g. experiment=null, where ~experiment removes a group
+        cause = error.__cause__ or error.__context__
+        if isinstance(cause, OSError):  # logging's "Unable to configure handler 'file'": a folder it cannot write
+            _folder_not_written(cause, arguments)
         if _JOBS_STARTED:
             raise
         _exit_config_error(f"overrides: {str(error).splitlines()[0]}")
-    except OSError as error:  # Hydra could not make the run (or sweep) folder, or a later job's of a sweep (a job's
-        # own errors are its metrics.json's): that job's name, e.g. one of its override values, too long for a file
-        multirun = bool({"-m", "--multirun"} & set(arguments))
-        if _JOBS_STARTED and not (multirun and error.filename is not None):
-            raise
-        key = "hydra.sweep.subdir" if _JOBS_STARTED else "hydra.sweep.dir" if multirun else "hydra.run.dir"
-        _exit_config_error(f"{key}: expected a folder that can be made and written, got {error.filename!r} "
-                           f"({error.strerror or one_line(error)})")
+    except OSError as error:
+        _folder_not_written(error, arguments)
     finally:
         del os.environ["HYDRA_FULL_ERROR"]
+
+
+def _folder_not_written(error: OSError, arguments: list[str]) -> None:
+    """Hydra could not make or write the run (or sweep) folder (its cli.log, too: an existing folder that is
+    read-only), or a later job's of a sweep (a job's own errors are its metrics.json's): that job's name, e.g. one
+    of its override values, too long for a file. A config error on the folder's key; any other error goes up."""
+    multirun = bool({"-m", "--multirun"} & set(arguments))
+    if _JOBS_STARTED and not (multirun and error.filename is not None):
+        raise error
+    key = "hydra.sweep.subdir" if _JOBS_STARTED else "hydra.sweep.dir" if multirun else "hydra.run.dir"
+    _exit_config_error(f"{key}: expected a folder that can be made and written, got {error.filename!r} "
+                       f"({error.strerror or one_line(error)})")
 
 
 CONFIG_FLAGS = ("--config-dir", "-cd", "--config-path", "-cp", "--config-name", "-cn")

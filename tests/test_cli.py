@@ -71,3 +71,19 @@ def test_a_flag_hydra_refuses_is_one_line_and_exit_2(aac_cli, arguments, says):
     (line,) = run.stderr.strip().splitlines()
     assert line.startswith(f"aac-run: {says}") and line.endswith("(see aac-run --help)")
     assert argparse.ArgumentParser.error is before  # argparse itself is as it was
+
+
+def test_a_run_folder_whose_log_cannot_be_written_names_hydra_run_dir(aac_cli, monkeypatch):
+    """An existing folder that is read-only: Hydra's job log is the first file it writes there, and logging's
+    "Unable to configure handler 'file'" was reported as a config error on "overrides"."""
+    import logging
+
+    def refused(self):
+        raise PermissionError(13, "Permission denied", self.baseFilename)
+
+    monkeypatch.setattr(logging.FileHandler, "_open", refused)
+    run = aac_cli("t_final=0.3", "hydra.run.dir=ro")
+    assert run.returncode == 2
+    (line,) = run.stderr.strip().splitlines()
+    assert line == (f"aac-run: config error: hydra.run.dir: expected a folder that can be made and written, got "
+                    f"'{run.cwd / 'ro' / 'cli.log'}' (Permission denied)")
