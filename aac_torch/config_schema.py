@@ -250,7 +250,7 @@ class Config:
                                 "alone): auto (one for a small state, torch's default for a batched state of 16k "
                                 "numbers or more), or N (0: torch's default).")
     t_final: float = _key(20.0, "Horizon (s).")
-    dt_sample: float = _key(0.01, "Interval of the samples of trajectory.npz and TensorBoard (s).")
+    dt_sample: float = _key(0.01, "Interval of the samples of trajectory.npz and TensorBoard (s); it divides t_final.")
     x0: Any = _key(MISSING, "Initial state, a list of n numbers; or null beside x0_pixels.")
     x_d: Any = _key(MISSING, "Desired state, a list of n numbers; or null beside x_d_pixels.")
     camera: Optional[CameraConf] = _key(  # type: ignore[valid-type]

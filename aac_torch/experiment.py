@@ -20,7 +20,7 @@ from omegaconf.errors import ConfigAttributeError, ConfigKeyError
 
 from aac_torch import memory
 from aac_torch.bases.base import Basis
-from aac_torch.closed_loop import ClosedLoop
+from aac_torch.closed_loop import ClosedLoop, on_grid
 from aac_torch.divergence import Limits
 from aac_torch.config_values import as_numbers
 from aac_torch.errors import ConfigError, check_seed
@@ -129,6 +129,9 @@ def check_horizon(t_final: object, dt_sample: object, dt_stack: float | None = N
         raise ConfigError("t_final", "a positive, finite horizon in seconds", t_final)
     if isinstance(dt_sample, bool) or not isinstance(dt_sample, (int, float)) or not 0 < dt_sample <= t_final:
         raise ConfigError("dt_sample", f"a sampling interval in (0, t_final = {t_final}]", dt_sample)
+    if not on_grid(t_final, dt_sample):  # the samples stopped short of t_final, and the metrics with them
+        raise ConfigError("dt_sample", f"a sampling interval that divides t_final = {t_final:g} s (the last sample, "
+                          "where metrics.json's figures are taken, is at t_final)", dt_sample)
     finest = max(MIN_DT_SAMPLE, t_final / MAX_SAMPLE_TIMES)
     if dt_sample < finest:
         raise ConfigError("dt_sample", f"a sampling interval of at least {finest:.3g} s (at most {MAX_SAMPLE_TIMES:.0e} "

@@ -1080,6 +1080,8 @@ def _simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: f
         raise ConfigError("t_final", "a positive, finite horizon in seconds", t_final)
     if not (_seconds(dt_sample) and dt_sample <= t_final):
         raise ConfigError("dt_sample", f"a sampling interval in (0, t_final = {t_final}]", dt_sample)
+    if not on_grid(t_final, dt_sample):  # the samples would stop short of t_final, and the final state with them
+        raise ConfigError("dt_sample", f"a sampling interval that divides t_final = {t_final:g} s", dt_sample)
     if checkpoint_every is not None and not _seconds(checkpoint_every):
         raise ConfigError("checkpoint_every", "a positive interval in simulated seconds, or null", checkpoint_every)
     system.check_initial_states(x0)

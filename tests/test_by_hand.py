@@ -195,6 +195,7 @@ def _controller_none():
     (lambda experiment: aac.build(_controller_none()), "controller"),
     (lambda experiment: aac.simulate(experiment.system, experiment.x0, "1", 0.01), "t_final"),
     (lambda experiment: aac.simulate(experiment.system, experiment.x0, 0.2, "0.01"), "dt_sample"),
+    (lambda experiment: aac.simulate(experiment.system, experiment.x0, 0.234, 0.007), "dt_sample"),  # no divisor
     (lambda experiment: aac.simulate(experiment.system, experiment.x0, 0.2, 0.01, solver="dopri5"), "solver"),
     (lambda experiment: aac.simulate(experiment.system, experiment.x0, 0.2, 0.01, limits=3), "limits"),
     (lambda experiment: aac.simulate(experiment.system, experiment.x0, 0.2, 0.01, progress=True), "progress"),
