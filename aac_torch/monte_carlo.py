@@ -118,7 +118,8 @@ class BatchSpec:
         spread = self.spread if isinstance(self.spread, (list, tuple)) else [self.spread]
         if any(isinstance(value, bool) or value != 0 for value in spread):
             raise ConfigError("spread", "0 with a grid, as batch=grid sets it (its runs start exactly where the "
-                              "axes say, the other components at x0)", self.spread)
+                              "axes say, the other components at x0); an experiment may set one for its random "
+                              "starts (ibvs_paper: 0.02), which a grid needs batch.spread=0 to undo", self.spread)
         if self.theta is not None:
             raise ConfigError("theta", "null with a grid (theta.<j> axes give the runs their parameters)",
                               self.theta)

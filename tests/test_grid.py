@@ -169,3 +169,13 @@ NEGATIVE = r"^batch.grid\[0\].values: expected noise levels \(std\) of at least 
 def test_a_noise_level_axis_refuses_negative_levels_and_a_channel_of_its_own(axis, message):
     with pytest.raises(ConfigError, match=message):
         aac.build(aac.compose("disturbance=noise", "batch=grid", f"batch.grid=[{axis}]", *FAST))
+
+
+def test_an_ibvs_grid_says_how_to_undo_the_experiment_s_spread_and_runs_with_it_undone():
+    """experiment=ibvs_paper sets batch.spread (its random starts) after batch=grid's 0: the refusal now says
+    batch.spread=0, with which the grid builds."""
+    axis = "batch.grid=[{key: theta.0, values: [0.4, 0.6]}]"
+    with pytest.raises(ConfigError, match=r"^batch.spread: expected 0 with a grid.*batch.spread=0 to undo, got 0.02$"):
+        aac.build(aac.compose("experiment=ibvs_paper", "batch=grid", axis))
+    experiment = aac.build(aac.compose("experiment=ibvs_paper", "batch=grid", axis, "batch.spread=0"))
+    assert experiment.system.plant.theta_true.reshape(-1).tolist() == [0.4, 0.6]
