@@ -20,6 +20,7 @@ import torch
 from aac_torch.checkpoint import Checkpoint
 from aac_torch.closed_loop import ClosedLoop, Held, State, on_grid
 from aac_torch.divergence import Limits
+from aac_torch.probing import probed
 from aac_torch.errors import ConfigError, check_count, check_gains
 from aac_torch.integration import PerRunSolver, SegmentSolver, SharedStepSolver, is_adaptive
 from aac_torch.learning.history_stack import HistoryStack, StackRows
@@ -279,8 +280,12 @@ def sample(system: ClosedLoop, times: torch.Tensor, states: State, lambda_min: t
     lambda_min = lambda_min.expand(batch, steps)
     if held is not None:
         held = Held(*(part.transpose(0, 1).reshape(batch * steps, *part.shape[2:]) for part in held))
-    s = system.signals(times.repeat(batch), rows, held, dynamics=False)
-    values = {"x": rows.x, "xbar": s.true_xbar, "u": s.u, "u_hat": s.u_hat, "probe": s.u - s.u_hat,  # as applied
+    t = times.repeat(batch)
+    s = system.signals(t, rows, held, dynamics=False)
+    # the probing signal added to u_hat: u - u_hat where nothing else is between them, not where an actuator clips
+    # u or a sampled-data controller holds it (the clipping's or the hold's residual was recorded as the probe)
+    probe = s.u - s.u_hat if system.actuator is None and held is None else probed(s.u_hat, system.probe, t) - s.u_hat
+    values = {"x": rows.x, "xbar": s.true_xbar, "u": s.u, "u_hat": s.u_hat, "probe": probe,
               "Wc": rows.Wc, "Wa": rows.Wa, "theta_hat": rows.theta_hat, "value": s.value, "bellman_error": s.delta,
               "J": rows.J, "lambda_min": lambda_min.reshape(batch * steps),
               "theta_true": system.plant.true_parameters(rows.x, rows.hidden),

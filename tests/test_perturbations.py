@@ -219,3 +219,15 @@ def test_every_perturbation_at_once_runs_on_every_plant(experiment):
     assert {"measurement_noise", "state_disturbance"} <= trajectory.keys()
     assert np.abs(trajectory["u"]).max() <= 1.0  # the smooth saturation's default bound
     assert not np.array_equal(trajectory["measurement_noise"][0], trajectory["measurement_noise"][1])
+
+
+@pytest.mark.parametrize("controller", [["actuator=clip"], ["actuator=smooth"], ["controller.sample_period=0.05"]])
+def test_the_recorded_probe_is_the_probing_signal_whatever_comes_between_u_hat_and_u(controller):
+    """trajectory.npz's probe was u - u_hat: the clipping's residual (35.9 at t = 0) or the hold's once an actuator
+    or a sampled-data controller stood between them. It is the probe's own signal at each sample time."""
+    experiment = aac.build(aac.compose("t_final=0.5", "output.progress=false", *controller))
+    trajectory = aac.run(experiment).trajectory
+    t = torch.as_tensor(trajectory["t"])
+    expected = experiment.system.probe(t, len(t), experiment.system.plant.m).numpy()  # (T, m), the paper's probe
+    np.testing.assert_allclose(trajectory["probe"][0], expected, rtol=0, atol=1e-12)
+    assert np.abs(trajectory["u"][0] - trajectory["u_hat"][0] - expected).max() > 1e-3  # what was recorded before
