@@ -151,7 +151,7 @@ class SharedStepSolver:
                     pending = pending[covered:]
                 if pending:
                     if attempts >= stepper.max_num_steps:
-                        raise SolverStalled(f"max_num_steps exceeded ({stepper.max_num_steps})")
+                        raise SolverStalled.too_many_steps(stepper.max_num_steps)
                     if len(stepper.step(self._every)):
                         t0, t1 = t1, float(stepper.t1[0])
                     attempts += 1

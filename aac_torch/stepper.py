@@ -50,6 +50,13 @@ class SolverStalled(RuntimeError):
         super().__init__(message)
         self.runs = runs
 
+    @classmethod
+    def too_many_steps(cls, limit: int, runs: list[int] | None = None) -> SolverStalled:
+        """More step attempts than ``limit`` in one segment: said so, for a smooth run whose method needs more
+        (adaptive_heun at rtol 1e-7) as for a blow-up. torchdiffeq's own limit counts per output time instead."""
+        return cls(f"max_num_steps exceeded: {limit} step attempts in one stack segment; a method of low order may "
+                   "need more (solver.options.max_num_steps)", runs)
+
 
 @dataclass(frozen=True)
 class Tableau:
@@ -368,7 +375,7 @@ class AdaptiveStepper:
                 segment[rows] = passed
             if bool((attempts[rows] >= self.max_num_steps).any()):
                 stalled = rows[attempts[rows] >= self.max_num_steps].tolist()
-                raise SolverStalled(f"max_num_steps exceeded ({self.max_num_steps})", stalled)
+                raise SolverStalled.too_many_steps(self.max_num_steps, stalled)
             taken = self.step(rows)
             attempts[rows] += 1
             self.emit(sink, grid, taken, done)
@@ -422,7 +429,7 @@ class AdaptiveStepper:
             if passed > segment:
                 attempts, segment = 0, passed
             if attempts >= self.max_num_steps:
-                raise SolverStalled(f"max_num_steps exceeded ({self.max_num_steps})", [0])
+                raise SolverStalled.too_many_steps(self.max_num_steps, [0])
             reached, dt = self._step_alone(run, t1, dt, floor)
             attempts += 1
             if reached is not None:
