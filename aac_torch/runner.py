@@ -198,24 +198,27 @@ def _run(experiment: Experiment, output_dir: Path | None, progress: Any, hparams
             return _run_drawing(experiment, output_dir, progress, hparams, resume, simulated, timings, drawing)
 
 
-# what a run writes into its folder (README "What a run writes"), but Hydra's record (.hydra/) and log
-RUN_OUTPUTS = ("metrics.json", "trajectory.npz", "optimal.npz", POLICY, "grid.csv", CHECKPOINT, "figures", "tb")
+# what a run writes into its folder (README "What a run writes"), but Hydra's record (.hydra/) and log: files, then
+# folders
+RUN_FILES = ("metrics.json", "trajectory.npz", "optimal.npz", POLICY, "grid.csv", CHECKPOINT)
+RUN_FOLDERS = ("figures", "tb")
 
 
 def _clear_earlier_run(folder: Path) -> None:
     """A run started afresh in a folder where another run wrote: that run's outputs go, so that the folder
     describes this run alone (its figures, policy.npz and TensorBoard events had stayed beside this run's metrics,
-    and its figures went into this run's events)."""
-    found = [name for name in RUN_OUTPUTS if (folder / name).exists()]
-    if not found:
+    and its figures went into this run's events). Only what a run writes, as it writes it: a folder in a file's
+    place, or anything else, stays."""
+    files = [name for name in RUN_FILES if (folder / name).is_file() and not (folder / name).is_symlink()]
+    folders = [name for name in RUN_FOLDERS if (folder / name).is_dir() and not (folder / name).is_symlink()]
+    if not files and not folders:
         return
-    log.warning("%s held the outputs of an earlier run (%s): this run's replace them", folder, ", ".join(found))
-    for name in found:
-        path = folder / name
-        if path.is_dir() and not path.is_symlink():
-            shutil.rmtree(path)
-        else:
-            path.unlink()
+    log.warning("%s held the outputs of an earlier run (%s): this run's replace them", folder,
+                ", ".join(files + folders))
+    for name in files:
+        (folder / name).unlink()
+    for name in folders:
+        shutil.rmtree(folder / name)
 
 
 def drawing_process(experiment: Experiment | None = None) -> forked.Prepared:

@@ -78,10 +78,13 @@ def test_a_run_folder_whose_log_cannot_be_written_names_hydra_run_dir(aac_cli, m
     "Unable to configure handler 'file'" was reported as a config error on "overrides"."""
     import logging
 
+    from aac_torch import cli
+
     def refused(self):
         raise PermissionError(13, "Permission denied", self.baseFilename)
 
     monkeypatch.setattr(logging.FileHandler, "_open", refused)
+    monkeypatch.setattr(cli, "_JOBS_STARTED", [])  # as in a fresh aac-run: no job of this process has started
     run = aac_cli("t_final=0.3", "hydra.run.dir=ro")
     assert run.returncode == 2
     (line,) = run.stderr.strip().splitlines()

@@ -179,8 +179,8 @@ def test_fe_time_is_the_recording_at_which_the_stack_became_exciting():
 def test_fe_time_of_a_run_that_needs_three_points_is_exact(dt_sample):
     """fe_threshold 2: lambda_min of the stack is 0.38, 1.62, 2.89 after its first three points (recorded at 0.099,
     0.199, 0.299, each taken at its stencil's end 0.1, 0.2, 0.3): the law holds from 0.3 s."""
-    experiment = aac.build(aac.compose("experiment=wmr_paper", "output.progress=false", "t_final=1",
-                                       "estimator.fe_threshold=2", f"dt_sample={dt_sample}"))
+    experiment = aac.build(aac.compose("experiment=wmr_paper", "output.progress=false", "t_final=0.99",
+                                       "estimator.fe_threshold=2", f"dt_sample={dt_sample}"))  # divides 0.99 s
     result = aac.run(experiment)
     stack = result.simulation.stack
     regressors = stack.regressors[0, :stack.count]
