@@ -18,6 +18,7 @@ import contextlib
 import json
 import logging
 import os
+import signal
 import sys
 import time
 import traceback
@@ -39,7 +40,8 @@ import aac_torch as aac
 from aac_torch.composition import CONFIG_MODULE, composition_error, expose_launcher, hydra_reports_its_failures
 from aac_torch.errors import OneLineParser, one_line
 from aac_torch.experiment import build_settings
-from aac_torch.interrupts import interrupt_on_signals, interrupts_kept
+from aac_torch.interrupts import (blocked_in_children, interrupt_on_signals, interrupts_kept, sweep_job,
+                                wait_for_children)
 from aac_torch.outputs.records import write_metrics
 from aac_torch.run_dir import FolderInUse
 from aac_torch.runner import CHECKPOINT
@@ -439,7 +441,7 @@ def main() -> None:
         _resume(arguments)
         return
     if os.environ.get("HYDRA_FULL_ERROR") == "1":  # the debug switch: Hydra's own report and traceback
-        _app()
+        _job_app()
         return
     # -m anywhere: Hydra's argparse takes overrides after it only (`aac-run t_final=1 -m seed=0,1` was a usage error)
     flags = [argument for argument in arguments if argument in ("-m", "--multirun")]
@@ -459,8 +461,8 @@ def main() -> None:
     try:
         # the figures' process ended, used or not; an interrupt that Hydra or OmegaConf made an error is one still
         with interrupts_kept(), hydra_reports_its_failures(), _composed_once(arguments), _one_line_usage(), \
-                drawing or contextlib.nullcontext():
-            _app()
+                drawing or contextlib.nullcontext(), _children_start_blocked(arguments):
+            _job_app()
     except CompactHydraException as error:
         _exit_config_error(composition_error(error))
     except yaml.YAMLError as error:  # a malformed yaml file of --config-dir
@@ -488,6 +490,110 @@ def _folder_not_written(error: OSError, arguments: list[str]) -> None:
     key = "hydra.sweep.subdir" if _JOBS_STARTED else "hydra.sweep.dir" if multirun else "hydra.run.dir"
     _exit_config_error(f"{key}: expected a folder that can be made and written, got {error.filename!r} "
                        f"({error.strerror or one_line(error)})")
+
+
+def _job(cfg: DictConfig) -> float:
+    """The task function of every run and job: :func:`_app`'s, within :func:`~aac_torch.interrupts.sweep_job`, so
+    that a joblib worker whose job was interrupted stops once the job's outputs are written, instead of being killed
+    by loky while it writes them or taking the next job."""
+    with sweep_job():
+        return _app.__wrapped__(cfg)
+
+
+_job_app = hydra.main(version_base=None, config_path=f"pkg://{CONFIG_MODULE}", config_name="config")(_job)
+# the launchers that run a sweep's jobs in children of this process, and the signals that those start with blocked
+# (interrupts.blocked_in_children); submitit's controllers keep SIGTERM, which they forward to their jobs
+_CHILD_LAUNCHERS = {"joblib": (signal.SIGINT, signal.SIGTERM), "submitit_local": (signal.SIGINT,)}
+# joblib's (loky's) and submitit's errors for a job whose process ended without its result, by name (neither package
+# is imported here): killed from outside, by the kernel's OOM killer or a time limit, say
+_DIED = ("TerminatedWorkerError", "BrokenProcessPool", "UncompletedJobError")
+
+
+def _children_start_blocked(arguments: list[str]) -> contextlib.AbstractContextManager:
+    """A sweep with ``hydra/launcher=joblib`` or ``submitit_local`` on its command line starts its workers with
+    Ctrl-C (and SIGTERM) blocked until they can answer it (:func:`~aac_torch.interrupts.blocked_in_children`). A
+    launcher that a config file picks is not seen here: its workers start as before."""
+    if not {"-m", "--multirun"} & set(arguments):
+        return contextlib.nullcontext()
+    chosen = [value for key, _, value in (argument.partition("=") for argument in arguments)
+              if key.lstrip("+") == "hydra/launcher" and value in _CHILD_LAUNCHERS]
+    if not chosen:
+        return contextlib.nullcontext()
+    if chosen[-1] == "joblib":
+        _quiet_resource_trackers()
+        _start_resource_tracker()
+    return blocked_in_children(_CHILD_LAUNCHERS[chosen[-1]])
+
+
+def _start_resource_tracker() -> None:
+    """multiprocessing's resource tracker, started before the signals are blocked for joblib's workers: loky starts
+    it as it spawns the first worker, and its start unblocks SIGINT and SIGTERM in the thread that starts it (Python
+    3.11's ``resource_tracker.ensure_running`` unblocks them where it meant to restore the mask), so that the workers
+    started with neither blocked (measured: an idle worker killed by a Ctrl-C, and loky then the others)."""
+    from multiprocessing import resource_tracker  # noqa: PLC0415 - a sweep with joblib's workers only
+
+    resource_tracker.ensure_running()
+
+
+def _quiet_resource_trackers() -> None:
+    """The resource trackers that joblib starts (processes of their own, with this one's -W options) warn of nothing
+    at the sweep's end: where a worker was killed, loky kills the others, whose semaphores (tqdm's lock, one each)
+    the trackers then unlink, as they should, with two lines of "leaked semaphore objects" warnings on stderr after
+    aac-run's one line. (An interrupted sweep's workers unlink their own: interrupts.release_semaphores.)"""
+    quiet = "ignore:resource_tracker:UserWarning"
+    if quiet not in sys.warnoptions:
+        sys.warnoptions.append(quiet)
+
+
+def report_unexpected(error: Exception) -> int:
+    """An error that came out of Hydra's run and that no job reported itself (a job's own are its metrics.json's):
+    a launcher's or a sweeper's. One line on stderr, its traceback into the sweep's (or the run's) folder's cli.log;
+    returns the exit status, 1. Where a job's process died (a joblib worker, a submitit job: killed from outside, by
+    the OOM killer or a time limit, say), the line says so and names the jobs left without a metrics.json, once
+    submitit's other jobs have ended (loky kills joblib's other workers itself)."""
+    died = any(kind.__name__ in _DIED for kind in type(error).__mro__)
+    if died:
+        wait_for_children()
+    folder = _hydra_folder(error)
+    log_file = _traceback_into(folder, error)
+    where = f"traceback in {log_file}" if log_file else "HYDRA_FULL_ERROR=1 shows its traceback"
+    if not died:
+        print(f"aac-run: error: {one_line(error)} ({where})", file=sys.stderr)
+        return EXIT_CODES["error"]
+    missing = [] if folder is None else sorted(
+        str(record.parent.relative_to(folder)) for record in folder.rglob(".hydra")
+        if record.parent != folder and not (record.parent / "metrics.json").exists())
+    them = "them" if len(missing) > 1 else "it"
+    jobs = (f" No metrics.json in {', '.join(map(repr, missing))}: aac-summarize lists {them} as missing; run {them} "
+            f"again, or aac-run resume=<its folder> where it kept a checkpoint.pt" if missing else "")
+    print(f"aac-run: a job's process died before it ended ({type(error).__name__}; killed from outside: out of "
+          f"memory, a time limit?); the sweep stops.{jobs} ({where})", file=sys.stderr)
+    return EXIT_CODES["error"]
+
+
+def _hydra_folder(error: BaseException) -> Path | None:
+    """The sweep's folder, ``hydra.sweep.dir`` of the config that Hydra's multirun call in ``error``'s traceback
+    composed (a sweep's own process has no Hydra config set), or the single run's; None before there is one."""
+    try:
+        for frame, _ in traceback.walk_tb(error.__traceback__):
+            if frame.f_code.co_name == "multirun" and frame.f_globals.get("__name__") == "hydra._internal.hydra":
+                return Path(str(frame.f_locals["cfg"].hydra.sweep.dir))  # resolved once: the folder claimed
+        return Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else None
+    except Exception:  # noqa: BLE001 - a folder that does not resolve: none to write to
+        return None
+
+
+def _traceback_into(folder: Path | None, error: BaseException) -> Path | None:
+    """``error``'s traceback appended to ``folder``'s cli.log; None where there is no such folder or it refuses."""
+    if folder is None or not folder.is_dir():
+        return None
+    path = folder / LOG_FILE
+    try:
+        with open(path, "a") as handle:
+            handle.write("".join(traceback.format_exception(type(error), error, error.__traceback__)))
+    except OSError:
+        return None
+    return path
 
 
 CONFIG_FLAGS = ("--config-dir", "-cd", "--config-path", "-cp", "--config-name", "-cn")

@@ -14,13 +14,15 @@ import importlib  # noqa: E402
 import os  # noqa: E402
 import sys  # noqa: E402
 
-from aac_torch.interrupts import exit_on_interrupt, exit_on_signals, interrupt_on_signals  # noqa: E402
+from aac_torch.interrupts import (exit_on_interrupt, exit_on_signals, interrupt_on_signals,  # noqa: E402
+                                  release_semaphores)
 
 
 def _exit_interrupted() -> None:
     """Exit with status 130 at once. A KeyboardInterrupt that escaped code run by ``exec`` (dataclasses and torch
     build classes that way while they import) marks CPython 3.11, which then ends the process with SIGINT at exit
     (status -2) whatever the code given to sys.exit; ``os._exit`` skips that, after the output is flushed."""
+    release_semaphores()  # a joblib sweep's
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(130)
@@ -81,7 +83,25 @@ def main() -> None:
             _exit_interrupted()
         _finishing(exit_.code)
         raise
+    except Exception as error:  # noqa: BLE001 - one that the app did not report: one line, never a traceback
+        _unreported(error)
     _finishing(0)
+
+
+def _unreported(error: Exception) -> None:
+    """An error that came out of the app (a launcher's or a sweeper's, such as joblib's when a worker was killed):
+    one line on stderr and status 1 (:func:`aac_torch.cli.report_unexpected`; before, a traceback of 50 lines), or
+    under HYDRA_FULL_ERROR=1, the debug switch, the traceback. A Ctrl-C or SIGTERM meanwhile (the report waits for a
+    submitit sweep's other jobs) is an interrupt."""
+    cli = sys.modules.get("aac_torch.cli")
+    if os.environ.get("HYDRA_FULL_ERROR") == "1" or cli is None:  # the debug switch, or the app never imported
+        raise error
+    try:
+        code = cli.report_unexpected(error)
+    except KeyboardInterrupt:
+        _interrupted()
+    _finishing(code)
+    sys.exit(code)
 
 
 def _finishing(code: object) -> None:

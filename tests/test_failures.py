@@ -1,7 +1,9 @@
 """Divergence, interruption and repeatability through the real CLI: partial outputs are kept and complete."""
 
+import contextlib
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -264,3 +266,90 @@ def test_an_interrupt_of_a_batched_sweep_writes_every_job_of_the_running_group(t
         metrics = json.loads((job / "metrics.json").read_text())
         assert metrics["status"] == "interrupted" and 0.5 <= metrics["t_final"] < 1000
         assert np.load(job / "trajectory.npz")["t"][-1] == pytest.approx(metrics["t_final"])
+
+
+# ---------------------------------------------------------------- sweeps whose jobs run in other processes
+
+_BAR = re.compile(r"(\d+\.\d\d)/(\d+)\.\d\d s")  # a job's progress bar: simulated / t_final, in seconds
+_BARS = re.compile(r"simulated: [^\r\n]*?/\d+\.\d\d s \[[^]]*\] *")  # the bars whole: a killed job's ends no line
+
+
+def _stderr_lines(text: str) -> list[str]:
+    """The lines of a sweep's stderr but its jobs' progress bars."""
+    return [line for line in _BARS.sub("", text).replace("\r", "\n").splitlines() if line.strip()]
+
+
+def _integrating(text: str) -> set[str]:
+    """The t_final of each progress bar in ``text`` past 1 s: the jobs that integrate (each its own t_final)."""
+    return {total for done, total in _BAR.findall(text) if float(done) >= 1}
+
+
+@contextlib.contextmanager
+def _workers_integrating(tmp_path, launcher: str, *sweep: str):
+    """``aac-run -m`` with ``launcher`` in a session of its own (a terminal's Ctrl-C reaches the whole group), once
+    its first two jobs integrate: their progress bars are on stderr (joblib's workers) or in submitit's job logs.
+    Whatever the test does, nothing of the session outlives it."""
+    command = [sys.executable, "-m", "aac_torch", "-m", f"hydra/launcher={launcher}", *sweep, "output.progress=true",
+               "output.figures=false", f"hydra.sweep.dir={tmp_path / 'sweep'}"]
+    process = subprocess.Popen(command, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                               preexec_fn=default_sigint, start_new_session=True)
+    try:
+        stderr = ChildStderr(process)
+        deadline = time.monotonic() + 120
+        while len(_integrating(stderr.text + _submitit_logs(tmp_path))) < 2:
+            assert time.monotonic() < deadline, stderr.text[-3000:]
+            time.sleep(0.05)
+        yield process, stderr
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(process.pid, signal.SIGKILL)
+        process.wait(timeout=30)
+
+
+def _submitit_logs(tmp_path) -> str:
+    return "".join(path.read_text(errors="replace") for path in tmp_path.glob("sweep/.submitit/*/*_log.err"))
+
+
+def _assert_interrupted_with_outputs(tmp_path, process, stderr, jobs: list[str]) -> None:
+    """Exit 130 and one line on stderr (but the jobs' progress bars); each job of ``jobs`` records its interruption,
+    keeps its checkpoint and its partial trajectory; no other job started; no temporary file is left."""
+    process.wait(timeout=120)
+    stderr.thread.join(timeout=10)
+    assert (process.returncode, _stderr_lines(stderr.text)) == (130, ["aac-run: interrupted"]), stderr.text[-3000:]
+    folders = sorted((tmp_path / "sweep").glob("[0-9]*"))
+    assert [folder.name.split("_")[0] for folder in folders] == jobs
+    for folder in folders:
+        metrics = json.loads((folder / "metrics.json").read_text())
+        assert metrics["status"] == "interrupted" and 1 <= metrics["t_final"] < 100000, metrics["message"]
+        assert np.load(folder / "trajectory.npz")["t"][-1] == pytest.approx(metrics["t_final"])
+        assert (folder / "checkpoint.pt").is_file()  # aac-run resume=<its folder> goes on
+    assert not [path for path in (tmp_path / "sweep").rglob("*") if ".tmp" in path.name]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("whom, workers, seeds", [("group SIGINT", 2, "0,1"), ("parent SIGTERM", 2, "0,1"),
+                                                  ("group SIGINT", 3, "0")],
+                         ids=["Ctrl-C", "SIGTERM to aac-run", "Ctrl-C, a worker without a job"])
+def test_an_interrupted_joblib_sweep_keeps_the_outputs_of_its_running_jobs_and_starts_no_other(tmp_path, whom,
+                                                                                               workers, seeds):
+    """A terminal's Ctrl-C (the process group), or a SIGTERM to aac-run alone: each worker's job records it and
+    writes its outputs before the sweep ends (before, joblib killed the workers as they wrote: a checkpoint.pt.tmp
+    and a trajectory.npz.tmp.npz left, no metrics.json; a SIGTERM left them nothing but tb/), and the jobs queued for
+    the workers never start. A worker that has run no job yet does not die of the Ctrl-C (loky then killed the
+    others as they wrote)."""
+    with _workers_integrating(tmp_path, "joblib", f"hydra.launcher.n_jobs={workers}", f"seed={seeds}",
+                              "t_final=100000,100001") as (process, stderr):
+        if whom == "group SIGINT":
+            os.killpg(process.pid, signal.SIGINT)
+        else:
+            process.send_signal(signal.SIGTERM)
+        _assert_interrupted_with_outputs(tmp_path, process, stderr, ["0", "1"])
+
+
+@pytest.mark.slow
+def test_a_ctrl_c_on_a_submitit_local_sweep_is_one_line_and_keeps_its_jobs_outputs(tmp_path):
+    """submitit's local controllers, one per job, no longer print their KeyboardInterrupt's traceback (22 lines)
+    after aac-run's one line, nor stop their job a second time while it writes."""
+    with _workers_integrating(tmp_path, "submitit_local", "t_final=100000,100001") as (process, stderr):
+        os.killpg(process.pid, signal.SIGINT)
+        _assert_interrupted_with_outputs(tmp_path, process, stderr, ["0", "1"])

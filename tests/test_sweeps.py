@@ -5,6 +5,7 @@ import csv
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -419,3 +420,78 @@ def test_a_subdir_that_ignores_a_swept_key_stops_the_sweep_before_any_job_whiche
         "${hydra.job.num}, got 's${seed}', which depends on none of the swept keys (critic.gamma_c): every job would "
         "write one folder"]
     assert not (run.cwd / "sweep").exists()
+
+
+# ---------------------------------------------------------------- a job killed from outside (OOM killer, time limit)
+
+
+def _processes_under(ancestor: int, marker: str) -> dict[int, int]:
+    """pid -> parent pid of the descendants of ``ancestor`` whose command line holds ``marker`` (from /proc)."""
+    parents, commands = {}, {}
+    for entry in Path("/proc").glob("[0-9]*"):
+        try:
+            stat, command = (entry / "stat").read_text(), (entry / "cmdline").read_bytes()
+        except OSError:  # one that just ended
+            continue
+        parents[int(entry.name)] = int(stat[stat.rindex(")") + 2:].split()[1])
+        commands[int(entry.name)] = command
+
+    def under(pid: int) -> bool:
+        while pid > 1 and pid != ancestor:
+            pid = parents.get(pid, 0)
+        return pid == ancestor
+
+    return {pid: parents[pid] for pid, command in commands.items() if marker.encode() in command and under(pid)}
+
+
+def _one_line(process, stderr, code: int) -> str:
+    """The one line on stderr (but the jobs' progress bars) of ``process``, once it has ended with ``code``."""
+    from test_failures import _stderr_lines  # noqa: PLC0415 - the tests of interrupted sweeps, with their helpers
+
+    process.wait(timeout=120)
+    stderr.thread.join(timeout=10)
+    lines = _stderr_lines(stderr.text)
+    assert process.returncode == code and len(lines) == 1, stderr.text[-3000:]
+    assert "Traceback" not in stderr.text
+    return lines[0]
+
+
+@pytest.mark.slow
+def test_a_joblib_worker_killed_from_outside_stops_the_sweep_with_one_line_naming_its_jobs(tmp_path):
+    """SIGKILL to a worker, as the kernel's OOM killer sends it: loky then kills the other workers, and the sweep
+    stops with exit 1, one line that says so and names the jobs left without a metrics.json, and the traceback in
+    the sweep's cli.log (before: joblib's traceback, 53 lines)."""
+    from test_failures import _workers_integrating  # noqa: PLC0415
+
+    with _workers_integrating(tmp_path, "joblib", "hydra.launcher.n_jobs=2", "seed=0,1",
+                              "t_final=100000,100001") as (process, stderr):
+        os.kill(min(_processes_under(process.pid, "popen_loky_posix")), signal.SIGKILL)
+        line = _one_line(process, stderr, 1)
+    sweep = tmp_path / "sweep"
+    jobs = sorted(sweep.glob("[0-9]*"))
+    assert [job.name.split("_")[0] for job in jobs] == ["0", "1"]  # jobs 2 and 3 never ran
+    assert line == ("aac-run: a job's process died before it ended (TerminatedWorkerError; killed from outside: out "
+                    f"of memory, a time limit?); the sweep stops. No metrics.json in {jobs[0].name!r}, "
+                    f"{jobs[1].name!r}: aac-summarize lists them as missing; run them again, or aac-run "
+                    f"resume=<its folder> where it kept a checkpoint.pt (traceback in {sweep / 'cli.log'})")
+    assert "TerminatedWorkerError" in (sweep / "cli.log").read_text()
+
+
+@pytest.mark.slow
+def test_a_submitit_job_killed_from_outside_lets_the_other_finish_and_is_named_in_one_line(tmp_path):
+    """submitit_local: the other job, a process of its own, runs to its end, and then the sweep stops with exit 1
+    and one line naming the killed job (before: submitit's UncompletedJobError and its traceback, 46 lines)."""
+    from test_failures import _workers_integrating  # noqa: PLC0415
+
+    sweep = tmp_path / "sweep"
+    with _workers_integrating(tmp_path, "submitit_local", "t_final=100000,600") as (process, stderr):
+        log = next(path for path in sweep.glob(".submitit/*/*_log.err") if "/100000.00 s" in path.read_text())
+        job_id = int(log.parent.name)  # the id of job 0 is its controller's pid, the parent of the job's process
+        os.kill(next(pid for pid, parent in _processes_under(process.pid, "submitit.core._submit").items()
+                     if parent == job_id), signal.SIGKILL)
+        line = _one_line(process, stderr, 1)
+    assert line.startswith("aac-run: a job's process died before it ended (UncompletedJobError; killed from outside")
+    killed, other = sorted(sweep.glob("[0-9]*"))
+    assert f"No metrics.json in {killed.name!r}: aac-summarize lists it as missing" in line
+    assert json.loads((other / "metrics.json").read_text())["status"] == "ok"
+    assert "UncompletedJobError" in (sweep / "cli.log").read_text()
