@@ -134,10 +134,12 @@ def _log_traceback(output_dir: Path) -> Path:
     return path
 
 
-def _failed(cfg: DictConfig, output_dir: Path, in_sweep: bool, message: str, code: int) -> float:
-    """The one place a job's failure goes: metrics.json says why; a single run prints one line and exits with
-    ``code``; a sweep's job logs it and returns the objective's penalty, and the sweep goes on."""
-    _record_failure(output_dir, message)
+def _failed(cfg: DictConfig, output_dir: Path, in_sweep: bool, message: str, code: int, recorded: bool = True) -> float:
+    """The one place a job's failure goes: metrics.json says why (where ``recorded``: not in a folder another run
+    writes); a single run prints one line and exits with ``code``; a sweep's job logs it and returns the objective's
+    penalty, and the sweep goes on."""
+    if recorded:
+        _record_failure(output_dir, message)
     if not in_sweep:
         print(f"aac-run: {message}", file=sys.stderr)
         sys.exit(code)
@@ -146,21 +148,22 @@ def _failed(cfg: DictConfig, output_dir: Path, in_sweep: bool, message: str, cod
 
 
 class _Record:
-    """Hydra's record of a job (``.hydra/``'s files) as Hydra wrote it when the job started, put back where a run
-    refused the folder (:class:`~aac_torch.run_dir.FolderInUse`) overwrote it meanwhile: its Hydra writes the
-    record before the job can tell that another run has the folder."""
+    """Hydra's record of a job (``.hydra/``'s files, compressed) as Hydra wrote it when the job started, to put back
+    where a later writer overwrote it: a run refused the folder (:class:`~aac_torch.run_dir.FolderInUse`), or a
+    later job of the sweep whose subdir resolved alike (:func:`_claim_job_folder`). Hydra writes a job's record
+    before the job can tell."""
 
     def __init__(self, folder: Path | None):
         self.folder = folder
         self.files = {} if folder is None or not folder.is_dir() else {
-            path.name: path.read_bytes() for path in folder.iterdir() if path.is_file()}
+            path.name: zlib.compress(path.read_bytes()) for path in folder.iterdir() if path.is_file()}
 
     def put_back(self) -> None:
         for name, data in self.files.items():
-            path = self.folder / name
+            path, text = self.folder / name, zlib.decompress(data)
             with contextlib.suppress(OSError):  # a folder removed meanwhile: nothing to put back into
-                if path.read_bytes() != data:
-                    path.write_bytes(data)
+                if path.read_bytes() != text:
+                    path.write_bytes(text)
 
 
 def _penalty(cfg: DictConfig) -> float:
@@ -187,9 +190,9 @@ def _app(cfg: DictConfig) -> float:
     output_dir = Path(hydra_config.runtime.output_dir)
     in_sweep = hydra_config.mode == RunMode.MULTIRUN
     interrupt_on_signals()  # a job of a launcher's own process, too
-    if in_sweep:
-        _claim_job_folder(hydra_config, output_dir)
     record = _Record(output_dir / hydra_config.output_subdir if hydra_config.output_subdir else None)
+    if in_sweep:
+        _claim_job_folder(hydra_config, output_dir, record)
     timings = _job_timings(single=not in_sweep)
     try:
         with interrupts_kept():  # an interrupt that a library made an error of its own is one still
@@ -217,12 +220,8 @@ def _app(cfg: DictConfig) -> float:
         raise
     except FolderInUse as error:  # another run writes the folder: nothing of this one goes there
         key = "hydra.sweep.subdir" if in_sweep else "hydra.run.dir"
-        message = f"config error: {aac.ConfigError(key, error.expected, error.got)}"
-        if not in_sweep:
-            print(f"aac-run: {message}", file=sys.stderr)
-            sys.exit(EXIT_CODES["config error"])
-        log.error("job failed: %s", message)
-        return _penalty(cfg)
+        return _failed(cfg, output_dir, in_sweep, f"config error: {aac.ConfigError(key, error.expected, error.got)}",
+                       EXIT_CODES["config error"], recorded=False)
     except aac.ConfigError as error:
         return _failed(cfg, output_dir, in_sweep, f"config error: {error}", EXIT_CODES["config error"])
     except OmegaConfBaseException as error:  # a value read as the job is built, e.g. ${bogus}, that does not resolve
@@ -244,29 +243,25 @@ def _app(cfg: DictConfig) -> float:
     return value
 
 
-_JOB_FOLDERS: dict[Path, tuple[Any, dict[str, bytes]]] = {}  # a sweep's job folders: job number, its record (zlib)
+_JOB_FOLDERS: dict[Path, tuple[Any, _Record]] = {}  # a sweep's job folders: the job's number and record
 
 
-def _claim_job_folder(hydra_config: Any, output_dir: Path) -> None:
+def _claim_job_folder(hydra_config: Any, output_dir: Path, record: _Record) -> None:
     """A sweep's job needs a folder of its own. Where ``hydra.sweep.subdir`` resolves alike for two jobs of this
     process (an interpolation of a value the sweep does not change, such as ``${seed}``), the later one stops the
     sweep with a config error before it runs: the earlier job's outputs stay, and its record (``.hydra/``), which
     Hydra has overwritten with the later job's before the job starts, is put back. (A constant subdir is refused
     before the sweep starts: :func:`_check_job_folders`.)"""
     folder = output_dir.resolve()
-    record = folder / hydra_config.output_subdir if hydra_config.output_subdir else None
     number = hydra_config.job.get("num")
     earlier = _JOB_FOLDERS.get(folder)
     if earlier is not None:
-        first, files = earlier
-        for name, data in files.items():
-            (record / name).write_bytes(zlib.decompress(data))
+        first, kept = earlier
+        kept.put_back()
         _exit_config_error(f"hydra.sweep.subdir: expected a folder name that differs per job, such as "
                            f"${{hydra.job.num}}, got {folder.name!r} for jobs {first} and {number}: the sweep stops "
                            f"at job {number}, job {first}'s outputs kept")
-    files = {} if record is None or not record.is_dir() else {
-        path.name: zlib.compress(path.read_bytes()) for path in record.iterdir() if path.is_file()}
-    _JOB_FOLDERS[folder] = (number, files)
+    _JOB_FOLDERS[folder] = (number, record)
 
 
 def nothing_left_at_exit() -> bool:
