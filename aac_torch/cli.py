@@ -45,7 +45,7 @@ from aac_torch.interrupts import (blocked_in_children, interrupt_on_signals, int
 from aac_torch.outputs.records import write_metrics
 from aac_torch.run_dir import FolderInUse
 from aac_torch.runner import CHECKPOINT
-from aac_torch.sweep_folders import subdir_collision
+from aac_torch.sweep_folders import BASIC_SWEEPER, subdir_collision  # a sweeper that leaves nothing at exit
 from aac_torch.timings import Timings, table
 from aac_torch.torch_settings import set_threads
 
@@ -55,7 +55,6 @@ LOG_FILE = "cli.log"  # Hydra's job log (hydra.job.name is this module's), where
 # per job this process started (a ValueError before the first is Hydra's, composing the overrides): whether it ran
 # under Hydra's basic sweeper and a launcher that runs jobs here and leaves nothing at exit (nothing_left_at_exit)
 _JOBS_STARTED: list[bool] = []
-BASIC_SWEEPER = "hydra._internal.core_plugins.basic_sweeper.BasicSweeper"  # a sweeper that leaves nothing at exit
 _LAUNCHERS_HERE = ("hydra._internal.core_plugins.basic_launcher.BasicLauncher",  # one job after another
                    "hydra_plugins.aac_batched_launcher.batched_launcher.BatchedLauncher")  # aac_torch.sweep_launch
 TIMINGS_FLAG = "--timings"  # aac-run --timings: the phases' table on stderr at the end (taken out before Hydra)

@@ -23,7 +23,7 @@ from typing import Any
 
 from hydra.core.override_parser.overrides_parser import OverridesParser
 
-BASIC_SWEEPER = "hydra._internal.core_plugins.basic_sweeper.BasicSweeper"  # hydra/sweeper=basic's target
+BASIC_SWEEPER = "hydra._internal.core_plugins.basic_sweeper.BasicSweeper"  # hydra/sweeper=basic's target (cli too)
 UNIQUE_PER_JOB = ("hydra.job.num", "hydra.job.id")
 _INTERPOLATION = re.compile(r"\$\{([^{}]*)\}")
 
