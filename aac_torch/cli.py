@@ -127,10 +127,7 @@ def _log_traceback(output_dir: Path) -> Path:
         handler.handle(record)
     if files:
         return Path(files[0].baseFilename)
-    path = output_dir / LOG_FILE
-    with contextlib.suppress(OSError), open(path, "a") as handle:
-        handle.write(traceback.format_exc())
-    return path
+    return _traceback_into(output_dir, sys.exc_info()[1]) or output_dir / LOG_FILE
 
 
 def _failed(cfg: DictConfig, output_dir: Path, in_sweep: bool, message: str, code: int, recorded: bool = True) -> float:
@@ -325,13 +322,15 @@ def _show_timings(metrics: dict) -> None:
 
 
 def _config_dirs(arguments: list[str]) -> list[Path]:
-    """The folders given with --config-dir / -cd (as ``-cd X`` or ``--config-dir=X``)."""
+    """The folders given with --config-dir / -cd (as ``-cd X``, ``--config-dir=X`` or ``-cd=X``)."""
     found = []
     for index, argument in enumerate(arguments):
-        if argument in ("--config-dir", "-cd") and index + 1 < len(arguments):
-            found.append(Path(arguments[index + 1]))
-        elif argument.startswith("--config-dir="):
-            found.append(Path(argument.partition("=")[2]))
+        flag, equals, value = argument.partition("=")
+        if flag in ("--config-dir", "-cd"):
+            if equals:
+                found.append(Path(value))
+            elif index + 1 < len(arguments):
+                found.append(Path(arguments[index + 1]))
     return found
 
 
@@ -667,19 +666,14 @@ def _overrides_given(arguments: list[str]) -> list[str]:
 def _sweep_config(arguments: list[str]) -> dict[str, Any] | None:
     """The config of a sweep's first job, with Hydra's node and its interpolations unresolved; None where it does
     not compose here (Hydra then reports why) or comes from a primary config of the user's (--config-name)."""
-    config_dirs, words = [], iter(arguments)
-    for word in words:
-        flag, equals, value = word.partition("=")
-        if flag in ("--config-dir", "-cd"):
-            config_dirs.append(value if equals else next(words, ""))
-        elif flag in CONFIG_FLAGS:
-            return None
+    if any(argument.partition("=")[0] in set(CONFIG_FLAGS) - {"--config-dir", "-cd"} for argument in arguments):
+        return None
     try:
         first = [override.get_key_element() + "=" + next(iter(override.sweep_string_iterator()))
                  if override.is_sweep_override() else override.input_line
                  for override in OverridesParser.create().parse_overrides(_overrides_given(arguments))]
-        return OmegaConf.to_container(aac.compose(*first, config_dirs=config_dirs, return_hydra_config=True),
-                                      resolve=False)
+        return OmegaConf.to_container(aac.compose(*first, config_dirs=_config_dirs(arguments),
+                                                  return_hydra_config=True), resolve=False)
     except Exception:  # noqa: BLE001 - an override or a config that Hydra, running the sweep, reports itself
         return None
 
