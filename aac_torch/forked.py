@@ -60,13 +60,14 @@ def at_once(pieces: Sequence[Callable[[], Result]], processes: int) -> list[Resu
 
 class Prepared:
     """A process forked now that runs ``prepare()`` (imports, say) while this one goes on, then waits to do
-    ``work(*payload)`` once: :meth:`result` sends the payload (pickled) and returns what ``work`` returned, or raises
-    its exception. ``work`` sees the objects of this process as they were at the fork. Without fork (see
-    :func:`usable_processes`) ``work`` runs here, in :meth:`result`. :meth:`close` (or leaving a ``with`` block)
-    ends a process not used, so none outlives its caller; the same rules as :func:`at_once` hold for ``work``."""
+    ``work(*payload)`` once: :meth:`start` sends the payload (pickled) and returns while ``work`` works, and
+    :meth:`result` returns what ``work`` returned, or raises its exception. ``work`` sees the objects of this process
+    as they were at the fork. Without fork (see :func:`usable_processes`) ``work`` runs here, in :meth:`result`.
+    :meth:`close` (or leaving a ``with`` block) ends a process whose result was not taken, so none outlives its
+    caller; the same rules as :func:`at_once` hold for ``work``."""
 
     def __init__(self, prepare: Callable[[], None], work: Callable[..., Result]):
-        self._work, self._pid = work, None
+        self._work, self._pid, self._payload, self._requests = work, None, None, None
         if usable_processes(2) < 2:
             return
         requests, self._requests = os.pipe()
@@ -88,27 +89,42 @@ class Prepared:
             payload = pickle.load(pipe)
         return work(*payload)
 
-    def result(self, *payload: Any) -> Result:
+    def start(self, *payload: Any) -> None:
+        """Send ``work`` its payload: it works on it while this process goes on (once the payload is read)."""
+        if self._payload is not None:
+            raise RuntimeError("Prepared.start: started already (its work is done once)")
+        self._payload = payload
         if self._pid is None:
-            return self._work(*payload)
-        pid, self._pid = self._pid, None
+            return
+        requests, self._requests = self._requests, None
         try:
-            with os.fdopen(self._requests, "wb") as pipe:
+            with os.fdopen(requests, "wb") as pipe:
                 pickle.dump(payload, pipe, protocol=pickle.HIGHEST_PROTOCOL)
-        except BrokenPipeError:  # the child ended before reading it (its prepare failed): its error comes below
+        except BrokenPipeError:  # the child ended before reading it (its prepare failed): its error comes in result
             pass
         except BaseException:
-            os.close(self._replies)
-            _kill(pid)
+            self.close()
             raise
+
+    def result(self, *payload: Any) -> Result:
+        """What ``work`` returned for ``payload``, sent now, or for the payload given to :meth:`start`."""
+        if self._payload is None:
+            self.start(*payload)
+        elif payload:
+            raise RuntimeError("Prepared.result: the payload went to start already")
+        if self._pid is None:
+            return self._work(*self._payload)
+        pid, self._pid = self._pid, None
         return _collected(pid, self._replies)
 
     def close(self) -> None:
         if self._pid is not None:
             pid, self._pid = self._pid, None
-            os.close(self._requests)
+            at_work = self._requests is None  # it has its payload: it may be writing a file, and may remove it (_kill)
+            if not at_work:
+                os.close(self._requests)
             os.close(self._replies)
-            _kill(pid)
+            _kill(pid, _GRACE_S if at_work else 0.0)
 
     def __enter__(self) -> Prepared:
         return self

@@ -398,29 +398,29 @@ def _write_outputs(experiment: Experiment, result: SimulationResult, metrics: di
                    assessment: Assessment | None = None, timings: Timings | None = None,
                    drawing: forked.Prepared | None = None, trajectory: Mapping[str, np.ndarray] | None = None) -> None:
     timings = Timings() if timings is None else timings
+    optimal = None if assessment is None else optimal_arrays(assessment)
+    policy = None if assessment is None else assessment.policy  # the final policy's rollouts (figures/optimal.png)
+    figures = bool(result.samples) and experiment.output.draws_figures
+    if figures and drawing is not None:  # the forked process, matplotlib imported, draws while the files are written
+        with timings.phase("figures"):  # (a 1024-run batch: 4 s of figures beside 5 s of trajectory.npz)
+            config = None if experiment.config is None else OmegaConf.to_container(experiment.config, resolve=True)
+            drawing.start(config, output_dir / "figures", trajectory, optimal, policy)
     with timings.phase("writing"):
-        optimal = None if assessment is None else optimal_arrays(assessment)
         if optimal is not None:
             write_trajectory(output_dir / "optimal.npz", optimal)  # atomically, as trajectory.npz
-        policy = None if assessment is None else assessment.policy
-        if policy is not None:  # the final policy's rollouts, which figures/optimal.png draws (and aac-figures reads)
+        if policy is not None:  # which aac-figures reads
             write_trajectory(output_dir / POLICY, policy)
         if result.samples:
             write_trajectory(output_dir / "trajectory.npz", result.samples)
-    if not result.samples:
-        return
-    if experiment.grid is not None:  # grid.csv, from what metrics.json holds
-        with timings.phase("writing"):
+        if result.samples and experiment.grid is not None:  # grid.csv, from what metrics.json holds
             write_table(output_dir / "grid.csv", grid_table(metrics))
-    if experiment.output.draws_figures:
+    if figures:
         with timings.phase("figures"):
             if drawing is None:
                 write_run_figures(experiment, output_dir, result.samples, metrics, optimal, policy)
-            else:  # the process forked before the integration, matplotlib imported: the samples as arrays
-                config = None if experiment.config is None else OmegaConf.to_container(experiment.config,
-                                                                                       resolve=True)
+            else:
                 try:
-                    drawing.result(config, output_dir / "figures", trajectory, optimal, policy)
+                    drawing.result()
                 except forked.ProcessDied as died:  # killed from outside (an OOM kill): the figures drawn here
                     log.warning("the figures' process ended without them (%s): drawn in the run's own process",
                                 died.how)

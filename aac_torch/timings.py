@@ -8,7 +8,8 @@ The phases, in the order a run goes through them (docs/cli.md):
 - ``simulate``: the integration, less the TensorBoard callback's time;
 - ``metrics``: metrics.json's figures, J_policy and J* (:func:`aac_torch.optimality.assess`);
 - ``tensorboard``: every TensorBoard write, the live callback, the HParams and the figures as images included;
-- ``figures``: the figures (and a grid's maps), the matplotlib import included;
+- ``figures``: the figures (and a grid's maps), the matplotlib import included; where a forked process draws
+  them while the files are written (``aac-run``, :func:`aac_torch.run`), what the run waits for them;
 - ``writing``: metrics.json, trajectory.npz, optimal.npz, grid.csv and the recorded config.
 
 ``total`` is the time from the first of them (the launcher's start under ``aac-run``, the call of

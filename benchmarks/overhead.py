@@ -3,6 +3,7 @@
     python benchmarks/overhead.py                    # 5 of each: aac-run t_final=0.1, and aac-run (20 s, WMR)
     python benchmarks/overhead.py --runs 9
     python benchmarks/overhead.py --tree /tmp/main   # also another source tree, interleaved with this one
+    python benchmarks/overhead.py --case aac-run --case "aac-run batch.size=1024"   # a 1024-run batch beside one run
 
 Each run is a fresh process, ``python -m aac_torch`` (what ``aac-run`` starts) in a temporary folder, timed from
 outside (start to exit: the "end to end" figure); its metrics.json's ``timings`` (docs/cli.md#timings) gives the
@@ -28,7 +29,10 @@ import tempfile
 import time
 from pathlib import Path
 
-CASES = {"aac-run t_final=0.1": ["t_final=0.1"], "aac-run": []}
+CASES = {"aac-run t_final=0.1": ["t_final=0.1"], "aac-run": [],
+         "aac-run batch.size=1024": ["batch.size=1024"]}  # its runaways make it exit 3 ("diverged"): asked by --case
+DEFAULT_CASES = ("aac-run t_final=0.1", "aac-run")
+DIVERGED = 3  # aac_torch.cli.EXIT_CODES["diverged"]: the run ended "diverged", every output written
 PHASES = ("import", "compose", "build", "simulate", "metrics", "tensorboard", "figures", "writing", "total")
 
 
@@ -42,7 +46,7 @@ def one_run(overrides: list[str], tree: Path | None, extra: list[str]) -> dict:
         started = time.perf_counter()
         process = subprocess.run(command, cwd=folder, env=env, capture_output=True, text=True)
         wall = time.perf_counter() - started
-        if process.returncode != 0:
+        if process.returncode not in (0, DIVERGED):
             raise SystemExit(f"overhead: {' '.join(command)} exited {process.returncode}:\n{process.stderr[-2000:]}")
         metrics = json.loads((Path(folder) / "run" / "metrics.json").read_text())
     return {"end_to_end": wall, "timings": metrics.get("timings") or {}, "wall_time_s": metrics["wall_time_s"]}
@@ -94,7 +98,7 @@ def main() -> None:
         if not (tree / "aac_torch" / "conf").exists():
             parser.error(f"--tree: expected a source tree with aac_torch/conf (a link to conf/), got {tree}")
     trees = {"this tree": None, **{str(tree): tree.resolve() for tree in args.tree}}
-    cases = {name: CASES[name] for name in (args.case or CASES)}
+    cases = {name: CASES[name] for name in (args.case or DEFAULT_CASES)}
     results: dict[tuple[str, str], list[dict]] = {(case, tree): [] for case in cases for tree in trees}
     print(f"# {platform.node()} {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"python {platform.python_version()}; extra overrides: {' '.join(args.extra) or 'none'}", flush=True)

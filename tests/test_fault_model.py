@@ -207,18 +207,23 @@ def test_a_full_disk_under_tensorboard_costs_its_events_and_not_the_run(tmp_path
     assert not _temporaries(tmp_path), _temporaries(tmp_path)
 
 
-def test_a_trajectory_write_that_fails_midway_leaves_no_temporary_file(tmp_path, monkeypatch):
+@pytest.mark.parametrize("figures", [False, True])
+def test_a_trajectory_write_that_fails_midway_leaves_no_temporary_file(tmp_path, monkeypatch, figures):
+    """With figures, their process draws them while trajectory.npz is written: the failure ends it, with the
+    figure it was drawing, and leaves no process behind."""
     import aac_torch as aac
 
-    def half_written(file, *args, **kwargs):
-        file.write(b"PK\x03\x04 half a zip archive")
+    def half_written(member, array, **kwargs):  # the disk full after the archive's first bytes
+        member.write(b"\x93NUMPY half an array")
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(np, "savez_compressed", half_written)  # as aac_torch/outputs/records.py calls it
+    monkeypatch.setattr(np.lib.format, "write_array", half_written)  # as aac_torch/outputs/records.py calls it
     experiment = aac.build(aac.compose("experiment=wmr_paper", "t_final=0.5", "output.tensorboard=false",
-                                       "output.figures=false"))
+                                       f"output.figures={str(figures).lower()}"))
     with pytest.raises(OSError, match="No space left"):
         aac.run(experiment, tmp_path)
+    children = Path(f"/proc/{os.getpid()}/task/{os.getpid()}/children")
+    assert not children.exists() or not children.read_text().split()
     assert not (tmp_path / "trajectory.npz.tmp.npz").exists()
     assert not (tmp_path / "trajectory.npz").exists()  # never half a file under the real name
     _assert_error_after_the_integration(tmp_path)

@@ -123,6 +123,60 @@ def test_a_prepared_process_not_used_is_ended_by_close(tmp_path):
     assert all(_gone(pid) for pid in _children(tmp_path))
 
 
+def _waited_for(path, timeout_s: float = 20.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while not path.exists():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True
+
+
+@needs_fork
+def test_a_started_prepared_process_works_while_this_one_goes_on(tmp_path):
+    """start returns with the work under way (the run writes its files meanwhile); result then waits for it."""
+    def work(name):
+        (tmp_path / "working").touch()
+        return name, _waited_for(tmp_path / "written")  # what this process does meanwhile
+
+    with forked.Prepared(lambda: None, work) as prepared:
+        prepared.start("figures")
+        assert _waited_for(tmp_path / "working")  # before result is called
+        (tmp_path / "written").touch()
+        assert prepared.result() == ("figures", True)
+
+
+def test_a_prepared_process_takes_one_payload_once(monkeypatch):
+    with forked.Prepared(lambda: None, lambda *payload: payload) as prepared:
+        prepared.start(1)
+        with pytest.raises(RuntimeError, match="started already"):
+            prepared.start(2)
+        with pytest.raises(RuntimeError, match="payload went to start"):
+            prepared.result(2)
+        assert prepared.result() == (1,)
+
+
+@needs_fork
+def test_close_stops_a_process_at_work_in_time_to_remove_the_file_it_was_writing(tmp_path):
+    """An error or a Ctrl-C while the run writes its files ends the figures' process in the middle of a figure: its
+    temporary file goes with it (records.write_whole), as for a process stopped by at_once."""
+    from aac_torch.outputs.records import write_whole
+
+    def slow_write(temporary):
+        temporary.write_bytes(b"half a figure")
+        (tmp_path / "writing").touch()
+        time.sleep(30)
+
+    prepared = forked.Prepared(lambda: None, lambda: write_whole(tmp_path / "figure.png", slow_write))
+    pid = prepared.pid
+    prepared.start()
+    assert _waited_for(tmp_path / "writing")
+    started = time.monotonic()
+    prepared.close()
+    assert time.monotonic() - started < 5 and _gone(pid)
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["writing"]
+
+
 def test_without_fork_a_prepared_piece_runs_here(monkeypatch):
     monkeypatch.setattr(forked, "usable_processes", lambda wanted: 1)
     prepared = forked.Prepared(lambda: pytest.fail("nothing to prepare ahead"), lambda x: (os.getpid(), x))

@@ -62,11 +62,21 @@ def write_trajectory(path: Path, samples: Mapping[str, torch.Tensor | np.ndarray
     arrays = {key: value.detach().cpu().numpy() if isinstance(value, torch.Tensor) else np.asarray(value)
               for key, value in samples.items()}
 
-    def write(temporary: Path) -> None:
-        with open(temporary, "wb") as handle:
-            np.savez_compressed(handle, **arrays)
+    _replace(path.with_name(path.name + ".tmp.npz"), path, lambda temporary: _savez(temporary, arrays))
 
-    _replace(path.with_name(path.name + ".tmp.npz"), path, write)
+
+# zlib's fastest level: numpy's savez_compressed (level 6) took 14.7 s for a 1024-run batch's samples (527 MB of
+# float64: 285 MB written), level 1 5.6 s for 292 MB; samples of noise-like floats gain little from a higher level
+COMPRESSION_LEVEL = 1
+
+
+def _savez(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
+    """numpy's ``savez_compressed`` (an .npy member per array in a zip64 archive), at :data:`COMPRESSION_LEVEL`."""
+    with zipfile.ZipFile(path, mode="w", compression=zipfile.ZIP_DEFLATED, compresslevel=COMPRESSION_LEVEL,
+                         allowZip64=True) as archive:
+        for key, array in arrays.items():
+            with archive.open(f"{key}.npy", mode="w", force_zip64=True) as member:
+                np.lib.format.write_array(member, array, allow_pickle=False)
 
 
 def write_table(path: Path, rows: Sequence[Mapping[str, Any]]) -> None:
