@@ -40,11 +40,11 @@ import aac_torch as aac
 from aac_torch.composition import CONFIG_MODULE, composition_error, expose_launcher, hydra_reports_its_failures
 from aac_torch.errors import OneLineParser, one_line
 from aac_torch.experiment import build_settings
-from aac_torch.interrupts import (blocked_in_children, interrupt_on_signals, interrupts_kept, sweep_job,
-                                wait_for_children)
+from aac_torch.interrupts import interrupt_on_signals, interrupts_kept, sweep_job
 from aac_torch.outputs.records import write_metrics
 from aac_torch.run_dir import FolderInUse
 from aac_torch.runner import CHECKPOINT
+from aac_torch.sweep_children import blocked_in_children, wait_for_children
 from aac_torch.sweep_folders import BASIC_SWEEPER, subdir_collision  # a sweeper that leaves nothing at exit
 from aac_torch.timings import Timings, table
 from aac_torch.torch_settings import set_threads
@@ -495,7 +495,7 @@ def _job(cfg: DictConfig) -> float:
 
 _job_app = hydra.main(version_base=None, config_path=f"pkg://{CONFIG_MODULE}", config_name="config")(_job)
 # the launchers that run a sweep's jobs in children of this process, and the signals that those start with blocked
-# (interrupts.blocked_in_children); submitit's controllers keep SIGTERM, which they forward to their jobs
+# (sweep_children.blocked_in_children); submitit's controllers keep SIGTERM, which they forward to their jobs
 _CHILD_LAUNCHERS = {"joblib": (signal.SIGINT, signal.SIGTERM), "submitit_local": (signal.SIGINT,)}
 # joblib's (loky's) and submitit's errors for a job whose process ended without its result, by name (neither package
 # is imported here): killed from outside, by the kernel's OOM killer or a time limit, say
@@ -504,7 +504,7 @@ _DIED = ("TerminatedWorkerError", "BrokenProcessPool", "UncompletedJobError")
 
 def _children_start_blocked(arguments: list[str]) -> contextlib.AbstractContextManager:
     """A sweep with ``hydra/launcher=joblib`` or ``submitit_local`` on its command line starts its workers with
-    Ctrl-C (and SIGTERM) blocked until they can answer it (:func:`~aac_torch.interrupts.blocked_in_children`). A
+    Ctrl-C (and SIGTERM) blocked until they can answer it (:func:`~aac_torch.sweep_children.blocked_in_children`). A
     launcher that a config file picks is not seen here: its workers start as before."""
     if not {"-m", "--multirun"} & set(arguments):
         return contextlib.nullcontext()
@@ -532,7 +532,7 @@ def _quiet_resource_trackers() -> None:
     """The resource trackers that joblib starts (processes of their own, with this one's -W options) warn of nothing
     at the sweep's end: where a worker was killed, loky kills the others, whose semaphores (tqdm's lock, one each)
     the trackers then unlink, as they should, with two lines of "leaked semaphore objects" warnings on stderr after
-    aac-run's one line. (An interrupted sweep's workers unlink their own: interrupts.release_semaphores.)"""
+    aac-run's one line. (An interrupted sweep's workers unlink their own: sweep_children.release_semaphores.)"""
     quiet = "ignore:resource_tracker:UserWarning"
     if quiet not in sys.warnoptions:
         sys.warnoptions.append(quiet)

@@ -14,8 +14,8 @@ import importlib  # noqa: E402
 import os  # noqa: E402
 import sys  # noqa: E402
 
-from aac_torch.interrupts import (exit_on_interrupt, exit_on_signals, interrupt_on_signals,  # noqa: E402
-                                  release_semaphores)
+from aac_torch.interrupts import exit_on_interrupt, exit_on_signals, interrupt_on_signals  # noqa: E402
+from aac_torch.sweep_children import release_semaphores  # noqa: E402
 
 
 def _exit_interrupted() -> None:
