@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from aac_torch.bases import MLPBasis, PolynomialBasis, RBFBasis
+from aac_torch.bases import Basis, MLPBasis, PolynomialBasis, RBFBasis
 from aac_torch import compose
 from aac_torch.errors import ConfigError
 from aac_torch.experiment import build
@@ -344,3 +344,50 @@ def test_ibvs_paper_run_on_another_basis(aac_run, choice):
     assert metrics["status"] == "ok" and metrics["t_final"] == pytest.approx(30.0)
     assert metrics["error_ratio"][0] <= 0.05 and metrics["left_image"] == [False]
     assert abs(metrics["theta_hat"][0][0] - 0.5) <= 0.02 * 0.5
+
+
+class _Squares(Basis):
+    """phi = xbar^2 per input, with a Jacobian written by hand: right, or with a wrong factor, or in float32."""
+
+    def __init__(self, n_inputs: int, factor: float = 2.0, dtype: torch.dtype | None = None):
+        super().__init__()
+        self.n_inputs = self.n_features = n_inputs
+        self.factor, self.dtype = factor, dtype
+
+    def forward(self, xbar):
+        return (xbar ** 2).to(self.dtype or xbar.dtype)
+
+    def jacobian(self, xbar):
+        return torch.diag_embed(self.factor * xbar).to(self.dtype or xbar.dtype)
+
+
+ERRORS = torch.tensor([[0.1, -0.2], [0.3, 0.05]], dtype=torch.float64)
+
+
+@pytest.mark.parametrize("inference", [False, True], ids=["as build checks", "as simulate checks"])
+def test_a_jacobian_written_wrong_is_refused_in_inference_mode_too(inference):
+    """simulate checks a basis under torch.inference_mode(): the autograd comparison was skipped there, and a loop
+    built by hand ran on 3 xbar for the derivative of xbar^2 (aac.build refused it)."""
+    with torch.inference_mode(inference):
+        _Squares(2).check_contract(2, ERRORS)
+        with pytest.raises(ConfigError, match=r"^jacobian: expected phi'\(xbar\), the derivative of forward"):
+            _Squares(2, factor=3.0).check_contract(2, ERRORS)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_a_basis_in_another_dtype_than_the_run_is_refused_on_its_method(dtype):
+    xbar = ERRORS.to(torch.float64 if dtype == torch.float32 else torch.float32)
+    with pytest.raises(ConfigError) as error:
+        _Squares(2, dtype=dtype).check_contract(2, xbar)
+    run_dtype, wrong = str(xbar.dtype).removeprefix("torch."), str(dtype).removeprefix("torch.")
+    assert str(error.value) == (f"forward: expected phi(xbar) of shape (B, N) in {run_dtype} (the run's dtype), "
+                                f"got '{wrong}'")
+
+
+@pytest.mark.parametrize("terms, expected", [([], "at least one monomial"),
+                                             (["x1^65"], "monomials of degree at most 64"),
+                                             (["x1^40x1^30"], "monomials of degree at most 64")])
+def test_terms_given_empty_or_beyond_the_degree_cap_are_refused(terms, expected):
+    """An empty list fell back on degrees [2]; a string term escaped the cap that a row of exponents has."""
+    with pytest.raises(ConfigError, match=f"^terms: expected {expected}"):
+        PolynomialBasis(1, terms=terms)

@@ -9,7 +9,10 @@ from torch import nn
 
 from aac_torch.errors import ConfigError
 
-# the seeds torch.Generator.manual_seed takes (a larger one overflows its 64 bits)
+def _dtype_name(dtype: torch.dtype) -> str:
+    return str(dtype).removeprefix("torch.")
+
+
 class Basis(nn.Module):
     """Features phi(xbar) of the critic V_hat = Wc^T phi and of the actor.
 
@@ -83,6 +86,10 @@ class Basis(nn.Module):
                 if [tuple(part.shape) for part in parts] != shapes:
                     shown = [tuple(part.shape) for part in parts]
                     raise ConfigError(name, expected, shown if len(shown) > 1 else shown[0])
+                wrong = next((part.dtype for part in parts if part.dtype != xbar.dtype), None)
+                if wrong is not None:  # it fails later, at a sample, as "expected scalar type Float but found Double"
+                    raise ConfigError(name, f"{what} in {_dtype_name(xbar.dtype)} (the run's dtype)",
+                                      _dtype_name(wrong))
                 if not all(torch.isfinite(part).all() for part in parts):
                     raise ConfigError(name, expected, "non-finite values")
             # the rates read phi' from the one, the samples from the other: they must be the same phi'
@@ -99,13 +106,17 @@ class Basis(nn.Module):
         d(v . phi)/dxbar = v . phi', two backward passes whatever N. A Jacobian written by hand with a wrong sign or
         index would otherwise learn wrong without a word. A forward that autograd cannot follow is not compared."""
         generator = torch.Generator().manual_seed(0)
-        directions = torch.randn(2, jacobian.shape[1], generator=generator).to(jacobian)
-        with torch.inference_mode(False), torch.enable_grad():  # simulate checks under inference mode
+        # simulate checks under inference mode: every tensor autograd saves is made outside it, here (a direction made
+        # before was an inference tensor, autograd refused it, and the check was skipped without a word)
+        with torch.inference_mode(False), torch.enable_grad():
+            directions = torch.randn(2, jacobian.shape[1], generator=generator).to(jacobian)
             x = xbar.detach().clone().requires_grad_(True)
+            phi = self(x)
+            if not phi.requires_grad:  # no graph to x (a forward in NumPy, detached): nothing to compare
+                return
             try:
-                phi = self(x)
                 derived = [torch.autograd.grad((phi * v).sum(), x, retain_graph=True)[0] for v in directions]
-            except RuntimeError:  # no graph to x (a forward in NumPy, detached): nothing to compare
+            except RuntimeError:  # a graph autograd cannot go back through (an op without a derivative)
                 return
         written = torch.einsum("kf,bfn->kbn", directions, jacobian.detach())
         gap = (torch.stack(derived) - written).abs().max().item()

@@ -29,6 +29,8 @@ def parse_term(term: str, n_inputs: int) -> list[int]:
         if not 0 <= index < n_inputs:
             raise ConfigError("terms", f"variables x1..x{n_inputs}", term)
         exponents[index] += int(match.group(2) or 1)
+        if exponents[index] > MAX_DEGREE:
+            raise ConfigError("terms", f"monomials of degree at most {MAX_DEGREE} in each variable", term)
         position = match.end()
     if position != len(text) or position == 0:
         raise ConfigError("terms", "monomials such as 'x1^2' or 'x1x2'", term)
@@ -100,8 +102,10 @@ class PolynomialBasis(Basis):
                  terms: Sequence[str | Sequence[int]] | None = None):
         super().__init__()
         n_inputs = check_count("n_inputs", n_inputs)
-        if terms:
+        if terms is not None:  # given, it wins, and an empty list is refused (it fell back on degrees)
             rows = [parse_term(t, n_inputs) if isinstance(t, str) else _exponents(t, n_inputs) for t in _listed(terms)]
+            if not rows:
+                raise ConfigError("terms", "at least one monomial, or null for degrees", list(terms))
         elif degrees:
             degrees = [check_count("degrees", d, maximum=MAX_DEGREE) for d in _listed(degrees, "degrees")]
             # the features' count before they are made: C(n + d - 1, d) monomials of total degree d
