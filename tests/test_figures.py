@@ -73,6 +73,25 @@ def test_a_plant_with_its_own_names_and_units_gets_them_on_the_axes(linear):
     assert _ylabels(drawn["control"]) == ["$F$ (N)", "$tau$"]
 
 
+def test_a_name_that_is_not_mathtext_is_drawn_as_its_default_with_a_warning(linear, tmp_path, caplog):
+    """A plant's r"\\alpha_{1" failed the run at its first figure, after the whole integration (status error)."""
+    experiment, samples = linear
+    plant = experiment.system.plant
+    saved = plant.state_names
+    plant.state_names = (r"\alpha_{1", "p")
+    figures._readable.cache_clear()  # a name is checked, and warned of, once a process
+    try:
+        drawn = _figures(experiment, samples)
+        written = figures.write_figures(tmp_path, samples, experiment.system, experiment.camera)
+    finally:
+        plant.state_names = saved
+    assert _ylabels(drawn["regulation_errors"]) == [r"$\bar{x}_{1}$, $\bar{p}$"]
+    assert written and all(path.is_file() for path in written)
+    warned = [record.getMessage() for record in caplog.records if record.levelname == "WARNING"]
+    assert any(r"state_names[0] '\\alpha_{1' is not mathtext" in message and "drawn as x_{1}" in message
+               for message in warned), warned
+
+
 def test_the_names_without_units_default_to_one_axis(linear):
     drawn = _figures(*linear)
     assert _ylabels(drawn["regulation_errors"]) == [r"$\bar{x}_{1}$, $\bar{x}_{2}$"]

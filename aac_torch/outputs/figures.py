@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import logging
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -56,6 +57,7 @@ from aac_torch.outputs.settings import OutputSettings  # noqa: E402
 from aac_torch.plants.camera import PinholeCamera  # noqa: E402
 
 FAINT_RUNS = style.FAINT_RUNS  # kept here too: callers read figures.FAINT_RUNS
+log = logging.getLogger("aac_torch")
 
 
 def masked(samples: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -95,9 +97,25 @@ def names_and_units(plant, kind: str) -> tuple[list[str], list[str | None]]:
     is x_i, u_i or theta_i, a missing unit None (drawn without one)."""
     count = {"state": plant.n, "input": plant.m, "param": plant.p}[kind]
     symbol = {"state": "x", "input": "u", "param": r"\theta"}[kind]
-    names = _padded(getattr(plant, f"{kind}_names", ()), count, lambda i: f"{symbol}_{{{i + 1}}}")
+    default = lambda i: f"{symbol}_{{{i + 1}}}"  # noqa: E731
+    names = _padded(getattr(plant, f"{kind}_names", ()), count, default)
+    names = [_readable(name, f"{kind}_names[{i}]", default(i)) for i, name in enumerate(names)]
     units = _padded(getattr(plant, f"{kind}_units", ()), count, lambda i: None)
     return names, [unit or None for unit in units]
+
+
+@functools.lru_cache(maxsize=None)
+def _readable(name: str, where: str, default: str) -> str:
+    """``name``, or ``default`` with a warning where matplotlib's mathtext does not read it (a plant's
+    ``state_names = (r"\alpha_{1",)``): the run's figures failed at the first one drawn, after the integration."""
+    try:
+        matplotlib.mathtext.MathTextParser("path").parse(_math(str(name)))
+    except ValueError as error:
+        lines = str(error).strip().splitlines()
+        log.warning("the plant's %s %r is not mathtext that matplotlib reads%s: drawn as %s", where, name,
+                    f" ({lines[-1].strip()})" if lines else "", default)
+        return default
+    return name
 
 
 def _groups(units: Sequence[str | None]) -> list[tuple[str | None, list[int]]]:
