@@ -12,7 +12,7 @@ from torch import nn
 
 from aac_torch.bases.base import Basis
 from aac_torch.config_values import as_numbers
-from aac_torch.errors import ConfigError
+from aac_torch.errors import ConfigError, dtype_name, one_line
 from aac_torch.learning.actor import Actor
 from aac_torch.learning.cost import Cost, QuadraticCost
 from aac_torch.learning.critic import Critic
@@ -119,6 +119,34 @@ def _check_parts(plant: DriftFreePlant, basis: Basis, cost: Cost, critic: Critic
     if goal is None or goal.shape != (n,) or not bool(torch.isfinite(goal).all()):
         raise ConfigError("x_desired", f"a finite goal state of the plant's n = {n} numbers", x_desired)
     return goal
+
+
+def check_probe(probe: nn.Module, x0: torch.Tensor, m: int, key: str) -> None:
+    """The probe evaluated at t = 0 for the rows of ``x0`` (B, n), as the solver calls it (a 0-d t) and as the
+    sampling does (one time per row, (rows,) for rows = B or a multiple of it): each must give a finite (rows, m).
+    A ConfigError on ``key`` otherwise; one the probe raises itself goes on ``key.<its key>``."""
+    batch = x0.shape[0]
+    # a (rows,) t against a (rows, m) result broadcasts without an error where rows == m: 2 B rows then, as the
+    # sampling's run-major rows of two instants of each run
+    rows = 2 * batch if batch == m else batch
+    expected = "forward(t, batch_size, m) for a 0-d t and for one time per row (batch_size,), each giving a finite " \
+               "(batch_size, m)"
+    with torch.no_grad():
+        for t in (x0.new_zeros(()), x0.new_zeros(rows)):
+            size = batch if t.ndim == 0 else rows
+            at = f"a 0-d t, batch_size = {size}" if t.ndim == 0 else f"t of shape ({rows},)"
+            try:
+                value = probe(t, size, m)
+            except ConfigError as error:
+                raise error.within(key) from None
+            except Exception as error:  # noqa: BLE001 - a user's probe failing on its contract is a config problem
+                raise ConfigError(key, expected, f"at {at}: {one_line(error)}") from None
+            if not isinstance(value, torch.Tensor):
+                raise ConfigError(key, expected, f"at {at}: {type(value).__name__}")
+            if tuple(value.shape) != (size, m):
+                raise ConfigError(key, expected, f"at {at}: {tuple(value.shape)}, not {(size, m)}")
+            if not bool(torch.isfinite(value).all()):
+                raise ConfigError(key, expected, f"at {at}: non-finite values")
 
 
 class Held(NamedTuple):
@@ -233,18 +261,23 @@ class ClosedLoop(nn.Module):
     def check_initial_states(self, x0: object) -> None:
         """A ConfigError on ``x0`` unless it is initial states (B, n), B >= 1, finite, in the loop's dtype and on its
         device, and one per run of the plant's true parameters where those are per run; then the plant's and the
-        basis's contracts evaluated at two states near the goal, on the part that breaks one: what
-        :func:`~aac_torch.simulate` checks before the first step."""
+        basis's contracts evaluated at two states near the goal, on the part that breaks one, and the probe's at
+        t = 0 on the B rows: what :func:`~aac_torch.simulate` checks before the first step."""
         n, goal = self.plant.n, self.x_desired
         if not isinstance(x0, torch.Tensor) or x0.ndim != 2 or x0.shape[0] < 1 or x0.shape[1] != n:
             raise ConfigError("x0", f"a tensor of initial states (B, n = {n}), B >= 1",
                               tuple(x0.shape) if isinstance(x0, torch.Tensor) else type(x0).__name__)
+        theta = self.plant.theta_true
+        # the goal is read in theta_true's dtype: true parameters set in another than the rest of the loop's (its
+        # cost's) would otherwise be blamed on x0
+        if theta.dtype != x0.dtype and x0.dtype == self.cost.R.dtype:
+            raise ConfigError("plant.theta_true", f"true parameters in {dtype_name(x0.dtype)}, the dtype of x0 and of "
+                              "the rest of the loop", dtype_name(theta.dtype))
         if x0.dtype != goal.dtype or x0.device != goal.device:
             raise ConfigError("x0", f"initial states of the loop's dtype and device, {goal.dtype} on {goal.device}",
                               f"{x0.dtype} on {x0.device}")
         if not bool(torch.isfinite(x0).all()):
             raise ConfigError("x0", "finite initial states", x0[~torch.isfinite(x0).all(dim=1)][:3])
-        theta = self.plant.theta_true
         if theta.ndim == 2 and theta.shape[0] not in (1, x0.shape[0]):
             raise ConfigError("plant.theta_true", f"(p,) or one row per run, (B = {x0.shape[0]}, p)",
                               tuple(theta.shape))
@@ -252,13 +285,14 @@ class ClosedLoop(nn.Module):
         # x0 itself a run that starts far out (a batch spread of 1e300) would fail here instead of diverging
         rows = torch.stack([goal, goal + 1e-2])
         try:
-            self.plant.check_contract(rows)
+            self.plant.check_contract(rows, at="the goal x_d and x_d + 0.01")
         except ConfigError as error:
             raise error.within("plant") from None
         try:
             self.basis.check_contract(n, rows - goal)
         except ConfigError as error:
             raise error.within("basis") from None
+        check_probe(self.probe, x0, self.plant.m, "probe")
 
     def initial_state(self, x0: torch.Tensor) -> State:
         """The ODE state at t = 0 of runs starting at x0 (B, n)."""

@@ -32,6 +32,11 @@ def one_line(error: BaseException) -> str:
     return f"{type(error).__name__}: {text.splitlines()[0]}" if text else type(error).__name__
 
 
+def dtype_name(dtype: object) -> str:
+    """A torch dtype as the configs write it: ``float64``, not ``torch.float64``."""
+    return str(dtype).removeprefix("torch.")
+
+
 def _number(value: object) -> float | None:
     """``value`` as a float, or None where it is not a number (a bool, a string, a list)."""
     if isinstance(value, bool):

@@ -20,7 +20,7 @@ from omegaconf.errors import ConfigAttributeError, ConfigKeyError
 
 from aac_torch import memory
 from aac_torch.bases.base import Basis
-from aac_torch.closed_loop import ClosedLoop, on_grid
+from aac_torch.closed_loop import ClosedLoop, check_probe, on_grid
 from aac_torch.divergence import Limits
 from aac_torch.config_values import as_numbers
 from aac_torch.errors import ConfigError, check_seed
@@ -307,7 +307,7 @@ def _function_node(cfg: DictConfig, key: str) -> Any:
 
 
 def _checked_output(value: Any, shape: tuple[int, ...], key: str, what: str) -> None:
-    """A probe's or a policy's output at t = 0: a finite tensor of ``shape``, else a ConfigError on ``key``."""
+    """A policy's output at t = 0: a finite tensor of ``shape``, else a ConfigError on ``key``."""
     expected = f"{what} of shape (B, m) = {shape} at t = 0, finite"
     if not isinstance(value, torch.Tensor):
         raise ConfigError(key, expected, type(value).__name__)
@@ -318,19 +318,12 @@ def _checked_output(value: Any, shape: tuple[int, ...], key: str, what: str) -> 
 
 
 def _check_in_the_loop(system: ClosedLoop, x0: torch.Tensor) -> None:
-    """The probe and the policy evaluated once at t = 0 on the initial states x0 (B, n), so that what they can check
-    only against the plant (its inputs, its kind) fails here, on their config keys, and not in the first step of the
-    run: each must give a finite (B, m)."""
+    """The probe and the policy evaluated at t = 0 on the initial states x0 (B, n), so that what they can check only
+    against the plant (its inputs, its kind) fails here, on their config keys, and not in the first step of the run:
+    each must give a finite (B, m), the probe for a 0-d t and for one time per row (B,) alike."""
     t, batch, m = x0.new_zeros(()), x0.shape[0], system.plant.m
+    check_probe(system.probe, x0, m, "probing")
     with torch.no_grad():
-        try:
-            probe = system.probe(t, batch, m)
-        except ConfigError as error:
-            raise error.within("probing") from None
-        except Exception as error:  # noqa: BLE001 - a user's probe failing on its contract is a config problem
-            raise ConfigError("probing", f"a probe forward(t, batch_size, m) -> (B, m) = {(batch, m)}",
-                              _first_line(error)) from None
-        _checked_output(probe, (batch, m), "probing", "a probing signal")
         if system.policy is None:
             return
         check_plant = getattr(system.policy, "check_plant", None)

@@ -3,7 +3,9 @@ import math
 import pytest
 import torch
 
+from aac_torch.errors import ConfigError
 from aac_torch.plants import DriftFreePlant, WheeledMobileRobot
+from aac_torch.simulation import simulate
 
 
 def kron_row(u: torch.Tensor, n: int) -> torch.Tensor:
@@ -102,3 +104,150 @@ def test_closed_loop_shares_y0_only_with_a_true_derivative_that_takes_it():
     assert shares and not shares_old
     for a, b in zip(new, old):
         torch.testing.assert_close(a, b, rtol=0, atol=0)
+
+
+# --- the contract a plant is checked against before a run --------------------------------------------------------
+class _Scalar(DriftFreePlant):
+    """x' = a u (n = m = p = 1), for the contract's checks below."""
+
+    def __init__(self, a=2.0, dtype=torch.float64):
+        super().__init__(n=1, m=1, p=1)
+        self.set_theta_true(torch.tensor([a], dtype=dtype))
+
+    def regressor(self, x):
+        return x.new_ones(x.shape[0], 1, 1)
+
+
+def _loop(plant):
+    from aac_torch.bases import PolynomialBasis
+    from aac_torch.closed_loop import ClosedLoop
+    from aac_torch.learning import Actor, ConcurrentLearningEstimator, Cost, Critic
+    from aac_torch.probing import SinesProbe
+
+    with _float64():
+        basis = PolynomialBasis(n_inputs=plant.n)
+        cost = Cost(plant.n, plant.m, Q=1.0, R=1.0)
+        return ClosedLoop(plant, basis, cost, Critic(basis, initial_weights=1.0),
+                          Actor(basis, R=cost.R, initial_weights=1.0), ConcurrentLearningEstimator(n_params=plant.p),
+                          SinesProbe(), torch.zeros(plant.n, dtype=torch.float64))
+
+
+def _float64():
+    from aac_torch.torch_settings import default_dtype
+    return default_dtype(torch.float64)
+
+
+def _refused(check) -> ConfigError:
+    with pytest.raises(ConfigError) as error:
+        check()
+    assert "\n" not in str(error.value)
+    return error.value
+
+
+X0 = torch.tensor([[1.0], [1.0]], dtype=torch.float64)
+
+
+def test_per_run_parameters_of_another_batch_size_are_checked_on_rows_of_those_runs():
+    class WrongY(_Scalar):
+        def regressor(self, x):
+            return x.new_ones(x.shape[0], 1)
+
+    plant = WrongY()
+    plant.set_theta_true(torch.tensor([[2.0], [1.5], [1.0]], dtype=torch.float64))
+    error = _refused(lambda: plant.check_contract(X0))
+    assert error.key == "regressor" and error.got == (2, 1), str(error)
+    error = _refused(lambda: simulate(_loop(plant), torch.ones(3, 1, dtype=torch.float64), 0.1, 0.01))
+    assert error.key == "plant.regressor", str(error)
+    good = _Scalar()
+    good.set_theta_true(torch.tensor([[2.0], [1.5], [1.0]], dtype=torch.float64))
+    good.check_contract(X0)
+    assert good.theta_true.shape == (3, 1)  # the rows' parameters only inside the check
+
+
+@pytest.mark.parametrize("method, key", [("regressor", "regressor"), ("regressor_offset", "regressor_offset"),
+                                         ("initial_hidden", "initial_hidden"), ("true_derivative", "true_derivative")])
+def test_a_method_in_another_dtype_is_named_with_the_dtype(method, key):
+    class Float32(_Scalar):
+        hidden_dim = 1
+
+    original = getattr(_Scalar, method)
+    setattr(Float32, method, lambda self, *args, **kwargs: original(self, *args, **kwargs).float())
+    error = _refused(lambda: Float32().check_contract(X0))
+    assert error.key == key and "in float64 (the run's dtype)" in str(error), str(error)
+    assert error.got == "float32", str(error)
+
+
+def test_true_parameters_in_another_dtype_are_named_not_x0():
+    error = _refused(lambda: _Scalar(dtype=torch.float32).check_contract(X0))
+    assert error.key == "theta_true" and "in float64" in str(error), str(error)
+    system = _loop(_Scalar(dtype=torch.float32))
+    error = _refused(lambda: system.check_initial_states(X0[:1]))
+    assert error.key == "plant.theta_true" and "in float64" in str(error), str(error)
+
+
+def test_a_true_derivative_without_the_loop_s_arguments_is_refused_before_the_run():
+    class Truer(_Scalar):
+        def true_derivative(self, t, x, u, hidden=None):
+            return self.theta_rows(x.shape[0]) * u * (1.0 + 0.1 * x ** 2)
+
+    error = _refused(lambda: Truer().check_contract(X0))
+    assert error.key == "true_derivative" and "regressor" in error.expected, str(error)
+    error = _refused(lambda: simulate(_loop(Truer()), X0[:1], 0.1, 0.01))
+    assert error.key == "plant.true_derivative", str(error)
+
+
+def test_the_hidden_state_s_rate_is_checked():
+    class Hidden(_Scalar):
+        hidden_dim = 1
+
+        def initial_hidden(self, x0):
+            return x0.new_full((x0.shape[0], 1), 2.0)
+
+        def hidden_derivative(self, t, x, u, hidden):
+            return (-0.1 * hidden).squeeze(1)
+
+    error = _refused(lambda: Hidden().check_contract(X0))
+    assert error.key == "hidden_derivative" and error.got == (2,) and "(2, 1)" in str(error), str(error)
+
+
+def test_a_failure_near_the_goal_says_where():
+    class NaNLow(_Scalar):
+        def regressor(self, x):
+            y = x.new_ones(x.shape[0], 1, 1)
+            return torch.where(x[:, :1, None] < 0.5, torch.full_like(y, float("nan")), y)
+
+    NaNLow().check_contract(X0)
+    error = _refused(lambda: _loop(NaNLow()).check_initial_states(X0[:1]))
+    assert error.key == "plant.regressor" and "at x0" not in str(error) and "goal" in str(error), str(error)
+
+
+def test_sizes_may_be_any_integral_type_but_not_bools():
+    import numpy as np
+
+    plant = _Scalar()
+    plant.n = np.int64(1)
+    plant.check_sizes()
+    plant.n = True
+    assert _refused(plant.check_sizes).key == "n"
+
+
+class _GradientRegressor(DriftFreePlant):
+    """Y(x) = d/dx (x^2 / 2 + 2 x) by autograd: what simulate's inference mode refuses, with the way out said."""
+
+    def __init__(self):
+        super().__init__(n=1, m=1, p=1)
+        self.set_theta_true([1.0])
+
+    def regressor(self, x):
+        with torch.enable_grad():
+            z = x.detach().requires_grad_(True)
+            (slope,) = torch.autograd.grad((0.5 * z ** 2 + 2 * z).sum(), z)
+        return slope[:, :, None]
+
+
+def test_a_regressor_that_differentiates_is_refused_under_inference_mode_with_the_way_out():
+    states = torch.tensor([[1.0], [2.0]], dtype=torch.float64)
+    _GradientRegressor().to(torch.float64).check_contract(states)  # as the build checks it
+    with torch.inference_mode(), pytest.raises(ConfigError) as error:
+        _GradientRegressor().to(torch.float64).check_contract(states)
+    assert error.value.key == "regressor" and "torch.inference_mode(False)" in str(error.value)

@@ -1,6 +1,7 @@
 """Probing signals: the sines formula against an independent evaluation, decay, switch-off, config, and the probe
 as sampled and logged."""
 
+import importlib
 import math
 
 import pytest
@@ -207,3 +208,45 @@ def test_the_control_applied_is_u_hat_plus_the_probe_s_forward(name, t):
     assert torch.equal(applied, u_hat + probe(t, 3, 2))
     if name in ("subclass", "hooked"):  # their forward changed the signal, and that is what was added
         assert not torch.equal(applied, u_hat + PaperProbe(amplitude=0.3)(t, 3, 2))
+
+
+# probes of a user's module, importable as a user's own would be: one that reads t as one number and one that
+# broadcasts a (rows,) t against its (rows, m) result
+USER_PROBES = '''
+import importlib
+import math
+import torch
+from aac_torch.probing import Probe
+
+
+class ScalarTime(Probe):
+    def forward(self, t, batch_size, m):
+        return torch.full((batch_size, m), 0.2 * math.sin(3.0 * float(t)))
+
+
+class BroadcastTime(Probe):
+    def forward(self, t, batch_size, m):
+        return 0.2 * torch.sin(3.0 * t) * torch.ones(batch_size, m, dtype=t.dtype)
+'''
+
+
+@pytest.fixture
+def user_probes(tmp_path, monkeypatch):
+    (tmp_path / "userprobes.py").write_text(USER_PROBES)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    return importlib.import_module("userprobes")
+
+
+@pytest.mark.parametrize("name, got", [("ScalarTime", "ValueError"), ("BroadcastTime", "RuntimeError")])
+def test_a_probe_for_one_kind_of_t_only_is_refused_before_the_run(user_probes, name, got):
+    """The sampling calls the probe with one time per row: a probe that takes only a 0-d t (the solver's) is refused
+    when the experiment is built, and by simulate, on its key, not at the first sample."""
+    with pytest.raises(ConfigError) as error:
+        build(composed("probing=none", f"probing._target_=userprobes.{name}"))
+    assert error.value.key == "probing" and "one time per row (batch_size,)" in str(error.value), str(error.value)
+    assert f"at t of shape (4,): {got}" in str(error.value) and "\n" not in str(error.value), str(error.value)
+    system = build(composed("probing=none")).system
+    system.probe = getattr(user_probes, name)()
+    with pytest.raises(ConfigError) as error:
+        simulate(system, torch.zeros(3, system.plant.n), 0.1, 0.01)
+    assert error.value.key == "probe" and f"at t of shape (3,): {got}" in str(error.value), str(error.value)

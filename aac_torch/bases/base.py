@@ -7,10 +7,7 @@ from typing import Sequence
 import torch
 from torch import nn
 
-from aac_torch.errors import ConfigError
-
-def _dtype_name(dtype: torch.dtype) -> str:
-    return str(dtype).removeprefix("torch.")
+from aac_torch.errors import ConfigError, dtype_name
 
 
 class Basis(nn.Module):
@@ -88,8 +85,8 @@ class Basis(nn.Module):
                     raise ConfigError(name, expected, shown if len(shown) > 1 else shown[0])
                 wrong = next((part.dtype for part in parts if part.dtype != xbar.dtype), None)
                 if wrong is not None:  # it fails later, at a sample, as "expected scalar type Float but found Double"
-                    raise ConfigError(name, f"{what} in {_dtype_name(xbar.dtype)} (the run's dtype)",
-                                      _dtype_name(wrong))
+                    raise ConfigError(name, f"{what} in {dtype_name(xbar.dtype)} (the run's dtype)",
+                                      dtype_name(wrong))
                 if not all(torch.isfinite(part).all() for part in parts):
                     raise ConfigError(name, expected, "non-finite values")
             # the rates read phi' from the one, the samples from the other: they must be the same phi'

@@ -11,13 +11,15 @@ Every tensor carries a leading batch dimension B.
 
 from __future__ import annotations
 
-from contextlib import contextmanager
+import inspect
+import operator
+from contextlib import contextmanager, nullcontext
 from typing import Callable, Iterator, Sequence
 
 import torch
 from torch import nn
 
-from aac_torch.errors import ConfigError
+from aac_torch.errors import ConfigError, dtype_name, one_line
 from aac_torch.module_parts import Part
 from aac_torch.per_run import run_rows, settings_for_runs
 
@@ -60,14 +62,21 @@ class DriftFreePlant(nn.Module):
     def check_sizes(self) -> None:
         """Raise a ConfigError unless n, m, p are positive integers, hidden_dim a non-negative one and theta_true
         is set, (p,) or (B, p) and finite: what the builder needs before it sizes the cost, the estimator and x0.
-        Each error is on the name of the attribute or method that breaks the contract."""
+        Any integral type is accepted (a NumPy integer) and kept as a Python int; a bool is not. Each error is on
+        the name of the attribute or method that breaks the contract."""
         for name, what in [("n", "states"), ("m", "inputs"), ("p", "parameters")]:
-            value = getattr(self, name, None)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            given = getattr(self, name, None)
+            value = _integer(given)
+            if value is None or value < 1:
                 raise ConfigError(name, f"a positive integer, the number of {what} (set by __init__(n, m, p))",
-                                  value)
-        if isinstance(self.hidden_dim, bool) or not isinstance(self.hidden_dim, int) or self.hidden_dim < 0:
+                                  given)
+            if type(given) is not int:  # a NumPy integer as a Python int, which the size checks downstream expect
+                setattr(self, name, value)
+        hidden_dim = _integer(self.hidden_dim)
+        if hidden_dim is None or hidden_dim < 0:
             raise ConfigError("hidden_dim", "a non-negative integer", self.hidden_dim)
+        if type(self.hidden_dim) is not int:
+            self.hidden_dim = hidden_dim
         theta = getattr(self, "theta_true", None)
         if not isinstance(theta, torch.Tensor):
             raise ConfigError("theta_true", f"the true parameters, ({self.p},), set with set_theta_true(...)",
@@ -79,25 +88,40 @@ class DriftFreePlant(nn.Module):
             raise ConfigError("theta_true", "finite true parameters", theta if theta.ndim == 1 else
                               theta[~torch.isfinite(theta).all(dim=1)][:3])
 
-    def check_contract(self, x0: torch.Tensor) -> None:
-        """:meth:`check_sizes`, then the parametrisation evaluated once at the initial states ``x0`` (B, n):
-        Y(x) (B, n*m, p), y0(x) (B, n*m), the hidden state (B, hidden_dim) and the true derivative (B, n), each of
-        that shape and finite; B > 1 rows catch a method that drops or fixes the batch dimension. Raises a
-        ConfigError on the name of the method that breaks it, with the shape it returned (or what it raised)."""
+    def check_contract(self, x0: torch.Tensor, at: str = "x0") -> None:
+        """:meth:`check_sizes`, then the parametrisation evaluated once at the states ``x0`` (B, n), which the
+        messages call ``at``: Y(x) (B, n*m, p), y0(x) (B, n*m), the hidden state (B, hidden_dim), the true
+        derivative (B, n), called as the closed loop calls it, and the hidden state's rate (B, hidden_dim), each of
+        that shape, finite and in x0's dtype and on its device; B > 1 rows catch a method that drops or fixes the
+        batch dimension. Per-run true parameters of another batch size are those of runs 0, 1, ... for the rows.
+        Raises a ConfigError on the name of the method that breaks it, with what it returned (or raised)."""
         self.check_sizes()
         batch, n, m, p = x0.shape[0], self.n, self.m, self.p
-        if self.theta_true.ndim == 2 and self.theta_true.shape[0] not in (1, batch):
-            return  # per-run parameters of another batch size: the batch's draw sets them for the runs
-        with torch.no_grad():
+        theta = self.theta_true
+        if theta.dtype != x0.dtype or theta.device != x0.device:
+            raise ConfigError("theta_true", f"true parameters in {dtype_name(x0.dtype)} on {x0.device} (the run's "
+                              "dtype and device), set with set_theta_true(...)",
+                              f"{dtype_name(theta.dtype)} on {theta.device}")
+        # per-run parameters of any batch size: the rows are runs 0, 1, ..., as a batch of that size would give them
+        runs = torch.arange(batch, device=theta.device) % theta.shape[0] if theta.ndim == 2 else None
+        with torch.no_grad(), nullcontext() if runs is None else self.for_runs(runs):
             hidden = evaluated(self.initial_hidden, (x0,), "initial_hidden", (batch, self.hidden_dim),
-                                "(B, hidden_dim)")
-            evaluated(self.regressor, (x0,), "regressor", (batch, n * m, p), "Y(x) of shape (B, n*m, p)")
+                               "(B, hidden_dim)", x0, at)
+            regressor = evaluated(self.regressor, (x0,), "regressor", (batch, n * m, p),
+                                  "Y(x) of shape (B, n*m, p)", x0, at)
+            offset = None
             if self.has_offset:
-                evaluated(self.regressor_offset, (x0,), "regressor_offset", (batch, n * m),
-                           "y0(x) of shape (B, n*m)")
-            u = x0.new_zeros(batch, m)
-            evaluated(self.true_derivative, (x0.new_zeros(()), x0, u, hidden), "true_derivative", (batch, n),
-                       "the state derivative of shape (B, n)")
+                offset = evaluated(self.regressor_offset, (x0,), "regressor_offset", (batch, n * m),
+                                   "y0(x) of shape (B, n*m)", x0, at)
+            t, u = x0.new_zeros(()), x0.new_zeros(batch, m)
+            # as ClosedLoop.plant_rate calls it: Y(x) always, y0(x) where the signature takes ``offset``
+            args = (t, x0, u, hidden, regressor) + ((offset,) if offset is not None and _takes_offset(self) else ())
+            _check_true_derivative_signature(self, args)
+            evaluated(self.true_derivative, args, "true_derivative", (batch, n), "the state derivative of shape (B, n)",
+                      x0, at)
+            if self.hidden_dim:
+                evaluated(self.hidden_derivative, (t, x0, u, hidden), "hidden_derivative", (batch, self.hidden_dim),
+                          "the hidden state's rate of shape (B, hidden_dim)", x0, at)
 
     def set_theta_true(self, theta: Sequence[float] | torch.Tensor) -> None:
         """The true parameters: (p,) for every run, or (B, p), one vector per run of a batch (Monte Carlo). A tensor
@@ -213,24 +237,60 @@ class DriftFreePlant(nn.Module):
         return None
 
 
-def evaluated(method: Callable[..., torch.Tensor], args: tuple, name: str, shape: tuple[int, ...],
-               what: str) -> torch.Tensor:
-    """``method(*args)``, checked to be a finite tensor of ``shape``; a ConfigError on ``name`` otherwise."""
-    expected = f"{what} = {shape} at x0, finite"
+def evaluated(method: Callable[..., torch.Tensor], args: tuple, name: str, shape: tuple[int, ...], what: str,
+              like: torch.Tensor | None = None, at: str = "x0") -> torch.Tensor:
+    """``method(*args)``, checked to be a finite tensor of ``shape``, and where ``like`` is given in its dtype and on
+    its device (the run's); a ConfigError on ``name`` otherwise. ``at`` says where it was evaluated, for the
+    message."""
+    expected = f"{what} = {shape} at {at}, finite"
     try:
         value = method(*args)
     except Exception as error:  # noqa: BLE001 - a user's plant failing on its own contract is a config problem
-        raise ConfigError(name, expected, _failure(error)) from None
+        got = one_line(error)
+        if torch.is_inference_mode_enabled() and "grad" in got:  # autograd inside a method, under simulate's mode
+            got += (" (simulate runs under torch.inference_mode(): differentiate a clone of x within "
+                    "torch.inference_mode(False), or with torch.func)")
+        raise ConfigError(name, expected, got) from None
     if not isinstance(value, torch.Tensor):
         raise ConfigError(name, expected, type(value).__name__)
     if tuple(value.shape) != shape:
         raise ConfigError(name, expected, tuple(value.shape))
+    # else a later method fails on the mix, and its message names neither the method nor the dtype
+    if like is not None and value.dtype != like.dtype:
+        raise ConfigError(name, f"{what} in {dtype_name(like.dtype)} (the run's dtype)", dtype_name(value.dtype))
+    if like is not None and value.device != like.device:
+        raise ConfigError(name, f"{what} on {like.device} (the run's device)", str(value.device))
     if value.is_floating_point() and not torch.isfinite(value).all():
         raise ConfigError(name, expected, "non-finite values")
     return value
 
 
-def _failure(error: BaseException) -> str:
-    """An exception as one line: its type and the first line of its message."""
-    lines = str(error).strip().splitlines()
-    return f"{type(error).__name__}: {lines[0]}" if lines else type(error).__name__
+def _takes_offset(plant: DriftFreePlant) -> bool:
+    """Whether the plant's true_derivative takes ``offset`` (y0(x)): the closed loop passes it only then."""
+    try:
+        return "offset" in inspect.signature(plant.true_derivative).parameters
+    except (TypeError, ValueError):  # no signature to read: called without it
+        return False
+
+
+def _check_true_derivative_signature(plant: DriftFreePlant, args: tuple) -> None:
+    """A ConfigError on true_derivative unless it takes ``args``, the arguments the closed loop passes."""
+    try:
+        inspect.signature(plant.true_derivative).bind(*args)
+    except ValueError:  # no signature to read: the call itself shows
+        return
+    except TypeError as error:
+        raise ConfigError("true_derivative", "a method true_derivative(t, x, u, hidden=None, regressor=None, "
+                          "offset=None) (the closed loop passes Y(x) as regressor, and y0(x) as offset where it "
+                          "takes one)", one_line(error)) from None
+
+
+def _integer(value: object) -> int | None:
+    """``value`` as a Python int where it is an integral number other than a bool, else None."""
+    if isinstance(value, bool):
+        return None
+    try:
+        return operator.index(value)
+    except TypeError:
+        return None
+
