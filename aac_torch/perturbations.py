@@ -77,7 +77,8 @@ class Signal(nn.Module):
     def check_contract(self, t: torch.Tensor, rows: int) -> None:
         """Raise a ConfigError on ``forward`` unless the signal gives a finite (rows, size) at time t."""
         with torch.no_grad():
-            evaluated(self, (t, rows), "forward", (rows, self.size), "a signal (rows, size)")
+            at = f"t = {float(t):.6g}" if t.ndim == 0 else f"t of shape {tuple(t.shape)}"
+            evaluated(self, (t, rows), "forward", (rows, self.size), "a signal (rows, size)", at=at)
 
 
 def _times(t: torch.Tensor, rows: int) -> torch.Tensor:
