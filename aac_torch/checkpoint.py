@@ -65,6 +65,11 @@ class Checkpoint:
         The global generator's state (nothing in the loop draws from it; a user's probe might).
     held : tuple of torch.Tensor or None
         What a sampled-data controller holds (``closed_loop.Held``: the measured state and the applied control).
+    config : str or None
+        The run's composed config as YAML, where a run folder's saver wrote the checkpoint: what
+        :func:`aac_torch.resume` builds from (a run refused the folder rewrote its ``.hydra/`` meanwhile).
+    hparams : dict or None
+        The run's overrides for TensorBoard's HParams, likewise.
     """
 
     t: float
@@ -81,6 +86,8 @@ class Checkpoint:
     wall_time_s: float
     rng: torch.Tensor
     held: tuple | None = None
+    config: str | None = None
+    hparams: dict | None = None
 
     def save(self, path: str | Path) -> None:
         """Write it to ``path`` through a temporary file, so a stop while writing leaves the previous one whole."""

@@ -9,6 +9,7 @@ Linux, one core), the pieces run here, one after the other: the results are the 
 
 from __future__ import annotations
 
+import contextlib
 import os
 import pickle
 import signal
@@ -16,7 +17,7 @@ import sys
 import time
 import traceback
 import warnings
-from typing import Any, Callable, Sequence, TypeVar
+from typing import Any, Callable, Iterator, Sequence, TypeVar
 
 Result = TypeVar("Result")
 
@@ -161,11 +162,10 @@ def _forked(job: Callable[[], Any], closed: Sequence[int], writing: int) -> int:
         for descriptor in closed:
             os.close(descriptor)
         # a Ctrl-C or a scheduler's SIGTERM reaches the whole process group: the parent decides what stops, and ends
-        # a child it no longer waits for with _STOP (_kill), a KeyboardInterrupt here, so that the file the child
-        # was writing is removed (records.write_whole)
+        # a child it no longer waits for with _STOP (_kill), which removes the file the child was writing
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
-        signal.signal(_STOP, signal.default_int_handler)  # raises KeyboardInterrupt, whatever the signal
+        signal.signal(_STOP, _stopped)
         signal.pthread_sigmask(signal.SIG_SETMASK, mask)  # a _STOP sent meanwhile arrives here, in the try
         status, message = _outcome(job)
         with os.fdopen(writing, "wb") as pipe:
@@ -176,7 +176,7 @@ def _forked(job: Callable[[], Any], closed: Sequence[int], writing: int) -> int:
 
 def _outcome(job: Callable[[], Any]) -> tuple[int, bytes]:
     """A child's exit status and what it sends back: ``job``'s result pickled (0), or its exception (1). A _STOP
-    while the exception is pickled comes out of here, to the child's end (:func:`_forked`): nobody waits for it."""
+    ends the child wherever it is (:func:`_stopped`): nobody waits for it."""
     try:
         return 0, pickle.dumps(("ok", job()), protocol=pickle.HIGHEST_PROTOCOL)
     except BaseException as error:  # noqa: BLE001 - every failure goes back to the parent, which raises it
@@ -221,6 +221,27 @@ def _collected(pid: int, reading: int) -> list:
 
 
 _STOP = signal.SIGUSR1  # the parent's own signal to a child it no longer waits for (_kill)
+_WRITING: list[str] = []  # the temporary files this process writes now (records.write_whole), for _stopped
+
+
+@contextlib.contextmanager
+def writing(path: str | os.PathLike) -> Iterator[None]:
+    """Within the block this process writes the temporary file ``path``: a child stopped meanwhile removes it."""
+    _WRITING.append(os.fspath(path))
+    try:
+        yield
+    finally:
+        _WRITING.remove(os.fspath(path))
+
+
+def _stopped(signum, frame) -> None:
+    """A child's _STOP: the temporary files it was writing removed, and its end at once. (A KeyboardInterrupt raised
+    instead came, at times, out of a weakref callback or the garbage collector, which print it and go on: a
+    traceback on the terminal, and a child that did not stop.)"""
+    for path in list(_WRITING):
+        with contextlib.suppress(OSError):
+            os.unlink(path)
+    os._exit(1)
 _GRACE_S = 1.0  # how long such a child may take to remove the file it was writing
 
 

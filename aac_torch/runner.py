@@ -148,12 +148,20 @@ def resumable(path: str | Path) -> tuple[Experiment, Checkpoint | None, dict[str
         if status != "interrupted":
             raise FileNotFoundError(f"{folder}: no {CHECKPOINT} to go on from (the run ended: its metrics.json says "
                                     f"status {status!r})")
-    experiment = build(OmegaConf.load(config_file))
+    config = OmegaConf.load(config_file)
+    checkpoint = Checkpoint.load(saved) if saved.is_file() else None
+    # the config the run was checkpointed under: a run refused the folder writes its .hydra/ before it can tell, and
+    # a run killed never put its own back (the resume does, once the folder is its: _put_back_config)
+    experiment = build(config if checkpoint is None or checkpoint.config is None
+                       else OmegaConf.create(checkpoint.config))
     if _sweep_job(folder):  # a sweep's job goes on as one (output.figures: auto draws none, as its siblings)
         experiment.output = experiment.output.in_sweep()
-    overrides = OmegaConf.to_container(OmegaConf.load(overrides_file)) if overrides_file.is_file() else []
-    hparams = dict(str(item).split("=", 1) for item in overrides if "=" in str(item))
-    return experiment, Checkpoint.load(saved) if saved.is_file() else None, hparams
+    if checkpoint is not None and checkpoint.hparams is not None:
+        hparams = dict(checkpoint.hparams)
+    else:
+        overrides = OmegaConf.to_container(OmegaConf.load(overrides_file)) if overrides_file.is_file() else []
+        hparams = dict(str(item).split("=", 1) for item in overrides if "=" in str(item))
+    return experiment, checkpoint, hparams
 
 
 def _noted(message: str, *outputs: CheckpointSaver | BestEffortLogger | None) -> str:
@@ -190,31 +198,54 @@ def _run(experiment: Experiment, output_dir: Path | None, progress: Any, hparams
          resume: Checkpoint | None, simulated: SimulationResult | None, timings: Timings,
          drawing: forked.Prepared | None) -> Result:
     with written_by_this_run(output_dir) if output_dir is not None else contextlib.nullcontext():
-        if output_dir is not None and resume is None:
-            _clear_earlier_run(output_dir)
+        if output_dir is not None:  # a resume's own earlier part: what it writes again goes, metrics.json stays
+            _clear_earlier_run(output_dir, **({} if resume is None else {"keep": RESUMED_KEEPS, "warn": False}))
+        if output_dir is not None and resume is not None and resume.config is not None:
+            _put_back_config(output_dir, resume.config)
         if drawing is None and output_dir is not None and experiment.output.draws_figures:
             drawing = drawing_process(experiment)
         with drawing if drawing is not None else contextlib.nullcontext():
             return _run_drawing(experiment, output_dir, progress, hparams, resume, simulated, timings, drawing)
 
 
+def _put_back_config(folder: Path, config: str) -> None:
+    """The resumed run's ``.hydra/config.yaml`` made the config it was checkpointed under (``config``, YAML), where
+    another writer changed it (a run refused the folder, while this one was killed)."""
+    recorded = folder / ".hydra" / "config.yaml"
+    own = OmegaConf.create(config)
+    if recorded.is_file() and OmegaConf.to_container(OmegaConf.load(recorded)) == OmegaConf.to_container(own):
+        return
+    log.warning("%s was not the config the run was checkpointed under (another run wrote it): the run's own, from "
+                "%s, is put back and resumed", recorded, CHECKPOINT)
+    recorded.parent.mkdir(exist_ok=True)
+    OmegaConf.save(own, recorded)
+
+
 # what a run writes into its folder (README "What a run writes"), but Hydra's record (.hydra/) and log: files, then
 # folders
 RUN_FILES = ("metrics.json", "trajectory.npz", "optimal.npz", POLICY, "grid.csv", CHECKPOINT)
 RUN_FOLDERS = ("figures", "tb")
+# what a resume keeps of its run's earlier part: the record that it was interrupted (a resume stopped before it
+# writes its own is resumed again), the checkpoint it goes on from and the events it appends to; the rest is written
+# again at its end, and a resume stopped while it writes had left the earlier part's trajectory and figures beside
+# the later part's metrics
+RESUMED_KEEPS = ("metrics.json", CHECKPOINT, "tb")
 
 
-def _clear_earlier_run(folder: Path) -> None:
+def _clear_earlier_run(folder: Path, keep: tuple[str, ...] = (), warn: bool = True) -> None:
     """A run started afresh in a folder where another run wrote: that run's outputs go, so that the folder
     describes this run alone (its figures, policy.npz and TensorBoard events had stayed beside this run's metrics,
-    and its figures went into this run's events). Only what a run writes, as it writes it: a folder in a file's
-    place, or anything else, stays."""
-    files = [name for name in RUN_FILES if (folder / name).is_file() and not (folder / name).is_symlink()]
-    folders = [name for name in RUN_FOLDERS if (folder / name).is_dir() and not (folder / name).is_symlink()]
+    and its figures went into this run's events); a resume's earlier part: all but ``keep``. Only what a run
+    writes, as it writes it: a folder in a file's place, or anything else, stays."""
+    files = [name for name in RUN_FILES
+             if name not in keep and (folder / name).is_file() and not (folder / name).is_symlink()]
+    folders = [name for name in RUN_FOLDERS
+               if name not in keep and (folder / name).is_dir() and not (folder / name).is_symlink()]
     if not files and not folders:
         return
-    log.warning("%s held the outputs of an earlier run (%s): this run's replace them", folder,
-                ", ".join(files + folders))
+    if warn:
+        log.warning("%s held the outputs of an earlier run (%s): this run's replace them", folder,
+                    ", ".join(files + folders))
     for name in files:
         (folder / name).unlink()
     for name in folders:
@@ -287,7 +318,8 @@ def _run_drawing(experiment: Experiment, output_dir: Path | None, progress: Any,
             callbacks.append(timings.timed("tensorboard", tensorboard))
     checkpoints, saver = {}, None
     if output_dir is not None:  # checkpoints go to the run folder
-        saver = CheckpointSaver(output_dir / CHECKPOINT)
+        saver = CheckpointSaver(output_dir / CHECKPOINT, hparams=dict(hparams), config=None if experiment.config is None
+                                else OmegaConf.to_yaml(experiment.config))
         checkpoints = dict(on_checkpoint=saver, checkpoint_every=settings.checkpoint_every)
     metrics: dict[str, Any] | None = None
     result: SimulationResult | None = None
@@ -305,10 +337,13 @@ def _run_drawing(experiment: Experiment, output_dir: Path | None, progress: Any,
                         callback(result.samples)
                 trajectory = {key: value.detach().cpu().numpy() for key, value in result.samples.items()}
                 if output_dir is not None:
-                    if result.status != "interrupted":  # nothing to go on with (the end's checkpoint waits)
+                    # with checkpoint_every, the end's checkpoint too, kept until the last output is written: a kill
+                    # meanwhile (in the J* solve, in a big trajectory.npz) leaves what aac-run resume= ends it from
+                    if result.status == "interrupted" or settings.checkpoint_every is not None:
+                        if result.checkpoint is not None:
+                            saver(result.checkpoint)
+                    else:  # nothing to go on with (the end's checkpoint waits in result.checkpoint)
                         saver.remove()
-                    elif result.checkpoint is not None:
-                        saver(result.checkpoint)
             timings.add("simulate", -(timings.seconds.get("tensorboard", 0.0) - logged))  # the callback's is TB's
             with timings.phase("metrics"):
                 metrics = run_metrics(result, experiment.system, experiment.camera, experiment.batch,
@@ -344,6 +379,8 @@ def _run_drawing(experiment: Experiment, output_dir: Path | None, progress: Any,
         if output_dir is not None:  # again, now that every phase is timed (and TensorBoard's last calls made)
             metrics["message"] = _noted(message, saver, tensorboard)
             write_metrics(output_dir / "metrics.json", metrics)
+            if result.status != "interrupted":  # every output is written: the end's checkpoint goes
+                saver.remove()
     except KeyboardInterrupt:  # after the integration: what was written stays, and metrics.json says so
         if output_dir is None or result is None:
             raise

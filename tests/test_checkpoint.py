@@ -11,6 +11,7 @@ import time
 import numpy as np
 import pytest
 import torch
+from omegaconf import OmegaConf
 
 from aac_torch.checkpoint import FORMAT
 
@@ -259,3 +260,58 @@ def test_a_run_killed_outright_goes_on_from_its_last_checkpoint(tmp_path):
     whole = _aac_run(tmp_path, *overrides, "hydra.run.dir=whole")
     assert whole.returncode == 0, whole.stderr
     _same_run(aac.load_run(tmp_path / "killed"), aac.load_run(tmp_path / "whole"))
+
+
+def test_a_resume_goes_on_under_the_config_it_was_checkpointed_under_and_puts_it_back(tmp_path, caplog):
+    """A run refused the folder writes its .hydra/ before it can tell, and the running run, killed, never put its
+    own back: the resume went on under the refused run's gains, without a word."""
+    overrides = ("t_final=3", "output.figures=false", "output.tensorboard=false")
+    uninterrupted = aac.run(aac.build(aac.compose(*overrides)))
+    aac.run(aac.build(aac.compose(*overrides)), tmp_path, progress=_StopAt(1.5))
+    recorded = tmp_path / ".hydra" / "config.yaml"
+    own = recorded.read_text()
+    OmegaConf.save(aac.compose(*overrides, "critic.gamma_c=50"), recorded)  # what the refused run recorded
+    resumed = aac.resume(tmp_path)
+    resumed.metrics.pop("resumed_from_t")
+    _same_run(resumed, uninterrupted)
+    assert OmegaConf.to_container(OmegaConf.load(recorded)) == OmegaConf.to_container(OmegaConf.create(own))
+    assert any("not the config the run was checkpointed under" in record.getMessage() for record in caplog.records)
+
+
+def test_a_resume_interrupted_as_it_writes_leaves_no_output_of_its_earlier_part(tmp_path, monkeypatch):
+    """The earlier part's trajectory.npz and figures had stayed beside the later part's metrics.json."""
+    from aac_torch import runner  # noqa: PLC0415
+
+    overrides = ("t_final=2", "output.tensorboard=false")
+    aac.run(aac.build(aac.compose(*overrides)), tmp_path, progress=_StopAt(1.0))
+    assert (tmp_path / "trajectory.npz").is_file() and (tmp_path / "figures").is_dir()
+    monkeypatch.setattr(runner, "_write_outputs", _interrupted)
+    resumed = aac.resume(tmp_path)
+    assert resumed.metrics["status"] == "interrupted" and resumed.metrics["t_final"] == pytest.approx(2.0)
+    assert not (tmp_path / "trajectory.npz").exists() and not (tmp_path / "figures").exists()
+    monkeypatch.undo()
+    again = aac.resume(tmp_path)  # from the end's checkpoint: every output written
+    assert again.metrics["status"] == "ok" and aac.load_run(tmp_path).trajectory["t"][-1] == pytest.approx(2.0)
+
+
+def test_with_checkpoint_every_the_end_s_checkpoint_stays_until_the_outputs_are_written(tmp_path, monkeypatch):
+    """A run killed while it wrote its outputs (the J* solve, a big trajectory.npz) had no checkpoint left, and a
+    metrics.json that said it ended: nothing to resume, and no trajectory."""
+    from aac_torch.outputs import records  # noqa: PLC0415
+
+    overrides = ("t_final=2", "output.checkpoint_every=0.5", "output.figures=false", "output.tensorboard=false")
+    seen = []
+
+    def killed(path, samples):  # what a kill -9 here leaves: the folder as it is at this moment
+        seen.append(sorted(entry.name for entry in tmp_path.iterdir()))
+        raise SystemExit("killed")
+
+    monkeypatch.setattr(records, "write_trajectory", killed)
+    monkeypatch.setattr("aac_torch.runner.write_trajectory", killed)
+    with pytest.raises(SystemExit):
+        aac.run(aac.build(aac.compose(*overrides)), tmp_path)
+    assert "checkpoint.pt" in seen[0], seen
+    monkeypatch.undo()
+    resumed = aac.resume(tmp_path)
+    assert resumed.metrics["status"] == "ok" and resumed.metrics["resumed_from_t"] == pytest.approx(2.0)
+    assert (tmp_path / "trajectory.npz").is_file() and not (tmp_path / "checkpoint.pt").exists()

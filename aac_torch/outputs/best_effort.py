@@ -5,6 +5,7 @@ metrics.json's message; the run, its samples and its other outputs go on as ever
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 from pathlib import Path
 from typing import Any, Callable
@@ -16,15 +17,16 @@ log = logging.getLogger("aac_torch")
 
 
 class CheckpointSaver:
-    """Writes a run's checkpoints to ``path`` (a call returns whether it wrote) and removes it when the run ends;
-    one that cannot be written is logged, the first time, and the run goes on without it."""
+    """Writes a run's checkpoints to ``path`` (a call returns whether it wrote), each with the run's ``config`` (YAML)
+    and ``hparams``, and removes it when the run ends; one that cannot be written is logged, the first time, and the
+    run goes on without it."""
 
-    def __init__(self, path: Path):
-        self.path, self.failure = path, ""
+    def __init__(self, path: Path, config: str | None = None, hparams: dict | None = None):
+        self.path, self.config, self.hparams, self.failure = path, config, hparams, ""
 
     def __call__(self, checkpoint: Checkpoint) -> bool:
         try:
-            checkpoint.save(self.path)
+            dataclasses.replace(checkpoint, config=self.config, hparams=self.hparams).save(self.path)
         except (OSError, RuntimeError) as error:  # torch's writer reports a failed write (ENOSPC) as a RuntimeError
             if not self.failure:
                 log.warning("%s could not be written (%s): the run goes on without it", self.path, one_line(error))

@@ -3,6 +3,7 @@ so no reader sees half a file; the figures go the same way (:func:`write_whole`)
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
@@ -15,6 +16,7 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 import torch
 
+from aac_torch import forked
 from aac_torch.errors import one_line
 from aac_torch.interrupts import held_interrupts
 
@@ -34,10 +36,12 @@ def _replace(temporary: Path, path: Path, write: Callable[[Path], None]) -> None
     """``write`` the temporary file, then rename it over ``path``; a write that fails (a full disk, a Ctrl-C) leaves
     no temporary file behind."""
     try:
-        write(temporary)
+        with forked.writing(temporary):  # a forked child stopped meanwhile removes it (forked._stopped)
+            write(temporary)
         os.replace(temporary, path)
     except BaseException:
-        temporary.unlink(missing_ok=True)
+        with contextlib.suppress(OSError):  # the write's own error is the one to report (a read-only folder's unlink
+            temporary.unlink(missing_ok=True)  # error had replaced it)
         raise
 
 
