@@ -491,14 +491,19 @@ def load_run(path: str | Path) -> Result:
     FileNotFoundError
         Where ``path`` holds no metrics.json.
     ValueError
-        Where its trajectory.npz does not read (empty, cut short, damaged): on the file
-        (:func:`aac_torch.outputs.records.read_trajectory`).
+        Where its metrics.json is not a JSON object, or its trajectory.npz does not read (empty, cut short,
+        damaged): on the file, in one line (:func:`aac_torch.outputs.records.read_trajectory`).
     """
     folder = Path(path)
     metrics_file = folder / "metrics.json"
     if not metrics_file.is_file():
         raise FileNotFoundError(f"{folder}: not a run folder (no metrics.json)")
-    metrics = json.loads(metrics_file.read_text())
+    try:
+        metrics = json.loads(metrics_file.read_text())
+    except ValueError as error:  # cut short, or not JSON: the decoder's message names no file
+        raise ValueError(f"{metrics_file}: not a readable metrics.json ({one_line(error)})") from None
+    if not isinstance(metrics, dict):
+        raise ValueError(f"{metrics_file}: not a run's metrics (a JSON {type(metrics).__name__}, not an object)")
     trajectory_file, config_file = folder / "trajectory.npz", folder / ".hydra" / "config.yaml"
     trajectory = read_trajectory(trajectory_file) if trajectory_file.is_file() else {}
     config = OmegaConf.load(config_file) if config_file.is_file() else None

@@ -85,6 +85,16 @@ def test_load_run_reads_a_cli_run_folder(aac_run):
     assert loaded.trajectory["x"].shape[-1] == 3 and loaded.config.t_final == 0.5
 
 
+@pytest.mark.parametrize("text, expected", [("[1, 2]", "a JSON list, not an object"),
+                                            ('{"status": "ok", "t_fin', "not a readable metrics.json")])
+def test_load_run_of_a_metrics_json_that_is_no_run_s_names_the_file(tmp_path, text, expected):
+    (tmp_path / "metrics.json").write_text(text)
+    with pytest.raises(ValueError) as error:
+        aac.load_run(tmp_path)
+    assert str(error.value).startswith(f"{tmp_path / 'metrics.json'}: ") and expected in str(error.value)
+    assert "\n" not in str(error.value)
+
+
 def test_load_run_of_a_folder_without_metrics_names_the_folder(tmp_path):
     with pytest.raises(FileNotFoundError, match="not a run folder"):
         aac.load_run(tmp_path)
