@@ -39,9 +39,11 @@ def _replace(temporary: Path, path: Path, write: Callable[[Path], None]) -> None
         with forked.writing(temporary):  # a forked child stopped meanwhile removes it (forked._stopped)
             write(temporary)
         os.replace(temporary, path)
-    except BaseException:
+    except BaseException as error:
         with contextlib.suppress(OSError):  # the write's own error is the one to report (a read-only folder's unlink
             temporary.unlink(missing_ok=True)  # error had replaced it)
+        if isinstance(error, OSError) and error.errno is not None and error.filename is None:
+            error.filename = str(path)  # a full disk in the zip writer named no file: "No space left on device"
         raise
 
 
