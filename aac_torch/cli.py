@@ -43,7 +43,7 @@ from aac_torch.experiment import build_settings
 from aac_torch.interrupts import interrupt_on_signals, interrupts_kept, sweep_job
 from aac_torch.outputs.records import write_metrics
 from aac_torch.run_dir import FolderInUse
-from aac_torch.runner import CHECKPOINT
+from aac_torch.runner import CHECKPOINT, OUTPUTS_FAILED
 from aac_torch.sweep_children import blocked_in_children, wait_for_children
 from aac_torch.sweep_folders import BASIC_SWEEPER, subdir_collision  # a sweeper that leaves nothing at exit
 from aac_torch.timings import Timings, table
@@ -116,6 +116,16 @@ def _record_failure(output_dir: Path, message: str, status: str = "error") -> No
     with contextlib.suppress(OSError):
         output_dir.mkdir(parents=True, exist_ok=True)
         write_metrics(path, metrics)
+
+
+def _cause(output_dir: Path, error: BaseException) -> str:
+    """The error in one line; for one raised as the run wrote its outputs, the run's own account from its
+    metrics.json, which says what the integration reached (the CLI's record would replace it)."""
+    try:
+        message = json.loads((output_dir / "metrics.json").read_text()).get("message")
+    except (OSError, ValueError, AttributeError):
+        message = None
+    return message if isinstance(message, str) and message.startswith(OUTPUTS_FAILED) else one_line(error)
 
 
 def _log_traceback(output_dir: Path) -> Path:
@@ -225,7 +235,7 @@ def _app(cfg: DictConfig) -> float:
         return _failed(cfg, output_dir, in_sweep, f"config error: {unresolved}", EXIT_CODES["config error"])
     except Exception as error:  # noqa: BLE001 - a bug: one line here, the traceback in the job's log
         where = _log_traceback(output_dir)
-        return _failed(cfg, output_dir, in_sweep, f"error: {one_line(error)} (traceback in {where})",
+        return _failed(cfg, output_dir, in_sweep, f"error: {_cause(output_dir, error)} (traceback in {where})",
                        EXIT_CODES["error"])
     if in_sweep:
         log.info(_summary(result.metrics, output_dir))
@@ -412,8 +422,8 @@ def _resume(arguments: list[str]) -> None:
     except aac.ConfigError as error:  # a checkpoint that is not of this experiment (its sizes, its time)
         _failed(experiment.config, folder, False, f"config error: {error}", EXIT_CODES["config error"])
     except Exception as error:  # noqa: BLE001 - as in a run: one line, the traceback in the folder's cli.log
-        _failed(experiment.config, folder, False, f"error: {one_line(error)} (traceback in {_log_traceback(folder)})",
-                EXIT_CODES["error"])
+        _failed(experiment.config, folder, False,
+                f"error: {_cause(folder, error)} (traceback in {_log_traceback(folder)})", EXIT_CODES["error"])
     _finish(result.metrics, folder)
 
 

@@ -74,6 +74,7 @@ def progress_bar(setting: Any, t_final: float) -> Any:
 CHECKPOINT = "checkpoint.pt"  # in the run folder, while the run can go on
 log = logging.getLogger("aac_torch")
 POLICY = "policy.npz"  # the learned policy's rollouts (evaluate.enabled), beside optimal.npz
+OUTPUTS_FAILED = "writing the outputs failed"  # how metrics.json's message starts for an error after the integration
 
 
 def run(experiment: Experiment, output_dir: str | Path | None = None, *, progress: Any = None,
@@ -399,7 +400,7 @@ def _run_drawing(experiment: Experiment, output_dir: Path | None, progress: Any,
     except Exception as error:  # a full disk, a figure that fails: metrics.json must not say ok
         if output_dir is None or metrics is None:
             raise
-        metrics.update(status="error", message=f"writing the outputs failed, after the integration reached t = "
+        metrics.update(status="error", message=f"{OUTPUTS_FAILED}, after the integration reached t = "
                                                f"{metrics['t_final']:.6g} s: {one_line(error)}")
         with contextlib.suppress(OSError):  # the disk may refuse this too; the error goes up either way
             write_metrics(output_dir / "metrics.json", metrics)

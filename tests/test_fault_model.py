@@ -159,8 +159,9 @@ def _assert_error_after_the_integration(folder: Path, cli: bool = False) -> dict
     metrics = _metrics(folder)
     assert metrics["status"] == "error", metrics
     assert "No space left" in metrics["message"], metrics["message"]
-    if cli:  # the CLI's one line, which says where the traceback is
-        assert metrics["message"].startswith("error: OSError:") and str(folder / "cli.log") in metrics["message"]
+    if cli:  # the CLI's one line, which keeps the run's account of it and says where the traceback is
+        assert metrics["message"].startswith("error: writing the outputs failed, after the integration reached t = ")
+        assert str(folder / "cli.log") in metrics["message"]
     else:
         assert "writing the outputs failed" in metrics["message"]
     assert metrics["t_final"] == pytest.approx(0.5)  # the integration's figures are kept beside the error
@@ -257,7 +258,8 @@ def test_a_full_disk_through_the_cli_in_process_exits_1(tmp_path, monkeypatch, c
         cli.main()
     assert exit_.value.code == 1
     lines = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
-    assert len(lines) == 1 and lines[0].startswith("aac-run: error: OSError:") and "No space left" in lines[0], lines
+    assert len(lines) == 1 and lines[0].startswith("aac-run: error: writing the outputs failed, after the integration "
+                                                   "reached t = 0.5 s: OSError:") and "No space left" in lines[0], lines
     assert "Traceback" in (run_dir / "cli.log").read_text()
     _assert_error_after_the_integration(run_dir, cli=True)
 
