@@ -18,9 +18,12 @@ one, near that guess, on a nonconvex problem.
 
 from __future__ import annotations
 
+import contextlib
+import signal
+import threading
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 import torch
@@ -127,6 +130,7 @@ class _PointFunction:
         self.plant, self.cost, self.x_desired, self.theta = plant, cost, x_desired, theta
         self.outputs = plant.n * plant.m + 1
         self._last: tuple[np.ndarray, np.ndarray] | None = None
+        self.interrupted = False  # a Ctrl-C or SIGTERM came in a callback: solve_optimal raises it once IPOPT stops
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         theta = self.theta.expand(x.shape[0], -1)
@@ -166,6 +170,16 @@ def _callback(casadi: Any, function: _PointFunction, n: int, count: int) -> Any:
     cols = (np.arange(count)[:, None, None] * n + np.arange(n)[None, :, None]).repeat(k, axis=2)
     pattern = casadi.Sparsity.triplet(k * count, n * count, rows.ravel().tolist(), cols.ravel().tolist())
 
+    def guarded(compute: Any, sparsity: Any) -> list:
+        """[compute()], or NaN once a KeyboardInterrupt has come in a callback: CasADi would take it for a failed
+        evaluation and solve on (again from rest), the run ending ok. NaN ends IPOPT's solve at once, quietly."""
+        if not function.interrupted:
+            try:
+                return [compute()]
+            except KeyboardInterrupt:
+                function.interrupted = True
+        return [casadi.DM(sparsity, np.nan)]
+
     class Jacobian(casadi.Callback):
         def __init__(self, name: str, opts: dict):
             casadi.Callback.__init__(self)
@@ -184,9 +198,9 @@ def _callback(casadi: Any, function: _PointFunction, n: int, count: int) -> Any:
             return pattern
 
         def eval(self, arg):
-            blocks = function.jacobian(np.asarray(arg[0]).T)  # (M, k, n)
             # CasADi's nonzeros are column-major: point by point, input by input, the k outputs in order
-            return [casadi.DM(pattern, blocks.transpose(0, 2, 1).ravel())]
+            return guarded(lambda: casadi.DM(pattern, function.jacobian(np.asarray(arg[0]).T)  # (M, k, n)
+                                             .transpose(0, 2, 1).ravel()), pattern)
 
     class Points(casadi.Callback):
         def __init__(self, name: str, opts: dict):
@@ -206,7 +220,8 @@ def _callback(casadi: Any, function: _PointFunction, n: int, count: int) -> Any:
             return casadi.Sparsity.dense(k, count)
 
         def eval(self, arg):
-            return [casadi.DM(function.values(np.asarray(arg[0]).T).T)]
+            return guarded(lambda: casadi.DM(function.values(np.asarray(arg[0]).T).T),
+                           casadi.Sparsity.dense(k, count))
 
         def has_jacobian(self):
             return True
@@ -223,6 +238,36 @@ def _callback(casadi: Any, function: _PointFunction, n: int, count: int) -> Any:
             return self.jacobian_callback
 
     return Points("torch_points", {"enable_fd": False})
+
+
+@contextlib.contextmanager
+def _signals_noted(function: _PointFunction) -> Iterator[None]:
+    """Within the block (the solve), Ctrl-C and SIGTERM set ``function.interrupted`` only, and the callbacks end the
+    solve: a KeyboardInterrupt raised inside CasADi (in its Python glue as much as in the callbacks) became a failed
+    evaluation, and the run ended ok. After it, the signal goes to the handler it had (aac-run's records it and
+    raises KeyboardInterrupt). A signal ignored or handled outside Python stays so; outside the main thread,
+    where no signal arrives, the block runs as it is."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    held = {number: handler for number in (signal.SIGINT, signal.SIGTERM)
+            if callable(handler := signal.getsignal(number))}
+    arrived: list[int] = []
+
+    def note(signum, frame):
+        arrived.append(signum)
+        function.interrupted = True
+
+    for number in held:
+        signal.signal(number, note)
+    try:
+        yield
+    finally:
+        for number, handler in held.items():
+            signal.signal(number, handler)
+    if arrived:
+        held[arrived[0]](arrived[0], None)
+        raise KeyboardInterrupt  # where that handler let it by (a sweep job's copy of a signal): the solve is cut
 
 
 def _guess(times: np.ndarray, guess: tuple[np.ndarray, np.ndarray, np.ndarray] | None, x0: np.ndarray,
@@ -315,15 +360,19 @@ def solve_optimal(plant: DriftFreePlant, cost: Cost, x_desired: torch.Tensor, x0
     opti.set_initial(Xc, x_centres.T)
     opti.set_initial(U, u_nodes.T)
     opti.set_initial(Uc, u_centres.T)
-    opti.solver("ipopt", {"print_time": False},
+    # quiet: the NaN that ends an interrupted solve is no fault to report (a failed solve's status is recorded)
+    opti.solver("ipopt", {"print_time": False, "show_eval_warnings": False},
                 {"print_level": 0, "sb": "yes", "hessian_approximation": "limited-memory",
                  "tol": settings.tolerance, "max_iter": settings.max_iterations})
     began = time.perf_counter()
-    try:
-        solution = opti.solve()
-        read, ok = solution.value, True
-    except RuntimeError:  # IPOPT did not converge: its status says how
-        read, ok = opti.debug.value, False
+    with _signals_noted(function):
+        try:
+            solution = opti.solve()
+            read, ok = solution.value, True
+        except RuntimeError:  # IPOPT did not converge: its status says how
+            read, ok = opti.debug.value, False
+    if function.interrupted:  # a Ctrl-C raised in a callback: the run records it (status interrupted, exit 130)
+        raise KeyboardInterrupt
     elapsed = time.perf_counter() - began
     stats = opti.stats()
     status = str(stats.get("return_status", "unknown"))

@@ -331,3 +331,71 @@ def test_each_run_of_a_batch_of_cost_weights_has_its_own_riccati_weights_and_j_s
         assert batch_optimum[run] == pytest.approx(assess(experiment, single, warn=pytest.fail)
                                                    .metrics["optimal_cost"][0], rel=1e-6)
     assert abs(batch_optimum[0] / batch_optimum[1] - 1) > 0.05
+
+
+def _interrupting(monkeypatch, which: str, at: int) -> list:
+    """_PointFunction.<which> raising KeyboardInterrupt on its ``at``-th call, as a Ctrl-C there does; the calls."""
+    from aac_torch import optimal  # noqa: PLC0415
+
+    calls, original = [], getattr(optimal._PointFunction, which)
+
+    def interrupted(self, points):
+        calls.append(len(calls))
+        if len(calls) == at:
+            raise KeyboardInterrupt
+        return original(self, points)
+
+    monkeypatch.setattr(optimal._PointFunction, which, interrupted)
+    return calls
+
+
+@needs_casadi
+@pytest.mark.parametrize("which, at", [("values", 1), ("values", 6), ("jacobian", 1), ("jacobian", 4)])
+def test_a_ctrl_c_in_the_solve_comes_out_of_it_as_a_keyboard_interrupt(monkeypatch, which, at):
+    """CasADi caught the KeyboardInterrupt raised in its callbacks and made it an evaluation failure: the run went on
+    (a solve again from rest) and ended ok, with J* null."""
+    plant, cost = _linear()
+    calls = _interrupting(monkeypatch, which, at)
+    with pytest.raises(KeyboardInterrupt):
+        solve_optimal(plant, cost, torch.zeros(2), X0, plant.theta_true, 5.0, OptimalSettings(intervals=20))
+    assert len(calls) < at + 50  # IPOPT stopped soon after, rather than solving on
+
+
+@needs_casadi
+def test_a_signal_during_the_solve_interrupts_it(monkeypatch):
+    """A real SIGINT, sent to the main thread while IPOPT is inside a callback."""
+    import signal  # noqa: PLC0415
+    import threading  # noqa: PLC0415
+    import time  # noqa: PLC0415
+
+    from aac_torch import optimal  # noqa: PLC0415
+
+    started, original = threading.Event(), optimal._PointFunction.values
+
+    def slow(self, points):
+        started.set()
+        time.sleep(0.05)  # the signal lands in a callback, as it does in a long solve
+        return original(self, points)
+
+    monkeypatch.setattr(optimal._PointFunction, "values", slow)
+    main = threading.main_thread().ident
+    sender = threading.Thread(target=lambda: started.wait(30) and signal.pthread_kill(main, signal.SIGINT))
+    plant, cost = _linear()
+    sender.start()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            solve_optimal(plant, cost, torch.zeros(2), X0, plant.theta_true, 5.0, OptimalSettings(intervals=20))
+    finally:
+        sender.join()
+
+
+@needs_casadi
+def test_a_run_interrupted_in_its_j_star_solve_is_interrupted(monkeypatch, tmp_path):
+    """Before, the run ended ok with J* null (its solve failed, NonIpopt_Exception_Thrown)."""
+    _interrupting(monkeypatch, "values", 5)
+    experiment = aac.build(aac.compose("experiment=linear_optimal", "t_final=0.5", "output.progress=false",
+                                       "optimal.intervals=20", "output.figures=false"))
+    result = aac.run(experiment, tmp_path / "run")
+    recorded = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert result.metrics["status"] == recorded["status"] == "interrupted"
+    assert recorded["message"].startswith("interrupted while the outputs were written")
