@@ -17,6 +17,7 @@ from typing import Sequence
 from aac_torch.errors import ConfigError, OneLineParser, one_line
 from aac_torch.experiment import build
 from aac_torch.outputs.records import read_trajectory
+from aac_torch.run_dir import FolderInUse, written_by_this_run
 from aac_torch.runner import POLICY, load_run, write_run_figures
 from aac_torch.summarize import NotASweep, find_jobs
 from aac_torch.torch_settings import default_dtype
@@ -37,8 +38,22 @@ def draw_figures(path: str | Path, *, tensorboard: bool = True) -> list[Path]:
         the figures draw: on the file.
     ConfigError
         Where the recorded config no longer builds (on its key).
+    FolderInUse
+        Where a run is writing the folder now (its lock, :func:`aac_torch.run_dir.written_by_this_run`): nothing is
+        drawn there.
     """
     folder = Path(path)
+    if not folder.is_dir():  # the lock would make it: load_run says what is missing
+        return _draw_figures(folder, tensorboard)
+    try:
+        with written_by_this_run(folder):
+            return _draw_figures(folder, tensorboard)
+    except FolderInUse:  # not the run's "output_dir" wording: this one asked to draw
+        raise FolderInUse("path", "a run folder that no run is writing now (one is: wait for it to end)",
+                          str(folder)) from None
+
+
+def _draw_figures(folder: Path, tensorboard: bool) -> list[Path]:
     result = load_run(folder)
     if result.config is None:
         raise FileNotFoundError(f"{folder}: no .hydra/config.yaml, the run's config (its plant's names and units)")
@@ -122,6 +137,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             continue
         try:
             written = draw_figures(folder, tensorboard=not args.no_tensorboard)
+        except FolderInUse:  # a run, or another aac-figures, writes it: its figures would be stale, or torn
+            message = f"{folder}: a run is writing it now: no figures drawn (wait for it to end)"
         except ConfigError as error:
             message = f"{folder}: config error: {error}"
         except (OSError, ValueError) as error:  # a file missing or unreadable (damaged npz, metrics.json), a figure

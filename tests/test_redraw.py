@@ -231,3 +231,53 @@ def test_a_sweep_s_job_that_failed_before_its_first_sample_is_noted_and_the_othe
     assert lines[0] == f"{ok}: 8 figures" and len(list((ok / "figures").iterdir())) == 8
     assert lines[1] == (f"{failed}: no figures, the run failed before its first sample: config error: "
                         "critic.gamma_c: expected a positive, finite number, got -1.0")
+
+
+def test_a_folder_a_run_is_writing_is_refused_and_left_as_it_is(finished, tmp_path, capsys):
+    """aac-figures drew into a running run's folder: stale figures, an event file in its tb/, and a race with the
+    run on figures/*.tmp.png. The lock is the run's own (run_dir.written_by_this_run), held here by the test."""
+    from aac_torch.run_dir import FolderInUse, written_by_this_run  # noqa: PLC0415
+
+    run = tmp_path / "run"
+    shutil.copytree(finished, run)
+    (run / "tb").mkdir()
+    before = sorted(path.relative_to(run) for path in run.rglob("*"))
+    with written_by_this_run(run):
+        assert redraw.main([str(run)]) == 1
+        assert capsys.readouterr().err == f"aac-figures: {run}: a run is writing it now: no figures drawn (wait for " \
+                                          "it to end)\n"
+        with pytest.raises(FolderInUse, match=re.escape(str(run))):
+            aac.draw_figures(run)
+    assert sorted(path.relative_to(run) for path in run.rglob("*")) == before
+    assert redraw.main([str(run)]) == 0  # released with the block
+    assert capsys.readouterr().out == f"{run}: 8 figures\n"
+
+
+def test_a_sweep_s_job_a_run_is_writing_is_skipped_with_its_line_and_the_others_drawn(finished, tmp_path, capsys):
+    from aac_torch.run_dir import written_by_this_run  # noqa: PLC0415
+
+    sweep = tmp_path / "sweep"
+    sweep.mkdir()
+    (sweep / "multirun.yaml").write_text("hydra: {}\n")
+    jobs = [sweep / "0_seed=0", sweep / "1_seed=1"]
+    for job in jobs:
+        shutil.copytree(finished, job)
+        (job / ".hydra" / "overrides.yaml").write_text(f"- seed={job.name[-1]}\n")
+    with written_by_this_run(jobs[0]):
+        assert redraw.main([str(sweep)]) == 1
+    captured = capsys.readouterr()
+    assert captured.err == f"aac-figures: {jobs[0]}: a run is writing it now: no figures drawn (wait for it to end)\n"
+    assert captured.out == f"{jobs[1]}: 8 figures\n"
+    assert not (jobs[0] / "figures").exists() and len(list((jobs[1] / "figures").iterdir())) == 8
+
+
+def test_a_metrics_file_that_is_json_but_not_an_object_is_one_line_and_nothing_drawn(finished, tmp_path, capsys):
+    """Before, an AttributeError traceback ('list' object has no attribute 'get'), after the figures were drawn."""
+    run = tmp_path / "run"
+    shutil.copytree(finished, run)
+    (run / "metrics.json").write_text("[1, 2]")
+    (run / "tb").mkdir()  # where the AttributeError came from
+    assert redraw.main([str(run)]) == 1
+    assert capsys.readouterr().err == f"aac-figures: {run / 'metrics.json'}: not a run's metrics (a JSON list, not an " \
+                                      "object)\n"
+    assert not (run / "figures").exists()
