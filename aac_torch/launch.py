@@ -117,7 +117,9 @@ def _tool(program: str, module: str) -> None:
     """The entry point ``program``, ``module``'s ``main()`` (which returns the exit status), answering Ctrl-C and
     SIGTERM as ``aac-run`` does, from its first instant: during its imports (torch, matplotlib) at once, then as
     a KeyboardInterrupt that leaves each file it was writing whole or absent, and during the exit at once; one line
-    and status 130 each time, never a traceback (before: a traceback, status 1 or -2)."""
+    and status 130 each time, never a traceback (before: a traceback, status 1 or -2). The work done, it ends with
+    ``os._exit`` (:func:`_quick_exit`): after sys.exit, CPython's teardown put back the default SIGINT handler, and a
+    Ctrl-C then killed the process (status -2, no line)."""
     interrupt_on_signals()
     try:
         with exit_on_interrupt(lambda: _interrupted(program)):
@@ -125,7 +127,11 @@ def _tool(program: str, module: str) -> None:
         code = tool()
     except KeyboardInterrupt:
         _interrupted(program)
+    except SystemExit as exit_:  # the parser's: bad arguments (2), --help (0)
+        code = exit_.code
     exit_on_signals(lambda: _interrupted(program))
+    if _quick_exit_allowed([]):  # not under a profiler or tracer, nor AAC_FULL_EXIT=1
+        _quick_exit(code)
     sys.exit(code)
 
 

@@ -41,7 +41,7 @@ from hydra.errors import OverrideParseException  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 from omegaconf.errors import OmegaConfBaseException  # noqa: E402
 
-from aac_torch.errors import OneLineParser  # noqa: E402
+from aac_torch.errors import OneLineParser, one_line  # noqa: E402
 from aac_torch.outputs.records import read_trajectory, write_whole  # noqa: E402
 
 METRICS = ["final_state_error", "theta_error", "cost", "wall_time_s"]
@@ -379,21 +379,26 @@ def _short(value: str) -> str:
         return value
 
 
-def plot_xbar_norms(jobs: Sequence[Job], path: Path) -> int:
+def plot_xbar_norms(jobs: Sequence[Job], path: Path, notes: list[str] | None = None) -> int:
     """One line per job with a trajectory.npz: the norm of xbar of run 0 over time, coloured by :func:`colour_key`
-    (jobs that share its value, e.g. seeds, share a colour), dashed when the job is not ok. Returns the lines drawn."""
+    (jobs that share its value, e.g. seeds, share a colour), dashed when the job is not ok. Returns the lines drawn;
+    a job whose trajectory.npz is there but does not read adds a line to ``notes`` naming it (its row may say ok)."""
     keys = swept_keys(jobs)
     key = colour_key(keys)
     lines = []
     for job in jobs:
+        trajectory = job.folder / "trajectory.npz"
         try:
-            data = read_trajectory(job.folder / "trajectory.npz", names=("t", "xbar", "valid"))
+            data = read_trajectory(trajectory, names=("t", "xbar", "valid"))
             norm = np.linalg.norm(data["xbar"][0], axis=-1)
             if "valid" in data:  # a frozen run 0 stops where it froze
                 norm = np.where(data["valid"][0], norm, np.nan)
             lines.append((job, data["t"], norm))
-        except (OSError, KeyError, ValueError, IndexError):
-            continue  # missing or unreadable: the table says what happened to the job
+        except FileNotFoundError:
+            continue  # no samples (failed, running, killed): the table says what happened to the job
+        except (OSError, KeyError, ValueError, IndexError) as error:
+            if notes is not None:
+                notes.append(f"note: {job.name} is left out of {Path(path).name}: {_unread(trajectory, error)}")
     value_of = {job.name: job.values.get(key, "") if key else "" for job, _, _ in lines}
     colours, mappable = _colours(list(value_of.values()))
     figure, axes = plt.subplots(figsize=(8, 5))
@@ -421,6 +426,14 @@ def plot_xbar_norms(jobs: Sequence[Job], path: Path) -> int:
     write_whole(Path(path), functools.partial(figure.savefig, dpi=150))
     plt.close(figure)
     return len(lines)
+
+
+def _unread(trajectory: Path, error: Exception) -> str:
+    """Why ``trajectory`` gave no line, on one line, naming it."""
+    if isinstance(error, KeyError):
+        return f"{trajectory}: no array {error.args[0]!r}"
+    first = str(error).strip().splitlines()[0] if str(error).strip() else ""
+    return first if first.startswith(str(trajectory)) else f"{trajectory}: {one_line(error)}"
 
 
 def t_quantile(df: int) -> float:
@@ -613,7 +626,7 @@ def summarize(folders: Path | Sequence[Path], group_by: Sequence[str] | None = N
     """Write the job table and its figure into the first folder, and the aggregate table (``csv_path``, by default
     aggregate.csv in the first folder; aggregate.md beside it) and the figure of ``plot`` = (metric, key) beside
     it (by default the first metric against the first grouping key, none without one); returns the jobs, the
-    tables' Markdown and the paths written.
+    tables' Markdown, the paths written and the notes (a job left out of the figure, its trajectory unreadable).
 
     Raises
     ------
@@ -635,7 +648,8 @@ def summarize(folders: Path | Sequence[Path], group_by: Sequence[str] | None = N
     paths = {name: first / file for name, file in FILES.items()}
     paths["csv"].write_text(to_csv(columns, rows))
     paths["markdown"].write_text(markdown)
-    plot_xbar_norms(jobs, paths["figure"])
+    notes: list[str] = []
+    plot_xbar_norms(jobs, paths["figure"], notes)
     aggregate_columns, aggregate_rows = aggregate(jobs, keys, chosen)
     aggregated = aggregate_markdown(f"Aggregate of {title}", keys, chosen, aggregate_rows)
     paths["aggregate"] = Path(csv_path) if csv_path is not None else first / AGGREGATE
@@ -647,7 +661,8 @@ def summarize(folders: Path | Sequence[Path], group_by: Sequence[str] | None = N
         paths["plot"] = _plot_path(paths["aggregate"], *plot)
         plot_metric(jobs, plot[0], plot[1], keys, paths["plot"])
     return {"jobs": jobs, "columns": columns, "rows": rows, "markdown": markdown, "aggregate_columns":
-            aggregate_columns, "aggregate_rows": aggregate_rows, "aggregate_markdown": aggregated, "paths": paths}
+            aggregate_columns, "aggregate_rows": aggregate_rows, "aggregate_markdown": aggregated, "paths": paths,
+            "notes": notes}
 
 
 def _names(text: str) -> list[str]:
@@ -687,6 +702,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.group_by is None:
         print(result["markdown"])
     print(result["aggregate_markdown"])
+    for note in result["notes"]:
+        print(note)
     print("wrote " + ", ".join(str(path) for path in result["paths"].values()))
     return 0
 

@@ -2,6 +2,7 @@
 the HParams tab compares on every setting of their configs."""
 
 import csv
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -137,6 +138,26 @@ def test_a_trajectory_that_does_not_read_leaves_its_job_out_of_the_figure_and_no
     assert "| polynomial | 2 | 0 | 2 |" in capsys.readouterr().out
 
 
+@pytest.mark.parametrize("damage, says", [(b"", "not a readable npz file (not a zip archive: 0 bytes)"),
+                                          ("no xbar", "no array 'xbar'")])
+def test_a_job_left_out_of_the_figure_for_its_trajectory_is_noted(tmp_path, capsys, damage, says):
+    """The figure's comment said the table says what happened to such a job: it did not (its status is ok)."""
+    a = tmp_path / "A"
+    for seed in (0, 1):
+        _job(a, f"{seed}_seed={seed}", [f"seed={seed}"], _ok([1.0 + seed]), xbar0=1.0)
+    _job(a, "2_seed=2", ["seed=2"], _ok([3.0]))  # no trajectory.npz at all: no note, as before
+    trajectory = a / "0_seed=0" / "trajectory.npz"
+    if damage == "no xbar":
+        np.savez(trajectory, t=np.linspace(0, 2, 5))
+    else:
+        trajectory.write_bytes(damage)
+    result = summarize.summarize(a)
+    assert result["notes"] == [f"note: 0_seed=0 is left out of xbar_norms.png: {trajectory}: {says}"]
+    assert summarize.main([str(a)]) == 0
+    out = capsys.readouterr().out
+    assert f"\n{result['notes'][0]}\nwrote " in out and out.count("note: ") == 1
+
+
 def test_a_metrics_file_that_is_json_but_not_an_object_is_an_unreadable_row(tmp_path):
     folder = _job(tmp_path, "0_critic.gamma_c=5", ["critic.gamma_c=5"])
     (folder / "metrics.json").write_text("[1, 2]")  # an AttributeError, before: 'list' object has no attribute 'get'
@@ -238,3 +259,28 @@ def test_tags_are_named_after_the_plant_with_a_theta_error_and_the_figures_as_im
     assert [event.value for event in events.Scalars("estimator/theta_error/a")] == [-0.25, -0.25]
     (image,) = events.Images("figures/control")
     assert (image.width, image.height, image.step) == (200, 100, 10)  # at the last step logged
+
+
+_TOOL = ("import atexit, sys\n"
+         "atexit.register(lambda: print('the interpreter tore down', file=sys.stderr))\n"
+         "sys.argv = ['aac-summarize', *sys.argv[1:]]\n"
+         "from aac_torch import launch\n"
+         "launch.summarize()\n")
+
+
+def test_aac_summarize_ends_without_the_interpreter_s_teardown_and_the_same_status(tmp_path):
+    """A Ctrl-C in the teardown (after the tables were written: sys.exit, then CPython's own SIGINT handler put back)
+    killed the process by SIGINT (status -2), with no line. Now it ends as aac-run does (os._exit), its output flushed:
+    the atexit hook here is not called, and the status and output are those main() gave."""
+    a = _seeds(tmp_path / "A", "polynomial", [20.0, 22.0], [0.1, 0.2])
+    environment = {key: value for key, value in os.environ.items() if key != "AAC_FULL_EXIT"}
+    done = subprocess.run([sys.executable, "-c", _TOOL, str(a), "--group-by", "basis"], capture_output=True,
+                          text=True, timeout=300, env=environment)
+    assert done.returncode == 0 and done.stderr == "", done.stderr
+    assert "| polynomial | 2 | 0 | 2 |" in done.stdout and done.stdout.rstrip().splitlines()[-1].startswith("wrote ")
+    refused = subprocess.run([sys.executable, "-c", _TOOL, str(tmp_path / "nowhere")], capture_output=True,
+                             text=True, timeout=300, env=environment)
+    assert refused.returncode == 2 and refused.stderr == f"aac-summarize: {tmp_path / 'nowhere'}: no such folder\n"
+    bad = subprocess.run([sys.executable, "-c", _TOOL, str(a), "--bogus"], capture_output=True, text=True,
+                         timeout=300, env=environment)
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "unrecognized arguments: --bogus" in bad.stderr
