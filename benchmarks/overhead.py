@@ -30,7 +30,11 @@ import time
 from pathlib import Path
 
 CASES = {"aac-run t_final=0.1": ["t_final=0.1"], "aac-run": [],
-         "aac-run batch.size=1024": ["batch.size=1024"]}  # its runaways make it exit 3 ("diverged"): asked by --case
+         # the batches of issue 13 (asked for by --case); the spread batch's runaways make it exit 3 ("diverged")
+         "aac-run batch.size=1024": ["batch.size=1024"],
+         "aac-run batch=monte_carlo batch.size=1024": ["batch=monte_carlo", "batch.size=1024"],
+         "aac-run experiment=ibvs_paper": ["experiment=ibvs_paper"],
+         "aac-run experiment=ibvs_paper batch=monte_carlo": ["experiment=ibvs_paper", "batch=monte_carlo"]}
 DEFAULT_CASES = ("aac-run t_final=0.1", "aac-run")
 DIVERGED = 3  # aac_torch.cli.EXIT_CODES["diverged"]: the run ended "diverged", every output written
 PHASES = ("import", "compose", "build", "simulate", "metrics", "tensorboard", "figures", "writing", "total")
