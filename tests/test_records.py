@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import zipfile
 
 import numpy as np
@@ -29,3 +30,25 @@ def test_a_trajectory_reads_back_bit_for_bit_as_numpy_s_own_npz(tmp_path):
         assert sorted(info.filename for info in archive.infolist()) == sorted(f"{key}.npy" for key in expected)
         assert {info.compress_type for info in archive.infolist()} == {zipfile.ZIP_DEFLATED}
     assert not list(tmp_path.glob("*.tmp*"))
+
+
+def test_two_processes_writing_one_file_at_once_each_write_it_whole(tmp_path):
+    """Two aac-summarize of one sweep at once: the temporary name was shared, and one renamed the other's file
+    from under it (FileNotFoundError)."""
+    path = tmp_path / "figure.png"
+
+    def slow(temporary):  # another process writes the same file while this one is halfway through it
+        temporary.write_bytes(b"this process's ")
+        pid = os.fork()
+        if pid == 0:
+            try:
+                records.write_whole(path, lambda other: other.write_bytes(b"the other's"))
+            finally:
+                os._exit(0)
+        os.waitpid(pid, 0)
+        with open(temporary, "ab") as file:
+            file.write(b"figure")
+
+    records.write_whole(path, slow)
+    assert path.read_bytes() == b"this process's figure"
+    assert [entry.name for entry in tmp_path.iterdir()] == ["figure.png"]

@@ -49,9 +49,10 @@ def _replace(temporary: Path, path: Path, write: Callable[[Path], None]) -> None
 
 def write_whole(path: Path, write: Callable[[Path], None]) -> None:
     """``write(temporary)`` a file (a figure), then rename it to ``path``: an interruption or a full disk leaves the
-    previous file or none, never half of one. The temporary name ends as ``path`` does (``.tmp.png``), for the
-    writers that read the format from the suffix."""
-    _replace(path.with_name(f"{path.stem}.tmp{path.suffix}"), path, write)
+    previous file or none, never half of one. The temporary name ends as ``path`` does (``.tmp<pid>.png``), for the
+    writers that read the format from the suffix, and is this process's own: two aac-summarize of one sweep at once
+    had one rename the other's temporary file from under it."""
+    _replace(path.with_name(f"{path.stem}.tmp{os.getpid()}{path.suffix}"), path, write)
 
 
 def write_metrics(path: Path, metrics: Mapping[str, Any]) -> None:
