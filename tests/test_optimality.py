@@ -381,12 +381,15 @@ def test_a_signal_during_the_solve_interrupts_it(monkeypatch):
     main = threading.main_thread().ident
     sender = threading.Thread(target=lambda: started.wait(30) and signal.pthread_kill(main, signal.SIGINT))
     plant, cost = _linear()
+    # Python's own Ctrl-C, whatever this process was started with (a shell's background job ignores SIGINT)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     sender.start()
     try:
         with pytest.raises(KeyboardInterrupt):
             solve_optimal(plant, cost, torch.zeros(2), X0, plant.theta_true, 5.0, OptimalSettings(intervals=20))
     finally:
         sender.join()
+        signal.signal(signal.SIGINT, previous)
 
 
 @needs_casadi
