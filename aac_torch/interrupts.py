@@ -8,7 +8,7 @@ from __future__ import annotations
 import contextlib
 import signal
 import threading
-from typing import Iterator
+from typing import Callable, Iterator
 
 from aac_torch.sweep_children import job_process, park, stop_children
 
@@ -84,11 +84,12 @@ def interrupts_kept() -> Iterator[None]:
 
 
 @contextlib.contextmanager
-def held_interrupts() -> Iterator[None]:
+def held_interrupts(noted: Callable[[], None] | None = None) -> Iterator[None]:
     """Ctrl-C and SIGTERM wait until the block has run (a metrics.json that records an interruption is written
-    whole, even under a second Ctrl-C), then interrupt as usual: a KeyboardInterrupt once the block is done. Outside
-    the main thread, where signals cannot be handled, the block runs as it is; so does it in a sweep's job process
-    whose job is interrupted already, where the later signals are copies, ignored (:func:`_stop_job_process`)."""
+    whole, even under a second Ctrl-C), then interrupt as usual: a KeyboardInterrupt once the block is done; a
+    signal calls ``noted()`` as it arrives, where given (the J* solve ends its callbacks then). Outside the main
+    thread, where signals cannot be handled, the block runs as it is; so does it in a sweep's job process whose job
+    is interrupted already, where the later signals are copies, ignored (:func:`_stop_job_process`)."""
     if threading.current_thread() is not threading.main_thread() or (_ARRIVED and job_process()):
         yield
         return
@@ -96,8 +97,13 @@ def held_interrupts() -> Iterator[None]:
     # a signal ignored (a shell's background job) stays ignored; one handled outside Python (None) is left alone
     previous = {number: signal.getsignal(number) for number in _SIGNALS}
     held = {number: handler for number, handler in previous.items() if handler not in (signal.SIG_IGN, None)}
+    def hold(signum, frame):
+        received.append(signum)
+        if noted is not None:
+            noted()
+
     for number in held:
-        signal.signal(number, lambda signum, frame: received.append(signum))
+        signal.signal(number, hold)
     try:
         yield
     finally:

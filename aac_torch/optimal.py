@@ -18,18 +18,16 @@ one, near that guess, on a nonconvex problem.
 
 from __future__ import annotations
 
-import contextlib
-import signal
-import threading
 import time
 from dataclasses import dataclass
-from typing import Any, Iterator
+from typing import Any
 
 import numpy as np
 import torch
 from torch.autograd import forward_ad
 
 from aac_torch.errors import ConfigError, check_count, check_gains
+from aac_torch.interrupts import held_interrupts
 from aac_torch.learning.cost import Cost
 from aac_torch.plants.base import DriftFreePlant
 
@@ -240,36 +238,6 @@ def _callback(casadi: Any, function: _PointFunction, n: int, count: int) -> Any:
     return Points("torch_points", {"enable_fd": False})
 
 
-@contextlib.contextmanager
-def _signals_noted(function: _PointFunction) -> Iterator[None]:
-    """Within the block (the solve), Ctrl-C and SIGTERM set ``function.interrupted`` only, and the callbacks end the
-    solve: a KeyboardInterrupt raised inside CasADi (in its Python glue as much as in the callbacks) became a failed
-    evaluation, and the run ended ok. After it, the signal goes to the handler it had (aac-run's records it and
-    raises KeyboardInterrupt). A signal ignored or handled outside Python stays so; outside the main thread,
-    where no signal arrives, the block runs as it is."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    held = {number: handler for number in (signal.SIGINT, signal.SIGTERM)
-            if callable(handler := signal.getsignal(number))}
-    arrived: list[int] = []
-
-    def note(signum, frame):
-        arrived.append(signum)
-        function.interrupted = True
-
-    for number in held:
-        signal.signal(number, note)
-    try:
-        yield
-    finally:
-        for number, handler in held.items():
-            signal.signal(number, handler)
-    if arrived:
-        held[arrived[0]](arrived[0], None)
-        raise KeyboardInterrupt  # where that handler let it by (a sweep job's copy of a signal): the solve is cut
-
-
 def _guess(times: np.ndarray, guess: tuple[np.ndarray, np.ndarray, np.ndarray] | None, x0: np.ndarray,
            m: int) -> tuple[np.ndarray, np.ndarray]:
     """x (K, n) and u (K, m) at ``times``: the guess interpolated (held at its ends), else x0 and u = 0."""
@@ -365,7 +333,9 @@ def solve_optimal(plant: DriftFreePlant, cost: Cost, x_desired: torch.Tensor, x0
                 {"print_level": 0, "sb": "yes", "hessian_approximation": "limited-memory",
                  "tol": settings.tolerance, "max_iter": settings.max_iterations})
     began = time.perf_counter()
-    with _signals_noted(function):
+    # a signal waits for the solve's end, and meanwhile the callbacks end it (a KeyboardInterrupt raised inside
+    # CasADi, in its Python glue as much as in the callbacks, became a failed evaluation, and the run ended ok)
+    with held_interrupts(noted=lambda: setattr(function, "interrupted", True)):
         try:
             solution = opti.solve()
             read, ok = solution.value, True
