@@ -40,6 +40,9 @@ def compiled(function: Callable) -> Callable:
     return torch.compile(function, fullgraph=True, dynamic=False, options={"cpp_wrapper": True})
 
 ADAPTIVE_METHODS = ("dopri5", "dopri8", "bosh3", "fehlberg2", "adaptive_heun")
+# a step whose error ratio is NaN: an error estimate that overflowed, or a right-hand side that gave NaN or inf (a
+# plant's Y(x), a probe); it said "its error overflowed" alone, for a NaN in a user's regressor too
+NON_FINITE = "a non-finite step (the right-hand side or its error estimate not finite)"
 
 
 class SolverStalled(RuntimeError):
@@ -449,8 +452,7 @@ class AdaptiveStepper:
         y1, k, ratio = self._stages(self.y1, self.f1, dt, times, run)
         ratio = float(ratio)  # the step's one synchronisation
         if not (t1 > t0 and dt >= floor):
-            raise SolverStalled("a non-finite step (its error overflowed)" if math.isnan(dt)
-                                else f"underflow in dt {dt:.3g}", [0])
+            raise SolverStalled(NON_FINITE if math.isnan(dt) else f"underflow in dt {dt:.3g}", [0])
         accept = (ratio <= 1 and dt <= self.max_step) or dt <= self.min_step
         if math.isnan(ratio):
             dt_next = math.nan
@@ -534,7 +536,7 @@ class AdaptiveStepper:
         if underflow:
             stalled = self._stalled(t0, dt, t1)
             smallest = float(dt[stalled].nan_to_num(nan=-math.inf).min())
-            reason = "a non-finite step (its error overflowed)" if smallest == -math.inf else f"underflow in dt {smallest:.3g}"
+            reason = NON_FINITE if smallest == -math.inf else f"underflow in dt {smallest:.3g}"
             raise SolverStalled(reason, rows[stalled].tolist())
         if every and accepted_all:  # the usual step of a calm batch: no indexing
             self.dt, self.t0, self.t1, self.y1, self.f1, self.rows = next_dt, self.t1, t1, y1, f1, k

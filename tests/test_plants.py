@@ -251,3 +251,14 @@ def test_a_regressor_that_differentiates_is_refused_under_inference_mode_with_th
     with torch.inference_mode(), pytest.raises(ConfigError) as error:
         _GradientRegressor().to(torch.float64).check_contract(states)
     assert error.value.key == "regressor" and "torch.inference_mode(False)" in str(error.value)
+
+
+def test_a_regressor_that_turns_nan_mid_run_is_named_as_the_right_hand_side_not_an_overflow():
+    """The stall said "its error overflowed" for a NaN in a user's Y(x)."""
+    class NaNBand(_Scalar):
+        def regressor(self, x):
+            y = x.new_ones(x.shape[0], 1, 1)
+            return torch.where(((x > 0.4) & (x < 0.6))[:, :, None], torch.full_like(y, float("nan")), y)
+
+    result = simulate(_loop(NaNBand()), torch.ones(1, 1, dtype=torch.float64), 3.0, 0.01)
+    assert result.status == "diverged" and "the right-hand side or its error estimate not finite" in result.message
