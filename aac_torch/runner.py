@@ -149,7 +149,7 @@ def resumable(path: str | Path) -> tuple[Experiment, Checkpoint | None, dict[str
         if status != "interrupted":
             raise FileNotFoundError(f"{folder}: no {CHECKPOINT} to go on from (the run ended: its metrics.json says "
                                     f"status {status!r})")
-    config = OmegaConf.load(config_file)
+    config = OmegaConf.load(config_file)  # first: a damaged record is said before a damaged checkpoint
     checkpoint = Checkpoint.load(saved) if saved.is_file() else None
     # the config the run was checkpointed under: a run refused the folder writes its .hydra/ before it can tell, and
     # a run killed never put its own back (the resume does, once the folder is its: _put_back_config)
@@ -319,8 +319,8 @@ def _run_drawing(experiment: Experiment, output_dir: Path | None, progress: Any,
             callbacks.append(timings.timed("tensorboard", tensorboard))
     checkpoints, saver = {}, None
     if output_dir is not None:  # checkpoints go to the run folder
-        saver = CheckpointSaver(output_dir / CHECKPOINT, hparams=dict(hparams), config=None if experiment.config is None
-                                else OmegaConf.to_yaml(experiment.config))
+        recorded = None if experiment.config is None else OmegaConf.to_yaml(experiment.config)
+        saver = CheckpointSaver(output_dir / CHECKPOINT, config=recorded, hparams=dict(hparams))
         checkpoints = dict(on_checkpoint=saver, checkpoint_every=settings.checkpoint_every)
     metrics: dict[str, Any] | None = None
     result: SimulationResult | None = None
