@@ -7,7 +7,8 @@ from typing import Sequence
 import torch
 
 from aac_torch.closed_loop import Policy
-from aac_torch.errors import ConfigError
+from aac_torch.config_values import as_numbers
+from aac_torch.errors import ConfigError, check_gains
 from aac_torch.plants.base import DriftFreePlant
 
 IBVS_DEPTHS = ("true", "desired", "fixed")
@@ -43,15 +44,17 @@ class ClassicIBVS(Policy):
 
     def __init__(self, gain: float = 0.5, depth: str = "true", inverse_depth: float | Sequence[float] = 0.5):
         super().__init__()
-        if not float(gain) > 0:
-            raise ConfigError("gain", "a positive gain lambda", gain)
+        check_gains(positive={"gain": gain})  # an infinite one too: the law's control would be NaN
         if depth is True or depth == "True":  # a bare true (command line, YAML) is a boolean: a str field has "True"
             depth = "true"
         if depth not in IBVS_DEPTHS:
             raise ConfigError("depth", f"one of {list(IBVS_DEPTHS)}", depth)
-        value = torch.as_tensor(inverse_depth, dtype=torch.get_default_dtype()).reshape(-1)
-        if not (value.numel() >= 1 and torch.isfinite(value).all() and (value > 0).all()):
-            raise ConfigError("inverse_depth", "positive inverse depths 1/Z", inverse_depth)
+        value = as_numbers(inverse_depth)
+        if value is None or value.ndim > 1 or not (value.numel() >= 1 and torch.isfinite(value).all()
+                                                   and (value > 0).all()):
+            raise ConfigError("inverse_depth", "positive inverse depths 1/Z: a number or a list of one per point",
+                              inverse_depth)
+        value = value.reshape(-1)
         self.gain = float(gain)
         self.depth = depth
         self.register_buffer("inverse_depth", value)

@@ -120,6 +120,8 @@ def _table(value: float | Sequence[float] | Sequence[Sequence[float]], key: str)
         raise ConfigError(key, "a number, a list (one per sine) or a nested list (a row of sines per input)", value)
     if table.ndim > 2 or not torch.isfinite(table).all():
         raise ConfigError(key, "finite numbers in a number, a list or a nested list", value)
+    if not table.numel():  # no sine at all: no probing, without a word (probing=none says so)
+        raise ConfigError(key, "at least one sine (probing=none probes nothing)", value)
     return table.reshape((1,) * (2 - table.ndim) + tuple(table.shape))  # (channels or 1, sines or 1)
 
 
@@ -158,11 +160,13 @@ class SinesProbe(PerRunSettings, Probe):
         super().__init__()
         tables = {key: _table(value, key) for key, value in
                   [("amplitudes", amplitudes), ("frequencies", frequencies), ("phases", phases)]}
-        try:
-            shape = torch.broadcast_shapes(*(table.shape for table in tables.values()))
-        except RuntimeError:
-            raise ConfigError("amplitudes", "amplitudes, frequencies and phases of matching shapes",
-                              {key: list(table.shape) for key, table in tables.items()}) from None
+        shape = tables["amplitudes"].shape
+        for key in ("frequencies", "phases"):  # the error on the table that does not match those before it
+            try:
+                shape = torch.broadcast_shapes(shape, tables[key].shape)
+            except RuntimeError:
+                raise ConfigError(key, "amplitudes, frequencies and phases of matching shapes",
+                                  {name: list(table.shape) for name, table in tables.items()}) from None
         for key, table in tables.items():
             self.register_buffer(key, table.expand(shape).clone())
         check_gains(non_negative={"decay": decay})

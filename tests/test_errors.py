@@ -92,6 +92,17 @@ def test_a_message_names_other_arguments_by_their_names():
     (["limits.error_ratio=0"], "limits.error_ratio"),
     (["experiment=ibvs_paper", "camera.focal_length=-1"], "camera.focal_length"),
     (["experiment=ibvs_paper", "controller=classic_ibvs", "controller.policy.gain=0"], "controller.policy.gain"),
+    # values a sweep over every key found accepted, or refused on another key (the run went on without probing,
+    # with a NaN control, or without control of its position; the probe's error named amplitudes for phases)
+    (["probing=sines", "probing.frequencies=[]"], "probing.frequencies"),
+    (["probing=sines", "probing.phases=[1,2]"], "probing.phases"),
+    (["plant.a=0"], "plant.a"),
+    (["estimator.projection_band=2"], "estimator.projection_band"),
+    (["experiment=ibvs_paper", "controller=classic_ibvs", "controller.policy.gain=inf"], "controller.policy.gain"),
+    (["experiment=ibvs_paper", "controller=classic_ibvs", "controller.policy.depth=fixed",
+      "controller.policy.inverse_depth=abc"], "controller.policy.inverse_depth"),
+    (["experiment=ibvs_paper", "controller=classic_ibvs", "controller.policy.depth=fixed",
+      "controller.policy.inverse_depth=[[1]]"], "controller.policy.inverse_depth"),
 ])
 def test_the_builder_adds_the_config_key(overrides, key):
     with pytest.raises(ConfigError) as error:

@@ -123,7 +123,9 @@ def test_one_time_per_row_equals_the_calls_at_each_time(name):
 
 
 @pytest.mark.parametrize("kwargs, key", [
-    ({"amplitudes": [0.1, 0.2], "frequencies": [1.0, 2.0, 3.0]}, "amplitudes"),
+    ({"amplitudes": [0.1, 0.2], "frequencies": [1.0, 2.0, 3.0]}, "frequencies"),  # the one that does not match
+    ({"phases": [0.0, 1.0]}, "phases"),  # against the default three frequencies: it named amplitudes
+    ({"frequencies": []}, "frequencies"),  # no sine: no probing, without a word
     ({"amplitudes": [[[0.1]]]}, "amplitudes"),
     ({"frequencies": "fast"}, "frequencies"),
     ({"phases": [0.0, float("nan")]}, "phases"),

@@ -90,6 +90,8 @@ class ConcurrentLearningEstimator(PerRunSettings, nn.Module):
                 raise ConfigError("dt_stack", f"an interval longer than the {derivative} stencil's span, {span:g} x "
                                   f"derivative_step = {span * self.derivative_step:g} s", dt_stack)
         self.fe_threshold = float(fe_threshold)
+        if float(projection_band) > 1:
+            raise ConfigError("projection_band", "a fraction of the box width, in (0, 1]", projection_band)
         self.projection_band = float(projection_band)
         lower = _per_parameter(theta_min, n_params, "theta_min")
         upper = _per_parameter(theta_max, n_params, "theta_max")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from aac_torch.errors import check_finite
+from aac_torch.errors import ConfigError, check_finite
 from aac_torch.plants.base import DriftFreePlant
 
 
@@ -32,6 +32,10 @@ class WheeledMobileRobot(DriftFreePlant):
 
     def __init__(self, a: float = 1.5, b: float = 1.0):
         check_finite(a=a, b=b)
+        for name, value in (("a", a), ("b", b)):  # a zero constant takes one input's effect away: g loses its rank
+            if float(value) == 0:
+                raise ConfigError(name, "a nonzero wheel constant (g = [[a cos psi, 0], [a sin psi, 0], [0, b]] "
+                                  "loses its rank at zero)", value)
         super().__init__(n=3, m=2, p=2)
         self.set_theta_true([a, b])
 
