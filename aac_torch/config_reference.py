@@ -126,9 +126,9 @@ def reference() -> str:
            "each default is written once, in that signature (the top-level keys: `Config` in config_schema.py). "
            "A yaml option only picks a schema and sets what differs; an experiment (`experiment=...`) sets the "
            "values of one study. A test fails when this page is stale.", "",
-           "Types are those the classes accept; a key whose type is a union (a number or a list) is checked when "
-           "its node is built, and an error names the key. Composition rejects an unknown key or a value of the "
-           "wrong type of a typed key before anything is built.", "",
+           "Types are those the classes accept; a key whose type is a union (a number or a list), or a bool (true "
+           "or false, not 2 or yes), is checked when its node is built, and an error names the key. Composition "
+           "rejects an unknown key or a value of the wrong type of a typed key before anything is built.", "",
            "## Top-level keys", ""]
     rows = ["| key | type | default | description |", "|---|---|---|---|"]
     for item in dataclasses.fields(Config):

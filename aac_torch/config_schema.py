@@ -14,9 +14,10 @@ so an unknown key (``critic.gama_c=1``, a typo in a yaml file) or a value of the
 when Hydra composes the config, with OmegaConf's message naming the key, before anything is built. The yaml options
 add only what is not a default: links such as ``seed: ${seed}``, or an option's own values (conf/basis/wmr_paper.yaml).
 
-Types: an argument annotated ``float``, ``int``, ``bool``, ``str`` (or one of those ``| None``) is a typed field;
-anything else (a number or a list, a node with its own ``_target_``) is ``Any``, and the class checks it when it is
-built and names its argument (the builder adds the key). An option without a schema (a user's own, through
+Types: an argument annotated ``float``, ``int``, ``str`` (or one of those ``| None``) is a typed field; a ``bool``
+is untyped (OmegaConf's bool took ``2`` and ``yes`` for true) and checked to be true or false when the node is built
+(:func:`check_flags`); anything else (a number or a list, a node with its own ``_target_``) is ``Any``, and the
+class checks it when it is built and names its argument (the builder adds the key). An option without a schema (a user's own, through
 --config-dir) composes unchecked. Importing ``aac_torch`` registers the schemas.
 """
 
@@ -30,11 +31,12 @@ from dataclasses import dataclass, field
 from typing import Any, Iterable, Optional
 
 from hydra.core.config_store import ConfigStore
-from omegaconf import MISSING
+from omegaconf import MISSING, OmegaConf
 
 from aac_torch.baselines import ClassicIBVS
 from aac_torch.bases import MLPBasis, PolynomialBasis, RBFBasis
 from aac_torch.divergence import Limits
+from aac_torch.errors import ConfigError
 from aac_torch.evaluation import EvaluateSettings
 from aac_torch.learning import Actor, ConcurrentLearningEstimator, Cost, Critic
 from aac_torch.learning.extrapolation import AroundStatePoints, BellmanExtrapolation, BoxPoints, GridPoints
@@ -56,6 +58,9 @@ def _field_type(annotation: Any) -> Any:
     """The schema's type for an argument's annotation (a string under ``from __future__ import annotations``)."""
     text = annotation if isinstance(annotation, str) else getattr(annotation, "__name__", str(annotation))
     return _TYPES.get(text.replace("typing.", ""), Any)
+
+
+_FLAGS = (bool, Optional[bool])  # left untyped in a schema: OmegaConf's bool takes 2, "yes" and "on" for true
 
 
 def _plain(value: Any) -> Any:
@@ -102,6 +107,7 @@ def schema(cls: type, *, injected: Iterable[str] = (), target: bool = True, name
     ``_target_`` first when ``target`` (the node is built with ``hydra.utils.instantiate``)."""
     skipped = set(injected)
     fields: list[tuple[str, Any, Any]] = []
+    flags: dict[str, bool] = {}  # a bool argument -> whether it may be null: the builder checks them (check_flags)
     if target:
         fields.append(("_target_", str, field(default=target_path(cls))))
     for argument, annotation, default in _arguments(cls):
@@ -115,13 +121,32 @@ def schema(cls: type, *, injected: Iterable[str] = (), target: bool = True, name
         kind = _field_type(annotation)
         if default is None and kind is not Any:
             kind = Optional[kind]
+        if kind in _FLAGS:
+            flags[argument], kind = kind is not bool, Any
         spec = field(default_factory=lambda value=default: copy.deepcopy(value)) \
             if isinstance(default, (list, dict)) else field(default=default)
         fields.append((argument, kind, spec))
     made = dataclasses.make_dataclass(name or f"{cls.__name__}Conf", fields)
     made.__doc__ = f"The config node of :class:`{target_path(cls)}` (generated from its signature)."
     made.__aac_class__ = cls
+    made.__aac_flags__ = flags
     return made
+
+
+def check_flags(node: Any, key: str) -> None:
+    """A ConfigError on ``key.<flag>`` unless each bool argument of the node's schema (and of its nested settings)
+    is true or false (or null where it may be): the schemas leave them untyped, since OmegaConf's bool made
+    ``basis.symmetric=2`` and ``output.tensorboard=yes`` true without a word."""
+    if not OmegaConf.is_dict(node):
+        return
+    for name, nullable in getattr(OmegaConf.get_type(node), "__aac_flags__", {}).items():
+        value = node.get(name)
+        if not (isinstance(value, bool) or (value is None and nullable)):
+            raise ConfigError(f"{key}.{name}", "true or false" + (", or null" if nullable else ""),
+                              "null" if value is None else value)
+    for name, child in node.items():
+        if OmegaConf.is_dict(child):
+            check_flags(child, f"{key}.{name}")
 
 
 # --- the groups' options ------------------------------------------------------------------------------------------

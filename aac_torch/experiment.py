@@ -22,6 +22,7 @@ from aac_torch import memory
 from aac_torch.bases.base import Basis
 from aac_torch.closed_loop import ClosedLoop, check_probe, on_grid
 from aac_torch.divergence import Limits
+from aac_torch.config_schema import check_flags
 from aac_torch.config_values import as_numbers
 from aac_torch.errors import ConfigError, check_seed
 from aac_torch.grid import Grid, apply_grid
@@ -182,6 +183,7 @@ def build_node(cfg: DictConfig, key: str, **kwargs: Any) -> Any:
     if not OmegaConf.is_dict(node) or "_target_" not in node:  # null, a number, a string, or a node without one
         raise ConfigError(key, "a config node with a _target_",
                           OmegaConf.to_container(node) if OmegaConf.is_config(node) else node)
+    check_flags(node, key)
     try:
         return instantiate(node, **kwargs)
     except InstantiationException as error:
@@ -260,6 +262,7 @@ def _state(cfg: DictConfig, key: str, plant: DriftFreePlant, camera: PinholeCame
 
 def build_settings(cls: type, cfg: DictConfig, key: str) -> Any:
     """The settings object of the node at ``key`` (a dataclass such as SolverSettings), its errors on that key."""
+    check_flags(OmegaConf.select(cfg, key), key)
     values = _container(OmegaConf.select(cfg, key)) or {}
     if not isinstance(values, dict):
         raise ConfigError(key, f"a config node of {cls.__name__}'s keys", values)

@@ -20,8 +20,9 @@ BatchConf, SolverConf = SCHEMAS["batch"]["single"], SCHEMAS["solver"]["torchdiff
 
 
 def test_a_schema_is_the_signature_of_its_class():
-    """Typed fields for float, int, bool, str (and their | None), Any for the rest, the signature's defaults, and no
-    field for an argument the builder injects."""
+    """Typed fields for float, int, str (and their | None), Any for the rest, a bool untyped and listed as a flag
+    (OmegaConf's bool took 2 and "yes" for true: the builder checks flags, check_flags), the signature's defaults,
+    and no field for an argument the builder injects."""
 
     class Example:
         """An example."""
@@ -35,7 +36,7 @@ def test_a_schema_is_the_signature_of_its_class():
     assert list(fields) == ["_target_", "gain", "count", "name", "on", "rate", "table", "required"]
     assert fields["_target_"].default.endswith("Example")
     kinds = (fields["gain"].type, fields["count"].type, fields["name"].type, fields["on"].type)
-    assert kinds == (float, int, str, bool)
+    assert kinds == (float, int, str, Any) and made.__aac_flags__ == {"on": False}
     assert fields["rate"].type == Optional[float] and fields["table"].type == Any
     node = OmegaConf.structured(made)
     assert (node.gain, node.count, node.name, node.on, node.rate, list(node.table)) == (2.0, 3, "a", True, None,
@@ -67,7 +68,8 @@ BAD_INPUTS = [
     (["critic.gamma_c=fast"], "critic.gamma_c", "could not be converted to Float"),
     (["solver.rtoll=1"], "solver.rtoll", "not in 'SolverSettingsConf'"),
     (["batch.size=two"], "batch.size", "could not be converted to Integer"),
-    (["output.tensorboard=maybe"], "output.tensorboard", "not a valid bool"),
+    (["output.tensorboard=maybe"], "output.tensorboard", "expected true or false, got 'maybe'"),  # as it is built
+    (["basis=rbf", "basis.symmetric=2"], "basis.symmetric", "expected true or false, got 2"),  # OmegaConf: true
     (["estimator.stack_size=2.5"], "estimator.stack_size", "could not be converted to Integer"),
     (["experiment=ibvs_paper", "controller=classic_ibvs", "controller.policy.gian=1"], "controller.policy.gian",
      "not in 'ClassicIBVSConf'"),

@@ -103,6 +103,12 @@ def test_a_message_names_other_arguments_by_their_names():
       "controller.policy.inverse_depth=abc"], "controller.policy.inverse_depth"),
     (["experiment=ibvs_paper", "controller=classic_ibvs", "controller.policy.depth=fixed",
       "controller.policy.inverse_depth=[[1]]"], "controller.policy.inverse_depth"),
+    # bool keys: OmegaConf's bool took these for true (config_schema.check_flags), in nested settings too
+    (["solver.per_run=2"], "solver.per_run"),
+    (["evaluate.enabled=1"], "evaluate.enabled"),
+    (["batch.nominal_first=null"], "batch.nominal_first"),
+    (["experiment=ibvs_paper", "plant.per_point_depth=on"], "plant.per_point_depth"),
+    (["basis=mlp", "basis.calibrate=yes"], "basis.calibrate"),
 ])
 def test_the_builder_adds_the_config_key(overrides, key):
     with pytest.raises(ConfigError) as error:
