@@ -7,6 +7,7 @@ keys are known here only: each module raises on its own argument names, and :fun
 from __future__ import annotations
 
 import inspect
+import logging
 import math
 import re
 from dataclasses import dataclass, field, fields
@@ -160,11 +161,22 @@ _ARGUMENT_ERROR = re.compile(r"unexpected keyword argument|missing \d+ required|
                              r"takes no arguments|multiple values for argument")
 
 
+def _object(target: str) -> Any:
+    """``hydra.utils.get_object(target)`` without its ERROR log of a target that does not import: three lines on
+    stderr before the one-line error that the builder gives (cost.Q={_target_:bogus.x})."""
+    logger = logging.getLogger("hydra.utils")
+    disabled, logger.disabled = logger.disabled, True
+    try:
+        return get_object(target)
+    finally:
+        logger.disabled = disabled
+
+
 def _binds(target: str, node: DictConfig, kwargs: dict) -> bool:
     """Whether the node's keys and ``kwargs`` bind to the signature of ``target`` (else a TypeError raised while
     calling it is about its arguments, not from inside it)."""
     try:
-        function = get_object(target)
+        function = _object(target)
         keys = {key for key in node if not str(key).startswith("_")} | set(kwargs)
         inspect.signature(function).bind(**{key: None for key in keys})
     except TypeError:
@@ -303,7 +315,7 @@ def _function_node(cfg: DictConfig, key: str) -> Any:
     node's keys, a function bound to them (``_partial_``), to be called later with xbar."""
     node = OmegaConf.select(cfg, key)
     try:
-        function = not isinstance(get_object(node._target_), type)
+        function = not isinstance(_object(node._target_), type)
     except Exception:  # noqa: BLE001 - build_node names the key of a bad (or missing) _target_
         function = False
     return build_node(cfg, key, _partial_=function)
@@ -358,7 +370,7 @@ def _accepted(cfg: DictConfig, key: str, offered: dict[str, Any]) -> dict[str, A
     """The arguments of ``offered`` that the node's ``_target_`` names (all of them for a **kwargs signature, or
     where the target cannot be read: build_node then names what is wrong)."""
     try:
-        parameters = inspect.signature(get_object(OmegaConf.select(cfg, key)._target_)).parameters
+        parameters = inspect.signature(_object(OmegaConf.select(cfg, key)._target_)).parameters
     except Exception:  # noqa: BLE001 - a bad _target_ is build_node's to name
         return offered
     if any(p.kind is p.VAR_KEYWORD for p in parameters.values()):
@@ -419,8 +431,9 @@ def _run_memory(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample:
     its value) that sizes it most:
 
     - ``basis``: the run's ODE state (``ClosedLoop.state_size`` numbers, N^2 of them Gamma's) times
-      :data:`SOLVER_STATE_COPIES`, its history stack, and the laws' per-row temporaries (phi' and phi' g, again at
-      each extrapolation point of ``learning=extrapolated``);
+      :data:`SOLVER_STATE_COPIES` and the laws' per-row temporaries (phi' and phi' g, again at each extrapolation
+      point of ``learning=extrapolated``);
+    - ``estimator.stack_size``: the history stack (a huge one was blamed on the basis);
     - ``dt_sample``: one history-stack segment's sample instants, which the solver returns and the samples'
       evaluation reads at once (a window keeps at least one segment whatever its cap);
     - ``output.max_samples`` (or ``dt_sample`` when the run has fewer sample times): the kept samples,
@@ -443,8 +456,8 @@ def _run_memory(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample:
     kept = min(sample_times, output.max_samples)
     kept_key, kept_got = ("output.max_samples", output.max_samples) if sample_times > output.max_samples \
         else ("dt_sample", dt_sample)
-    parts = {"basis": ((state * SOLVER_STATE_COPIES + stack + temporaries) * bytes_per_number,
-                       f"{n_features} features"),
+    parts = {"basis": ((state * SOLVER_STATE_COPIES + temporaries) * bytes_per_number, f"{n_features} features"),
+             "estimator.stack_size": (stack * bytes_per_number, estimator.stack_size),
              "dt_sample": (per_segment * (state + per_sample + temporaries) * bytes_per_number, dt_sample)}
     kept_bytes = kept * per_sample * KEPT_SAMPLE_COPIES * bytes_per_number
     parts[kept_key] = (parts.get(kept_key, (0, None))[0] + kept_bytes, kept_got)

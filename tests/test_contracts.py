@@ -245,6 +245,7 @@ def test_the_metrics_a_plant_or_a_camera_adds_are_accepted():
     (["batch=monte_carlo", "batch.size=1000000000000"], "batch.size"),
     (["basis=rbf", "basis.layout=grid", "basis.counts=[1000,1000,1000]"], "basis.counts"),
     (["basis=rbf", "basis.n_centres=1000000000"], "basis.n_centres"),
+    (["estimator.stack_size=2147483647"], "estimator.stack_size"),  # it was blamed on the basis
 ])
 def test_a_run_that_cannot_fit_is_refused_before_it_allocates(overrides, key):
     if memory.available_bytes() is None:
@@ -298,3 +299,11 @@ def user_cli(aac_run, user_module, monkeypatch):
 def test_through_the_cli_one_line_and_exit_2(user_cli, overrides, key, expected):
     line = user_cli(*overrides, timeout=120).config_error_line()
     assert line.startswith(f"aac-run: config error: {key}: expected") and expected in line, line
+
+
+def test_a_function_node_whose_target_does_not_import_is_one_line_and_nothing_logged(caplog):
+    """hydra.utils.get_object logged three lines at ERROR (on the terminal, under aac-run) before the builder's
+    one-line error."""
+    error = refused("cost.Q={_target_:bogus.x}")
+    assert error.key == "cost.Q._target_" and "\n" not in str(error)
+    assert [record.getMessage() for record in caplog.records if record.name.startswith("hydra")] == []
