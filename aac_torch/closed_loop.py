@@ -141,12 +141,18 @@ def check_probe(probe: nn.Module, x0: torch.Tensor, m: int, key: str) -> None:
                 raise error.within(key) from None
             except Exception as error:  # noqa: BLE001 - a user's probe failing on its contract is a config problem
                 raise ConfigError(key, expected, f"at {at}: {one_line(error)}") from None
-            if not isinstance(value, torch.Tensor):
-                raise ConfigError(key, expected, f"at {at}: {type(value).__name__}")
-            if tuple(value.shape) != (size, m):
-                raise ConfigError(key, expected, f"at {at}: {tuple(value.shape)}, not {(size, m)}")
-            if not bool(torch.isfinite(value).all()):
-                raise ConfigError(key, expected, f"at {at}: non-finite values")
+            check_output(value, (size, m), key, expected, f"at {at}: ")
+
+
+def check_output(value: object, shape: tuple[int, ...], key: str, expected: str, where: str = "") -> None:
+    """A ConfigError on ``key`` unless ``value`` (what a probe or a policy gave) is a finite tensor of ``shape``;
+    ``where`` prefixes what it got (the probe's t)."""
+    if not isinstance(value, torch.Tensor):
+        raise ConfigError(key, expected, f"{where}{type(value).__name__}")
+    if tuple(value.shape) != shape:
+        raise ConfigError(key, expected, f"{where}{tuple(value.shape)}, not {shape}" if where else tuple(value.shape))
+    if not bool(torch.isfinite(value).all()):
+        raise ConfigError(key, expected, f"{where}non-finite values")
 
 
 class Held(NamedTuple):

@@ -21,7 +21,7 @@ from omegaconf.errors import ConfigAttributeError, ConfigKeyError
 
 from aac_torch import memory
 from aac_torch.bases.base import Basis
-from aac_torch.closed_loop import ClosedLoop, check_probe, on_grid
+from aac_torch.closed_loop import ClosedLoop, check_output, check_probe, on_grid
 from aac_torch.divergence import Limits
 from aac_torch.config_schema import check_flags
 from aac_torch.config_values import as_numbers
@@ -274,8 +274,9 @@ def _state(cfg: DictConfig, key: str, plant: DriftFreePlant, camera: PinholeCame
 
 def build_settings(cls: type, cfg: DictConfig, key: str) -> Any:
     """The settings object of the node at ``key`` (a dataclass such as SolverSettings), its errors on that key."""
-    check_flags(OmegaConf.select(cfg, key), key)
-    values = _container(OmegaConf.select(cfg, key)) or {}
+    node = OmegaConf.select(cfg, key)
+    check_flags(node, key)
+    values = _container(node) or {}
     if not isinstance(values, dict):
         raise ConfigError(key, f"a config node of {cls.__name__}'s keys", values)
     try:
@@ -321,17 +322,6 @@ def _function_node(cfg: DictConfig, key: str) -> Any:
     return build_node(cfg, key, _partial_=function)
 
 
-def _checked_output(value: Any, shape: tuple[int, ...], key: str, what: str) -> None:
-    """A policy's output at t = 0: a finite tensor of ``shape``, else a ConfigError on ``key``."""
-    expected = f"{what} of shape (B, m) = {shape} at t = 0, finite"
-    if not isinstance(value, torch.Tensor):
-        raise ConfigError(key, expected, type(value).__name__)
-    if tuple(value.shape) != shape:
-        raise ConfigError(key, expected, tuple(value.shape))
-    if not torch.isfinite(value).all():
-        raise ConfigError(key, expected, "non-finite values")
-
-
 def _check_in_the_loop(system: ClosedLoop, x0: torch.Tensor) -> None:
     """The probe and the policy evaluated at t = 0 on the initial states x0 (B, n), so that what they can check only
     against the plant (its inputs, its kind) fails here, on their config keys, and not in the first step of the run:
@@ -354,7 +344,7 @@ def _check_in_the_loop(system: ClosedLoop, x0: torch.Tensor) -> None:
         except Exception as error:  # noqa: BLE001 - e.g. a baseline for another kind of plant, or a user's bug
             raise ConfigError("controller.policy", "a policy forward(t, x, xbar, hidden, plant) -> (B, m) for "
                               "this plant", _first_line(error)) from None
-        _checked_output(u, (batch, m), "controller.policy", "a control")
+        check_output(u, (batch, m), "controller.policy", f"a control of shape (B, m) = {(batch, m)} at t = 0, finite")
 
 
 def _build_around(cfg: DictConfig, key: str, **built: Any) -> Any:
