@@ -302,7 +302,7 @@ def test_with_checkpoint_every_the_end_s_checkpoint_stays_until_the_outputs_are_
     overrides = ("t_final=2", "output.checkpoint_every=0.5", "output.figures=false", "output.tensorboard=false")
     seen = []
 
-    def killed(path, samples):  # what a kill -9 here leaves: the folder as it is at this moment
+    def killed(path, samples, *_):  # what a kill -9 here leaves: the folder as it is at this moment
         seen.append(sorted(entry.name for entry in tmp_path.iterdir()))
         raise SystemExit("killed")
 
@@ -315,3 +315,47 @@ def test_with_checkpoint_every_the_end_s_checkpoint_stays_until_the_outputs_are_
     resumed = aac.resume(tmp_path)
     assert resumed.metrics["status"] == "ok" and resumed.metrics["resumed_from_t"] == pytest.approx(2.0)
     assert (tmp_path / "trajectory.npz").is_file() and not (tmp_path / "checkpoint.pt").exists()
+
+
+def test_a_ctrl_c_while_a_checkpoint_is_written_interrupts_the_run(tmp_path, monkeypatch):
+    """torch.save turns a KeyboardInterrupt raised in its writer into a RuntimeError; the saver took that for a failed
+    write (a warning) and the run went on, its Ctrl-C lost. A failed write without an interrupt stays a warning."""
+    from aac_torch import checkpoint as checkpoint_module  # noqa: PLC0415
+    from aac_torch import interrupts  # noqa: PLC0415
+    from aac_torch.outputs.best_effort import CheckpointSaver  # noqa: PLC0415
+
+    experiment = aac.build(aac.compose("t_final=1", "output.progress=false"))
+    saved = []
+    simulate(experiment.system, experiment.x0, 0.3, experiment.dt_sample, experiment.solver,
+             checkpoint_every=0.1, on_checkpoint=saved.append)
+    real_open = open
+
+    class Interrupted:  # the file torch.save writes into; a Ctrl-C arrives at its second write
+        def __init__(self, path, mode, signal_at=2):  # signal_at=0: none
+            self.file, self.writes, self.signal_at = real_open(path, mode), 0, signal_at
+
+        def write(self, data):
+            self.writes += 1
+            if self.writes == self.signal_at:
+                interrupts._interrupt(signal.SIGINT, None)  # what the run's handler does: record it, raise
+            return self.file.write(data)
+
+        def __getattr__(self, name):
+            return getattr(self.file, name)
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            self.file.close()
+
+    monkeypatch.setattr(interrupts, "_ARRIVED", [])
+    monkeypatch.setattr(checkpoint_module, "open", Interrupted, raising=False)
+    saver = CheckpointSaver(tmp_path / "checkpoint.pt")
+    with pytest.raises(KeyboardInterrupt):
+        saver(saved[-1])
+    assert not saver.failure and not list(tmp_path.iterdir())
+    monkeypatch.setattr(interrupts, "_ARRIVED", [])
+    monkeypatch.setattr(checkpoint_module, "open", lambda path, mode: Interrupted(path, mode, signal_at=0))
+    monkeypatch.setattr(checkpoint_module.torch, "save", lambda *args: (_ for _ in ()).throw(RuntimeError("disk")))
+    assert saver(saved[-1]) is False and saver.failure.endswith("could not be written: RuntimeError: disk")

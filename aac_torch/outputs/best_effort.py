@@ -12,6 +12,7 @@ from typing import Any, Callable
 
 from aac_torch.checkpoint import Checkpoint
 from aac_torch.errors import one_line
+from aac_torch.interrupts import interrupts_kept
 
 log = logging.getLogger("aac_torch")
 
@@ -26,7 +27,10 @@ class CheckpointSaver:
 
     def __call__(self, checkpoint: Checkpoint) -> bool:
         try:
-            dataclasses.replace(checkpoint, config=self.config, hparams=self.hparams).save(self.path)
+            # a Ctrl-C in torch.save's writer comes out of it as a RuntimeError, which would be taken for a failed
+            # write and the interrupt lost (measured: 2 of 11 SIGINTs to `t_final=5000 output.checkpoint_every=1` lost)
+            with interrupts_kept():
+                dataclasses.replace(checkpoint, config=self.config, hparams=self.hparams).save(self.path)
         except (OSError, RuntimeError) as error:  # torch's writer reports a failed write (ENOSPC) as a RuntimeError
             if not self.failure:
                 log.warning("%s could not be written (%s): the run goes on without it", self.path, one_line(error))
