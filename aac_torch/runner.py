@@ -444,12 +444,13 @@ def _write_outputs(experiment: Experiment, result: SimulationResult, metrics: di
             config = None if experiment.config is None else OmegaConf.to_container(experiment.config, resolve=True)
             drawing.start(config, output_dir / "figures", trajectory, optimal, policy)
     with timings.phase("writing"):
+        compression = experiment.output.compression
         if optimal is not None:
-            write_trajectory(output_dir / "optimal.npz", optimal)  # atomically, as trajectory.npz
+            write_trajectory(output_dir / "optimal.npz", optimal, compression)  # atomically, as trajectory.npz
         if policy is not None:  # which aac-figures reads
-            write_trajectory(output_dir / POLICY, policy)
+            write_trajectory(output_dir / POLICY, policy, compression)
         if result.samples:
-            write_trajectory(output_dir / "trajectory.npz", result.samples)
+            write_trajectory(output_dir / "trajectory.npz", result.samples, compression)
         if result.samples and experiment.grid is not None:  # grid.csv, from what metrics.json holds
             write_table(output_dir / "grid.csv", grid_table(metrics))
     if figures:

@@ -9,7 +9,9 @@ import io
 import json
 import math
 import os
+import time
 import zipfile
+import zlib
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
@@ -62,28 +64,56 @@ def write_metrics(path: Path, metrics: Mapping[str, Any]) -> None:
         _replace(path.with_name(path.name + ".tmp"), path, lambda temporary: temporary.write_text(text))
 
 
-def write_trajectory(path: Path, samples: Mapping[str, torch.Tensor | np.ndarray]) -> None:
+def write_trajectory(path: Path, samples: Mapping[str, torch.Tensor | np.ndarray],
+                     compression: bool | str = "auto") -> None:
     """Every sampled signal: ``t`` (T,) and the others batch first, (B, T, ...), among them the bool mask ``valid``
     (B, T) of the samples at which each run was integrated (False after a diverged run froze). Also optimal.npz's
-    trajectories (numpy arrays)."""
+    trajectories (numpy arrays). ``compression``: true deflates every array, false none, auto those that
+    :func:`deflates` (``output.compression``)."""
     arrays = {key: value.detach().cpu().numpy() if isinstance(value, torch.Tensor) else np.asarray(value)
               for key, value in samples.items()}
-
-    _replace(path.with_name(path.name + ".tmp.npz"), path, lambda temporary: _savez(temporary, arrays))
+    if not (isinstance(compression, bool) or compression == "auto"):
+        raise ValueError(f"compression: expected true, false or auto, got {compression!r}")
+    _replace(path.with_name(path.name + ".tmp.npz"), path, lambda temporary: _savez(temporary, arrays, compression))
 
 
 # zlib's fastest level: numpy's savez_compressed (level 6) took 14.7 s for a 1024-run batch's samples (527 MB of
 # float64: 285 MB written), level 1 5.6 s for 292 MB; samples of noise-like floats gain little from a higher level
 COMPRESSION_LEVEL = 1
+# output.compression: auto deflates an array only where that at least halves it. The noise-like floats of a batch's
+# samples shrink to 0.6-0.96 of their size at 50-90 MB/s (a 256-run IBVS batch: 16 s for 720 MB written as 551 MB);
+# what halves (masks, true parameters, a probe every run shares) goes at 150-900 MB/s (benchmarks/RESULTS.md)
+DEFLATE_BELOW = 0.5
+TRIAL_PIECES, TRIAL_BYTES = 4, 1 << 18  # an array is judged on this many evenly spaced pieces of this many bytes
 
 
-def _savez(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
-    """numpy's ``savez_compressed`` (an .npy member per array in a zip64 archive), at :data:`COMPRESSION_LEVEL`."""
+def deflates(array: np.ndarray) -> bool:
+    """Whether zlib at :data:`COMPRESSION_LEVEL` shrinks ``array``'s bytes to :data:`DEFLATE_BELOW` of their size or
+    less, judged on :data:`TRIAL_PIECES` evenly spaced pieces of :data:`TRIAL_BYTES` (all of it where it is
+    smaller): a few milliseconds for an array of any size."""
+    data = np.ascontiguousarray(array).reshape(-1).view(np.uint8)
+    if len(data) <= TRIAL_PIECES * TRIAL_BYTES:
+        pieces = [data]
+    else:
+        pieces = [data[start:start + TRIAL_BYTES]
+                  for start in np.linspace(0, len(data) - TRIAL_BYTES, TRIAL_PIECES, dtype=np.int64)]
+    size = sum(len(piece) for piece in pieces)
+    return size > 0 and sum(len(zlib.compress(piece, COMPRESSION_LEVEL)) for piece in pieces) <= DEFLATE_BELOW * size
+
+
+def _savez(path: Path, arrays: Mapping[str, np.ndarray], compression: bool | str = True) -> None:
+    """numpy's ``savez_compressed`` (an .npy member per array in a zip64 archive), at :data:`COMPRESSION_LEVEL`, for
+    the arrays ``compression`` deflates (see :func:`write_trajectory`); the others are stored, as ``np.savez``
+    does. ``np.load`` reads either."""
     with zipfile.ZipFile(path, mode="w", compression=zipfile.ZIP_DEFLATED, compresslevel=COMPRESSION_LEVEL,
                          allowZip64=True) as archive:
         for key, array in arrays.items():
-            with archive.open(f"{key}.npy", mode="w", force_zip64=True) as member:
-                np.lib.format.write_array(member, array, allow_pickle=False)
+            member: str | zipfile.ZipInfo = f"{key}.npy"  # a name: the archive's compression
+            if not (compression is True or (compression == "auto" and deflates(array))):
+                member = zipfile.ZipInfo(member, date_time=time.localtime()[:6])  # ZIP_STORED
+                member.external_attr = 0o600 << 16  # as the archive gives a member it names
+            with archive.open(member, mode="w", force_zip64=True) as file:
+                np.lib.format.write_array(file, array, allow_pickle=False)
 
 
 def write_table(path: Path, rows: Sequence[Mapping[str, Any]]) -> None:

@@ -42,6 +42,11 @@ class OutputSettings:
         Write checkpoint.pt (everything the run needs to go on: ``aac-run resume=<run folder>``) every this many
         simulated seconds while the run goes; null writes one only when the run is interrupted. A run that ends
         removes it.
+    compression : bool | str
+        How trajectory.npz (and optimal.npz, policy.npz) are compressed: true deflates every array (zlib's fastest
+        level: the smallest file), false none (the fastest write), auto (the default) the arrays that deflating at
+        least halves (masks, true parameters, a shared probe), judged on a few pieces of each: a 256-run IBVS
+        batch writes 650 MB in 2.2 s where true takes 16 s for 551 MB. ``np.load`` reads all three.
     """
 
     tensorboard: bool = True
@@ -54,6 +59,7 @@ class OutputSettings:
     histogram_every: int = 100
     max_samples: int = 10001
     checkpoint_every: float | None = None
+    compression: bool | str = "auto"
 
     def __post_init__(self):
         if not isinstance(self.tensorboard, bool):
@@ -76,6 +82,8 @@ class OutputSettings:
         if every is not None and (isinstance(every, bool) or not isinstance(every, (int, float))
                                   or not 0 < every < float("inf")):
             raise ConfigError("checkpoint_every", "a positive, finite number of simulated seconds, or null", every)
+        if not (isinstance(self.compression, bool) or self.compression == "auto"):
+            raise ConfigError("compression", "true, false or auto", self.compression)
 
     def in_sweep(self) -> OutputSettings:
         """These settings for a job of a sweep: ``figures: auto`` becomes false (a run of its own takes it as
