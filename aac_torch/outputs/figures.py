@@ -52,6 +52,7 @@ from matplotlib.lines import Line2D  # noqa: E402
 from aac_torch import forked  # noqa: E402
 from aac_torch.closed_loop import ClosedLoop  # noqa: E402
 from aac_torch.outputs import style  # noqa: E402
+from aac_torch.outputs.quantiles import nanquantile  # noqa: E402
 from aac_torch.outputs.records import write_whole  # noqa: E402
 from aac_torch.outputs.settings import OutputSettings  # noqa: E402
 from aac_torch.plants.camera import PinholeCamera  # noqa: E402
@@ -60,20 +61,37 @@ FAINT_RUNS = style.FAINT_RUNS  # kept here too: callers read figures.FAINT_RUNS
 log = logging.getLogger("aac_torch")
 
 
-def masked(samples: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+class Masked(Mapping[str, np.ndarray]):
     """The samples with NaN wherever ``valid`` (B, T) is False, so a frozen run's line stops where it froze; ``t``,
-    ``valid`` and samples without a mask are returned as they are."""
-    valid = samples.get("valid")
-    if valid is None or bool(valid.all()):
-        return dict(samples)
-    out = {}
-    for key, value in samples.items():
-        if key in ("t", "valid") or value.ndim < 2 or value.shape[:2] != valid.shape:
-            out[key] = value
-            continue
-        mask = valid.reshape(*valid.shape, *[1] * (value.ndim - 2))
-        out[key] = np.where(mask, value.astype(np.result_type(value.dtype, np.float32)), np.nan)
-    return out
+    ``valid`` and samples without a mask are as they are. Each is masked when it is first read: a 1024-run batch's
+    samples are 527 MB, and masking all of them took 1.2 s of its figures, which read a third of them."""
+
+    def __init__(self, samples: Mapping[str, np.ndarray]):
+        self._samples = dict(samples)
+        valid = self._samples.get("valid")
+        self._valid = None if valid is None or bool(valid.all()) else valid
+        self._masked: dict[str, np.ndarray] = {}
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        value, valid = self._samples[key], self._valid
+        if valid is None or key in ("t", "valid") or value.ndim < 2 or value.shape[:2] != valid.shape:
+            return value
+        if key not in self._masked:
+            mask = valid.reshape(*valid.shape, *[1] * (value.ndim - 2))
+            self._masked[key] = np.where(mask, value.astype(np.result_type(value.dtype, np.float32), copy=False),
+                                         np.nan)
+        return self._masked[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._samples)
+
+    def __len__(self) -> int:
+        return len(self._samples)
+
+
+def masked(samples: Mapping[str, np.ndarray]) -> Masked:
+    """:class:`Masked` samples."""
+    return Masked(samples)
 
 
 # --- names, units and labels ----------------------------------------------------------------------------------------
@@ -173,9 +191,8 @@ def transient_window(samples: Mapping[str, np.ndarray], window: float | None = N
     if window is not None:
         return float(window) if window < horizon else None
     norms = np.linalg.norm(np.asarray(samples["xbar"], dtype=float), axis=-1)  # (B, T)
-    with warnings.catch_warnings(), np.errstate(invalid="ignore", divide="ignore"):
-        warnings.simplefilter("ignore", RuntimeWarning)  # frozen runs are NaN
-        ratio = np.nanmedian(norms / norms[:, :1], axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):  # frozen runs are NaN
+        ratio = nanquantile(norms / norms[:, :1], 0.5)  # np.nanmedian took 0.4 s of a 1024-run batch's figures
     above = np.flatnonzero(~(ratio <= style.SETTLED_FRACTION))  # NaN counts as not settled
     if above.size == 0 or above[-1] + 1 >= t.size:
         return None
@@ -220,11 +237,10 @@ def _series(row: list[plt.Axes], t: np.ndarray, values: np.ndarray, labels: Sequ
         grey = i < len(faint) and faint[i]
         color = style.OTHER_COLOR if grey else colors[i]
         width = style.FAINT_WIDTH if grey else style.LINE_WIDTH
+        if ctx.many:  # a time at which every run has frozen has no quantiles: a gap
+            low, median, high = nanquantile(values[:, :, i], [0.1, 0.5, 0.9])
         for ax in row:
             if ctx.many:
-                with warnings.catch_warnings():  # a time at which every run has frozen has no quantiles: a gap
-                    warnings.simplefilter("ignore", RuntimeWarning)
-                    low, median, high = np.nanquantile(values[:, :, i], [0.1, 0.5, 0.9], axis=0)
                 if not grey:
                     ax.fill_between(t, low, high, color=color, alpha=style.BAND_ALPHA, linewidth=0)
                 ax.plot(t, median, linestyle=linestyle, color=color, label=label, linewidth=width)
