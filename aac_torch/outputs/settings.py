@@ -36,8 +36,8 @@ class OutputSettings:
     histogram_every : int
         Histograms of Wc and Wa every k-th sample.
     max_samples : int
-        Samples kept for trajectory.npz, figures and metrics; a longer run keeps every 2nd, 4th, ... (memory stays
-        flat: 1000 s at dt_sample 0.01 keeps every 16th); TensorBoard gets every one.
+        Samples kept for trajectory.npz, figures and metrics, at least 3; a longer run keeps every 2nd, 4th, ...
+        (memory stays flat: 1000 s at dt_sample 0.01 keeps every 16th); TensorBoard gets every one.
     checkpoint_every : float | None
         Write checkpoint.pt (everything the run needs to go on: ``aac-run resume=<run folder>``) every this many
         simulated seconds while the run goes; null writes one only when the run is interrupted. A run that ends
