@@ -21,12 +21,14 @@ from omegaconf.errors import ConfigAttributeError, ConfigKeyError
 
 from aac_torch import memory
 from aac_torch.bases.base import Basis
+from aac_torch.bases.polynomial import PolynomialBasis
 from aac_torch.closed_loop import ClosedLoop, check_output, check_probe, on_grid
 from aac_torch.divergence import Limits
 from aac_torch.config_schema import check_flags
 from aac_torch.config_values import as_numbers
 from aac_torch.errors import ConfigError, check_seed
 from aac_torch.grid import Grid, apply_grid
+from aac_torch.learning.critic import check_vanishes_at_goal
 from aac_torch.learning.extrapolation import BellmanExtrapolation, ExtrapolationPoints
 from aac_torch.evaluation import EvaluateSettings
 from aac_torch.monte_carlo import BatchSpec
@@ -347,6 +349,33 @@ def _check_in_the_loop(system: ClosedLoop, x0: torch.Tensor) -> None:
         check_output(u, (batch, m), "controller.policy", f"a control of shape (B, m) = {(batch, m)} at t = 0, finite")
 
 
+def _check_value_basis(node: DictConfig, basis: Basis) -> None:
+    """The critic's check that the features vanish with their Jacobian at the goal (:func:`check_vanishes_at_goal`),
+    on the key that sets the polynomial basis's features: its ``terms``, or its ``degrees`` (a term of degree 0 or 1
+    never vanishes so); on ``basis`` for any other."""
+    try:
+        check_vanishes_at_goal(basis)
+    except ConfigError as error:
+        key = "basis"
+        if isinstance(basis, PolynomialBasis):
+            key = "basis.terms" if node.get("terms") is not None else "basis.degrees"
+        raise ConfigError(key, error.expected, error.got) from None
+
+
+def _check_extrapolation(system: ClosedLoop, x0: torch.Tensor, key: str, value: Any) -> None:
+    """The extrapolation's Bellman errors, regressors and excitation at its points, at the initial states x0 (B, n):
+    finite, or a ConfigError on ``key`` and its ``value`` (points so far out that the basis overflows there, e.g. a
+    radius of 1e100, had failed the first sample with a LinAlgError)."""
+    with torch.no_grad():
+        state = system.initial_state(x0)
+        points = system.point_signals(state)
+        excitation = system.extrapolation.excitation(points)
+    if not (torch.isfinite(points.omega).all() and torch.isfinite(points.delta).all()
+            and torch.isfinite(excitation).all()):
+        raise ConfigError(key, "extrapolation points at which the Bellman error, its regressor omega and their "
+                          "excitation are finite at the start (they overflow there: points nearer the goal)", value)
+
+
 def _build_around(cfg: DictConfig, key: str, **built: Any) -> Any:
     """:func:`build_node` on ``key`` with some of its child nodes already built (``built``: name -> object): they
     replace those nodes, which an object cannot merge into when the node is typed."""
@@ -471,6 +500,26 @@ def _require_memory(parts: dict[str, tuple[float, object]], batch_size: int, dev
     memory.require(batch_size * per_run, key, got, device=device)
 
 
+_PLAIN_INTERPOLATION = re.compile(r"^\$\{([\w.]+)\}$")  # ${theta_range}: another key's value, whole
+
+
+def _set_on(cfg: DictConfig, key: str) -> str:
+    """The key whose value ``key`` holds: ``key`` itself, or where its value is another key's whole
+    (``batch.theta: ${theta_range}``), that key, followed through such links."""
+    seen = set()
+    while key not in seen:
+        seen.add(key)
+        parent, _, name = key.rpartition(".")
+        node = OmegaConf.select(cfg, parent) if parent else cfg
+        if not OmegaConf.is_dict(node) or name not in node or not OmegaConf.is_interpolation(node, name):
+            break
+        link = _PLAIN_INTERPOLATION.match(str(OmegaConf.to_container(node, resolve=False)[name]))
+        if link is None:
+            break
+        key = link.group(1)
+    return key
+
+
 def build(cfg: DictConfig) -> Experiment:
     """Every object of one experiment, from a composed config (:func:`aac_torch.compose`).
 
@@ -486,6 +535,9 @@ def build(cfg: DictConfig) -> Experiment:
         dtype = DTYPES[cfg.dtype]
         with default_dtype(dtype):
             return _build(cfg, dtype)
+    except ConfigError as error:  # on the key the value was set on (theta_range, not batch.theta: ${theta_range})
+        key = _set_on(cfg, error.key)
+        raise (error if key == error.key else ConfigError(key, error.expected, error.got)) from None
     except (ConfigAttributeError, ConfigKeyError) as error:  # a key taken out of a composed config by hand
         raise ConfigError(error.full_key or str(error.key), "a value: the config has none (aac.compose gives every "
                           "key)") from None
@@ -514,6 +566,7 @@ def _build(cfg: DictConfig, dtype: torch.dtype) -> Experiment:
     basis = build_node(cfg, "basis", n_inputs=plant.n)
     _instance_of(basis, Basis, "basis", "a basis of features")
     _contract("basis", cfg.basis, lambda: basis.check_contract(plant.n, rows - x_d))
+    _check_value_basis(cfg.basis, basis)
     # Q and V* from a user's node: a class (e.g. an nn.Module) is built with its keys, a function is bound to them
     built = {key: _function_node(cfg, f"cost.{key}") for key in ("Q", "optimal_value")
              if OmegaConf.is_dict(OmegaConf.select(cfg, f"cost.{key}"))}
@@ -540,6 +593,10 @@ def _build(cfg: DictConfig, dtype: torch.dtype) -> Experiment:
     except ConfigError as error:  # its sample_period, the controller's; its parts' sizes are checked above already
         raise (error.within("controller") if error.key == "sample_period" else error) from None
     _check_in_the_loop(system, rows)
+    if extrapolation is not None:
+        points = cfg.learning.points
+        _check_extrapolation(system, rows, *(("learning.points.radius", _container(points.radius))
+                                             if "radius" in points else ("learning.points", _container(points))))
     t_final, dt_sample = cfg.t_final, cfg.dt_sample
     check_horizon(t_final, dt_sample, estimator.dt_stack)
     if optimal.long_horizon is not None and not optimal.long_horizon > t_final:

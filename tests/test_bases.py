@@ -259,8 +259,15 @@ def test_uncalibrated_small_bases_are_allowed():
     lambda: UncentredRBF(2, n_centres=4, calibrate=False),
 ], ids=["linear_term", "constant_term", "uncentred_gaussians"])
 def test_critic_rejects_a_basis_that_does_not_vanish_at_the_goal(basis):
-    with pytest.raises(ConfigError, match="^basis: expected features that vanish"):
+    with pytest.raises(ConfigError, match="^basis: expected features that vanish") as caught:
         Critic(basis(), gamma_c=1.0, c1=1.0, c2=1.0)
+    assert "(features " in caught.value.got  # which ones: x1 for the linear term, 1 for the constant one
+
+
+def test_the_features_that_do_not_vanish_are_named():
+    with pytest.raises(ConfigError) as caught:
+        check_vanishes_at_goal(PolynomialBasis(2, terms=["x1^2", "x2", "x1x2", "x1"]))
+    assert caught.value.got == "max |phi(0)|, |phi'(0)| = 1 (features x2, x1)"
 
 
 class UncentredRBF(RBFBasis):

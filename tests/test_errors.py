@@ -85,7 +85,12 @@ def test_a_message_names_other_arguments_by_their_names():
 
 @pytest.mark.parametrize("overrides, key", [
     (["critic.gamma_c=-1"], "critic.gamma_c"),
-    (["basis.terms=['x1','x2^2','x3^2']"], "basis"),  # the critic's check of its injected basis: the node basis
+    # the critic's check of its basis, on the polynomial key that sets the features that do not vanish
+    (["basis.terms=['x1','x2^2','x3^2']"], "basis.terms"),
+    (["basis=polynomial", "basis.degrees=[1,2]"], "basis.degrees"),
+    # a value another key's interpolation brings (batch.theta: ${theta_range}) is named on the key it was set on
+    (["batch=monte_carlo", "theta_range=[[1,2]]"], "theta_range"),
+    (["batch=monte_carlo", "batch.theta=[[2,1],[0.5,1.5]]"], "batch.theta"),
     (["estimator.theta_min=[-1,0.1]"], "estimator.theta_min"),
     (["solver=rk4", "solver.options.step_size=0"], "solver.options.step_size"),
     (["batch.success.metric=luck"], "batch.success.metric"),

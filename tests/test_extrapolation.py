@@ -107,11 +107,27 @@ def test_the_points_are_where_their_docstrings_say():
     ("learning.gamma_bound=100", "learning.gamma_bound"),  # below tr Gamma(0) = c2 N = 100 * 6
     ("learning.points.count=0", "learning.points.count"), ("learning.points.radius=[1, 2]", "learning.points.radius"),
     ("learning.points.radius=-1", "learning.points.radius"), ("learning.points.seed=1.5", "learning.points.seed"),
+    # points so far out that the quadratic basis overflows there (a LinAlgError at the first sample, exit 1)
+    ("learning.points.radius=1e100", "learning.points.radius"),
+    ("learning.points.radius=[1e300, 1, 1]", "learning.points.radius"),
 ])
 def test_a_bad_value_is_a_config_error_on_its_key(override, key):
     with pytest.raises(aac.ConfigError) as caught:
         aac.build(aac.compose("learning=extrapolated", override))
     assert caught.value.key == key, str(caught.value)
+
+
+def test_the_excitation_of_a_row_whose_regressors_overflow_is_nan_and_the_others_are_as_alone():
+    omega = torch.randn(3, 5, 2, dtype=torch.float64)
+    omega[1, 2] = torch.tensor([1e200, 1.0])  # its square overflows: eigvalsh fails on the whole batch for it
+    delta = torch.zeros(3, 5, dtype=torch.float64)
+    excitation = aac.BellmanExtrapolation.excitation(PointSignals(omega, delta))
+    assert torch.isnan(excitation[1]) and torch.isfinite(excitation[[0, 2]]).all()
+    for row in (0, 2):
+        alone = aac.BellmanExtrapolation.excitation(PointSignals(omega[row:row + 1], delta[row:row + 1]))
+        assert excitation[row] == alone[0]
+        gram = omega[row].T @ omega[row] / 5
+        torch.testing.assert_close(excitation[row], torch.linalg.eigvalsh(gram)[0], rtol=1e-12, atol=0)
 
 
 def test_a_grid_too_big_for_the_plant_names_per_axis():

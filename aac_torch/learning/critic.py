@@ -28,10 +28,16 @@ def check_vanishes_at_goal(basis: Basis, tolerance: float = 1e-10) -> None:
     zero = torch.zeros(1, basis.n_inputs, dtype=torch.get_default_dtype() if buffer is None else buffer.dtype,
                        device=None if buffer is None else buffer.device)
     phi, jac = basis.features_and_jacobian(zero)
-    worst = max(phi.abs().max().item(), jac.abs().max().item())
-    if not worst <= tolerance:
+    size = torch.maximum(phi[0].abs(), jac[0].abs().amax(dim=1))  # (N,): each feature's worst at the goal
+    if not bool((size <= tolerance).all()):  # NaN fails too
+        worst = [k for k in range(len(size)) if not size[k] <= tolerance]
+        try:
+            labels = basis.feature_labels([f"x{i + 1}" for i in range(basis.n_inputs)])
+            named = ", ".join(labels[k] for k in worst[:4]) + (", ..." if len(worst) > 4 else "")
+        except Exception:  # noqa: BLE001 - a user's basis without labels: its features' indices
+            named = ", ".join(f"phi_{k + 1}" for k in worst[:4]) + (", ..." if len(worst) > 4 else "")
         raise ConfigError("basis", "features that vanish with their Jacobian at the goal, phi(0) = 0 and phi'(0) = 0",
-                          f"max |phi(0)|, |phi'(0)| = {worst:.3g}")
+                          f"max |phi(0)|, |phi'(0)| = {size.max().item():.3g} (features {named})")
 
 
 class Critic(PerRunSettings, nn.Module):

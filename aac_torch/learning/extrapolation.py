@@ -247,9 +247,12 @@ class BellmanExtrapolation(PerRunSettings, nn.Module):
     def excitation(points: PointSignals) -> torch.Tensor:
         """lambda_min((1/N) sum_k omega_k omega_k^T), the excitation the points give: the extrapolated regressors'
         information, which the paper's condition on the points asks to stay positive (there each term is divided by
-        rho_k, which needs Gamma; the samples do not keep Gamma, and rho_k only rescales): (R,)."""
+        rho_k, which needs Gamma; the samples do not keep Gamma, and rho_k only rescales): (R,), NaN for a row whose regressors overflow."""
         gram = torch.einsum("rki,rkj->rij", points.omega, points.omega) / points.omega.shape[1]
-        return torch.linalg.eigvalsh(gram)[:, 0]
+        # NaN where the regressors overflowed (points far out): eigvalsh fails on the whole batch for one such row
+        finite = torch.isfinite(gram).all(dim=2).all(dim=1)
+        smallest = torch.linalg.eigvalsh(torch.where(finite[:, None, None], gram, 0.0))[:, 0]
+        return torch.where(finite, smallest, torch.nan)
 
     def rates(self, critic_weights: torch.Tensor, actor_weights: torch.Tensor, gamma_matrix: torch.Tensor,
               omega: torch.Tensor, delta: torch.Tensor,
