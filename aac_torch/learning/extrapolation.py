@@ -247,7 +247,8 @@ class BellmanExtrapolation(PerRunSettings, nn.Module):
     def excitation(points: PointSignals) -> torch.Tensor:
         """lambda_min((1/N) sum_k omega_k omega_k^T), the excitation the points give: the extrapolated regressors'
         information, which the paper's condition on the points asks to stay positive (there each term is divided by
-        rho_k, which needs Gamma; the samples do not keep Gamma, and rho_k only rescales): (R,), NaN for a row whose regressors overflow."""
+        rho_k, which needs Gamma; the samples do not keep Gamma, and rho_k only rescales): (R,), NaN for a row whose
+        regressors overflow."""
         gram = torch.einsum("rki,rkj->rij", points.omega, points.omega) / points.omega.shape[1]
         # NaN where the regressors overflowed (points far out): eigvalsh fails on the whole batch for one such row
         finite = torch.isfinite(gram).all(dim=2).all(dim=1)
