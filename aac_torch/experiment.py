@@ -505,7 +505,8 @@ _PLAIN_INTERPOLATION = re.compile(r"^\$\{([\w.]+)\}$")  # ${theta_range}: anothe
 
 def _set_on(cfg: DictConfig, key: str) -> str:
     """The key whose value ``key`` holds: ``key`` itself, or where its value is another key's whole
-    (``batch.theta: ${theta_range}``), that key, followed through such links."""
+    (``batch.theta: ${theta_range}``), that key, followed through such links. For an error on what the value is,
+    not on the key's being set (``batch.theta`` with a grid is one on batch.theta)."""
     seen = set()
     while key not in seen:
         seen.add(key)
@@ -535,9 +536,6 @@ def build(cfg: DictConfig) -> Experiment:
         dtype = DTYPES[cfg.dtype]
         with default_dtype(dtype):
             return _build(cfg, dtype)
-    except ConfigError as error:  # on the key the value was set on (theta_range, not batch.theta: ${theta_range})
-        key = _set_on(cfg, error.key)
-        raise (error if key == error.key else ConfigError(key, error.expected, error.got)) from None
     except (ConfigAttributeError, ConfigKeyError) as error:  # a key taken out of a composed config by hand
         raise ConfigError(error.full_key or str(error.key), "a value: the config has none (aac.compose gives every "
                           "key)") from None
@@ -607,8 +605,8 @@ def _build(cfg: DictConfig, dtype: torch.dtype) -> Experiment:
                     None if batch.grid is None else ("batch.grid", f"{batch.size} points"))
     try:  # the spread and the theta ranges meet the plant's sizes here
         batch_x0, batch_theta = batch.draw(x0, plant.theta_true)
-    except ConfigError as error:
-        raise error.within("batch") from None
+    except ConfigError as error:  # on the key the ranges were set on: theta_range, not batch.theta: ${theta_range}
+        raise ConfigError(_set_on(cfg, f"batch.{error.key}"), error.expected, error.got) from None
     if batch_theta is not None:
         plant.set_theta_true(batch_theta)
     experiment = Experiment(system=system.to(device), x0=batch_x0.to(device), t_final=t_final, dt_sample=dt_sample,
