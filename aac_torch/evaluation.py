@@ -18,7 +18,7 @@ import torch
 
 from aac_torch.closed_loop import ClosedLoop, Policy
 from aac_torch.config_values import as_numbers
-from aac_torch.errors import ConfigError
+from aac_torch.errors import ConfigError, dtype_name
 from aac_torch.plants.base import DriftFreePlant
 from aac_torch.probing import NoProbe
 from aac_torch.simulation import SimulationResult, simulate
@@ -103,6 +103,30 @@ def frozen_loop(system: ClosedLoop, weights: torch.Tensor, theta_hat: torch.Tens
                       system.x_desired, policy=policy)
 
 
+def _check_rollout(system: ClosedLoop, weights: object, theta_hat: object, starts: object) -> None:
+    dtype, features, p, n = system.plant.theta_true.dtype, system.basis.n_features, system.plant.p, system.plant.n
+    kind = dtype_name(dtype)
+    if not (isinstance(weights, torch.Tensor) and weights.ndim == 2 and weights.shape[0] >= 1
+            and weights.shape[1] == features and weights.dtype == dtype):
+        raise ConfigError("weights", f"the runs' actor weights, a (B, N = {features}) tensor of {kind}",
+                          _described(weights))
+    runs = weights.shape[0]
+    if not (isinstance(theta_hat, torch.Tensor) and theta_hat.shape == (runs, p) and theta_hat.dtype == dtype):
+        raise ConfigError("theta_hat", f"the runs' estimates, a (B = {runs}, p = {p}) tensor of {kind}",
+                          _described(theta_hat))
+    if not (isinstance(starts, torch.Tensor) and starts.ndim == 2 and starts.shape[1] == n
+            and starts.shape[0] >= runs and starts.shape[0] % runs == 0 and starts.dtype == dtype):
+        raise ConfigError("starts", f"E starts of each of the B = {runs} runs, a (B * E, n = {n}) tensor of {kind}",
+                          _described(starts))
+
+
+def _described(value: object) -> object:
+    """A tensor as its shape and dtype, in an error; anything else as its type."""
+    if isinstance(value, torch.Tensor):
+        return f"{tuple(value.shape)} of {dtype_name(value.dtype)}"
+    return type(value).__name__
+
+
 def rollout(experiment, weights: torch.Tensor, theta_hat: torch.Tensor, starts: torch.Tensor,
             t_final: float) -> SimulationResult:
     """Each run's frozen policy from each of ``starts`` (B * E, n), run-major (rows b * E ... b * E + E - 1 are run
@@ -110,7 +134,10 @@ def rollout(experiment, weights: torch.Tensor, theta_hat: torch.Tensor, starts: 
     the cost J_policy.
 
     The solver is the experiment's, with one step shared by the rows (a policy reads its weights by row, so the rows
-    must stay the batch's) and not compiled."""
+    must stay the batch's) and not compiled. A ConfigError on ``weights``, ``theta_hat`` or ``starts`` where they
+    are not (B, N), (B, p) and (B * E, n) in the loop's dtype (a theta_hat of more rows than the weights had given
+    a run's later starts another run's estimate)."""
+    _check_rollout(experiment.system, weights, theta_hat, starts)
     copies = starts.shape[0] // weights.shape[0]
     loop = frozen_loop(experiment.system, weights, theta_hat, copies)
     solver = dataclasses.replace(experiment.solver, per_run=False, compile=False)

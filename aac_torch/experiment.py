@@ -38,16 +38,11 @@ from aac_torch.outputs.settings import OutputSettings
 from aac_torch.perturbations import Actuator, Signal
 from aac_torch.plants.base import DriftFreePlant
 from aac_torch.plants.camera import PinholeCamera
-from aac_torch.simulation import FIXED_STEP_SOLVERS, SolverSettings, is_adaptive
+from aac_torch.simulation import FIXED_STEP_SOLVERS, MAX_SAMPLE_TIMES, SolverSettings, check_finest, is_adaptive
 from aac_torch.torch_settings import default_dtype
 
 DTYPES = {"float64": torch.float64, "float32": torch.float32}
 
-# A run evaluates the laws at every sample time and TensorBoard logs each: past 1e8 of them (or of the history
-# stack's segments) a run takes days, and its sample grid alone would fill the memory
-MAX_SAMPLE_TIMES = 10 ** 8
-# the simulation rounds its times to 1e-12 s (simulation._TIME_DECIMALS): a finer sampling grid would blur
-MIN_DT_SAMPLE = 1e-9
 # The run's memory, estimated before its batch exists (memory.require refuses what cannot fit). The solver holds
 # about this many copies of the batch's state at once: the 13 stages of an 8th-order Dormand-Prince step (dopri5
 # has 7), the state, its error estimate and interpolation, the laws' temporaries and the window's kept ends
@@ -127,7 +122,7 @@ class Experiment:
 def check_horizon(t_final: object, dt_sample: object, dt_stack: float | None = None) -> None:
     """Raise a ConfigError on ``t_final`` or ``dt_sample`` (or ``estimator.dt_stack``) unless the horizon is
     positive and finite and its grids of sample times (and of the history stack's segments) have between one and
-    :data:`MAX_SAMPLE_TIMES` points, no finer than :data:`MIN_DT_SAMPLE`: a grid of 10^13 times would allocate or
+    :data:`MAX_SAMPLE_TIMES` points, no finer than ``simulation.MIN_DT_SAMPLE``: a grid of 10^13 times would allocate or
     loop for ever."""
     if isinstance(t_final, bool) or not isinstance(t_final, (int, float)) or not 0 < t_final < math.inf:
         raise ConfigError("t_final", "a positive, finite horizon in seconds", t_final)
@@ -136,10 +131,7 @@ def check_horizon(t_final: object, dt_sample: object, dt_stack: float | None = N
     if not on_grid(t_final, dt_sample):  # the samples stopped short of t_final, and the metrics with them
         raise ConfigError("dt_sample", f"a sampling interval that divides t_final = {t_final:g} s (the last sample, "
                           "where metrics.json's figures are taken, is at t_final)", dt_sample)
-    finest = max(MIN_DT_SAMPLE, t_final / MAX_SAMPLE_TIMES)
-    if dt_sample < finest:
-        raise ConfigError("dt_sample", f"a sampling interval of at least {finest:.3g} s (at most {MAX_SAMPLE_TIMES:.0e} "
-                          f"sample times in t_final = {t_final:g} s, none finer than {MIN_DT_SAMPLE:g} s)", dt_sample)
+    check_finest(t_final, dt_sample)
     if dt_stack is not None and t_final / dt_stack > MAX_SAMPLE_TIMES:
         raise ConfigError("estimator.dt_stack", f"a stack interval of at least {t_final / MAX_SAMPLE_TIMES:.3g} s "
                           f"(at most {MAX_SAMPLE_TIMES:.0e} segments in t_final = {t_final:g} s)", dt_stack)

@@ -30,7 +30,22 @@ from aac_torch.sample_store import Samples, SampleStore
 SOLVERS = ("dopri5", "dopri8", "bosh3", "fehlberg2", "adaptive_heun", "rk4", "midpoint", "euler", "explicit_adams",
            "implicit_adams")
 FIXED_STEP_SOLVERS = ("rk4", "midpoint", "euler", "explicit_adams", "implicit_adams")
+# A run evaluates the laws at every sample time and TensorBoard logs each: past 1e8 of them (or of the history
+# stack's segments) a run takes days, and its sample grid alone would fill the memory
+MAX_SAMPLE_TIMES = 10 ** 8
+# the simulation rounds its times to 1e-12 s (_TIME_DECIMALS): a finer sampling grid would blur
+MIN_DT_SAMPLE = 1e-9
 _TIME_DECIMALS = 12  # times closer than 1e-12 s are one time
+
+
+def check_finest(t_final: float, dt_sample: float) -> None:
+    """A ConfigError on ``dt_sample`` finer than :data:`MIN_DT_SAMPLE` or than t_final / :data:`MAX_SAMPLE_TIMES`:
+    its grid of times is allocated before the first step (1e-12 s in a 12 s run: 12 TB)."""
+    finest = max(MIN_DT_SAMPLE, t_final / MAX_SAMPLE_TIMES)
+    if dt_sample < finest:
+        raise ConfigError("dt_sample", f"a sampling interval of at least {finest:.3g} s (at most "
+                          f"{MAX_SAMPLE_TIMES:.0e} sample times in t_final = {t_final:g} s, none finer than "
+                          f"{MIN_DT_SAMPLE:g} s)", dt_sample)
 
 Callback = Callable[[Samples], None]
 
@@ -1087,12 +1102,13 @@ def _simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: f
         raise ConfigError("dt_sample", f"a sampling interval in (0, t_final = {t_final}]", dt_sample)
     if not on_grid(t_final, dt_sample):  # the samples would stop short of t_final, and the final state with them
         raise ConfigError("dt_sample", f"a sampling interval that divides t_final = {t_final:g} s", dt_sample)
+    check_finest(t_final, dt_sample)
     if checkpoint_every is not None and not _seconds(checkpoint_every):
         raise ConfigError("checkpoint_every", "a positive interval in simulated seconds, or null", checkpoint_every)
     system.check_initial_states(x0)
     offsets = np.asarray(system.estimator.sample_offsets())
     t_end = round(float(t_final), _TIME_DECIMALS)
-    store = SampleStore(max_samples)
+    store = SampleStore(max_samples, expected=round(t_end / float(dt_sample)) + 1)
     run = RunState.start(system, x0.shape[0], x0.device)
     state = system.initial_state(x0)
     divergence: list[dict] = []
@@ -1125,7 +1141,8 @@ def _simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: f
             run.active &= ~bad[:, 0]
             t_start = 0.0
         else:
-            state, initial_error, t_start = _resumed(resume, state, run, store, buffer, divergence, t_end)
+            state, initial_error, t_start = _resumed(resume, state, run, store, buffer, divergence, t_end,
+                                                     dt_sample)
         if not run.active.any():
             raise _NothingLeft
         loop = _Simulation(system, limits, solver, run, state, buffer, store, segment_end, initial_error, progress,
@@ -1172,11 +1189,32 @@ def _simulate(system: ClosedLoop, x0: torch.Tensor, t_final: float, dt_sample: f
                             checkpoint=checkpoint)
 
 
+def _check_samples_of(checkpoint: Checkpoint, x0: torch.Tensor, dt_sample: float) -> None:
+    """A ConfigError on ``resume`` unless the checkpoint's samples, kept (its store) and waiting (its buffer), are
+    every ``dt_sample`` of runs that started at x0: another dt_sample had mixed two grids in one trajectory, another
+    x0 had samples that do not start at it."""
+    chunks = [chunk for chunk in checkpoint.store.get("chunks", ()) if chunk["t"].numel()]
+    times = [chunk["t"].double() for chunk in chunks]
+    index = [chunk["index"].double() for chunk in chunks]
+    seen = int(checkpoint.store.get("seen", 0))
+    for entry in checkpoint.buffer.get("pending", ()):  # the running indices go on from the samples kept
+        pending = torch.as_tensor(entry[0], dtype=torch.float64).reshape(-1)
+        times.append(pending)
+        index.append(torch.arange(seen, seen + len(pending), dtype=torch.float64))
+        seen += len(pending)
+    if times and not torch.allclose(torch.cat(times), torch.cat(index) * dt_sample, rtol=1e-9, atol=1e-12):
+        raise ConfigError("resume", f"a checkpoint of samples every dt_sample = {dt_sample:g} s",
+                          f"samples at {[round(value, 12) for value in torch.cat(times)[:4].tolist()]} s")
+    if chunks and int(chunks[0]["index"][0]) == 0 and not torch.equal(chunks[0]["x"][:, 0], x0):
+        raise ConfigError("resume", "a checkpoint of runs that started at this x0", chunks[0]["x"][:3, 0])
+
+
 def _resumed(checkpoint: Checkpoint, state: State, run: RunState, store: SampleStore, buffer: _SampleBuffer,
-             divergence: list[dict], t_end: float) -> tuple[State, torch.Tensor, float]:
+             divergence: list[dict], t_end: float, dt_sample: float) -> tuple[State, torch.Tensor, float]:
     """Load a checkpoint's run state, samples and divergences into the new simulation's; (its ODE state, the
     initial errors, its time). ``state`` is this experiment's initial state: the checkpoint must be of its shapes,
-    and its time within the horizon ``t_end``; a ConfigError on ``resume`` otherwise."""
+    its time within the horizon ``t_end`` and its samples of runs from this x0 every ``dt_sample``; a ConfigError on
+    ``resume`` otherwise."""
     t = checkpoint.t
     if isinstance(t, bool) or not isinstance(t, (int, float)) or not 0 <= t <= t_end:
         raise ConfigError("resume", f"a checkpoint within this experiment's horizon, a time in [0, {t_end:g}] s", t)
@@ -1190,6 +1228,7 @@ def _resumed(checkpoint: Checkpoint, state: State, run: RunState, store: SampleS
                               f"{mine.dtype} (the same batch size, basis, plant and dtype)",
                               f"{tuple(part.shape)} in {part.dtype}" if isinstance(part, torch.Tensor)
                               else type(part).__name__)
+    _check_samples_of(checkpoint, state.x, dt_sample)
     run.stack.load_state_dict(checkpoint.stack)
     run.active.copy_(checkpoint.active)
     run.held = None if checkpoint.held is None else Held(*(part.to(state.x) for part in checkpoint.held))

@@ -2,6 +2,7 @@
 argument that does not fit, raised where it is given (the loop, simulate, a constructor), never a shape error of
 torch at the first step."""
 
+import copy
 import math
 
 import pytest
@@ -42,6 +43,11 @@ MISFITS = {  # the part given instead -> the key of the error
     "goal not finite": (lambda p: dict(x_desired=torch.tensor([math.nan, 0.0, 0.0])), "x_desired"),
     "no plant": (lambda p: dict(plant=None), "plant"),
     "a basis that is not one": (lambda p: dict(basis=torch.nn.Identity()), "basis"),
+    # a part in float32 in a float64 loop: a dtype error of torch at the first step (vecdot, addmm, bmm)
+    "critic in float32": (lambda p: dict(critic=copy.deepcopy(p["critic"]).float()), "critic"),
+    "actor in float32": (lambda p: dict(actor=copy.deepcopy(p["actor"]).float()), "actor"),
+    "estimator in float32": (lambda p: dict(estimator=copy.deepcopy(p["estimator"]).float()), "estimator"),
+    "cost in float32": (lambda p: dict(cost=copy.deepcopy(p["cost"]).float()), "cost"),
 }
 
 
@@ -185,6 +191,22 @@ def _controller_none():
     return cfg
 
 
+def _weights(experiment: aac.Experiment) -> torch.Tensor:
+    return experiment.system.actor.initial_weights[None].clone()  # (1, N)
+
+
+def _estimates(experiment: aac.Experiment) -> torch.Tensor:
+    return experiment.system.estimator.theta_hat0[None].clone()  # (1, p)
+
+
+def _changed(experiment: aac.Experiment, **values) -> aac.Experiment:
+    """A copy of ``experiment`` with ``values`` set on it, past the checks of its construction."""
+    changed = copy.copy(experiment)
+    for name, value in values.items():
+        setattr(changed, name, value)
+    return changed
+
+
 @pytest.mark.parametrize("call, key", [
     (lambda experiment: aac.run(experiment.config), "experiment"),  # the config, not what build made of it
     (lambda experiment: aac.run(None), "experiment"),
@@ -196,12 +218,23 @@ def _controller_none():
     (lambda experiment: aac.simulate(experiment.system, experiment.x0, "1", 0.01), "t_final"),
     (lambda experiment: aac.simulate(experiment.system, experiment.x0, 0.2, "0.01"), "dt_sample"),
     (lambda experiment: aac.simulate(experiment.system, experiment.x0, 0.234, 0.007), "dt_sample"),  # no divisor
+    # finer than the grid of times allows: 12 TB allocated (or a MemoryError) before the first step
+    (lambda experiment: aac.simulate(experiment.system, experiment.x0, 0.2, 1e-12), "dt_sample"),
+    (lambda experiment: aac.run(_changed(experiment, dt_sample=1e-10)), "dt_sample"),  # set after build
     (lambda experiment: aac.simulate(experiment.system, experiment.x0, 0.2, 0.01, solver="dopri5"), "solver"),
     (lambda experiment: aac.simulate(experiment.system, experiment.x0, 0.2, 0.01, limits=3), "limits"),
     (lambda experiment: aac.simulate(experiment.system, experiment.x0, 0.2, 0.01, progress=True), "progress"),
     (lambda experiment: aac.simulate(experiment.system, experiment.x0, 0.2, 0.01, checkpoint_every="1"),
      "checkpoint_every"),
     (lambda experiment: aac.simulate_together([]), "experiments"),
+    # a frozen policy's rollout: weights (B, N), theta_hat (B, p), starts (B * E, n); a theta_hat of two rows for
+    # one run's two starts had rolled the second out with the second row's estimate
+    (lambda experiment: aac.rollout(experiment, _weights(experiment)[0], _estimates(experiment), experiment.x0, 0.2),
+     "weights"),
+    (lambda experiment: aac.rollout(experiment, _weights(experiment), _estimates(experiment).repeat(2, 1),
+                                    experiment.x0.repeat(2, 1), 0.2), "theta_hat"),
+    (lambda experiment: aac.rollout(experiment, _weights(experiment).repeat(2, 1), _estimates(experiment).repeat(2, 1),
+                                    experiment.x0, 0.2), "starts"),
     (lambda experiment: aac.compose(["t_final=2"]), "overrides"),
 ])
 def test_the_library_s_entry_points_name_the_argument_they_cannot_use(wmr, call, key):
@@ -209,3 +242,12 @@ def test_the_library_s_entry_points_name_the_argument_they_cannot_use(wmr, call,
     experiment, _ = wmr
     with pytest.raises(aac.ConfigError, match=f"^{key}: expected "):
         call(experiment)
+
+
+def test_a_rollout_of_each_run_from_several_starts_gives_one_row_per_start(wmr):
+    experiment, _ = wmr
+    starts = torch.cat([experiment.x0, experiment.x0 + 0.1])  # run 0's two starts, run-major
+    rolled = aac.rollout(experiment, _weights(experiment), _estimates(experiment), starts, 0.2)
+    assert rolled.samples["J"].shape[0] == 2 and torch.isfinite(rolled.samples["J"]).all()
+    alone = aac.rollout(experiment, _weights(experiment), _estimates(experiment), starts[1:], 0.2)
+    torch.testing.assert_close(rolled.samples["J"][1, -1], alone.samples["J"][0, -1], rtol=1e-6, atol=1e-9)

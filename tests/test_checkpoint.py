@@ -359,3 +359,18 @@ def test_a_ctrl_c_while_a_checkpoint_is_written_interrupts_the_run(tmp_path, mon
     monkeypatch.setattr(checkpoint_module, "open", lambda path, mode: Interrupted(path, mode, signal_at=0))
     monkeypatch.setattr(checkpoint_module.torch, "save", lambda *args: (_ for _ in ()).throw(RuntimeError("disk")))
     assert saver(saved[-1]) is False and saver.failure.endswith("could not be written: RuntimeError: disk")
+
+
+@pytest.mark.parametrize("dt_sample, shift, expected", [
+    (0.05, 0.0, "samples every dt_sample = 0.05 s"),  # a finer grid: 0.05 had been missing from the samples
+    (0.2, 0.0, "samples every dt_sample = 0.2 s"),  # a coarser one: 0.1 had stayed among them
+    (0.1, 0.5, "runs that started at this x0"),  # the samples had started at the checkpoint's x0
+])
+def test_a_checkpoint_of_another_grid_or_start_is_refused(dt_sample, shift, expected):
+    experiment = aac.build(aac.compose("t_final=0.4", "dt_sample=0.1", "output.progress=false"))
+    saved = []
+    simulate(experiment.system, experiment.x0, 0.4, 0.1, checkpoint_every=0.1, on_checkpoint=saved.append)
+    with pytest.raises(aac.ConfigError, match=f"^resume: expected a checkpoint of {expected}"):
+        simulate(experiment.system, experiment.x0 + shift, 0.4, dt_sample, resume=saved[1])
+    resumed = simulate(experiment.system, experiment.x0, 0.4, 0.1, resume=saved[1])  # its own grid and start
+    assert torch.allclose(resumed.samples["t"], torch.arange(5, dtype=torch.float64) * 0.1)
