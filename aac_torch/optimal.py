@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from torch.autograd import forward_ad
 
-from aac_torch.errors import ConfigError, check_count, check_gains
+from aac_torch.errors import ConfigError, check_count, check_gains, dtype_name
 from aac_torch.interrupts import held_interrupts
 from aac_torch.learning.cost import Cost
 from aac_torch.plants.base import DriftFreePlant
@@ -253,13 +253,21 @@ def _check_problem(plant: DriftFreePlant, cost: Cost, x_desired: object, x0: obj
     """A ConfigError on the argument of :func:`solve_optimal` that does not fit the plant, before CasADi sees it."""
     if not isinstance(plant, DriftFreePlant):
         raise ConfigError("plant", "an aac_torch.plants.DriftFreePlant", type(plant).__name__)
+    dtype = plant.theta_true.dtype  # another had torch fail in CasADi's callbacks, and IPOPT return a "solution"
     for name, value, size in [("x_desired", x_desired, plant.n), ("x0", x0, plant.n), ("theta", theta, plant.p)]:
-        if not (isinstance(value, torch.Tensor) and value.shape == (size,) and bool(torch.isfinite(value).all())):
-            raise ConfigError(name, f"a tensor of {size} finite numbers",
-                              tuple(value.shape) if isinstance(value, torch.Tensor) else type(value).__name__)
+        if not (isinstance(value, torch.Tensor) and value.shape == (size,) and bool(torch.isfinite(value).all())
+                and value.dtype == dtype):
+            raise ConfigError(name, f"a tensor of {size} finite numbers in the plant's {dtype_name(dtype)}",
+                              f"{tuple(value.shape)} in {dtype_name(value.dtype)}" if isinstance(value, torch.Tensor)
+                              else type(value).__name__)
     if tuple(cost.R.shape[-2:]) != (plant.m, plant.m):
         raise ConfigError("cost", f"a cost on the plant's m = {plant.m} inputs (R {plant.m}x{plant.m})",
                           tuple(cost.R.shape))
+    if cost.Q is not None and tuple(cost.Q.shape[-2:]) != (plant.n, plant.n):
+        raise ConfigError("cost", f"a cost on the plant's n = {plant.n} states (Q {plant.n}x{plant.n})",
+                          tuple(cost.Q.shape))
+    if cost.R.dtype != dtype:
+        raise ConfigError("cost", f"a cost in the plant's {dtype_name(dtype)}", dtype_name(cost.R.dtype))
     check_gains(positive={"horizon": horizon})
 
 

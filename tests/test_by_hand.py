@@ -168,7 +168,11 @@ def test_run_together_refuses_one_folder_for_two_experiments_before_it_integrate
 
 @pytest.mark.parametrize("changed, key", [(dict(theta=torch.ones(3)), "theta"), (dict(x0=torch.zeros(2)), "x0"),
                                           (dict(horizon=-1.0), "horizon"), (dict(horizon=math.inf), "horizon"),
-                                          (dict(cost=aac.Cost(3, 3)), "cost")])
+                                          (dict(cost=aac.Cost(3, 3)), "cost"),
+                                          # these had torch fail in CasADi's callbacks and IPOPT return a status
+                                          (dict(cost=aac.Cost(2, 2)), "cost"),
+                                          (dict(cost=aac.Cost(3, 2).float()), "cost"),
+                                          (dict(theta=torch.tensor([1.5, 1.0], dtype=torch.float32)), "theta")])
 def test_the_optimal_control_problem_refuses_arguments_that_do_not_fit_the_plant(wmr, changed, key):
     experiment, parts = wmr
     arguments = dict(plant=parts["plant"], cost=parts["cost"], x_desired=parts["x_desired"], x0=experiment.x0[0],
