@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import collections
 import inspect
 import math
 from contextlib import ExitStack, contextmanager
@@ -109,13 +110,19 @@ def _check_parts(plant: DriftFreePlant, basis: Basis, cost: Cost, critic: Critic
                               f"{part.basis.n_features} features of {part.basis.n_inputs} inputs")
     if estimator.p != plant.p:
         raise ConfigError("estimator.n_params", f"the plant's p = {plant.p}", estimator.p)
-    dtype = plant.theta_true.dtype  # the loop's: a float32 critic in a float64 loop failed in torch at the first step
-    for name, part, recurse in [("cost", cost, True), ("critic", critic, False), ("actor", actor, False),
-                                ("estimator", estimator, True)]:  # the basis, shared, is checked as the basis
-        other = next((buffer.dtype for buffer in part.buffers(recurse=recurse)
-                      if buffer.is_floating_point() and buffer.dtype != dtype), None)
-        if other is not None:
-            raise ConfigError(name, f"a part in the loop's dtype, {dtype_name(dtype)} (the plant's)", dtype_name(other))
+    # a float32 critic in a float64 loop failed in torch at the first step. The loop's dtype is its parts' most
+    # common one (the basis, shared, is checked as the basis; a plant alone in another is named by
+    # check_initial_states, on its true parameters)
+    kinds = {name: {buffer.dtype for buffer in part.buffers(recurse=recurse) if buffer.is_floating_point()}
+             for name, part, recurse in [("cost", cost, True), ("critic", critic, False), ("actor", actor, False),
+                                         ("estimator", estimator, True)]}
+    counts = collections.Counter(dtype for found in kinds.values() for dtype in found)
+    counts[plant.theta_true.dtype] += 1
+    dtype = counts.most_common(1)[0][0]
+    for name, found in kinds.items():
+        if found - {dtype}:
+            raise ConfigError(name, f"a part in the loop's dtype, {dtype_name(dtype)}",
+                              dtype_name(next(iter(found - {dtype}))))
     sizes = [("cost.R", cost.R, "m", m), ("actor.R", actor.control_matrix, "m", m)]
     if cost.Q is not None:
         sizes.append(("cost.Q", cost.Q, "n", n))

@@ -11,6 +11,7 @@ import contextlib
 import functools
 import json
 import logging
+import os
 import shutil
 import sys
 from dataclasses import dataclass
@@ -116,6 +117,13 @@ def run(experiment: Experiment, output_dir: str | Path | None = None, *, progres
     if not isinstance(experiment, Experiment):
         raise ConfigError("experiment", "an Experiment (aac.build(cfg) makes one from a composed config)",
                           type(experiment).__name__)
+    # each checked before anything is written: a wrong one had failed deep inside, a folder with tb/ only left
+    for name, value, kind, what in [("output_dir", output_dir, (str, os.PathLike), "a folder's path"),
+                                    ("hparams", hparams, Mapping, "a mapping of names to values"),
+                                    ("resume", resume, Checkpoint, "a Checkpoint (aac.resume takes a run folder)"),
+                                    ("simulated", simulated, SimulationResult, "a SimulationResult (aac.simulate's)")]:
+        if value is not None and not isinstance(value, kind):
+            raise ConfigError(name, f"{what}, or None", type(value).__name__)
     with default_dtype(experiment.dtype), torch.random.fork_rng(devices=[]):
         return _run(experiment, None if output_dir is None else Path(output_dir), progress, hparams or {}, resume,
                     simulated, Timings() if timings is None else timings, drawing)

@@ -214,6 +214,11 @@ def _changed(experiment: aac.Experiment, **values) -> aac.Experiment:
 @pytest.mark.parametrize("call, key", [
     (lambda experiment: aac.run(experiment.config), "experiment"),  # the config, not what build made of it
     (lambda experiment: aac.run(None), "experiment"),
+    # checked before anything is written (hparams=3 had failed in TensorBoard's writer, a folder of tb/ only left)
+    (lambda experiment: aac.run(experiment, hparams=3), "hparams"),
+    (lambda experiment: aac.run(experiment, resume="checkpoint.pt"), "resume"),
+    (lambda experiment: aac.run(experiment, simulated=aac.run), "simulated"),
+    (lambda experiment: aac.run(experiment, output_dir=3), "output_dir"),
     (lambda experiment: aac.build({}), "cfg"),
     (lambda experiment: aac.build(_without("t_final")), "t_final"),  # taken out of a composed config by hand
     (lambda experiment: aac.build(_without("dtype")), "dtype"),
