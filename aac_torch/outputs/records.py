@@ -21,6 +21,7 @@ import torch
 from aac_torch import forked
 from aac_torch.errors import one_line
 from aac_torch.interrupts import held_interrupts
+from aac_torch.outputs.settings import OutputSettings
 
 
 def _jsonable(value: Any) -> Any:
@@ -65,7 +66,7 @@ def write_metrics(path: Path, metrics: Mapping[str, Any]) -> None:
 
 
 def write_trajectory(path: Path, samples: Mapping[str, torch.Tensor | np.ndarray],
-                     compression: bool | str = "auto") -> None:
+                     compression: bool | str = OutputSettings.compression) -> None:
     """Every sampled signal: ``t`` (T,) and the others batch first, (B, T, ...), among them the bool mask ``valid``
     (B, T) of the samples at which each run was integrated (False after a diverged run froze). Also optimal.npz's
     trajectories (numpy arrays). ``compression``: true deflates every array, false none, auto those that
@@ -101,7 +102,7 @@ def deflates(array: np.ndarray) -> bool:
     return size > 0 and sum(len(zlib.compress(piece, COMPRESSION_LEVEL)) for piece in pieces) <= DEFLATE_BELOW * size
 
 
-def _savez(path: Path, arrays: Mapping[str, np.ndarray], compression: bool | str = True) -> None:
+def _savez(path: Path, arrays: Mapping[str, np.ndarray], compression: bool | str) -> None:
     """numpy's ``savez_compressed`` (an .npy member per array in a zip64 archive), at :data:`COMPRESSION_LEVEL`, for
     the arrays ``compression`` deflates (see :func:`write_trajectory`); the others are stored, as ``np.savez``
     does. ``np.load`` reads either."""
