@@ -76,12 +76,13 @@ class SampleStore:
         last = _take(chunk, torch.tensor([count - 1])) | {"index": index[-1:]}
         chunks, kept = self._chunks, self._kept
         buffers = self._buffers  # where it is not None, _chunks is the one view of what it holds
+        indexed = chunk | {"index": index}
         if self._capacity is not None and kept + count <= self._capacity and (buffers is not None or not chunks):
             # written past what the store holds, so a Ctrl-C in the copy leaves the store as it was
-            buffers = _allocated(chunk | {"index": index}, self._capacity) if buffers is None else buffers
-            chunks, kept = [_written(buffers, chunk | {"index": index}, kept)], kept + count
+            buffers = _allocated(indexed, self._capacity) if buffers is None else buffers
+            chunks, kept = [_written(buffers, indexed, kept)], kept + count
         elif self.stride == 1:  # every sample kept: no copy
-            chunks, kept, buffers = chunks + [chunk | {"index": index}], kept + count, None
+            chunks, kept, buffers = chunks + [indexed], kept + count, None
         else:
             keep = index % self.stride == 0
             if keep.any():
