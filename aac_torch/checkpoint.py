@@ -15,7 +15,8 @@ from typing import Any
 
 import torch
 
-FORMAT = 1  # the layout of a checkpoint file; a file of another layout is refused
+FORMAT = 2  # the layout of a checkpoint file; a file of another layout is refused (2: the per-run solver
+# holds its state's light parts first)
 
 
 def copies(owner: object, keys: tuple[str, ...]) -> dict[str, torch.Tensor]:

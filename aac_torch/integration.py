@@ -27,7 +27,7 @@ from typing import Any, Callable, Sequence
 import torch
 from aac_torch.torchdiffeq_lazy import odeint  # torchdiffeq's, without its SciPy import
 
-from aac_torch.stepper import ADAPTIVE_METHODS, AdaptiveStepper, SolverStalled, tableau
+from aac_torch.stepper import ADAPTIVE_METHODS, AdaptiveStepper, SolverStalled, powers_of, tableau
 
 States = tuple[torch.Tensor, ...]  # every part of the state at T times, stacked along a leading time axis
 
@@ -166,7 +166,7 @@ class SharedStepSolver:
         stepper = self.stepper
         if t1 == t0:  # just restarted: the only time covered is the current one
             return stepper.y1[0].expand(len(times), -1)
-        powers = [[x ** k for k in range(5)] for x in ((t - t0) / (t1 - t0) for t in times)]  # a handful: Python
+        powers = [powers_of(x) for x in ((t - t0) / (t1 - t0) for t in times)]  # a handful: Python
         weights = torch.tensor(powers, dtype=stepper.y1.dtype, device=stepper.y1.device) @ stepper._interpolant
         weights[:, 1:] *= t1 - t0  # h
         return weights @ stepper.rows[:, 0]
@@ -197,36 +197,36 @@ class PerRunSolver:
         self.shapes = [part.shape[1:] for part in y0]
         self.sizes = [int(torch.Size(shape).numel()) for shape in self.shapes]
         self.light = [True] * len(y0) if light is None else list(light)
-        self._light_sizes = [size for size, keep in zip(self.sizes, self.light) if keep]
-        starts = torch.tensor([0, *self.sizes]).cumsum(0).tolist()
-        self._columns = torch.cat([torch.arange(starts[i], starts[i + 1]) for i, keep in enumerate(self.light)
-                                   if keep]).to(y0[0].device)
+        # the flat state holds the light parts first: their columns are then one leading block, which the stepper
+        # reads as a view of its rows (an index_select of the light columns was a fifth of a batch's dense output)
+        self._order = sorted(range(len(y0)), key=lambda i: not self.light[i])
+        self._flat_sizes = [self.sizes[i] for i in self._order]
+        self._light_count = sum(self.light)
+        width = sum(self._flat_sizes[:self._light_count])
+        self._columns = torch.arange(width, device=y0[0].device)
         # the parts that are not rows already: Gamma (N, N) and J (), viewed and flattened once per evaluation each
-        self._shaped = [(i, tuple(shape)) for i, shape in enumerate(self.shapes) if len(shape) != 1]
+        self._shaped = {i: tuple(shape) for i, shape in enumerate(self.shapes) if len(shape) != 1}
         self.active = active
         self.stepper = AdaptiveStepper(lambda t, y, runs, out=None: self._flat(func(t, self._parts(y), runs), out),
-                                       t0, self._flat(y0), self.sizes, method, rtol, atol, writes_out=True, **options)
+                                       t0, self._flat(y0), self._flat_sizes, method, rtol, atol, writes_out=True,
+                                       **options)
 
     def _flat(self, parts: Sequence[torch.Tensor], out: torch.Tensor | None = None) -> torch.Tensor:
-        # rows already flat (x, Wc, Wa, theta_hat) go in as they are: a reshape is an op per part and evaluation (and
-        # a loop over the others only, half the Python of a comprehension over every part)
-        parts = list(parts)
-        for i, _ in self._shaped:
-            parts[i] = parts[i].reshape(parts[i].shape[0], -1)
-        return torch.cat(parts, dim=1, out=out)
+        # rows already flat (x, Wc, Wa, theta_hat) go in as they are: a reshape is an op per part and evaluation
+        flat = [parts[i].reshape(parts[i].shape[0], -1) if i in self._shaped else parts[i] for i in self._order]
+        return torch.cat(flat, dim=1, out=out)
 
     def _parts(self, flat: torch.Tensor, light: bool = False) -> tuple[torch.Tensor | None, ...]:
-        """The parts of flat states (..., D) (``light``: of their light columns, None for the others)."""
+        """The parts of flat states (..., D) (``light``: of their light columns (the leading ones), None for the
+        others)."""
         lead = flat.shape[:-1]
-        if not light:  # a part of one axis is its split already (``_flat`` above); Tensor.split's Python wrapper
-            # cost a third of the split, once per evaluation
-            parts = list(flat.split_with_sizes(self.sizes, dim=-1))
-            for i, shape in self._shaped:
-                parts[i] = parts[i].view(*lead, *shape)  # a split of the last axis: always a view
-            return tuple(parts)
-        parts = iter(flat.split_with_sizes(self._light_sizes, dim=-1))
-        return tuple(next(parts).reshape(*lead, *shape) if keep else None
-                     for shape, keep in zip(self.shapes, self.light))
+        # split_with_sizes: Tensor.split's Python wrapper cost a third of the split, once per evaluation
+        pieces = flat.split_with_sizes(self._flat_sizes[:self._light_count] if light else self._flat_sizes, dim=-1)
+        parts: list[torch.Tensor | None] = [None] * len(self.shapes)
+        for i, piece in zip(self._order, pieces):
+            shape = self._shaped.get(i)
+            parts[i] = piece if shape is None else piece.view(*lead, *shape)  # a split of the last axis: a view
+        return tuple(parts)
 
     @property
     def accepted(self) -> torch.Tensor:

@@ -28,6 +28,27 @@ from aac_torch.torchdiffeq_lazy import SOLVERS as _TORCHDIFFEQ_SOLVERS  # the me
 from aac_torch.checkpoint import copies, load_copies
 
 RowFunction = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
+Columns = slice | torch.Tensor | None  # some columns of the state (None: all)
+
+
+def _as_index(columns: torch.Tensor | None) -> Columns:
+    """``columns`` as a slice where they are one increasing block: the rows' columns are then views, where an
+    index tensor copies them (an index_select of a 1024-run batch's light columns took 0.2-0.6 ms a dense output)."""
+    if columns is None or not len(columns):
+        return columns
+    first, count = int(columns[0]), len(columns)
+    if torch.equal(columns.cpu(), torch.arange(first, first + count)):
+        return slice(first, first + count)
+    return columns
+
+
+def _columns_of(values: torch.Tensor, runs: torch.Tensor, columns: Columns, axis: int = 0) -> torch.Tensor:
+    """``values``' entries of ``runs`` along ``axis`` (the runs' axis), only ``columns`` of the last: one gather, of
+    those columns alone."""
+    lead = (slice(None),) * axis
+    if columns is None or isinstance(columns, slice):
+        return values[(*lead, runs) if columns is None else (*lead, runs, columns)]
+    return values[(*lead, runs[:, None], columns[None])]
 
 
 def compiled(function: Callable) -> Callable:
@@ -93,6 +114,16 @@ def tableau(method: str) -> Tableau:
     return Tableau(alpha=tuple(data.alpha.tolist()), beta=tuple(tuple(row.tolist()) for row in data.beta),
                    c_sol=tuple(data.c_sol.tolist()), c_error=tuple(data.c_error.tolist()),
                    c_mid=tuple(solver.mid.tolist()), order=solver.order)
+
+
+def powers_of(x: float) -> list[float]:
+    """1, x, ..., x^4 for the dense output, each the one before times x: torchdiffeq's interpolation takes them so,
+    and the batch's dense output (a cumulative product) gives the same bits. A pow per power took a 1024-run batch
+    0.3-0.5 ms a dense output, ten times the products."""
+    powers = [1.0]
+    for _ in range(4):
+        powers.append(powers[-1] * x)
+    return powers
 
 
 def interpolant(method: Tableau, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
@@ -275,7 +306,7 @@ class AdaptiveStepper:
         factor = torch.maximum(self.safety / ratio ** (1.0 / self.method.order), shrink).clamp(max=self.ifactor)
         return (dt * factor).clamp(self.min_step, self.max_step)
 
-    def _dense(self, runs: torch.Tensor, times: torch.Tensor, columns: torch.Tensor | None = None) -> torch.Tensor:
+    def _dense(self, runs: torch.Tensor, times: torch.Tensor, columns: Columns = None) -> torch.Tensor:
         """The states of ``runs`` (R,) at their own ``times`` (R, K) from their last accepted steps: (R, K, D), one
         product per run from its rows (y0, stages) (a run without a step yet: its state); only ``columns`` of D where
         given (gathering every column of a batch's rows, Gamma's included, was most of the dense output's time)."""
@@ -283,24 +314,26 @@ class AdaptiveStepper:
         h = t1 - t0  # (R, 1)
         stepped = h > 0
         x = torch.where(stepped, (times - t0) / torch.where(stepped, h, 1.0), 1.0)  # (R, K)
-        powers = x[..., None] ** torch.arange(5, device=x.device, dtype=x.dtype)
+        powers = torch.stack([torch.ones_like(x), x, x, x, x], dim=-1).cumprod(dim=-1)  # as powers_of, in tensors
         weights = powers.to(self.rows.dtype) @ self._interpolant  # (R, K, 1 + stages)
         weights[..., 1:] *= h[..., None].to(weights.dtype)
-        if 2 * len(runs) >= self.batch:  # most runs: the product over every run's rows, the others' weights zero
-            # (gathering most runs' rows cost four times that product: a 256-run IBVS batch's whole states)
-            rows = self.rows if columns is None else self.rows.index_select(2, columns)
-            if len(runs) < self.batch:
-                every = weights.new_zeros(self.batch, *weights.shape[1:])
-                every[runs] = weights
-                dense = (every @ rows.transpose(0, 1))[runs]
-            else:  # every run, in order (runs come sorted and distinct)
-                dense = weights @ rows.transpose(0, 1)
+        if len(runs) == self.batch:  # every run, in order (runs come sorted and distinct)
+            rows = self.rows if columns is None else self.rows[:, :, columns]
+        elif columns is None and 2 * len(runs) >= self.batch:  # most runs' whole states: the product over every
+            # run's rows, the others' weights zero (gathering most runs' rows cost four times that product: a 256-run
+            # IBVS batch's whole states)
+            every = weights.new_zeros(self.batch, *weights.shape[1:])
+            every[runs] = weights
+            weights = every
+            rows = self.rows
         else:
-            rows = self.rows[:, runs] if columns is None else self.rows[:, runs[:, None], columns[None]]
-            dense = weights @ rows.transpose(0, 1)  # (R, K, 1 + stages) @ (R, 1 + stages, D)
+            rows = _columns_of(self.rows, runs, columns, axis=1)
+        dense = weights @ rows.transpose(0, 1)  # (R, K, 1 + stages) @ (R, 1 + stages, D)
+        if weights.shape[0] != len(runs):
+            dense = dense[runs]
         if bool(stepped.all()):
             return dense
-        held = self.y1[runs, None] if columns is None else self.y1[runs[:, None], columns[None]][:, None]
+        held = _columns_of(self.y1, runs, columns)[:, None]
         return torch.where(stepped[..., None], dense, held)
 
     # --- driving ------------------------------------------------------------------------------------------------
@@ -338,12 +371,14 @@ class AdaptiveStepper:
         (``start`` (B, D): the states at ``times``' start, for the first segment). When it is called, every earlier
         call's restarts and freezes are in the outputs: a segment every run has settled is final there."""
         count, device, alone = len(times), self.y1.device, self.batch == 1
+        columns = _as_index(columns)
         self.span(times[0], times[-1])
         active = torch.ones(self.batch, dtype=torch.bool, device=device) if active is None else active
         # a run alone steps through Python lists of its times and ends (_advance_alone), tensors of them unused
         end_index = None if alone else torch.tensor(list(ends), dtype=torch.long, device=device)
-        sink = _Outputs(self.y1.new_empty(count, self.batch, self.size if columns is None else len(columns)), columns,
-                        end_index, self.y1.new_empty(len(ends), self.batch, self.size),
+        width = self.size if columns is None else self.y1[:1, columns].shape[1]
+        sink = _Outputs(self.y1.new_empty(count, self.batch, width), columns, end_index,
+                        self.y1.new_empty(len(ends), self.batch, self.size),
                         torch.zeros(len(ends), self.batch, 3, dtype=self.t1.dtype, device=device))
         held = (~active).nonzero().flatten()
         if len(held):  # every active run writes each of its times
@@ -491,7 +526,7 @@ class AdaptiveStepper:
         if t1 == t0:  # no step yet: its state
             return self.y1[0].expand(len(times), -1)
         h = t1 - t0
-        powers = [[x ** k for k in range(5)] for x in ((t - t0) / h for t in times)]
+        powers = [powers_of(x) for x in ((t - t0) / h for t in times)]
         weights = torch.tensor(powers, dtype=self.rows.dtype, device=self.rows.device) @ self._interpolant
         weights[:, 1:] *= h
         return weights @ self.rows[:, 0]
@@ -641,7 +676,7 @@ class _Outputs:
     (T, B, D'), and at the segments' ends (positions ``ends``) the whole states (E, B, D) and each run's proposed
     step and counts then (E, B, 3)."""
 
-    def __init__(self, out: torch.Tensor, columns: torch.Tensor | None = None, ends: torch.Tensor | None = None,
+    def __init__(self, out: torch.Tensor, columns: Columns = None, ends: torch.Tensor | None = None,
                  kept: torch.Tensor | None = None, kept_steps: torch.Tensor | None = None):
         self.out, self.columns, self.kept, self.kept_steps = out, columns, kept, kept_steps
         self.ends = torch.zeros(0, dtype=torch.long, device=out.device) if ends is None else ends
