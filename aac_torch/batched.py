@@ -280,10 +280,21 @@ def split(result: SimulationResult, run: int) -> SimulationResult:
         accepted_steps=None if result.accepted_steps is None else [result.accepted_steps[run]], checkpoint=None)
 
 
+def _experiments(experiments: Sequence[Experiment]) -> list[Experiment]:
+    """``experiments`` as a list, each checked to be an Experiment (a None among them had failed in the grouping)."""
+    experiments = list(experiments)
+    for index, experiment in enumerate(experiments):
+        if not isinstance(experiment, Experiment):
+            raise ConfigError(f"experiments[{index}]", "an Experiment (aac.build(cfg) makes one)",
+                              type(experiment).__name__)
+    return experiments
+
+
 def simulate_together(experiments: Sequence[Experiment], progress: Any = None) -> list[SimulationResult | None]:
     """Integrate experiments of equal :func:`structure` as one batch (:func:`merge`) and return each one's result
     (:func:`split`); None for a run that diverged, which must be run alone to give what it gives alone (a single run
     stops where it diverges; a batch holds its state and goes on)."""
+    experiments = _experiments(experiments)
     if len(experiments) == 0:
         raise ConfigError("experiments", "at least one experiment to integrate", [])
     merged = merge(experiments)
@@ -302,7 +313,7 @@ def run_together(experiments: Sequence[Experiment], output_dirs: Iterable[str | 
     batch is run again alone (:func:`simulate_together`). Returns the :class:`aac_torch.Result` of each, in order."""
     from aac_torch.runner import run  # noqa: PLC0415 - the runner imports this module's neighbours
 
-    experiments = list(experiments)
+    experiments = _experiments(experiments)
     folders = list(output_dirs) if output_dirs is not None else [None] * len(experiments)
     hparams = list(hparams) if hparams is not None else [{}] * len(experiments)
     for name, given in [("output_dirs", folders), ("hparams", hparams)]:

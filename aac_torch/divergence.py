@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
 
 import torch
 
-from aac_torch.errors import ConfigError
+from aac_torch.errors import ConfigError, number_of
 
 
 @dataclass(frozen=True)
@@ -36,13 +37,18 @@ class Limits:
 
     def __post_init__(self):
         for key in ("state", "weights", "theta_hat", "error_ratio"):
-            if not getattr(self, key) > 0:
-                raise ConfigError(key, "a positive bound", getattr(self, key))
+            number = number_of(getattr(self, key))
+            if number is None or not number > 0:
+                raise ConfigError(key, "a positive bound (inf: none)", getattr(self, key))
 
     BOUNDED = ("x", "Wc", "Wa", "theta_hat")
 
-    def _bounds(self) -> tuple[float, ...]:
+    def _given(self) -> tuple[float, ...]:
         return self.state, self.weights, self.weights, self.theta_hat
+
+    def _bounds(self) -> tuple[float, ...]:
+        # an inf bound is the largest float: a norm of inf (an entry that overflowed) still exceeds it
+        return tuple(min(float(bound), sys.float_info.max) for bound in self._given())
 
     def _error_bound(self, initial_error: torch.Tensor) -> torch.Tensor:
         return torch.where(initial_error > 0, self.error_ratio * initial_error, torch.inf)  # none from the goal
@@ -55,8 +61,8 @@ class Limits:
         batch, steps = samples["x"].shape[:2]
         problems = {f"non-finite {key}": ~torch.isfinite(value.reshape(batch, steps, -1)).all(dim=-1)
                     for key, value in samples.items() if key != "t"}
-        for key, bound in zip(self.BOUNDED, self._bounds()):
-            problems[f"|{key}| > {bound:g}"] = samples[key].norm(dim=-1) > bound  # NaN compares False
+        for key, bound, given in zip(self.BOUNDED, self._bounds(), self._given()):
+            problems[f"|{key}| > {float(given):g}"] = samples[key].norm(dim=-1) > bound  # NaN compares False
         if initial_error is not None:
             bound = self._error_bound(initial_error)
             problems[f"|xbar| > {self.error_ratio:g} |xbar(0)|"] = samples["xbar"].norm(dim=-1) > bound[:, None]

@@ -37,9 +37,9 @@ def dtype_name(dtype: object) -> str:
     return str(dtype).removeprefix("torch.")
 
 
-def _number(value: object) -> float | None:
+def number_of(value: object) -> float | None:
     """``value`` as a float, or None where it is not a number (a bool, a string, a list)."""
-    if isinstance(value, bool):
+    if isinstance(value, (bool, str, bytes)):  # float("3") reads a string: a quoted number is a config's mistake
         return None
     try:
         return float(value)  # type: ignore[arg-type]
@@ -52,11 +52,11 @@ def check_gains(positive: Mapping[str, float] | None = None,
     """Raise a ConfigError on the argument name of the first gain that is not a finite number > 0 (or >= 0: a zero
     switches the term off). An infinite gain is refused: the laws would turn it into NaN at the first step."""
     for name, value in (positive or {}).items():
-        number = _number(value)
+        number = number_of(value)
         if number is None or not 0 < number < math.inf:
             raise ConfigError(name, "a positive, finite number", value)
     for name, value in (non_negative or {}).items():
-        number = _number(value)
+        number = number_of(value)
         if number is None or not 0 <= number < math.inf:
             raise ConfigError(name, "a non-negative, finite number", value)
 
@@ -64,7 +64,7 @@ def check_gains(positive: Mapping[str, float] | None = None,
 def check_finite(**values: object) -> None:
     """Raise a ConfigError on the first argument that is not a finite number."""
     for name, value in values.items():
-        number = _number(value)
+        number = number_of(value)
         if number is None or not math.isfinite(number):
             raise ConfigError(name, "a finite number", value)
 
@@ -72,7 +72,7 @@ def check_finite(**values: object) -> None:
 def check_count(name: str, value: object, minimum: int = 1, maximum: int = 2 ** 31 - 1) -> int:
     """``value`` as an int, or a ConfigError on ``name`` unless it is an integer in [minimum, maximum] (a float with
     an integral value is taken: a yaml ``1e3``)."""
-    number = _number(value)
+    number = number_of(value)
     if number is None or not number.is_integer() or not minimum <= number <= maximum:
         raise ConfigError(name, f"an integer in [{minimum}, {maximum}]", value)
     return int(number)

@@ -51,6 +51,17 @@ SOLVER_STATE_COPIES = 24
 KEPT_SAMPLE_COPIES = 2
 
 
+# each field of an Experiment that has a class, and what is expected there
+_FIELD_KINDS = [("system", ClosedLoop, "a ClosedLoop"), ("x0", torch.Tensor, "a tensor of initial states (B, n)"),
+                ("solver", SolverSettings, "a SolverSettings"), ("limits", Limits, "a Limits"),
+                ("batch", BatchSpec, "a BatchSpec"), ("output", OutputSettings, "an OutputSettings"),
+                ("evaluate", EvaluateSettings, "an EvaluateSettings"),
+                ("optimal", OptimalSettings, "an OptimalSettings"),
+                ("camera", (PinholeCamera, type(None)), "a PinholeCamera, or None"),
+                ("dtype", torch.dtype, "a torch.dtype"), ("config", (DictConfig, type(None)), "a DictConfig, or None"),
+                ("grid", (Grid, type(None)), "a Grid, or None")]
+
+
 @dataclass
 class Experiment:
     """Everything :func:`aac_torch.run` needs for one experiment: the closed loop, where its B runs start, the
@@ -98,6 +109,10 @@ class Experiment:
     grid: Grid | None = None
 
     def __post_init__(self):
+        for name, kind, what in _FIELD_KINDS:  # a wrong one had failed deep inside the run (output=None)
+            value = getattr(self, name)
+            if not isinstance(value, kind):
+                raise ConfigError(name, what, type(value).__name__)
         check_horizon(self.t_final, self.dt_sample, self.system.estimator.dt_stack)
         step = (self.solver.options or {}).get("step_size")
         if self.solver.method in FIXED_STEP_SOLVERS and not self.t_final / MAX_SAMPLE_TIMES <= step <= self.t_final:

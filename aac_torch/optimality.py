@@ -16,7 +16,9 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
+from aac_torch.errors import ConfigError
 from aac_torch.evaluation import rollout
+from aac_torch.experiment import Experiment
 from aac_torch.optimal import OptimalSolution, SolverUnavailable, casadi_module, solve_optimal
 from aac_torch.simulation import SimulationResult
 
@@ -49,6 +51,11 @@ def _trajectory(samples: dict[str, torch.Tensor], row: int) -> tuple[np.ndarray,
 def assess(experiment, result: SimulationResult, warn: Callable[[str], None] | None = None) -> Assessment:
     """J_policy and J* of a finished run (see the module's docstring); ``warn`` gets the one line that says why J*
     was not computed where it was asked for (stderr by default)."""
+    if not isinstance(experiment, Experiment):
+        raise ConfigError("experiment", "an Experiment", type(experiment).__name__)
+    if not isinstance(result, SimulationResult):  # aac.run's Result holds one: its .simulation
+        raise ConfigError("result", "a SimulationResult (aac.simulate's, or a Result's .simulation)",
+                          type(result).__name__)
     warn = warn or (lambda line: print(line, file=sys.stderr))
     system, samples = experiment.system, result.samples
     if not samples or result.status == "interrupted":  # no horizon to compare over

@@ -124,6 +124,11 @@ def run(experiment: Experiment, output_dir: str | Path | None = None, *, progres
                                     ("simulated", simulated, SimulationResult, "a SimulationResult (aac.simulate's)")]:
         if value is not None and not isinstance(value, kind):
             raise ConfigError(name, f"{what}, or None", type(value).__name__)
+    if output_dir is not None and Path(output_dir).exists() and not Path(output_dir).is_dir():
+        raise ConfigError("output_dir", "a folder's path (a file is there)", str(output_dir))
+    if not (progress is None or isinstance(progress, bool) or progress == "auto" or hasattr(progress, "update")):
+        raise ConfigError("progress", 'true, false, "auto" or a tqdm-like object (with update), or None',
+                          repr(progress))
     with default_dtype(experiment.dtype), torch.random.fork_rng(devices=[]):
         return _run(experiment, None if output_dir is None else Path(output_dir), progress, hparams or {}, resume,
                     simulated, Timings() if timings is None else timings, drawing)
@@ -501,9 +506,14 @@ def load_run(path: str | Path) -> Result:
     FileNotFoundError
         Where ``path`` holds no metrics.json.
     ValueError
-        Where its metrics.json is not a JSON object, or its trajectory.npz does not read (empty, cut short,
-        damaged): on the file, in one line (:func:`aac_torch.outputs.records.read_trajectory`).
+        Where its metrics.json is not a run's (not a JSON object, or without a status), or its trajectory.npz does
+        not read (empty, cut short, damaged): on the file, in one line
+        (:func:`aac_torch.outputs.records.read_trajectory`).
+    ConfigError
+        Where ``path`` is not a path.
     """
+    if not isinstance(path, (str, os.PathLike)):
+        raise ConfigError("path", "a run folder's path", type(path).__name__)
     folder = Path(path)
     metrics_file = folder / "metrics.json"
     if not metrics_file.is_file():
@@ -514,6 +524,8 @@ def load_run(path: str | Path) -> Result:
         raise ValueError(f"{metrics_file}: not a readable metrics.json ({one_line(error)})") from None
     if not isinstance(metrics, dict):
         raise ValueError(f"{metrics_file}: not a run's metrics (a JSON {type(metrics).__name__}, not an object)")
+    if "status" not in metrics:  # every run's metrics.json says how it ended
+        raise ValueError(f"{metrics_file}: not a run's metrics (no status)")
     trajectory_file, config_file = folder / "trajectory.npz", folder / ".hydra" / "config.yaml"
     trajectory = read_trajectory(trajectory_file) if trajectory_file.is_file() else {}
     config = OmegaConf.load(config_file) if config_file.is_file() else None

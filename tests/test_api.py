@@ -145,3 +145,66 @@ def test_the_readme_python_example_runs(tmp_path):
                              timeout=300, env={**os.environ, "MPLBACKEND": "Agg"})
     assert process.returncode == 0, process.stderr
     assert process.stdout.startswith("ok"), process.stdout
+
+
+@pytest.fixture(scope="module")
+def short_experiment():
+    return aac.build(aac.compose("t_final=0.2", "output.progress=false"))
+
+
+@pytest.mark.parametrize("field, value, expected", [("output", None, "an OutputSettings"),
+                                                    ("camera", "x", "a PinholeCamera, or None"),
+                                                    ("limits", {"state": 1.0}, "a Limits"),
+                                                    ("dtype", "float64", "a torch.dtype"),
+                                                    ("x0", [[2.0, 2.0, 0.8]], "a tensor")])
+def test_an_experiment_refuses_a_field_of_another_class_on_its_name(short_experiment, field, value, expected):
+    import dataclasses
+
+    with pytest.raises(aac.ConfigError, match=f"^{field}: expected {expected}") as error:
+        dataclasses.replace(short_experiment, **{field: value})
+    assert type(value).__name__ in str(error.value)
+
+
+@pytest.mark.parametrize("arguments, key", [({"progress": 3}, "progress"), ({"progress": "yes"}, "progress"),
+                                            ({"output_dir": "FILE"}, "output_dir")])
+def test_run_refuses_a_progress_or_a_folder_that_is_none_before_writing(short_experiment, tmp_path, arguments, key):
+    file = tmp_path / "a_file"
+    file.write_text("kept")
+    arguments = {name: file if value == "FILE" else value for name, value in arguments.items()}
+    with pytest.raises(aac.ConfigError, match=f"^{key}: expected"):
+        aac.run(short_experiment, **arguments)
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["a_file"] and file.read_text() == "kept"
+
+
+def test_run_takes_each_documented_progress(short_experiment):
+    class Bar:
+        def __init__(self):
+            self.total = 0.0
+
+        def update(self, seconds):
+            self.total += seconds
+
+    bar = Bar()
+    for progress in (None, False, "auto", bar):
+        assert aac.run(short_experiment, progress=progress).metrics["status"] == "ok"
+    assert bar.total == pytest.approx(0.2)
+
+
+def test_load_run_names_a_path_that_is_none_and_a_metrics_json_without_a_status(tmp_path):
+    with pytest.raises(aac.ConfigError, match="^path: expected a run folder's path, got 'NoneType'"):
+        aac.load_run(None)
+    (tmp_path / "metrics.json").write_text("{}")
+    with pytest.raises(ValueError, match=r"metrics\.json: not a run's metrics \(no status\)$"):
+        aac.load_run(tmp_path)
+
+
+def test_assess_and_run_together_name_an_argument_of_another_class(short_experiment):
+    result = aac.run(short_experiment)
+    with pytest.raises(aac.ConfigError, match="^result: expected a SimulationResult .*got 'Result'"):
+        aac.assess(short_experiment, result)
+    assert "J_policy" in aac.assess(short_experiment, result.simulation, warn=lambda line: None).metrics
+    with pytest.raises(aac.ConfigError, match="^experiment: expected an Experiment"):
+        aac.assess(result, result.simulation)
+    for call in (aac.run_together, aac.simulate_together):
+        with pytest.raises(aac.ConfigError, match="^experiments\\[1\\]: expected an Experiment.*got 'NoneType'"):
+            call([short_experiment, None])

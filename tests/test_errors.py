@@ -2,6 +2,7 @@
 And each configurable class documents every constructor argument (numpydoc), whose defaults live in its signature."""
 
 import inspect
+import math
 
 import pytest
 import torch
@@ -13,6 +14,7 @@ from aac_torch.divergence import Limits
 from aac_torch.errors import ConfigError, check_gains
 from aac_torch.learning import Actor, ConcurrentLearningEstimator, Cost, Critic
 from aac_torch.monte_carlo import BatchSpec, SuccessCriterion
+from aac_torch.outputs.settings import OutputSettings
 from aac_torch.plants import ImageBasedVisualServo, LinearDriftFree, PinholeCamera, WheeledMobileRobot
 from aac_torch.probing import NoProbe, PaperProbe, SinesProbe
 from aac_torch.simulation import SolverSettings
@@ -195,3 +197,31 @@ def test_sequence_defaults_are_immutable():
     for cls in CONFIGURABLE:
         for name, p in parameters(cls).items():
             assert not isinstance(p.default, (list, dict, set)), f"{cls.__name__}.{name}"
+
+
+@pytest.mark.parametrize("key", ["state", "weights", "theta_hat", "error_ratio"])
+@pytest.mark.parametrize("value", ["1e6", True, None, -1.0, float("nan")])
+def test_limits_refuse_a_bound_that_is_no_positive_number_on_its_key(key, value):
+    with pytest.raises(ConfigError, match=f"^{key}: expected a positive bound"):
+        Limits(**{key: value})
+
+
+@pytest.mark.parametrize("key, part", [("state", "x"), ("weights", "Wc"), ("weights", "Wa"),
+                                       ("theta_hat", "theta_hat")])
+def test_an_infinite_bound_still_catches_a_non_finite_part(key, part):
+    """inf is no bound on the norm, and a part that turned non-finite diverges all the same (inf <= inf had let an
+    infinite Wc through)."""
+    limits = Limits(**{key: math.inf})
+    samples = {name: torch.zeros(2, 3, size) for name, size in [("x", 3), ("Wc", 4), ("Wa", 4), ("theta_hat", 2)]}
+    samples["xbar"] = samples["x"].clone()
+    assert not limits.exceeded(samples).any()
+    samples[part][1, 2, 0] = math.inf
+    assert limits.exceeded(samples).tolist() == [[False] * 3, [False, False, True]]
+    bad, reasons = limits.check(samples)
+    assert bad.tolist() == limits.exceeded(samples).tolist() and f"non-finite {part}" in reasons[1]
+
+
+@pytest.mark.parametrize("value", ["3", b"3", True])
+def test_a_count_given_as_a_string_or_a_bool_is_refused(value):
+    with pytest.raises(ConfigError, match="^max_samples: expected an integer"):
+        OutputSettings(max_samples=value)
