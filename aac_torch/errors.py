@@ -37,6 +37,14 @@ def dtype_name(dtype: object) -> str:
     return str(dtype).removeprefix("torch.")
 
 
+def described(value: object) -> str:
+    """A value as an error's "got" part: a tensor (or an array) as its shape and dtype, ``(2, 3) in float64``;
+    anything else as its type's name. (Duck-typed: this module imports no torch, for the commands that need none.)"""
+    if hasattr(value, "shape") and hasattr(value, "dtype"):
+        return f"{tuple(value.shape)} in {dtype_name(value.dtype)}"
+    return type(value).__name__
+
+
 def number_of(value: object) -> float | None:
     """``value`` as a float, or None where it is not a number (a bool, a string, a list)."""
     if isinstance(value, (bool, str, bytes)):  # float("3") reads a string: a quoted number is a config's mistake

@@ -18,7 +18,7 @@ import torch
 
 from aac_torch.closed_loop import ClosedLoop, Policy
 from aac_torch.config_values import as_numbers
-from aac_torch.errors import ConfigError, dtype_name
+from aac_torch.errors import ConfigError, described, dtype_name
 from aac_torch.plants.base import DriftFreePlant
 from aac_torch.probing import NoProbe
 from aac_torch.simulation import SimulationResult, simulate
@@ -109,22 +109,15 @@ def _check_rollout(system: ClosedLoop, weights: object, theta_hat: object, start
     if not (isinstance(weights, torch.Tensor) and weights.ndim == 2 and weights.shape[0] >= 1
             and weights.shape[1] == features and weights.dtype == dtype):
         raise ConfigError("weights", f"the runs' actor weights, a (B, N = {features}) tensor of {kind}",
-                          _described(weights))
+                          described(weights))
     runs = weights.shape[0]
     if not (isinstance(theta_hat, torch.Tensor) and theta_hat.shape == (runs, p) and theta_hat.dtype == dtype):
         raise ConfigError("theta_hat", f"the runs' estimates, a (B = {runs}, p = {p}) tensor of {kind}",
-                          _described(theta_hat))
+                          described(theta_hat))
     if not (isinstance(starts, torch.Tensor) and starts.ndim == 2 and starts.shape[1] == n
             and starts.shape[0] >= runs and starts.shape[0] % runs == 0 and starts.dtype == dtype):
         raise ConfigError("starts", f"E starts of each of the B = {runs} runs, a (B * E, n = {n}) tensor of {kind}",
-                          _described(starts))
-
-
-def _described(value: object) -> object:
-    """A tensor as its shape and dtype, in an error; anything else as its type."""
-    if isinstance(value, torch.Tensor):
-        return f"{tuple(value.shape)} of {dtype_name(value.dtype)}"
-    return type(value).__name__
+                          described(starts))
 
 
 def rollout(experiment, weights: torch.Tensor, theta_hat: torch.Tensor, starts: torch.Tensor,

@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from torch.autograd import forward_ad
 
-from aac_torch.errors import ConfigError, check_count, check_gains, dtype_name
+from aac_torch.errors import ConfigError, check_count, check_gains, described, dtype_name
 from aac_torch.interrupts import held_interrupts
 from aac_torch.learning.cost import Cost
 from aac_torch.plants.base import DriftFreePlant
@@ -258,8 +258,7 @@ def _check_problem(plant: DriftFreePlant, cost: Cost, x_desired: object, x0: obj
         if not (isinstance(value, torch.Tensor) and value.shape == (size,) and bool(torch.isfinite(value).all())
                 and value.dtype == dtype):
             raise ConfigError(name, f"a tensor of {size} finite numbers in the plant's {dtype_name(dtype)}",
-                              f"{tuple(value.shape)} in {dtype_name(value.dtype)}" if isinstance(value, torch.Tensor)
-                              else type(value).__name__)
+                              described(value))
     if tuple(cost.R.shape[-2:]) != (plant.m, plant.m):
         raise ConfigError("cost", f"a cost on the plant's m = {plant.m} inputs (R {plant.m}x{plant.m})",
                           tuple(cost.R.shape))

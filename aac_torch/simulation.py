@@ -21,7 +21,7 @@ from aac_torch.checkpoint import Checkpoint
 from aac_torch.closed_loop import ClosedLoop, Held, State, on_grid
 from aac_torch.divergence import Limits
 from aac_torch.probing import probed
-from aac_torch.errors import ConfigError, check_count, check_gains
+from aac_torch.errors import ConfigError, check_count, check_gains, described
 from aac_torch.integration import PerRunSolver, SegmentSolver, SharedStepSolver, is_adaptive
 from aac_torch.learning.history_stack import HistoryStack, StackRows
 from aac_torch.stepper import SolverStalled, compiled
@@ -1224,10 +1224,8 @@ def _resumed(checkpoint: Checkpoint, state: State, run: RunState, store: SampleS
     saved = State(*checkpoint.state)
     for name, part, mine in zip(State._fields, saved, state):
         if not isinstance(part, torch.Tensor) or part.shape != mine.shape or part.dtype != mine.dtype:
-            raise ConfigError("resume", f"a checkpoint of this experiment: its {name} {tuple(mine.shape)} in "
-                              f"{mine.dtype} (the same batch size, basis, plant and dtype)",
-                              f"{tuple(part.shape)} in {part.dtype}" if isinstance(part, torch.Tensor)
-                              else type(part).__name__)
+            raise ConfigError("resume", f"a checkpoint of this experiment: its {name} {described(mine)} (the same "
+                              "batch size, basis, plant and dtype)", described(part))
     _check_samples_of(checkpoint, state.x, dt_sample)
     run.stack.load_state_dict(checkpoint.stack)
     run.active.copy_(checkpoint.active)

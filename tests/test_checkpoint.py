@@ -205,9 +205,9 @@ def test_checkpoints_fall_every_checkpoint_every_seconds_and_a_resume_refuses_an
                 checkpoint_every=1.5)
     assert [round(checkpoint.t, 6) for checkpoint in batched] == [1.5, 3.0, 4.5]
     with pytest.raises(aac.ConfigError, match=r"^resume: expected a checkpoint of this experiment: its x \(2, 3\) in "
-                                              r"torch.float64 .*, got '\(1, 3\) in torch.float64'$"):
+                                              r"float64 .*, got '\(1, 3\) in float64'$"):
         _simulation(("t_final=5", "batch.size=2"), resume=taken[0])
-    with pytest.raises(aac.ConfigError, match=r"its x \(1, 3\) in torch.float32 .*, got '\(1, 3\) in torch.float64'"):
+    with pytest.raises(aac.ConfigError, match=r"its x \(1, 3\) in float32 .*, got '\(1, 3\) in float64'"):
         _simulation(("t_final=5", "dtype=float32"), resume=taken[0])  # the config's dtype changed since
     with pytest.raises(aac.ConfigError, match=r"^resume: expected a checkpoint within this experiment's horizon"):
         _simulation(("t_final=2",), resume=taken[1])  # t = 3 s, beyond this run's end

@@ -225,3 +225,13 @@ def test_an_infinite_bound_still_catches_a_non_finite_part(key, part):
 def test_a_count_given_as_a_string_or_a_bool_is_refused(value):
     with pytest.raises(ConfigError, match="^max_samples: expected an integer"):
         OutputSettings(max_samples=value)
+
+
+def test_an_errors_got_part_gives_a_tensor_or_an_array_as_its_shape_and_dtype():
+    import numpy as np
+
+    from aac_torch.errors import described
+
+    assert described(torch.zeros(2, 3, dtype=torch.float32)) == "(2, 3) in float32"
+    assert described(np.zeros((4,), dtype=np.int64)) == "(4,) in int64"
+    assert described([1.0, 2.0]) == "list" and described(None) == "NoneType"
