@@ -398,3 +398,12 @@ def test_terms_given_empty_or_beyond_the_degree_cap_are_refused(terms, expected)
     """An empty list fell back on degrees [2]; a string term escaped the cap that a row of exponents has."""
     with pytest.raises(ConfigError, match=f"^terms: expected {expected}"):
         PolynomialBasis(1, terms=terms)
+
+
+@pytest.mark.parametrize("layout", ["random", "grid"])
+@pytest.mark.parametrize("key, value", [("counts", "abc"), ("counts", [3, 3]), ("counts", 0), ("n_centres", 0),
+                                        ("n_centres", 2.5)])
+def test_an_rbf_basis_checks_both_layouts_sizes_whichever_it_uses(layout, key, value):
+    """A wrong ``counts`` under the random layout (or ``n_centres`` under the grid) had passed unseen."""
+    with pytest.raises(ConfigError, match=f"^{key}: expected"):
+        RBFBasis(n_inputs=3, layout=layout, **{key: value})

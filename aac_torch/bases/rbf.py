@@ -45,6 +45,19 @@ def _require_memory(centres: int, n: int, symmetric: bool, key: str, got: object
                    what=f"a basis of {features} features")
 
 
+def _counts(counts: object, n_inputs: int) -> list[int]:
+    """The grid layout's centres per dimension: a positive integer for every one, or a list of ``n_inputs``."""
+    if isinstance(counts, (int, float)) and not isinstance(counts, bool):
+        counts = [counts] * n_inputs
+    try:
+        checked = [check_count("counts", c) for c in counts]  # type: ignore[union-attr]
+    except (TypeError, ConfigError):
+        raise ConfigError("counts", f"a positive integer or a list of {n_inputs}", counts) from None
+    if len(checked) != n_inputs:
+        raise ConfigError("counts", f"a positive integer or a list of {n_inputs}", counts)
+    return checked
+
+
 class RBFBasis(CentredBasis):
     """phi_k(xbar) = exp(-|z - c_k|^2 / (2 s_k^2)), z = xbar / scale, centred at the goal (see CentredBasis).
 
@@ -108,21 +121,15 @@ class RBFBasis(CentredBasis):
         high_t = per_dimension(high, n_inputs, "high")
         if not (high_t > low_t).all():
             raise ConfigError("high", "numbers above low in every dimension", high)
+        # both layouts' sizes are checked, whichever is used: a wrong one had passed unseen under the other layout
+        counts = _counts(counts, n_inputs)
+        n_centres = check_count("n_centres", n_centres)
         if layout == "grid":
-            if isinstance(counts, (int, float)):
-                counts = [counts] * n_inputs
-            try:
-                counts = [check_count("counts", c) for c in counts]
-            except (TypeError, ConfigError):
-                raise ConfigError("counts", f"a positive integer or a list of {n_inputs}", counts) from None
-            if len(counts) != n_inputs:
-                raise ConfigError("counts", f"a positive integer or a list of {n_inputs}", counts)
             _require_memory(math.prod(counts), n_inputs, symmetric, "counts", counts)
             axes = [torch.linspace(lo, hi, c) if c > 1 else torch.tensor([(lo + hi) / 2])
                     for lo, hi, c in zip(low_t.tolist(), high_t.tolist(), counts)]
             centres = torch.cartesian_prod(*axes).reshape(-1, n_inputs)
         else:
-            n_centres = check_count("n_centres", n_centres)
             _require_memory(n_centres, n_inputs, symmetric, "n_centres", n_centres)
             generator = torch.Generator().manual_seed(seed)
             unit = torch.rand(n_centres, n_inputs, generator=generator, dtype=low_t.dtype)
