@@ -73,3 +73,23 @@ def test_the_early_return_gives_what_the_formula_gives(monkeypatch, rows):
 def test_no_rows_project_to_no_rows():
     empty = torch.zeros(0, 3)
     assert project_ball(empty, empty, radius=1.0).shape == (0, 3)
+
+
+@pytest.mark.parametrize("law", ["critic", "actor"])
+def test_initial_weights_outside_the_ball_are_warned_of_inside_ones_are_not(law, caplog):
+    """The projection keeps weights in that start in; weights that start outside it pulls in (a run other than the
+    one configured), so the build says so, with the norm and the bound."""
+    from aac_torch.bases import PolynomialBasis
+    from aac_torch.learning import Actor, Cost, Critic
+
+    torch.set_default_dtype(torch.float64)
+    basis = PolynomialBasis(n_inputs=3)  # 6 features: initial weights 1.0 have norm sqrt(6) = 2.449
+    make = {"critic": lambda **kw: Critic(basis, **kw),
+            "actor": lambda **kw: Actor(basis, R=Cost(n=3, m=2).R, **kw)}[law]
+    with caplog.at_level("WARNING", logger="aac_torch"):
+        make(initial_weights=1.0, weight_bound=2.5)
+        assert not caplog.records
+        make(initial_weights=1.0, weight_bound=1.5)
+    [record] = caplog.records
+    assert record.getMessage() == (f"{law.capitalize()}: initial_weights of norm 2.449 lie outside weight_bound = 1.5; "
+                                   "the projection pulls them in over the first steps")

@@ -12,7 +12,7 @@ from aac_torch.config_values import as_numbers
 from aac_torch.errors import ConfigError, check_gains
 from aac_torch.learning.cost import positive_definite
 from aac_torch.learning.critic import broadcast_weights
-from aac_torch.learning.projection import check_radius, project_ball
+from aac_torch.learning.projection import check_radius, project_ball, warn_outside
 from aac_torch.module_parts import Part
 from aac_torch.per_run import PerRunSettings, run_rows
 
@@ -63,6 +63,7 @@ class Actor(PerRunSettings, nn.Module):
         # one product a control instead of three ops, the same bits (a power of two scales exactly)
         self.register_buffer("control_matrix", (-0.5 * torch.linalg.inv(_input_weight(R))).T)
         self.register_buffer("initial_weights", broadcast_weights(initial_weights, basis.n_features, "initial_weights"))
+        warn_outside(type(self).__name__, self.initial_weights, self.weight_bound)
 
     def initial_state(self, batch_size: int) -> torch.Tensor:
         return self.initial_weights.expand(batch_size, self.basis.n_features).clone()

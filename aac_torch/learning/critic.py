@@ -10,7 +10,7 @@ from torch import nn
 from aac_torch.bases.base import Basis
 from aac_torch.config_values import broadcast_vector
 from aac_torch.errors import ConfigError, check_gains
-from aac_torch.learning.projection import check_radius, project_ball
+from aac_torch.learning.projection import check_radius, project_ball, warn_outside
 from aac_torch.per_run import PerRunSettings
 
 
@@ -80,6 +80,7 @@ class Critic(PerRunSettings, nn.Module):
         self.weight_bound = float(weight_bound)
         check_vanishes_at_goal(basis)
         self.register_buffer("initial_weights", broadcast_weights(initial_weights, basis.n_features, "initial_weights"))
+        warn_outside(type(self).__name__, self.initial_weights, self.weight_bound)
 
     def initial_state(self, batch_size: int) -> tuple[torch.Tensor, torch.Tensor]:
         """(Wc(0), Gamma(0) = c2 I), each with a leading batch dimension."""

@@ -6,6 +6,8 @@ rate untouched well inside the set (Lavretsky & Gibson, "Projection operator in 
 
 from __future__ import annotations
 
+import logging
+
 import torch
 
 from aac_torch.eager import eager
@@ -19,6 +21,17 @@ def check_radius(name: str, radius: float) -> None:
     check_gains(positive={name: radius})
     if not float(radius) <= MAX_RADIUS:
         raise ConfigError(name, f"a positive radius up to {MAX_RADIUS:g} (the projection squares it)", radius)
+
+
+def warn_outside(owner: str, weights: torch.Tensor, radius: float) -> None:
+    """Log a warning where initial weights start outside their projection ball (``owner``: the learning law's class).
+    The projection keeps weights that start inside in; it pulls those outside in over the first steps, so the run
+    is not the one its initial weights describe."""
+    norm = float(torch.linalg.vector_norm(weights))
+    if norm > radius:
+        logging.getLogger("aac_torch").warning(
+            "%s: initial_weights of norm %.4g lie outside weight_bound = %g; the projection pulls them in over the "
+            "first steps", owner, norm, radius)
 
 
 def project_ball(weights: torch.Tensor, rate: torch.Tensor, radius: float, tolerance: float = 0.1) -> torch.Tensor:
