@@ -26,7 +26,7 @@ from aac_torch.closed_loop import ClosedLoop, check_output, check_probe, on_grid
 from aac_torch.divergence import Limits
 from aac_torch.config_schema import check_flags
 from aac_torch.config_values import as_numbers
-from aac_torch.errors import ConfigError, check_seed
+from aac_torch.errors import ConfigError, check_seed, dtype_name
 from aac_torch.grid import Grid, apply_grid
 from aac_torch.learning.critic import check_vanishes_at_goal
 from aac_torch.learning.extrapolation import BellmanExtrapolation, ExtrapolationPoints
@@ -121,12 +121,17 @@ class Experiment:
         # below a tenth of the dtype's resolution the error estimates are rounding, and the steps shrink with the
         # tolerance instead: dopri8's 1e-9 in float32 took 157k evaluations for 0.3 s of WMR, 1e-7 took 2137
         # and dopri5's 1e-7 311 (float64: 343)
-        resolution = torch.finfo(self.dtype).eps
+        resolution, name = torch.finfo(self.dtype).eps, dtype_name(self.dtype)
         if is_adaptive(self.solver.method) and self.solver.rtol < resolution / 10:
-            name = str(self.dtype).removeprefix("torch.")
             wider = ", or dtype=float64" if self.dtype != torch.float64 else ""
             raise ConfigError("solver.rtol", f"a relative tolerance of at least {resolution / 10:.2g} (a tenth of "
                               f"{name}'s resolution, {resolution:.2g}){wider}", self.solver.rtol)
+        # the error norm squares error / (atol + rtol |y|): below sqrt(tiny) an error on a part at 0 overflows it, and
+        # the run stalled at its first step as "non-finite" (solver.atol=1e-300)
+        smallest = math.sqrt(torch.finfo(self.dtype).tiny)
+        if is_adaptive(self.solver.method) and self.solver.atol < smallest:
+            raise ConfigError("solver.atol", f"an absolute tolerance of at least {smallest:.2g} (the error norm "
+                              f"squares error / atol: {name} overflows below it)", self.solver.atol)
 
     @property
     def state_numbers(self) -> int:

@@ -23,6 +23,8 @@ BAD_INPUTS = [
     (["solver.rtol=0"], "solver.rtol", "positive"),
     (["dtype=float32", "solver=dopri8"], "solver.rtol", "at least 1.2e-08 (a tenth of float32's resolution"),
     (["solver.rtol=1e-18"], "solver.rtol", "at least 2.2e-17 (a tenth of float64's resolution"),
+    (["solver.atol=1e-300"], "solver.atol", "at least 1.5e-154 (the error norm squares error / atol"),
+    (["dtype=float32", "solver.atol=1e-30"], "solver.atol", "at least 1.1e-19 (the error norm squares"),
     # the samples (and metrics.json's numbers, taken at the last) stopped at 1 s of a 1.99 s run, saying t_final 1
     (["t_final=1.99", "dt_sample=1"], "dt_sample", "a sampling interval that divides t_final = 1.99 s"),
     (["experiment=ibvs_paper", "plant=wmr"], "x0_pixels", "null for a plant that is not an image-based visual servo"),
