@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import re
 import signal
+import subprocess
 import threading
 import time
 
@@ -45,6 +46,13 @@ def interrupted_on(process, marker: str, signum: int, timeout: float = 60) -> Ch
     stderr = ChildStderr(process)
     stderr.wait_for(marker)
     process.send_signal(signum)
-    process.wait(timeout=timeout)
+    try:
+        process.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:  # killed, not left running: a child left behind fails the later tests' checks
+        process.kill()
+        process.wait()
+        stderr.thread.join(timeout=10)
+        raise AssertionError(f"the child did not end within {timeout} s of signal {signum}; its stderr:\n"
+                             f"{stderr.text}") from None
     stderr.thread.join(timeout=10)
     return stderr
