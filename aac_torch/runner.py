@@ -32,6 +32,7 @@ from aac_torch.grid import grid_table
 from aac_torch.optimality import Assessment, assess
 from aac_torch.outputs.best_effort import BestEffortLogger, CheckpointSaver
 from aac_torch.outputs.records import read_trajectory, write_metrics, write_table, write_trajectory
+from aac_torch.outputs.settings import is_progress_setting
 from aac_torch.run_dir import written_by_this_run
 from aac_torch.simulation import SimulationResult, simulate
 from aac_torch.timings import Timings
@@ -126,7 +127,7 @@ def run(experiment: Experiment, output_dir: str | Path | None = None, *, progres
             raise ConfigError(name, f"{what}, or None", type(value).__name__)
     if output_dir is not None and Path(output_dir).exists() and not Path(output_dir).is_dir():
         raise ConfigError("output_dir", "a folder's path (a file is there)", str(output_dir))
-    if not (progress is None or isinstance(progress, bool) or progress == "auto" or hasattr(progress, "update")):
+    if not (progress is None or is_progress_setting(progress) or hasattr(progress, "update")):
         raise ConfigError("progress", 'true, false, "auto" or a tqdm-like object (with update), or None',
                           repr(progress))
     with default_dtype(experiment.dtype), torch.random.fork_rng(devices=[]):

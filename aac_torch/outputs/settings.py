@@ -8,6 +8,11 @@ from aac_torch.errors import ConfigError, check_count
 from aac_torch.outputs.style import FORMATS
 
 
+def is_progress_setting(value: object) -> bool:
+    """Whether ``value`` is a setting of ``output.progress``: true, false or "auto" (only on a terminal)."""
+    return isinstance(value, bool) or (isinstance(value, str) and value == "auto")
+
+
 @dataclass(frozen=True)
 class OutputSettings:
     """The outputs of a run folder.
@@ -72,7 +77,7 @@ class OutputSettings:
         if window is not None and (isinstance(window, bool) or not isinstance(window, (int, float))
                                    or not 0 < window < float("inf")):
             raise ConfigError("figures_window", "a positive, finite number of seconds, or null (automatic)", window)
-        if not (isinstance(self.progress, bool) or self.progress == "auto"):
+        if not is_progress_setting(self.progress):
             raise ConfigError("progress", "true, false or auto", self.progress)
         check_count("figure_processes", self.figure_processes)
         check_count("tb_every", self.tb_every)
