@@ -27,7 +27,7 @@ from typing import Any, Callable, Sequence
 import torch
 from aac_torch.torchdiffeq_lazy import odeint  # torchdiffeq's, without its SciPy import
 
-from aac_torch.stepper import ADAPTIVE_METHODS, AdaptiveStepper, SolverStalled, powers_of, tableau
+from aac_torch.stepper import ADAPTIVE_METHODS, AdaptiveStepper, SolverStalled, tableau
 
 States = tuple[torch.Tensor, ...]  # every part of the state at T times, stacked along a leading time axis
 
@@ -147,7 +147,7 @@ class SharedStepSolver:
                 while covered < len(pending) and pending[covered] <= t1:
                     covered += 1
                 if covered:
-                    out.append(self._dense(t0, t1, pending[:covered]))
+                    out.append(stepper.dense_alone(t0, t1, pending[:covered]))
                     pending = pending[covered:]
                 if pending:
                     if attempts >= stepper.max_num_steps:
@@ -160,16 +160,6 @@ class SharedStepSolver:
         finally:
             self._count()
         return self._parts(out[0] if len(out) == 1 else torch.cat(out))
-
-    def _dense(self, t0: float, t1: float, times: list[float]) -> torch.Tensor:
-        """(len(times), D) from the last accepted step on [t0, t1] (the stepper's interpolant operator)."""
-        stepper = self.stepper
-        if t1 == t0:  # just restarted: the only time covered is the current one
-            return stepper.y1[0].expand(len(times), -1)
-        powers = [powers_of(x) for x in ((t - t0) / (t1 - t0) for t in times)]  # a handful: Python
-        weights = torch.tensor(powers, dtype=stepper.y1.dtype, device=stepper.y1.device) @ stepper._interpolant
-        weights[:, 1:] *= t1 - t0  # h
-        return weights @ stepper.rows[:, 0]
 
     def snapshot(self) -> dict[str, torch.Tensor]:
         return self.stepper.snapshot()

@@ -512,7 +512,7 @@ class AdaptiveStepper:
         upto = bisect.bisect_right(times, t1, lo=done)
         if upto == done:
             return done
-        dense = self._dense_alone(t0, t1, times[done:upto])  # (T', D): whole states, for the ends among them
+        dense = self.dense_alone(t0, t1, times[done:upto])  # (T', D): whole states, for the ends among them
         sink.out[done:upto, 0] = dense if sink.columns is None else dense[:, sink.columns]
         first, last = bisect.bisect_left(ends, done), bisect.bisect_left(ends, upto)
         for j in range(first, last):  # the segment ends reached: whole states and the step there
@@ -521,9 +521,10 @@ class AdaptiveStepper:
             sink.kept_steps[first:last, 0] = self._steps(run).to(sink.kept_steps)
         return upto
 
-    def _dense_alone(self, t0: float, t1: float, times: list[float]) -> torch.Tensor:
-        """:meth:`_dense` of a batch of one run at a few ``times``, (T, D), its weights in Python floats."""
-        if t1 == t0:  # no step yet: its state
+    def dense_alone(self, t0: float, t1: float, times: list[float]) -> torch.Tensor:
+        """:meth:`_dense` of a batch of one run at a few ``times``, (T, D), from its last accepted step on [t0, t1],
+        its weights in Python floats (the shared step's solver, whose one run is a whole batch, reads it too)."""
+        if t1 == t0:  # no step yet (or just restarted): its state
             return self.y1[0].expand(len(times), -1)
         h = t1 - t0
         powers = [powers_of(x) for x in ((t - t0) / h for t in times)]

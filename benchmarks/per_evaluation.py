@@ -94,7 +94,7 @@ def pieces(system) -> list[tuple[object, str, str]]:
         (stepper.AdaptiveStepper, "_advance_alone", "stepper: per-step Python and bookkeeping"),
         (stepper.AdaptiveStepper, "emit", "stepper: dense output and sample recording"),
         (stepper.AdaptiveStepper, "_emit_alone", "stepper: dense output and sample recording"),
-        (stepper.AdaptiveStepper, "_dense_alone", "stepper: dense output and sample recording"),
+        (stepper.AdaptiveStepper, "dense_alone", "stepper: dense output and sample recording"),
         (stepper.AdaptiveStepper, "_dense", "stepper: dense output and sample recording"),
         (simulation._Simulation, "settle", "segment ends: divergence check, stack candidate and offer, restarts"),
         (simulation._Simulation, "run_through", "segment ends: divergence check, stack candidate and offer, restarts"),
