@@ -82,7 +82,6 @@ def test_initial_weights_outside_the_ball_are_warned_of_inside_ones_are_not(law,
     from aac_torch.bases import PolynomialBasis
     from aac_torch.learning import Actor, Cost, Critic
 
-    torch.set_default_dtype(torch.float64)
     basis = PolynomialBasis(n_inputs=3)  # 6 features: initial weights 1.0 have norm sqrt(6) = 2.449
     make = {"critic": lambda **kw: Critic(basis, **kw),
             "actor": lambda **kw: Actor(basis, R=Cost(n=3, m=2).R, **kw)}[law]
